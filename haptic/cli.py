@@ -1,0 +1,79 @@
+"""The ``haptic`` command line: a click group whose commands are a few lines each.
+
+The commands live in :mod:`haptic.commands`, one module per area, so that importing the
+CLI stays cheap (torch and h5py are imported only by the commands that need them).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from . import __version__
+from .errors import HapticError
+
+#: modules of haptic.commands, each with a ``register(group)`` function
+COMMAND_MODULES = ("config_cmd", "rig", "tekscan", "dataset", "collect", "classify")
+
+
+class HapticGroup(click.Group):
+    """Turns a :class:`HapticError` into one line on stderr and its exit code."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except HapticError as exc:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(exc.exit_code)
+
+
+@click.group(cls=HapticGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "-V", "--version", prog_name="haptic")
+@click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
+@click.pass_context
+def cli(ctx: click.Context, debug: bool) -> None:
+    """Haptic object recognition with a three-finger underactuated gripper.
+
+    Record grasps with the squeeze-and-release exploratory procedure, manage the
+    dataset, and train and evaluate the tactile, kinesthetic and fusion classifiers
+    of Pastor et al. (RA-L 2021). Every device has a virtual twin, so everything
+    also runs without the rig:
+
+    \b
+      haptic rig virtual                 serve a virtual rig until Ctrl-C
+      haptic rig check --virtual         check every device of the rig
+      haptic collect --object sponge --virtual --grasps 2 --ep-seconds 2 --yes
+      haptic validate recordings         check a dataset offline
+      haptic import lhf SRC -o D         import the paper's published grasps
+      haptic evaluate D --report out     the paper's evaluation protocol
+
+    The rig is described in haptic.toml (see 'haptic config show').
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+def _register_all() -> None:
+    import importlib
+
+    for name in COMMAND_MODULES:
+        module = importlib.import_module(f"haptic.commands.{name}")
+        module.register(cli)
+
+
+_register_all()
+
+
+def main() -> None:
+    try:
+        cli.main(prog_name="haptic", standalone_mode=True)
+    except KeyboardInterrupt:
+        click.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

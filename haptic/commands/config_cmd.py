@@ -1,0 +1,70 @@
+"""``haptic config``: show the effective rig description, or write a template."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ._common import config_option, json_option, print_json
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(config)
+
+
+@click.group()
+def config() -> None:
+    """Show or create the rig description (haptic.toml)."""
+
+
+@config.command("show")
+@config_option
+@json_option
+def show(config_path: str | None, as_json: bool) -> None:
+    """Print the effective config and where each value came from.
+
+    Values not set in any file show 'default'. The file is looked up from --config,
+    then $HAPTIC_CONFIG, then ./haptic.toml, then the user config dir.
+    """
+    from ..config import flatten, load_config
+
+    cfg = load_config(config_path)
+    values = flatten(cfg)
+    if as_json:
+        print_json({
+            "path": str(cfg.path) if cfg.path else None,
+            "values": values,
+            "origins": {k: cfg.origins.get(k, "default") for k in values},
+        })
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"config file: {cfg.path if cfg.path else 'none found (all defaults)'}")
+    table = Table(show_header=True, header_style="bold")
+    table.add_column("key")
+    table.add_column("value")
+    table.add_column("from")
+    for k, v in values.items():
+        table.add_row(k, "-" if v is None else str(v), cfg.origins.get(k, "default"))
+    console.print(table)
+
+
+@config.command("init")
+@click.argument("path", type=click.Path(dir_okay=False), default="haptic.toml")
+@click.option("--force", is_flag=True, help="Overwrite an existing file.")
+def init(path: str, force: bool) -> None:
+    """Write a commented haptic.toml with every key at its default.
+
+    Edit the ports (servos.port, adc.port, tekscan.host) to describe your rig.
+    """
+    from ..config import RigConfig, dump_toml
+    from ..errors import ConfigError
+
+    p = Path(path)
+    if p.exists() and not force:
+        raise ConfigError(f"{p} already exists", hint="pass --force to overwrite it")
+    p.write_text("# haptic rig description; see 'haptic config show'\n\n" + dump_toml(RigConfig()), encoding="utf-8")
+    click.echo(f"wrote {p}")
