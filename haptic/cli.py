@@ -14,7 +14,7 @@ from . import __version__
 from .errors import HapticError
 
 #: modules of haptic.commands, each with a ``register(group)`` function
-COMMAND_MODULES = ("config_cmd", "rig", "tekscan", "dataset", "collect", "classify")
+COMMAND_MODULES = ("config_cmd", "rig", "rig_check", "tekscan", "dataset", "collect", "classify")
 
 
 class HapticGroup(click.Group):
