@@ -322,12 +322,13 @@ class TekscanAsciiReader:
                 what = "'Frame N' or the closing '@@'" if prev_number is None else \
                     f"the closing '@@' after frame {prev_number}"
                 raise self._error(f"file ends without {what} (truncated export?)", line=self._lineno + 1)
-            if not text.strip(","):
+            bare = text.rstrip(", \t")
+            if not bare:
                 continue
-            if text == "@@":
+            if bare == "@@":
                 self._finish(prev_number)
                 return
-            m = _FRAME_RE.match(text)
+            m = _FRAME_RE.match(bare)
             if not m:
                 where = "after the header" if prev_number is None else f"after the {h.rows} rows of frame {prev_number}"
                 found = "a row of cells (too many rows?)" if _looks_like_row(text) else repr(_clip(text))
@@ -360,9 +361,10 @@ class TekscanAsciiReader:
         rows: list[str] = []
         for r in range(h.rows):
             text = self._next_line()
-            if text is None or not text.strip(",") or text == "@@" or text.startswith("Frame"):
+            if text is None or not text.strip(",") or text.startswith(("@@", "Frame")):
                 found = "the end of the file" if text is None else repr(_clip(text)) if text else "a blank line"
-                raise self._error(f"frame {number}: expected row {r + 1} of {h.rows} ({h.cols} cells), found {found}")
+                raise self._error(f"frame {number}: expected row {r + 1} of {h.rows} ({h.cols} cells), found {found}",
+                                  line=self._lineno + 1 if text is None else None)
             if text.endswith(","):
                 text = text.rstrip(", \t")
             n = text.count(",") + 1
