@@ -1,6 +1,224 @@
 """The virtual rig: one process that serves every virtual device over its real transport.
 
-(Skeleton: the servo-bus issue fills this in. See the module contract in the brief for
-helpers: ``serve()`` builds the plant and the devices, prints one JSON line of endpoints,
-and runs until SIGINT/SIGTERM.)
+``serve()`` runs in that process: it builds one plant, starts every registered device
+(each serves its endpoint from its own threads), prints ONE JSON line naming the
+endpoints, e.g. ``{"servos": {"port": "/dev/pts/5", "baudrate": 1000000, "ids": [1, 2]}}``,
+and runs until SIGINT or SIGTERM. :class:`VirtualRig` starts that process for tests and
+``haptic collect --virtual``; it must be a separate process because the dynamixel-sdk
+busy-waits for replies and would starve an emulator thread in the client's process.
+
+Run it by hand with ``python -m haptic.virtual.rig [--object NAME] [--seed N] [--fault SPEC]``
+or ``haptic rig virtual``.
 """
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+from ..config import RigConfig, load_config, with_overrides
+from ..errors import DeviceError, HapticError, UsageError
+from .faults import FaultSpec, check_devices, parse_fault
+from .plant import Plant
+
+
+class VirtualDevice(Protocol):
+    name: str  #: key in the endpoints JSON: "servos", "adc", "tekscan"
+
+    def start(self) -> dict:
+        """Open the endpoint, start serving (threads), return what a client needs to connect."""
+
+    def stop(self) -> None: ...
+
+
+DeviceFactory = Callable[[Plant, list[FaultSpec], RigConfig], VirtualDevice]
+
+
+def _servos(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> VirtualDevice:
+    from .servo_emulator import ServoBusEmulator
+
+    return ServoBusEmulator(plant, faults, config)
+
+
+# ---- registered devices: one line each (engineers B: "adc", C: "tekscan") ------------------
+DEVICE_FACTORIES: dict[str, DeviceFactory] = {
+    "servos": _servos,
+}
+# ---- end of registered devices ------------------------------------------------------------
+
+
+def make_plant(object_name: str | None, seed: int | None) -> Plant:
+    """The physics behind every device of the rig (the gripper-and-object model replaces this)."""
+    from .simple_plant import SimpleMotorPlant
+
+    return SimpleMotorPlant(seed=seed)
+
+
+def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
+    out: dict[str, dict] = {}
+    if "servos" in endpoints:
+        e = endpoints["servos"]
+        out["servos"] = {"port": e["port"], **({"baudrate": e["baudrate"]} if "baudrate" in e else {})}
+    if "adc" in endpoints:
+        out["adc"] = {"port": endpoints["adc"]["port"]}
+    if "tekscan" in endpoints:
+        e = endpoints["tekscan"]
+        out["tekscan"] = {"host": e.get("host", "127.0.0.1"), "port": e["port"]}
+    return out
+
+
+def serve(object_name: str | None = None, seed: int | None = None, faults: list[str] | tuple = (),
+          config: RigConfig | None = None) -> int:
+    """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop."""
+    cfg = config if config is not None else RigConfig()
+    specs = [parse_fault(f) if isinstance(f, str) else f for f in faults]
+    check_devices(specs, set(DEVICE_FACTORIES))
+    plant = make_plant(object_name, seed)
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    devices: list[VirtualDevice] = []
+    try:
+        # build every device first, so a bad fault spec fails before anything is served
+        built = [factory(plant, specs, cfg) for factory in DEVICE_FACTORIES.values()]
+        endpoints = {}
+        for dev in built:
+            endpoints[dev.name] = dev.start()
+            devices.append(dev)
+        sys.stdout.write(json.dumps(endpoints) + "\n")
+        sys.stdout.flush()
+        while not stop.wait(0.2):
+            pass
+    finally:
+        for dev in reversed(devices):
+            try:
+                dev.stop()
+            except Exception as exc:  # a device failing to stop must not keep the others up
+                print(f"warning: stopping virtual {dev.name}: {exc}", file=sys.stderr)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return 0
+
+
+class VirtualRig:
+    """The virtual rig in a subprocess, as a context manager.
+
+    >>> with VirtualRig(faults=["servos.drop_reply=0.1"]) as rig:   # doctest: +SKIP
+    ...     cfg = rig.config()            # servos.port etc. point at the rig
+    """
+
+    def __init__(self, object_name: str | None = None, seed: int | None = None,
+                 faults: list[str] | tuple = (), startup_timeout_s: float = 20,
+                 config_path: str | os.PathLike | None = None) -> None:
+        self.object_name = object_name
+        self.seed = seed
+        self.faults = [str(f) for f in faults]
+        for f in self.faults:
+            parse_fault(f)  # a malformed spec is the caller's error, raised here and now
+        self.startup_timeout_s = startup_timeout_s
+        self.config_path = config_path
+        self.endpoints: dict = {}
+        self.proc: subprocess.Popen | None = None
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-m", "haptic.virtual.rig"]
+        if self.object_name is not None:
+            cmd += ["--object", self.object_name]
+        if self.seed is not None:
+            cmd += ["--seed", str(self.seed)]
+        for f in self.faults:
+            cmd += ["--fault", f]
+        if self.config_path is not None:
+            cmd += ["--config", str(self.config_path)]
+        return cmd
+
+    def __enter__(self) -> VirtualRig:
+        self.proc = subprocess.Popen(self.command(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     start_new_session=True)
+        line = self._first_line()
+        try:
+            self.endpoints = json.loads(line)
+        except json.JSONDecodeError:
+            self._kill()
+            raise DeviceError(f"virtual rig printed {line[:200]!r} instead of its endpoints") from None
+        return self
+
+    def _first_line(self) -> str:
+        assert self.proc is not None and self.proc.stdout is not None
+        deadline = time.monotonic() + self.startup_timeout_s
+        fd = self.proc.stdout.fileno()
+        buf = b""
+        while b"\n" not in buf:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._kill()
+                raise DeviceError(f"virtual rig did not start within {self.startup_timeout_s:g} s",
+                                  hint="run 'haptic rig virtual' by hand to see why")
+            r, _, _ = select.select([fd], [], [], min(left, 0.5))
+            if r:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    break
+                buf += chunk
+        if b"\n" not in buf:
+            self.proc.wait(timeout=5)
+            err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.stderr else ""
+            msg = err.splitlines()[-1] if err else f"exit code {self.proc.returncode}"
+            msg = msg.removeprefix("error: ")
+            cls = UsageError if self.proc.returncode == UsageError.exit_code else DeviceError
+            raise cls(f"virtual rig failed to start: {msg}")
+        return buf.split(b"\n", 1)[0].decode()
+
+    def config(self, base: RigConfig | None = None) -> RigConfig:
+        """``base`` (default: all defaults) with the device endpoints replaced by the rig's."""
+        cfg = base if base is not None else RigConfig()
+        return with_overrides(cfg, "virtual rig", **_endpoints_overrides(self.endpoints))
+
+    def _kill(self) -> None:
+        if self.proc is None:
+            return
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.proc.wait()
+
+    def __exit__(self, *exc) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self._kill()
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m haptic.virtual.rig", description="Serve the virtual rig.")
+    ap.add_argument("--object", dest="object_name", default=None)
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--fault", action="append", default=[])
+    ap.add_argument("--config", default=None)
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(args.config) if args.config else RigConfig()
+        return serve(args.object_name, args.seed, args.fault, cfg)
+    except HapticError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,530 @@
+"""The servo bus of the two actuated fingers: two Dynamixel XL430-W250 on Protocol 2.0.
+
+Built on the unmodified low-level ``dynamixel_sdk`` API (PortHandler, PacketHandler(2.0),
+GroupSyncWrite, GroupSyncRead). Per control step the exploratory procedure costs one
+GroupSyncWrite of Goal PWM and one GroupSyncRead of Present PWM/Load/Velocity/Position for
+both servos. Hardware errors must be polled (:meth:`ServoBus.check_hardware_errors`): the
+SDK's GroupSyncRead drops each servo's status error byte, so an overload is otherwise
+invisible.
+
+Torque is never left on: :meth:`ServoBus.ep_session` turns it off on return, exception,
+Ctrl-C and SIGTERM, and :meth:`ServoBus.close` does it again, best effort.
+
+Set-up writes two EEPROM registers when (and only when) they differ: Operating Mode 16
+(PWM) and PWM Limit; it also sets Return Delay Time to 0, which every loop-rate-minded
+Dynamixel set-up does (factory default 250 = 0.5 ms per reply).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import signal
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import ConfigError, ServoCommunicationError, ServoError, ServoHardwareError
+from . import dxl_registers as reg
+
+if TYPE_CHECKING:
+    from ..config import ServoConfig
+
+# dynamixel_sdk result codes (robotis_def), repeated so that importing this module stays
+# cheap and the names read well in our logic
+COMM_SUCCESS = 0
+COMM_PORT_BUSY = -1000
+COMM_TX_FAIL = -1001
+COMM_RX_TIMEOUT = -3001
+COMM_RX_CORRUPT = -3002
+
+#: how long a servo may take to answer again after REBOOT
+REBOOT_WAIT_S = 2.0
+
+
+class LatencyTimerWarning(UserWarning):
+    """The USB-serial adapter buffers replies for more than 1 ms."""
+
+
+@dataclass(frozen=True)
+class ServoInfo:
+    servo_id: int
+    model_number: int
+    firmware_version: int
+    input_voltage_v: float
+    temperature_c: float
+    hardware_error_status: int
+
+
+@dataclass(frozen=True)
+class ServoSample:
+    t_s: float  #: time.monotonic() half-way through the sync read
+    position_deg: np.ndarray  #: (2,) left, right; zero offsets applied
+    pwm_frac: np.ndarray  #: (2,) Present PWM / 885
+    load_frac: np.ndarray  #: (2,) Present Load / 1000
+    velocity_dps: np.ndarray | None = None  #: (2,) Present Velocity in deg/s
+
+
+@dataclass
+class BusStats:
+    transactions: int = 0
+    retries: int = 0
+    rx_timeouts: int = 0
+    corrupt_packets: int = 0
+    hardware_errors: int = 0
+    reboots: int = 0
+
+
+class _Terminated(SystemExit):
+    """SIGTERM inside an EP session: unwinds like Ctrl-C, then exits with 128 + 15."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise _Terminated(128 + signal.SIGTERM)
+
+
+class ServoBus:
+    def __init__(
+        self,
+        port: str,
+        *,
+        baudrate: int = 1_000_000,
+        ids: tuple[int, int] = (1, 2),
+        pwm_limit: int = reg.PWM_FULL_SCALE,
+        retries: int = 3,
+        zero_deg: tuple[float, float] = (0.0, 0.0),
+        packet_timeout_ms: float | None = None,
+    ) -> None:
+        """``packet_timeout_ms``: the sync-read reply timeout; None keeps the SDK's own
+        (2 x its LATENCY_TIMER of 16 ms + 2 ms + the bytes' time), which is safe on any
+        adapter. A lower value makes each retry after a lost reply cheaper."""
+        if len(ids) != 2 or ids[0] == ids[1]:
+            raise ConfigError(f"servo ids {ids!r}: need two different ids (left, right)")
+        if not 0 <= pwm_limit <= reg.PWM_FULL_SCALE:
+            raise ConfigError(f"PWM limit {pwm_limit} is outside 0..{reg.PWM_FULL_SCALE}")
+        self.port_name = port
+        self.baudrate = int(baudrate)
+        self.ids = (int(ids[0]), int(ids[1]))
+        self.pwm_limit = int(pwm_limit)
+        self.retries = int(retries)
+        self.zero_deg = np.asarray(zero_deg, dtype=float)
+        self.packet_timeout_ms = packet_timeout_ms
+        self.stats = BusStats()
+        self.infos: list[ServoInfo] = []
+        #: warnings found at open (e.g. the latency timer), for callers that print them
+        self.warnings: list[str] = []
+        self._port = None
+        self._ph = None
+        self._gsw = None
+        self._gsr = None
+        self._pwm_max_frac = self.pwm_limit / reg.PWM_FULL_SCALE
+
+    @classmethod
+    def from_config(cls, cfg: ServoConfig) -> ServoBus:
+        """From the ``[servos]`` section (a whole RigConfig is accepted too)."""
+        cfg = getattr(cfg, "servos", cfg)
+        if cfg.port is None:
+            raise ConfigError("no servo port configured (servos.port)",
+                              hint='set port = "/dev/ttyUSB0" under [servos] in haptic.toml, or use --virtual')
+        return cls(cfg.port, baudrate=cfg.baudrate, ids=cfg.ids, pwm_limit=cfg.pwm_limit,
+                   retries=cfg.retries, zero_deg=(cfg.left_zero_deg, cfg.right_zero_deg))
+
+    # -- connection ----------------------------------------------------------------------
+    def open(self) -> list[ServoInfo]:
+        """Open the port, ping both servos, check they are XL430-W250; their identities."""
+        import dynamixel_sdk as sdk
+
+        if self._port is not None:
+            return self.infos
+        port = sdk.PortHandler(self.port_name)
+        if port.getCFlagBaud(self.baudrate) <= 0:
+            raise ConfigError(f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
+                              hint="use 57600, 115200, 1000000, 2000000, 3000000 or 4000000")
+        try:
+            port.setBaudRate(self.baudrate)  # opens the port
+        except Exception as exc:  # serial.SerialException, OSError
+            raise self._open_error(exc) from None
+        self._port = port
+        self._ph = sdk.PacketHandler(2.0)
+        self._gsw = sdk.GroupSyncWrite(port, self._ph, reg.GOAL_PWM.address, reg.GOAL_PWM.size)
+        self._gsr = sdk.GroupSyncRead(port, self._ph, reg.SAMPLE_START, reg.SAMPLE_LENGTH)
+        for i in self.ids:
+            self._gsw.addParam(i, [0, 0])
+            self._gsr.addParam(i)
+        try:
+            self._check_latency_timer()
+            self.infos = [self._identify(i) for i in self.ids]
+        except BaseException:
+            self._close_port()
+            raise
+        return self.infos
+
+    def _open_error(self, exc: Exception) -> ServoError:
+        code = getattr(exc, "errno", None)
+        text = str(exc)
+        if code == errno.EACCES or "Permission denied" in text:
+            return ServoCommunicationError(
+                f"permission denied opening {self.port_name}", port=self.port_name,
+                hint="add yourself to the dialout group: sudo usermod -aG dialout $USER, then log out and in")
+        if code == errno.ENOENT or "No such file" in text:
+            return ServoCommunicationError(
+                f"no serial port {self.port_name}", port=self.port_name,
+                hint="is the U2D2 plugged in? ls /dev/ttyUSB* /dev/serial/by-id/, then set servos.port")
+        if code == errno.EBUSY or "busy" in text.lower():
+            return ServoCommunicationError(f"{self.port_name} is in use by another program", port=self.port_name,
+                                           hint="close Dynamixel Wizard or any other program using it")
+        return ServoCommunicationError(f"cannot open {self.port_name}: {text}", port=self.port_name)
+
+    def _check_latency_timer(self) -> None:
+        ms = self.latency_timer_ms()
+        if ms is not None and ms > 1:
+            tty = self._tty_name()
+            msg = (f"{self.port_name}: the USB-serial latency timer is {ms} ms, which caps the servo loop "
+                   f"at about {1000 / (2 * ms):.0f} Hz; set it to 1 ms: "
+                   f"echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/latency_timer "
+                   "(or install the udev rule in firmware_notes/servo_setup.md)")
+            self.warnings.append(msg)
+            warnings.warn(LatencyTimerWarning(msg), stacklevel=3)
+
+    def _tty_name(self) -> str:
+        return Path(os.path.realpath(self.port_name)).name
+
+    def latency_timer_ms(self) -> int | None:
+        """The FTDI latency timer of the adapter, or None (a pty, or not a usb-serial device)."""
+        p = Path("/sys/bus/usb-serial/devices") / self._tty_name() / "latency_timer"
+        try:
+            return int(p.read_text().strip())
+        except (OSError, ValueError):
+            return None
+
+    def _identify(self, servo_id: int) -> ServoInfo:
+        model, fw = self._ping(servo_id)
+        if model != reg.MODEL_NUMBER_XL430_W250:
+            raise ServoError(
+                f"servo {servo_id} on {self.port_name} is model number {model}, not an XL430-W250 "
+                f"({reg.MODEL_NUMBER_XL430_W250})", port=self.port_name, servo_id=servo_id,
+                hint="check servos.left_id / right_id: another Dynamixel answers on that id")
+        volts = self.read_register(servo_id, reg.PRESENT_INPUT_VOLTAGE) * reg.VOLT_PER_UNIT
+        temp = float(self.read_register(servo_id, reg.PRESENT_TEMPERATURE))
+        hw = self.read_register(servo_id, reg.HARDWARE_ERROR_STATUS)
+        return ServoInfo(servo_id, model, fw, round(volts, 1), temp, hw)
+
+    def _ping(self, servo_id: int) -> tuple[int, int]:
+        ph, port = self._ph, self._port
+
+        def do():
+            model, result, error = ph.ping(port, servo_id)
+            return model, result, error
+
+        model, _ = self._transact(servo_id, "PING", do)
+        fw = self.read_register(servo_id, reg.FIRMWARE_VERSION)
+        return model, fw
+
+    def close(self) -> None:
+        """Torque off (best effort, never raises), then close the port."""
+        if self._port is None:
+            return
+        self._safe_stop()
+        self._close_port()
+
+    def _close_port(self) -> None:
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.closePort()
+            except Exception:
+                pass
+
+    def __enter__(self) -> ServoBus:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _require_open(self) -> None:
+        if self._port is None:
+            raise ServoError(f"servo bus on {self.port_name} is not open", port=self.port_name,
+                             hint="call open() or use the bus as a context manager")
+
+    # -- transactions ----------------------------------------------------------------------
+    def _count_failure(self, result: int) -> None:
+        if result == COMM_RX_TIMEOUT:
+            self.stats.rx_timeouts += 1
+        elif result == COMM_RX_CORRUPT:
+            self.stats.corrupt_packets += 1
+
+    def _comm_error(self, servo_id: int | None, what: str, result: int) -> ServoCommunicationError:
+        who = f"servo {servo_id}" if servo_id is not None else "the servos"
+        if result == COMM_RX_CORRUPT:
+            msg = f"corrupt replies from {who} on {self.port_name} ({what}, {self.retries + 1} tries)"
+            hint = f"check the wiring and the baud rate ({self.baudrate})"
+        elif result in (COMM_TX_FAIL, COMM_PORT_BUSY):
+            msg = f"cannot send to {who} on {self.port_name} ({what})"
+            hint = "the adapter may have been unplugged"
+        else:
+            msg = f"no reply from {who} on {self.port_name}: check power, baud rate ({self.baudrate}) and id"
+            hint = f"{what}, {self.retries + 1} tries"
+        return ServoCommunicationError(msg, port=self.port_name, servo_id=servo_id, hint=hint)
+
+    def _transact(self, servo_id: int, what: str, do: Callable[[], tuple]) -> tuple:
+        """Run one SDK transaction with bounded retries; (value, error byte)."""
+        result = COMM_RX_TIMEOUT
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.stats.retries += 1
+            self.stats.transactions += 1
+            value, result, error = do()
+            if result == COMM_SUCCESS:
+                code = error & ~reg.ERR_ALERT
+                if code == reg.ERR_CRC:  # the servo saw our packet garbled: send it again
+                    self.stats.corrupt_packets += 1
+                    result = COMM_RX_CORRUPT
+                    continue
+                if code:
+                    raise ServoError(
+                        f"servo {servo_id} on {self.port_name} refused {what}: {reg.status_error_name(error)}",
+                        port=self.port_name, servo_id=servo_id)
+                return value, error
+            if result == COMM_PORT_BUSY:
+                self._port.is_using = False
+            self._count_failure(result)
+        raise self._comm_error(servo_id, what, result)
+
+    def read_register(self, servo_id: int, r: reg.Register) -> int:
+        """One register of one servo, decoded (signed where the register is)."""
+        self._require_open()
+        ph, port = self._ph, self._port
+        fn = {1: ph.read1ByteTxRx, 2: ph.read2ByteTxRx, 4: ph.read4ByteTxRx}[r.size]
+        value, _ = self._transact(servo_id, f"READ {r.name} ({r.address})", lambda: fn(port, servo_id, r.address))
+        return r.decode(value)
+
+    def write_register(self, servo_id: int, r: reg.Register, value: int) -> None:
+        """One register of one servo, written and acknowledged."""
+        self._require_open()
+        ph, port = self._ph, self._port
+        fn = {1: ph.write1ByteTxRx, 2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[r.size]
+        raw = int(value) & ((1 << (8 * r.size)) - 1)
+
+        def do():
+            result, error = fn(port, servo_id, r.address, raw)
+            return None, result, error
+
+        self._transact(servo_id, f"WRITE {r.name} ({r.address}) = {value}", do)
+
+    # -- the EP --------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def ep_session(self) -> Iterator[ServoBus]:
+        """PWM mode with torque on for the exploratory procedure; torque off on every exit.
+
+        Set-up: torque off -> Operating Mode 16 (PWM) -> PWM Limit -> Goal PWM 0 -> torque
+        on (writing the mode resets Goal PWM to the PWM Limit, so Goal PWM goes to 0 before
+        torque). On exit, whatever the cause (return, exception, Ctrl-C, SIGTERM): the SDK
+        port's ``is_using`` flag is reset, Goal PWM 0, torque off. In the main thread SIGTERM
+        raises a SystemExit(143) subclass inside the block, so it unwinds like Ctrl-C; the
+        previous SIGTERM handler is restored on exit.
+        """
+        self._require_open()
+        in_main = threading.current_thread() is threading.main_thread()
+        previous = signal.getsignal(signal.SIGTERM) if in_main else None
+        if in_main:
+            signal.signal(signal.SIGTERM, _raise_terminated)
+        try:
+            self._set_up_pwm_mode()
+            # a latched error (say, an overload left from a crashed run) would refuse torque
+            self.check_hardware_errors()
+            for i in self.ids:
+                self.write_register(i, reg.TORQUE_ENABLE, 1)
+            yield self
+        finally:
+            pending: list[int] = []
+            if in_main:
+                # a second Ctrl-C / SIGTERM must not cut the torque-off short: hold them
+                old_int = signal.signal(signal.SIGINT, lambda s, f: pending.append(s))
+                signal.signal(signal.SIGTERM, lambda s, f: pending.append(s))
+            try:
+                self._safe_stop()
+            finally:
+                if in_main:
+                    signal.signal(signal.SIGINT, old_int)
+                    signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+            if pending:
+                if signal.SIGTERM in pending:
+                    raise _Terminated(128 + signal.SIGTERM)
+                raise KeyboardInterrupt
+
+    def _set_up_pwm_mode(self) -> None:
+        """Torque off, then PWM mode, PWM Limit and Goal PWM 0 on both (torque stays off)."""
+        self.torque_off()
+        for i in self.ids:
+            # EEPROM: written only when different, to spare the flash
+            if self.read_register(i, reg.RETURN_DELAY_TIME) != 0:
+                self.write_register(i, reg.RETURN_DELAY_TIME, 0)
+            self.write_register(i, reg.OPERATING_MODE, reg.OPERATING_MODE_PWM)
+            if self.read_register(i, reg.PWM_LIMIT) != self.pwm_limit:
+                self.write_register(i, reg.PWM_LIMIT, self.pwm_limit)
+            self.write_register(i, reg.BUS_WATCHDOG, 0)  # clears a tripped watchdog too
+            self.write_register(i, reg.GOAL_PWM, 0)
+
+    def torque_off(self) -> None:
+        """Torque Enable 0 on both servos, acknowledged (raises if a servo does not answer)."""
+        self._require_open()
+        failure: Exception | None = None
+        for i in self.ids:
+            try:
+                self.write_register(i, reg.TORQUE_ENABLE, 0)
+            except ServoError as exc:
+                failure = failure or exc
+        if failure is not None:
+            raise failure
+
+    def _safe_stop(self) -> bool:
+        """Goal PWM 0 and torque off, best effort, never raises; True when both acknowledged."""
+        port = self._port
+        if port is None:
+            return False
+        port.is_using = False  # an interrupted SDK call leaves it set, and every later call busy
+        try:
+            for i in self.ids:
+                self._gsw.changeParam(i, [0, 0])
+            self._gsw.txPacket()
+            port.is_using = False
+            self._ph.syncWriteTxOnly(port, reg.TORQUE_ENABLE.address, 1,
+                                     [b for i in self.ids for b in (i, 0)], 2 * len(self.ids))
+        except Exception:
+            pass
+        ok = True
+        for i in self.ids:
+            try:
+                port.is_using = False
+                self.write_register(i, reg.TORQUE_ENABLE, 0)
+            except Exception:
+                ok = False
+        return ok
+
+    def write_pwm(self, pwm_frac: tuple[float, float]) -> None:
+        """Goal PWM of both fingers in ONE GroupSyncWrite, clipped to the PWM Limit."""
+        gsw = self._gsw
+        if gsw is None:
+            self._require_open()
+        lim = self._pwm_max_frac
+        for servo_id, frac in zip(self.ids, pwm_frac, strict=True):
+            f = float(frac)
+            if not f == f:  # NaN: a broken profile must not drive the finger
+                f = 0.0
+            v = int(round(min(max(f, -lim), lim) * reg.PWM_FULL_SCALE)) & 0xFFFF
+            gsw.changeParam(servo_id, [v & 0xFF, v >> 8])
+        result = COMM_TX_FAIL
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.stats.retries += 1
+            self.stats.transactions += 1
+            result = gsw.txPacket()
+            if result == COMM_SUCCESS:
+                return
+            if result == COMM_PORT_BUSY:
+                self._port.is_using = False
+        raise self._comm_error(None, "SYNC WRITE Goal PWM", result)
+
+    def read_sample(self) -> ServoSample:
+        """Present PWM, Load, Velocity and Position of both in ONE GroupSyncRead."""
+        gsr, port = self._gsr, self._port
+        if gsr is None:
+            self._require_open()
+        timeout = self.packet_timeout_ms
+        result = COMM_RX_TIMEOUT
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.stats.retries += 1
+            self.stats.transactions += 1
+            t0 = time.monotonic()
+            result = gsr.txPacket()
+            if result == COMM_SUCCESS:
+                if timeout is not None:
+                    port.setPacketTimeoutMillis(timeout)
+                result = gsr.rxPacket()
+            if result == COMM_SUCCESS:
+                t1 = time.monotonic()
+                break
+            if result == COMM_PORT_BUSY:
+                port.is_using = False
+            self._count_failure(result)
+        else:
+            missing = next((i for i in self.ids if not gsr.isAvailable(i, reg.SAMPLE_START, reg.SAMPLE_LENGTH)),
+                           None)
+            raise self._comm_error(missing, "SYNC READ Present PWM..Position", result)
+        get = gsr.getData
+        left, right = self.ids
+        pos = np.array([reg.PRESENT_POSITION.decode(get(left, 132, 4)),
+                        reg.PRESENT_POSITION.decode(get(right, 132, 4))], dtype=float)
+        pwm = np.array([reg.PRESENT_PWM.decode(get(left, 124, 2)),
+                        reg.PRESENT_PWM.decode(get(right, 124, 2))], dtype=float)
+        load = np.array([reg.PRESENT_LOAD.decode(get(left, 126, 2)),
+                         reg.PRESENT_LOAD.decode(get(right, 126, 2))], dtype=float)
+        vel = np.array([reg.PRESENT_VELOCITY.decode(get(left, 128, 4)),
+                        reg.PRESENT_VELOCITY.decode(get(right, 128, 4))], dtype=float)
+        return ServoSample(
+            t_s=(t0 + t1) / 2,
+            position_deg=pos * reg.DEG_PER_PULSE - self.zero_deg,
+            pwm_frac=pwm / reg.PWM_FULL_SCALE,
+            load_frac=load / reg.LOAD_FULL_SCALE,
+            velocity_dps=vel * (reg.RPM_PER_VELOCITY_UNIT * 6.0),
+        )
+
+    def check_hardware_errors(self) -> None:
+        """Poll Hardware Error Status; on any bit: torque off, REBOOT, restore, raise.
+
+        Both servos' torque goes off (one finger alone would twist the object); the faulty
+        one is rebooted (the only way to clear the error), PWM mode and limit are restored
+        with Goal PWM 0 and torque left off, and :class:`ServoHardwareError` names the servo
+        and the bits.
+        """
+        self._require_open()
+        bad = [(i, bits) for i in self.ids if (bits := self.read_register(i, reg.HARDWARE_ERROR_STATUS))]
+        if not bad:
+            return
+        self.stats.hardware_errors += len(bad)
+        self._safe_stop()
+        for i, _ in bad:
+            self._reboot(i)
+        self._set_up_pwm_mode()
+        servo_id, bits = bad[0]
+        names = ", ".join(reg.hardware_error_names(bits))
+        hint = {
+            reg.HW_OVERLOAD: "the finger was blocked or squeezed too hard: lower ep.pwm_max or check the mechanism",
+            reg.HW_OVERHEATING: "let the servo cool down",
+            reg.HW_INPUT_VOLTAGE: "check the supply voltage (XL430-W250: 6.5 to 12 V)",
+        }.get(bits & -bits, "check the servo, its wiring and its supply")
+        others = "".join(f"; servo {i}: {', '.join(reg.hardware_error_names(b))}" for i, b in bad[1:])
+        raise ServoHardwareError(
+            f"servo {servo_id} on {self.port_name} reported a hardware error: {names} (0x{bits:02x}){others}; "
+            "torque is off and the servo was rebooted", status=bits, port=self.port_name, servo_id=servo_id,
+            hint=hint)
+
+    def _reboot(self, servo_id: int) -> None:
+        ph, port = self._ph, self._port
+
+        def do():
+            result, error = ph.reboot(port, servo_id)
+            return None, result, error & ~reg.ERR_ALERT
+
+        self._transact(servo_id, "REBOOT", do)
+        self.stats.reboots += 1
+        deadline = time.monotonic() + REBOOT_WAIT_S
+        while True:
+            time.sleep(0.02)
+            port.is_using = False
+            _, result, _ = ph.ping(port, servo_id)
+            if result == COMM_SUCCESS:
+                return
+            if time.monotonic() > deadline:
+                raise ServoCommunicationError(
+                    f"servo {servo_id} on {self.port_name} did not come back after REBOOT",
+                    port=self.port_name, servo_id=servo_id, hint="power-cycle the servos")

@@ -1,0 +1,392 @@
+"""A virtual XL430-W250 servo bus that the unmodified dynamixel-sdk talks to over a pty.
+
+One :class:`ServoBusEmulator` serves one pty (one RS-485 bus) on which several
+:class:`Xl430` servos answer, each with its control table (EEPROM below address 64, RAM
+above), the status errors of the real firmware, the Goal PWM reset on a mode change, a
+Return Delay Time, a Bus Watchdog and a REBOOT. Present values come from the rig's
+:class:`~haptic.virtual.plant.Plant`, stepped on every read; Goal PWM and Torque Enable
+drive it.
+
+It must run in a process other than the client's: the SDK busy-waits for replies and
+would starve an emulator thread beside it. Several emulators may share the rig process.
+
+Faults (``--fault servos.NAME[=VALUE][@T]``; T counts from the first Torque Enable on the
+bus, without it a fault is active from the start, an overload from the first torque on):
+see :data:`SERVO_FAULTS`.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+
+from ..config import RigConfig
+from ..drivers import dxl_registers as reg
+from .dxl_packet import (
+    BROADCAST_ID,
+    INST_PING,
+    INST_READ,
+    INST_REBOOT,
+    INST_STATUS,
+    INST_SYNC_READ,
+    INST_SYNC_WRITE,
+    INST_WRITE,
+    Packet,
+    PacketError,
+    PacketParser,
+    encode_status,
+)
+from .faults import FaultSpec, faults_for
+from .plant import LEFT, RIGHT, Plant
+from .pty import PtyEndpoint
+
+SERVO_FAULTS = {
+    "drop_reply": "=P drop each status packet with probability P (default 1)",
+    "corrupt_crc": "=P corrupt the CRC of each status packet with probability P (default 1)",
+    "overload": "[=ID] servo ID (default the left one) trips its overload protection: Hardware Error "
+                "Status bit 5, torque off, alert bit in every status, until REBOOT",
+    "stall": "the whole bus stops answering, for good",
+}
+
+#: a partial packet older than this is dropped, like the servo's own receive timeout
+INTER_BYTE_TIMEOUT_S = 0.05
+#: how long a servo stays deaf after REBOOT
+BOOT_S = 0.05
+
+
+class Xl430:
+    """One servo: its control table and the firmware's rules for reading and writing it."""
+
+    def __init__(self, servo_id: int, finger: int, plant: Plant) -> None:
+        self.finger = finger
+        self.plant = plant
+        self.mem = bytearray(reg.CONTROL_TABLE_SIZE)
+        self._power_on()
+        self.set(reg.ID, servo_id)
+
+    # -- table access ------------------------------------------------------------------
+    def get(self, r: reg.Register) -> int:
+        return r.decode(bytes(self.mem[r.address: r.address + r.size]))
+
+    def set(self, r: reg.Register, value: int) -> None:
+        self.mem[r.address: r.address + r.size] = r.encode(value)
+
+    @property
+    def servo_id(self) -> int:
+        return self.mem[reg.ID.address]
+
+    @property
+    def torque_on(self) -> bool:
+        return self.mem[reg.TORQUE_ENABLE.address] == 1
+
+    @property
+    def hardware_error(self) -> int:
+        return self.mem[reg.HARDWARE_ERROR_STATUS.address]
+
+    @property
+    def return_delay_s(self) -> float:
+        return self.mem[reg.RETURN_DELAY_TIME.address] * reg.RETURN_DELAY_S_PER_UNIT
+
+    def _power_on(self) -> None:
+        """RAM back to its power-on values; EEPROM is kept (also what REBOOT does)."""
+        eeprom = bytes(self.mem[: reg.EEPROM_END])
+        first = not any(eeprom)
+        self.mem[:] = bytes(reg.CONTROL_TABLE_SIZE)
+        for r in reg.REGISTERS:
+            if r.default and (first or not r.eeprom):
+                self.set(r, r.default)
+        if not first:
+            self.mem[: reg.EEPROM_END] = eeprom
+        self.set(reg.GOAL_PWM, self.get(reg.PWM_LIMIT))
+        self._drive()
+
+    def reboot(self) -> None:
+        self._power_on()
+
+    def status_error(self) -> int:
+        """The alert bit every status packet carries while a hardware error is latched."""
+        return reg.ERR_ALERT if self.hardware_error else 0
+
+    def _drive(self) -> None:
+        on = self.torque_on
+        pwm = 0.0
+        if on and self.get(reg.OPERATING_MODE) == reg.OPERATING_MODE_PWM:
+            pwm = self.get(reg.GOAL_PWM) / reg.PWM_FULL_SCALE
+        self.plant.command(self.finger, pwm, on)
+
+    def _refresh_present(self) -> None:
+        st = self.plant.servo_state(self.finger)
+        self.set(reg.PRESENT_POSITION, reg.pulses_from_deg(st.position_deg))
+        self.set(reg.PRESENT_VELOCITY, reg.velocity_units_from_dps(st.velocity_dps))
+        self.set(reg.PRESENT_PWM, int(round(st.pwm_frac * reg.PWM_FULL_SCALE)))
+        self.set(reg.PRESENT_LOAD, int(round(st.load_frac * reg.LOAD_FULL_SCALE)))
+        self.set(reg.PRESENT_INPUT_VOLTAGE, int(round(st.input_voltage_v / reg.VOLT_PER_UNIT)))
+        self.set(reg.PRESENT_TEMPERATURE, int(round(st.temperature_c)))
+        if st.overload and self.torque_on:
+            self.trip(reg.HW_OVERLOAD)
+
+    def trip(self, bits: int) -> None:
+        """Latch hardware error bits; those in the Shutdown mask turn the torque off."""
+        self.mem[reg.HARDWARE_ERROR_STATUS.address] |= bits
+        if bits & self.mem[reg.SHUTDOWN.address]:
+            self.set(reg.TORQUE_ENABLE, 0)
+            self._drive()
+
+    # -- instructions ------------------------------------------------------------------
+    def read(self, address: int, length: int) -> tuple[int, bytes]:
+        if address < 0 or length < 1 or address + length > reg.CONTROL_TABLE_SIZE:
+            return reg.ERR_ACCESS, b""
+        self._refresh_present()
+        return 0, bytes(self.mem[address: address + length])
+
+    def write(self, address: int, data: bytes) -> int:
+        """Apply a WRITE; the status error number (0: done). Nothing is written on error."""
+        end = address + len(data)
+        if not data or address < 0 or end > reg.CONTROL_TABLE_SIZE:
+            return reg.ERR_ACCESS
+        touched = [r for r in reg.REGISTERS if r.address < end and address < r.address + r.size]
+        for r in touched:
+            if r.address < address or r.address + r.size > end:
+                return reg.ERR_DATA_LENGTH
+            if not r.writable:
+                return reg.ERR_ACCESS
+            if r.eeprom and self.torque_on:
+                return reg.ERR_ACCESS
+        values = {r: r.decode(data[r.address - address: r.address - address + r.size]) for r in touched}
+        for r, v in values.items():
+            err = self._check(r, v, values)
+            if err:
+                return err
+        self.mem[address:end] = data
+        if reg.OPERATING_MODE in values:
+            # the firmware resets Goal PWM to the PWM Limit whenever the mode is written
+            self.set(reg.GOAL_PWM, self.get(reg.PWM_LIMIT))
+        if reg.TORQUE_ENABLE in values or reg.GOAL_PWM in values or reg.OPERATING_MODE in values:
+            self._drive()
+        return 0
+
+    def _check(self, r: reg.Register, v: int, values: dict) -> int:
+        if r is reg.TORQUE_ENABLE:
+            if v not in (0, 1):
+                return reg.ERR_DATA_RANGE
+            if v == 1 and self.hardware_error & self.mem[reg.SHUTDOWN.address]:
+                return reg.ERR_RESULT_FAIL  # shut down: only a REBOOT brings the torque back
+        elif r is reg.OPERATING_MODE and v not in reg.OPERATING_MODES:
+            return reg.ERR_DATA_RANGE
+        elif r is reg.PWM_LIMIT and not 0 <= v <= reg.PWM_FULL_SCALE:
+            return reg.ERR_DATA_RANGE
+        elif r is reg.GOAL_PWM:
+            if self.get(reg.BUS_WATCHDOG) == -1:
+                return reg.ERR_DATA_RANGE  # watchdog tripped: goals locked until it is cleared
+            limit = values.get(reg.PWM_LIMIT, self.get(reg.PWM_LIMIT))
+            if abs(v) > limit:
+                return reg.ERR_DATA_LIMIT
+        elif r is reg.BUS_WATCHDOG and not 0 <= v <= 127:
+            return reg.ERR_DATA_RANGE
+        elif r is reg.ID and not 0 <= v <= 252:
+            return reg.ERR_DATA_RANGE
+        elif r is reg.BAUD_RATE and v not in reg.BAUD_RATES:
+            return reg.ERR_DATA_RANGE
+        elif r is reg.RETURN_DELAY_TIME and not 0 <= v <= 254:
+            return reg.ERR_DATA_RANGE
+        elif r is reg.STATUS_RETURN_LEVEL and v not in (0, 1, 2):
+            return reg.ERR_DATA_RANGE
+        return 0
+
+    def watchdog_expired(self, silent_s: float) -> None:
+        wd = self.get(reg.BUS_WATCHDOG)
+        if wd > 0 and self.torque_on and silent_s > wd * reg.BUS_WATCHDOG_S_PER_UNIT:
+            self.set(reg.BUS_WATCHDOG, -1)
+            self.set(reg.GOAL_PWM, 0)
+            self._drive()
+
+
+class ServoBusEmulator:
+    """The virtual device "servos": two XL430-W250 on one pty."""
+
+    name = "servos"
+
+    def __init__(self, plant: Plant, faults: list[FaultSpec], config: RigConfig) -> None:
+        self.faults = faults_for(self.name, list(faults), SERVO_FAULTS)
+        self.config = config
+        self.plant = plant
+        s = config.servos
+        self.servos = [Xl430(s.left_id, LEFT, plant), Xl430(s.right_id, RIGHT, plant)]
+        self._rng = random.Random(20210101)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pty: PtyEndpoint | None = None
+        self._torque_t0: float | None = None
+        self._deaf_until: dict[int, float] = {}
+        self._overload_done = False
+        self.lock = threading.Lock()  # held while a packet is handled (tests peek at tables)
+
+    # -- VirtualDevice -----------------------------------------------------------------
+    def start(self) -> dict:
+        self._pty = PtyEndpoint()
+        self._thread = threading.Thread(target=self._serve, name="servo-bus", daemon=True)
+        self._thread.start()
+        return {"port": self._pty.path, "baudrate": self.config.servos.baudrate,
+                "ids": [sv.servo_id for sv in self.servos]}
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self._pty is not None:
+            self._pty.close()
+
+    # -- faults ------------------------------------------------------------------------
+    def _active(self, name: str, now: float) -> FaultSpec | None:
+        for f in self.faults:
+            if f.name != name:
+                continue
+            if f.after_s is None and name != "overload":
+                return f
+            if self._torque_t0 is not None and now - self._torque_t0 >= (f.after_s or 0.0):
+                return f
+        return None
+
+    def _by_id(self, servo_id: int) -> Xl430 | None:
+        for sv in self.servos:
+            if sv.servo_id == servo_id:
+                return sv
+        return None
+
+    def _tick(self, now: float, last_rx: float) -> None:
+        if self._torque_t0 is None and any(sv.torque_on for sv in self.servos):
+            self._torque_t0 = now
+        if not self._overload_done:
+            f = self._active("overload", now)
+            if f is not None:
+                target = self._by_id(int(f.value)) if f.value is not None else self.servos[0]
+                if target is not None:
+                    target.trip(reg.HW_OVERLOAD)
+                self._overload_done = True
+        for sv in self.servos:
+            sv.watchdog_expired(now - last_rx)
+
+    # -- serving -----------------------------------------------------------------------
+    def _serve(self) -> None:
+        assert self._pty is not None
+        parser = PacketParser()
+        last_rx = time.monotonic()
+        while not self._stop.is_set():
+            data = self._pty.read(0.01)
+            now = time.monotonic()
+            if data:
+                parser.feed(data)
+                last_rx = now
+            elif parser.pending and now - last_rx > INTER_BYTE_TIMEOUT_S:
+                parser.reset()
+            with self.lock:
+                self._tick(now, last_rx)
+                while True:
+                    try:
+                        pkt = parser.next_packet()
+                    except PacketError as exc:
+                        sv = self._by_id(exc.servo_id) if exc.reason == "crc" else None
+                        if sv is not None and self._listening(sv, now):
+                            self._reply(sv, reg.ERR_CRC)
+                        continue
+                    if pkt is None:
+                        break
+                    self._handle(pkt, time.monotonic())
+
+    def _listening(self, sv: Xl430, now: float) -> bool:
+        if self._active("stall", now) is not None:
+            return False
+        return now >= self._deaf_until.get(sv.servo_id, 0.0)
+
+    def _reply(self, sv: Xl430, error: int, params: bytes = b"") -> None:
+        now = time.monotonic()
+        if self._active("stall", now) is not None:
+            return
+        pkt = bytearray(encode_status(sv.servo_id, error | sv.status_error(), params))
+        f = self._active("drop_reply", now)
+        if f is not None and self._rng.random() < (1.0 if f.value is None else f.value):
+            return
+        f = self._active("corrupt_crc", now)
+        if f is not None and self._rng.random() < (1.0 if f.value is None else f.value):
+            pkt[-1] ^= 0x5A
+        if sv.return_delay_s:
+            time.sleep(sv.return_delay_s)
+        assert self._pty is not None
+        self._pty.write(bytes(pkt))
+
+    def _handle(self, pkt: Packet, now: float) -> None:
+        if pkt.instruction == INST_STATUS:
+            return  # another device's answer on the bus
+        if pkt.servo_id == BROADCAST_ID:
+            targets = [sv for sv in self.servos if self._listening(sv, now)]
+            if pkt.instruction == INST_PING:
+                for sv in targets:
+                    self._ping(sv)
+            elif pkt.instruction == INST_SYNC_READ:
+                self._sync_read(pkt.params, targets)
+            elif pkt.instruction == INST_SYNC_WRITE:
+                self._sync_write(pkt.params, targets)
+            # other broadcasts (action, bulk, reboot-all...) are not used by the toolkit
+            return
+        sv = self._by_id(pkt.servo_id)
+        if sv is None or not self._listening(sv, now):
+            return
+        level = sv.mem[reg.STATUS_RETURN_LEVEL.address]
+        p = pkt.params
+        if pkt.instruction == INST_PING:
+            self._ping(sv)
+        elif pkt.instruction == INST_READ:
+            if len(p) != 4:
+                err, data = reg.ERR_DATA_LENGTH, b""
+            else:
+                err, data = sv.read(p[0] | p[1] << 8, p[2] | p[3] << 8)
+            if level >= 1:
+                self._reply(sv, err, data)
+        elif pkt.instruction == INST_WRITE:
+            err = reg.ERR_DATA_LENGTH if len(p) < 3 else sv.write(p[0] | p[1] << 8, p[2:])
+            if level >= 2:
+                self._reply(sv, err)
+        elif pkt.instruction == INST_REBOOT:
+            if level >= 2:
+                self._reply(sv, 0)
+            sv.reboot()
+            self._deaf_until[sv.servo_id] = time.monotonic() + BOOT_S
+        elif level >= 2:
+            self._reply(sv, reg.ERR_INSTRUCTION)
+
+    def _ping(self, sv: Xl430) -> None:
+        model = sv.get(reg.MODEL_NUMBER)
+        self._reply(sv, 0, bytes([model & 0xFF, model >> 8, sv.get(reg.FIRMWARE_VERSION)]))
+
+    def _sync_read(self, p: bytes, targets: list[Xl430]) -> None:
+        if len(p) < 5:
+            return
+        address, length = p[0] | p[1] << 8, p[2] | p[3] << 8
+        for servo_id in p[4:]:
+            # each listed servo answers in turn, in the order of the request
+            sv = next((s for s in targets if s.servo_id == servo_id), None)
+            if sv is None:
+                continue
+            err, data = sv.read(address, length)
+            self._reply(sv, err, data)
+
+    def _sync_write(self, p: bytes, targets: list[Xl430]) -> None:
+        if len(p) < 4:
+            return
+        address, length = p[0] | p[1] << 8, p[2] | p[3] << 8
+        block = p[4:]
+        step = 1 + length
+        if length < 1 or len(block) % step:
+            return  # malformed: a real servo ignores it too (no status to a broadcast)
+        for i in range(0, len(block), step):
+            sv = next((s for s in targets if s.servo_id == block[i]), None)
+            if sv is not None:
+                sv.write(address, block[i + 1: i + step])
+
+    # -- for tests -----------------------------------------------------------------------
+    def peek(self, servo_id: int, r: reg.Register) -> int:
+        with self.lock:
+            sv = self._by_id(servo_id)
+            assert sv is not None
+            return sv.get(r)
