@@ -1,0 +1,114 @@
+"""``haptic pack``: one consolidated, compressed file of a dataset's resampled arrays.
+
+The packed file holds the rows of :class:`~haptic.dataset.arrays.GraspArrays` (sorted by
+grasp id) and a manifest: for each row the grasp file it came from, that file's SHA-256,
+and the SHA-256 of the row itself, which ``validate`` recomputes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..errors import DatasetError
+from . import schema as S
+from .arrays import arrays_from_grasps, row_hashes
+from .hdf5io import decode_grasp
+from .store import DatasetStore, fsync_dir
+
+#: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache
+_CHUNK_ROWS = 8
+
+
+@dataclass
+class PackResult:
+    path: Path
+    grasps: int
+    fingerprint: str
+    bytes: int
+
+
+def _read_one(path: Path):
+    data = path.read_bytes()
+    try:
+        with h5py.File(io.BytesIO(data), "r") as f:
+            grasp = decode_grasp(f, str(path), raw=False)
+    except DatasetError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise DatasetError(f"{path}: unreadable grasp file ({str(exc)[:120]})",
+                           hint="run 'haptic validate' and move damaged files out before packing") from None
+    return grasp, hashlib.sha256(data).hexdigest()
+
+
+def _vlen(values) -> np.ndarray:
+    return np.array([str(v) for v in values], dtype=h5py.string_dtype("utf-8"))
+
+
+def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
+                 progress: Callable[[int, int], None] | None = None) -> PackResult:
+    store = DatasetStore(src, create=False)
+    if Path(out).resolve().parent == store.path.resolve():
+        raise DatasetError(f"{out}: the packed file cannot go inside the dataset it packs",
+                           hint="write it next to the dataset, e.g. -o dataset.h5")
+    paths = store.grasp_paths()
+    if not paths:
+        raise DatasetError(f"dataset {src} holds no grasp files")
+    grasps, file_of, sha_of = [], {}, {}
+    for i, p in enumerate(paths):
+        g, sha = _read_one(p)
+        if g.uuid in file_of:
+            raise DatasetError(f"grasp {g.uuid} is stored twice: {file_of[g.uuid]} and {p.name}",
+                               hint="remove one of them")
+        grasps.append(g)
+        file_of[g.uuid], sha_of[g.uuid] = p.name, sha
+        if progress:
+            progress(i + 1, len(paths))
+    arr = arrays_from_grasps(grasps)
+    hashes = row_hashes(arr)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f"{S.TEMP_PREFIX}{out.name}.{os.getpid()}{S.TEMP_SUFFIX}"
+    n = len(arr)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs[S.ATTR_FORMAT] = S.FORMAT_PACKED
+            f.attrs[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION
+            f.attrs[S.ATTR_FINGERPRINT] = arr.fingerprint
+            f.attrs[S.ATTR_CREATED_UTC] = datetime.now(UTC).isoformat(timespec="seconds")
+            f.attrs[S.ATTR_SOURCE_PATH] = str(Path(src).resolve())
+            f.attrs[S.ATTR_GRASPS] = n
+            for name, values in ((S.PACKED_GRASP_IDS, arr.grasp_ids), (S.PACKED_LABELS, arr.labels),
+                                 (S.PACKED_SOURCES, arr.sources), (S.PACKED_GROUPS, arr.groups)):
+                f.create_dataset(name, data=_vlen(values))
+            rows = min(_CHUNK_ROWS, n)
+            for name, data in ((S.PACKED_KINESTHETIC, arr.kinesthetic), (S.PACKED_TACTILE, arr.tactile)):
+                d = f.create_dataset(name, data=data, chunks=(rows, *data.shape[1:]),
+                                     compression="gzip", compression_opts=4, shuffle=True)
+                d.attrs[S.ATTR_UNITS] = S.KINESTHETIC_UNITS if name == S.PACKED_KINESTHETIC else S.TACTILE_UNITS
+            f[S.PACKED_TACTILE].attrs[S.ATTR_AXES] = "grasp," + S.TACTILE_AXES
+            f.create_dataset(S.PACKED_HAS_KINESTHETIC, data=arr.has_kinesthetic)
+            f.create_dataset(S.PACKED_HAS_TACTILE, data=arr.has_tactile)
+            m = f.create_group(S.GROUP_MANIFEST)
+            m.create_dataset(S.MANIFEST_FILES, data=_vlen(file_of[u] for u in arr.grasp_ids))
+            m.create_dataset(S.MANIFEST_FILE_SHA256, data=_vlen(sha_of[u] for u in arr.grasp_ids))
+            m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(hashes))
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(out.parent)
+    return PackResult(path=out, grasps=n, fingerprint=arr.fingerprint, bytes=out.stat().st_size)

@@ -1,0 +1,609 @@
+"""``haptic validate``: check a dataset directory or a packed file offline.
+
+Every problem is a :class:`Finding` about one grasp file (or the dataset as a whole) with a
+severity, a stable code and a hint. A damaged file is a finding about that file and never
+stops the others. Thresholds are named constants below; docs/dataset.md lists the codes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..grasp import KINESTHETIC_CHANNELS, SOURCES, Grasp
+from . import schema as S
+from .arrays import fingerprint_of, row_sha256
+from .hdf5io import _str_attr, decode_grasp
+from .store import DatasetStore
+
+SEVERITIES = ("info", "warn", "error")
+
+#: a frame with more than this fraction of its sensels at full scale is saturated
+SATURATED_FRACTION = 0.10
+#: a sensel that reads 0 inside a contact (its 4 neighbours all above this, raw units) ...
+DEAD_NEIGHBOUR_MIN = 20.0
+#: ... in at least this fraction of the tactile grasps (and at least DEAD_MIN_GRASPS) is dead
+DEAD_FRACTION = 0.05
+DEAD_MIN_GRASPS = 3
+#: a joint whose resampled angle spans less than this (deg) did not move
+STUCK_RANGE_DEG = 0.05
+#: plausible range of every joint angle (deg); outside it the sensor or calibration is off
+JOINT_LIMITS_DEG = {"theta_2l": (-10.0, 150.0), "theta_2r": (-10.0, 150.0),
+                    "theta_al": (-10.0, 180.0), "theta_ar": (-10.0, 180.0)}
+#: the PWM command must span at least this (fraction of 885) for a squeeze
+SQUEEZE_MIN_PWM = 0.05
+#: and the actuated joints must close by at least this much (deg)
+SQUEEZE_MIN_DEG = 1.0
+#: a sampling interval longer than this many median intervals is a gap
+GAP_FACTOR = 5.0
+#: the largest class may be at most this many times the smallest
+IMBALANCE_RATIO = 2.0
+#: fewer grasps than this of one object is too few to train on
+FEW_GRASPS = 5
+#: RMS distance, relative to the modality's spread over the dataset, below which two
+#: grasps of one object count as near-duplicates (published real grasps: >= 0.02)
+NEAR_DUPLICATE_REL = 0.005
+#: tolerance of the "resampled follows from raw" check
+RESAMPLE_ATOL_DEG = 0.05
+RESAMPLE_ATOL_TACTILE = 0.5
+
+
+@dataclass
+class Finding:
+    severity: str  #: info, warn or error
+    code: str
+    message: str
+    file: str | None = None  #: the grasp file (name within the dataset), None for the dataset
+    hint: str = ""
+
+
+@dataclass
+class ValidationReport:
+    path: str
+    kind: str  #: "directory" or "packed"
+    grasps_checked: int = 0
+    findings: list[Finding] = field(default_factory=list)
+
+    def count(self, severity: str) -> int:
+        return sum(1 for f in self.findings if f.severity == severity)
+
+    def fails(self, threshold: str = "error") -> bool:
+        level = SEVERITIES.index(threshold)
+        return any(SEVERITIES.index(f.severity) >= level for f in self.findings)
+
+    def to_dict(self) -> dict:
+        return {
+            "path": self.path, "kind": self.kind, "grasps_checked": self.grasps_checked,
+            "counts": {s: self.count(s) for s in SEVERITIES},
+            "files_with_errors": sorted({f.file for f in self.findings if f.severity == "error" and f.file}),
+            "findings": [asdict(f) for f in self.findings],
+        }
+
+
+@dataclass
+class _Row:
+    """What the dataset-wide checks need of one grasp (small: no full tactile arrays)."""
+
+    file: str
+    uuid: str
+    label: str
+    group: str
+    kin_hash: str | None
+    tac_hash: str | None
+    kin_fp: np.ndarray | None  #: (164,) float32
+    tac_fp: np.ndarray | None  #: (21*7*10,) pooled
+    holes: np.ndarray | None  #: (28, 50) bool, sensels 0 inside the contact
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.findings: list[Finding] = []
+
+    def add(self, severity: str, code: str, message: str, file: str | None = None, hint: str = "") -> None:
+        self.findings.append(Finding(severity, code, message, file, hint))
+
+
+# --------------------------------------------------------------------------- arrays
+def _array_hash(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a, dtype="<f4").tobytes()).hexdigest()
+
+
+def _pool_tactile(t: np.ndarray) -> np.ndarray:
+    return t.reshape(S.TACTILE_SHAPE[0], 7, 4, 10, 5).mean(axis=(2, 4)).ravel().astype(np.float32)
+
+
+def _holes(t: np.ndarray) -> np.ndarray:
+    frame = t[int(np.argmax(t.reshape(t.shape[0], -1).sum(axis=1)))]
+    p = np.pad(frame, 1)
+    nb = np.minimum.reduce([p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:]])
+    return (frame == 0) & (nb > DEAD_NEIGHBOUR_MIN)
+
+
+def check_arrays(c: _Collector, file: str, label: str, kin: np.ndarray | None,
+                 tac: np.ndarray | None) -> _Row | None:
+    """Shape, dtype and value checks of the resampled arrays; the row for the dataset checks
+    (None when the arrays are too broken to compare)."""
+    ok = True
+    for name, arr, shape in (("kinesthetic", kin, S.KINESTHETIC_SHAPE), ("tactile", tac, S.TACTILE_SHAPE)):
+        if arr is None:
+            continue
+        if arr.shape != shape:
+            c.add("error", f"shape.{name}", f"{name} has shape {arr.shape}, expected {shape}", file,
+                  "the grasp was resampled or converted wrongly; record or import it again")
+            ok = False
+        elif arr.dtype != S.RESAMPLED_DTYPE:
+            c.add("error", f"dtype.{name}", f"{name} is {arr.dtype}, expected {S.RESAMPLED_DTYPE}", file)
+            ok = False
+        elif not np.all(np.isfinite(arr)):
+            bad = int(np.count_nonzero(~np.isfinite(arr)))
+            c.add("error", "values.nonfinite", f"{name} holds {bad} NaN or Inf value(s)", file,
+                  "a sensor dropped out; record the grasp again")
+            ok = False
+    if not ok:
+        return None
+    if kin is not None:
+        rng = kin.max(axis=0) - kin.min(axis=0)
+        for k, ch in enumerate(KINESTHETIC_CHANNELS):
+            lo, hi = JOINT_LIMITS_DEG[ch]
+            if kin[:, k].min() < lo or kin[:, k].max() > hi:
+                c.add("warn", "joint.limits",
+                      f"{ch} reaches {kin[:, k].min():.1f}..{kin[:, k].max():.1f} deg, outside {lo}..{hi}",
+                      file, "check the calibration of this joint (haptic config show)")
+        stuck = [ch for k, ch in enumerate(KINESTHETIC_CHANNELS) if rng[k] < STUCK_RANGE_DEG]
+        if stuck and len(stuck) < len(KINESTHETIC_CHANNELS):
+            c.add("warn", "joint.stuck", f"{', '.join(stuck)} did not move during the grasp "
+                  f"(range < {STUCK_RANGE_DEG} deg) while the others did", file,
+                  "a rigid object can stop a distal joint; otherwise check that sensor's wiring")
+        elif stuck:
+            c.add("warn", "joint.stuck", "no joint moved during the grasp", file,
+                  "the gripper did not close: check the servos and the EP")
+    holes = None
+    if tac is not None:
+        if tac.min() < 0 or tac.max() > S.TACTILE_MAX:
+            c.add("error", "tactile.range", f"tactile values span {tac.min():g}..{tac.max():g}, "
+                  f"outside 0..{S.TACTILE_MAX:g} raw units", file,
+                  "tactile must be stored in raw sensor units (0..255), not normalised")
+        sat = (tac >= S.TACTILE_MAX).reshape(tac.shape[0], -1).mean(axis=1)
+        if sat.max() > SATURATED_FRACTION:
+            c.add("warn", "tactile.saturated", f"{sat.max():.0%} of the sensels are at full scale "
+                  f"in frame {int(sat.argmax())}", file, "lower the Tekscan sensitivity or the EP's pwm_max")
+        if tac.max() <= 0:
+            c.add("warn", "tactile.no_contact", "the tactile sensor saw no contact at all", file,
+                  "check the sensor connection and that the object touches the fixed finger")
+        holes = _holes(tac)
+    return _Row(file=file, uuid="", label=label, group="",
+                kin_hash=_array_hash(kin) if kin is not None else None,
+                tac_hash=_array_hash(tac) if tac is not None else None,
+                kin_fp=kin.ravel().astype(np.float32) if kin is not None else None,
+                tac_fp=_pool_tactile(tac) if tac is not None else None, holes=holes)
+
+
+# --------------------------------------------------------------------------- raw streams
+def _check_raw(c: _Collector, file: str, g: Grasp) -> None:
+    for group, fields in S.RAW_STREAMS.items():
+        s = getattr(g, S.RAW_GRASP_FIELD[group])
+        if s is None:
+            continue
+        t = np.asarray(s.t_s, dtype=np.float64)
+        if t.size < 2:
+            c.add("error", "raw.empty", f"raw {group} stream has {t.size} sample(s)", file)
+            continue
+        for fname, _ in fields:
+            a = np.asarray(getattr(s, fname))
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                c.add("error", "raw.nonfinite", f"raw {group}.{fname} holds NaN or Inf", file)
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            c.add("error", "raw.time_not_increasing",
+                  f"raw {group} time stamps are not strictly increasing ({int(np.sum(dt <= 0))} step(s))",
+                  file, "the host clock must be time.monotonic()")
+        else:
+            med = float(np.median(dt))
+            gaps = dt > GAP_FACTOR * med
+            if np.any(gaps):
+                c.add("warn", "raw.gap", f"raw {group} has {int(gaps.sum())} gap(s) in its sampling, "
+                      f"the longest {dt.max() * 1e3:.0f} ms (median interval {med * 1e3:.1f} ms)",
+                      file, "USB/TCP stalls or a busy host; check the cable and the load")
+        seq = getattr(s, "seq", None)
+        if seq is not None and len(seq) >= 2:
+            ds = np.diff(np.asarray(seq, dtype=np.int64))
+            if np.any(ds <= 0):
+                c.add("error", "raw.seq_not_increasing", f"raw {group} sequence numbers repeat or go back", file)
+            elif np.any(ds > 1):
+                c.add("warn", "raw.dropped", f"raw {group} lost {int((ds - 1).sum())} sample(s) "
+                      f"(sequence jumps)", file, "the device or the link dropped frames")
+    if g.servos is not None:
+        pos = np.asarray(g.servos.position_deg, dtype=np.float64)
+        if pos.ndim == 2 and pos.shape[0] >= 2:
+            moved = pos.max(axis=0) - pos.min(axis=0)
+            if np.all(moved < SQUEEZE_MIN_DEG):
+                c.add("warn", "ep.no_squeeze", f"the actuated joints moved only {moved.max():.2f} deg "
+                      "during the EP", file, "the fingers did not close on the object: check pwm_max and the servos")
+    if g.commands is not None:
+        p = np.asarray(g.commands.pwm_frac, dtype=np.float64)
+        if p.size and float(p.max() - p.min()) < SQUEEZE_MIN_PWM:
+            c.add("warn", "ep.no_squeeze", f"the PWM command spans only {p.max() - p.min():.3f} of 885",
+                  file, "the EP sent no squeeze; check ep.pwm_min and ep.pwm_max")
+    ep = g.ep or {}
+    if isinstance(ep.get("pwm_max"), (int, float)) and isinstance(ep.get("pwm_min"), (int, float)):
+        if ep["pwm_max"] <= ep["pwm_min"]:
+            c.add("warn", "ep.no_squeeze", f"EP pwm_max {ep['pwm_max']} is not above pwm_min {ep['pwm_min']}", file)
+
+
+def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
+    has_kin_raw = g.servos is not None and g.potentiometers is not None
+    has_tac_raw = g.tactile_raw is not None and len(g.tactile_raw.t_s) > 0
+    if not (has_kin_raw or has_tac_raw):
+        return
+    try:
+        from ..acquisition.resample import resample_grasp
+    except ImportError:
+        c.add("info", "resample.unchecked", "the acquisition resampler is not available", file)
+        return
+    try:
+        res = resample_grasp(g)
+    except Exception as exc:  # noqa: BLE001 -- any failure of re-derivation is a finding
+        c.add("error", "resample.failed", f"the raw streams cannot be resampled again: {exc}", file,
+              "the raw streams are incomplete or the stored resample parameters are wrong")
+        return
+    for name, stored, derived, atol, unit in (
+        ("kinesthetic", g.kinesthetic, res.kinesthetic if has_kin_raw else None, RESAMPLE_ATOL_DEG, "deg"),
+        ("tactile", g.tactile, res.tactile if has_tac_raw else None, RESAMPLE_ATOL_TACTILE, "units"),
+    ):
+        if derived is None:
+            continue
+        if stored is None:
+            c.add("warn", "resample.missing", f"raw streams give {name} but the grasp stores none", file)
+            continue
+        if stored.shape != derived.shape:
+            c.add("error", "resample.mismatch", f"{name} is {stored.shape} but its raw streams give "
+                  f"{derived.shape}", file)
+            continue
+        err = float(np.max(np.abs(stored.astype(np.float64) - derived)))
+        if not err <= atol:
+            c.add("error", "resample.mismatch", f"stored {name} differs from the one its raw streams "
+                  f"give by up to {err:.3g} {unit} (tolerance {atol})", file,
+                  "the resampled arrays were edited or computed from other streams; resample again")
+
+
+def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
+    if not g.label.strip():
+        c.add("error", "label.missing", "the grasp has no object label", file,
+              "set the label attribute (the object's name)")
+    elif g.label != g.label.strip() or g.label.endswith("_"):
+        c.add("warn", "label.odd", f"label {g.label!r} has leading/trailing spaces or a trailing '_'", file)
+    if g.source not in SOURCES:
+        c.add("error", "source.unknown", f"source {g.source!r} is not one of {', '.join(SOURCES)}", file)
+    if g.started_utc:
+        try:
+            datetime.fromisoformat(g.started_utc)
+        except ValueError:
+            c.add("warn", "started_utc.invalid", f"started_utc {g.started_utc!r} is not ISO 8601", file)
+    elif g.source != "imported":
+        c.add("warn", "started_utc.missing", "the grasp has no start time", file)
+    uid = S.uuid_from_file_name(name)
+    if uid is not None and uid != g.uuid:
+        c.add("warn", "uuid.file_name", f"file name says uuid {uid} but the file holds {g.uuid}", file,
+              "the file was renamed; rename it back to <label>--<uuid>.h5")
+    if not g.modalities:
+        c.add("error", "modality.none", "the grasp holds neither kinesthetic nor tactile arrays", file)
+
+
+# --------------------------------------------------------------------------- one grasp file
+def check_grasp_file(c: _Collector, path: Path, name: str, *, resample: bool = True) -> _Row | None:
+    try:
+        f = h5py.File(path, "r")
+    except Exception as exc:  # noqa: BLE001 -- not HDF5, truncated, unreadable: a finding, never a crash
+        c.add("error", "file.unreadable", f"not a readable HDF5 file ({_first_line(exc)})", name,
+              "the file is truncated, corrupt or of another kind; move it out of the dataset")
+        return None
+    try:
+        with f:
+            return _check_open_file(c, f, name, resample=resample)
+    except Exception as exc:  # noqa: BLE001
+        c.add("error", "file.damaged", f"the file cannot be read to the end ({_first_line(exc)})", name,
+              "the file is truncated or corrupt; record or import the grasp again")
+        return None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else type(exc).__name__)[:160]
+
+
+def _check_open_file(c: _Collector, f: h5py.File, name: str, *, resample: bool) -> _Row | None:
+    fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
+    if fmt != S.FORMAT_GRASP:
+        c.add("error", "file.format", f"format attribute is {fmt!r}, not {S.FORMAT_GRASP!r}", name,
+              "not a haptic grasp file" + ("; a packed file goes outside the directory" if fmt == S.FORMAT_PACKED else ""))
+        return None
+    if S.ATTR_SCHEMA_VERSION not in f.attrs:
+        c.add("error", "schema.missing", "no schema_version attribute", name)
+        return None
+    try:
+        version = int(f.attrs[S.ATTR_SCHEMA_VERSION])
+    except (TypeError, ValueError):
+        c.add("error", "schema.invalid", "schema_version is not an integer", name)
+        return None
+    if version not in S.KNOWN_SCHEMA_VERSIONS:
+        newer = version > S.SCHEMA_VERSION
+        c.add("error", "schema.newer" if newer else "schema.unknown",
+              f"schema version {version} is {'newer than' if newer else 'not one of'} the versions "
+              f"this haptic reads ({', '.join(map(str, S.KNOWN_SCHEMA_VERSIONS))})", name,
+              "upgrade haptic to read it" if newer else "")
+        return None
+    missing = [a for a in S.REQUIRED_ATTRS if a not in f.attrs]
+    if missing:
+        c.add("error", "schema.missing_attr", f"missing attribute(s): {', '.join(missing)}", name)
+    if S.GROUP_RESAMPLED not in f:
+        c.add("error", "schema.missing_node", f"no /{S.GROUP_RESAMPLED} group", name)
+        return None
+    declared = [m for m in _str_attr(f.attrs, S.ATTR_MODALITIES).split(",") if m]
+    res = f[S.GROUP_RESAMPLED]
+    for m in declared:
+        if m not in res:
+            c.add("error", "schema.missing_node", f"modalities says {m} but /{S.GROUP_RESAMPLED}/{m} "
+                  "is missing", name)
+    g = decode_grasp(f, name, raw=True)
+    _check_attrs(c, name, g, name)
+    row = check_arrays(c, name, g.label, g.kinesthetic, g.tactile)
+    _check_raw(c, name, g)
+    if resample and row is not None:
+        _check_resampled_follow(c, name, g)
+    if row is not None:
+        row.uuid, row.group = g.uuid, str(g.provenance.get("group") or g.uuid)
+    return row
+
+
+# --------------------------------------------------------------------------- the dataset
+def _check_dataset(c: _Collector, rows: list[_Row]) -> None:
+    if not rows:
+        c.add("warn", "dataset.empty", "the dataset holds no readable grasp")
+        return
+    by_uuid: dict[str, list[str]] = defaultdict(list)
+    for r in rows:
+        by_uuid[r.uuid].append(r.file)
+    for uid, files in by_uuid.items():
+        if len(files) > 1:
+            for f in files:
+                c.add("error", "duplicate.uuid", f"grasp {uid} is stored {len(files)} times "
+                      f"({', '.join(files)})", f, "keep one copy")
+    counts: dict[str, int] = defaultdict(int)
+    for r in rows:
+        counts[r.label] += 1
+    if len(counts) == 1:
+        c.add("info", "classes.single", f"one object only ({next(iter(counts))}); nothing to classify yet")
+    elif len(counts) > 1:
+        lo, hi = min(counts.values()), max(counts.values())
+        if hi > IMBALANCE_RATIO * lo:
+            small = sorted(k for k, v in counts.items() if v == lo)
+            big = sorted(k for k, v in counts.items() if v == hi)
+            c.add("warn", "classes.imbalance", f"class imbalance: {hi} grasps of {', '.join(big[:3])} but "
+                  f"{lo} of {', '.join(small[:3])}", None, "record more grasps of the small classes")
+    for label, n in sorted(counts.items()):
+        if n < FEW_GRASPS and len(counts) > 1:
+            c.add("warn", "classes.few", f"only {n} grasp(s) of {label}", None,
+                  f"at least {FEW_GRASPS} per object are needed to train and test")
+    _check_duplicates(c, rows)
+    _check_dead_sensels(c, rows)
+
+
+def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
+    for modality, key in (("kinesthetic", "kin_hash"), ("tactile", "tac_hash")):
+        same: dict[str, list[_Row]] = defaultdict(list)
+        for r in rows:
+            h = getattr(r, key)
+            if h is not None:
+                same[h].append(r)
+        for dup in same.values():
+            if len(dup) < 2:
+                continue
+            labels = sorted({r.label for r in dup})
+            names = ", ".join(r.group if r.group != r.uuid else r.file for r in dup[:8])
+            more = f" and {len(dup) - 8} more" if len(dup) > 8 else ""
+            if len(labels) > 1:
+                c.add("error", "duplicate.across_labels", f"{len(dup)} grasps labelled "
+                      f"{', '.join(labels)} have identical {modality} arrays ({names}{more})", dup[0].file,
+                      "one of the labels is wrong, or a file was copied")
+            else:
+                c.add("warn", "duplicate.data", f"{len(dup)} grasps of {labels[0]} have identical "
+                      f"{modality} arrays ({names}{more})", dup[0].file,
+                      "a grasp was stored twice; for training, group them (or drop the copies) so "
+                      "copies never sit on both sides of a train/test split")
+    _check_near_duplicates(c, rows)
+
+
+def _check_near_duplicates(c: _Collector, rows: list[_Row]) -> None:
+    """Per object, pairwise RMS distances of small fingerprints (one matrix product each)."""
+    for modality, fp_key, h_key in (("kinesthetic", "kin_fp", "kin_hash"), ("tactile", "tac_fp", "tac_hash")):
+        have = [r for r in rows if getattr(r, fp_key) is not None]
+        if len(have) < 2:
+            continue
+        spread = float(np.std(np.stack([getattr(r, fp_key) for r in have]).astype(np.float64)))
+        if spread <= 0:
+            continue
+        by_label: dict[str, list[_Row]] = defaultdict(list)
+        for r in have:
+            by_label[r.label].append(r)
+        for label, rs in by_label.items():
+            # one representative per identical-array set (exact copies are reported above)
+            uniq = list({getattr(r, h_key): r for r in rs}.values())
+            if len(uniq) < 2:
+                continue
+            x = np.stack([getattr(r, fp_key) for r in uniq]).astype(np.float64)
+            sq = (x * x).sum(axis=1)
+            d2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0) / x.shape[1]
+            np.fill_diagonal(d2, np.inf)
+            close = np.argwhere(np.sqrt(d2) < NEAR_DUPLICATE_REL * spread)
+            for i, j in close:
+                if i < j:
+                    a, b = uniq[i], uniq[j]
+                    c.add("warn", "duplicate.near", f"{modality} of {a.file} and {b.file} ({label}) "
+                          f"are nearly identical (RMS distance {np.sqrt(d2[i, j]):.3g}, spread {spread:.3g})",
+                          a.file, "the same grasp may have been stored twice with tiny changes")
+
+
+def _check_dead_sensels(c: _Collector, rows: list[_Row]) -> None:
+    holes = [r.holes for r in rows if r.holes is not None]
+    if not holes:
+        return
+    count = np.sum(np.stack(holes), axis=0)
+    need = max(DEAD_MIN_GRASPS, DEAD_FRACTION * len(holes))
+    dead = np.argwhere(count >= need)
+    if dead.size:
+        cells = ", ".join(f"(row {r}, col {k})" for r, k in dead[:10])
+        c.add("warn", "tactile.dead_sensels", f"{len(dead)} sensel(s) read 0 inside the contact in at "
+              f"least {need:.0f} of {len(holes)} tactile grasps: {cells}", None,
+              "a damaged sensor trace; check the Tekscan sensor and its handle")
+
+
+# --------------------------------------------------------------------------- entry points
+def validate_directory(path: Path, *, resample: bool = True,
+                       progress: Callable[[int, int], None] | None = None) -> ValidationReport:
+    store = DatasetStore(path, create=False)
+    report = ValidationReport(path=str(path), kind="directory")
+    c = _Collector()
+    paths = store.grasp_paths()
+    rows: list[_Row] = []
+    for i, p in enumerate(paths):
+        row = check_grasp_file(c, p, p.name, resample=resample)
+        if row is not None:
+            rows.append(row)
+        if progress:
+            progress(i + 1, len(paths))
+    report.grasps_checked = len(paths)
+    for t in store.temp_leftovers():
+        c.add("warn", "temp.leftover", "temporary file of an interrupted write", t.name,
+              f"remove it with 'haptic clean {path}' once no writer is running")
+    for o in store.other_files():
+        c.add("info", "file.stray", "a file that is not a grasp (ignored)", o.name)
+    _check_dataset(c, rows)
+    report.findings = c.findings
+    return report
+
+
+def validate_packed(path: Path) -> ValidationReport:
+    report = ValidationReport(path=str(path), kind="packed")
+    c = _Collector()
+    name = path.name
+    try:
+        f = h5py.File(path, "r")
+    except Exception as exc:  # noqa: BLE001
+        c.add("error", "file.unreadable", f"not a readable HDF5 file ({_first_line(exc)})", name)
+        report.findings = c.findings
+        return report
+    try:
+        with f:
+            _check_packed(c, f, path, report)
+    except Exception as exc:  # noqa: BLE001
+        c.add("error", "file.damaged", f"the packed file cannot be read to the end ({_first_line(exc)})", name,
+              "pack the dataset again")
+    report.findings = c.findings
+    return report
+
+
+def _strs(ds) -> list[str]:
+    return [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in ds[()]]
+
+
+def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationReport) -> None:
+    name = path.name
+    fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
+    if fmt != S.FORMAT_PACKED:
+        c.add("error", "file.format", f"format attribute is {fmt!r}, not {S.FORMAT_PACKED!r}", name,
+              "give a dataset directory or a file made by 'haptic pack'")
+        return
+    try:
+        version = int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1))
+    except (TypeError, ValueError):
+        version = -1
+    if version not in S.KNOWN_SCHEMA_VERSIONS:
+        c.add("error", "schema.newer" if version > S.SCHEMA_VERSION else "schema.unknown",
+              f"schema version {version} is not one this haptic reads", name)
+        return
+    needed = [S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES, S.PACKED_GROUPS, S.PACKED_KINESTHETIC,
+              S.PACKED_HAS_KINESTHETIC, S.PACKED_TACTILE, S.PACKED_HAS_TACTILE,
+              f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILES}", f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}",
+              f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}"]
+    missing = [n for n in needed if n not in f]
+    if missing:
+        c.add("error", "schema.missing_node", f"missing dataset(s): {', '.join(missing)}", name)
+        return
+    ids, labels, groups = _strs(f[S.PACKED_GRASP_IDS]), _strs(f[S.PACKED_LABELS]), _strs(f[S.PACKED_GROUPS])
+    files = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILES])
+    file_sha = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILE_SHA256])
+    row_sha = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256])
+    has_k, has_t = f[S.PACKED_HAS_KINESTHETIC][()], f[S.PACKED_HAS_TACTILE][()]
+    n = len(ids)
+    report.grasps_checked = n
+    kd, td = f[S.PACKED_KINESTHETIC], f[S.PACKED_TACTILE]
+    if kd.shape != (n, *S.KINESTHETIC_SHAPE) or td.shape != (n, *S.TACTILE_SHAPE) or \
+            not all(len(x) == n for x in (labels, groups, files, file_sha, row_sha, has_k, has_t)):
+        c.add("error", "pack.shapes", f"the packed arrays do not all have {n} rows "
+              f"(kinesthetic {kd.shape}, tactile {td.shape})", name, "pack the dataset again")
+        return
+    rows: list[_Row] = []
+    recomputed: list[str] = []
+    step = 64
+    for start in range(0, n, step):
+        kin_block, tac_block = kd[start:start + step], td[start:start + step]
+        for j in range(kin_block.shape[0]):
+            i = start + j
+            kin = kin_block[j] if has_k[i] else None
+            tac = tac_block[j] if has_t[i] else None
+            where = f"{name}[{i}] {files[i]}"
+            digest = row_sha256(ids[i], labels[i], kin, tac)
+            recomputed.append(digest)
+            if digest != row_sha[i]:
+                c.add("error", "pack.hash_mismatch", f"row of grasp {ids[i]} does not match its manifest "
+                      "SHA-256", where, "the packed file is corrupt or was edited; pack it again")
+            row = check_arrays(c, where, labels[i], kin, tac)
+            if row is not None:
+                row.uuid, row.group = ids[i], groups[i]
+                rows.append(row)
+    fp = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
+    if fp != fingerprint_of(recomputed):
+        c.add("error", "pack.fingerprint", "the fingerprint attribute does not match the rows", name,
+              "pack the dataset again")
+    src = Path(_str_attr(f.attrs, S.ATTR_SOURCE_PATH))
+    if str(src) and src.is_dir():
+        _check_against_source(c, name, src, files, file_sha)
+    _check_dataset(c, rows)
+
+
+def _check_against_source(c: _Collector, name: str, src: Path, files: list[str], file_sha: list[str]) -> None:
+    stale = []
+    for fname, sha in zip(files, file_sha, strict=True):
+        p = src / fname
+        if not p.is_file():
+            stale.append(f"{fname} (gone)")
+        elif hashlib.sha256(p.read_bytes()).hexdigest() != sha:
+            stale.append(f"{fname} (changed)")
+    current = {p.name for p in DatasetStore(src, create=False).grasp_paths()}
+    new = sorted(current - set(files))
+    if stale:
+        c.add("warn", "pack.stale", f"{len(stale)} grasp file(s) of the source {src} differ from the pack: "
+              f"{', '.join(stale[:5])}", name, "pack the dataset again")
+    if new:
+        c.add("info", "pack.behind", f"{len(new)} grasp file(s) in {src} are not in the pack", name)
+
+
+def validate(path: str | os.PathLike, *, resample: bool = True,
+             progress: Callable[[int, int], None] | None = None) -> ValidationReport:
+    """Validate a dataset directory or a packed file."""
+    p = Path(path)
+    if p.is_dir():
+        return validate_directory(p, resample=resample, progress=progress)
+    if p.is_file():
+        return validate_packed(p)
+    from ..errors import DatasetError
+
+    raise DatasetError(f"dataset {p} does not exist", hint="give a dataset directory or a packed .h5 file")
