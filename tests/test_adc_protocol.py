@@ -164,3 +164,23 @@ def test_clean_stream_round_trips(frames):
     got = d.feed(stream)
     assert [(f.seq, f.t_device_us, list(f.counts)) for f in got] == frames
     assert (d.crc_errors, d.garbage_bytes, d.resyncs) == (0, 0, 0)
+
+
+def test_protocol_document_examples_are_what_the_codec_sends():
+    """The byte tables of firmware_notes/adc_protocol.md stay true to the code."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "firmware_notes" / "adc_protocol.md").read_text()
+    expected = {
+        "IDENTIFY": p.encode_command(p.CMD_IDENTIFY),
+        "START": p.encode_command(p.CMD_START),
+        "STOP": p.encode_command(p.CMD_STOP),
+        "SET_RATE 200 Hz": p.encode_command(p.CMD_SET_RATE, 200.0),
+        "INFO fw 1.0.0, 2 ch, 12 bit, 200 Hz, idle": p.encode_info("1.0.0", 2, 12, 200.0, False),
+        "ACK of START": p.encode_ack(p.CMD_START),
+        "NAK of SET_RATE, rate out of range": p.encode_nak(p.CMD_SET_RATE, p.ERR_RATE_OUT_OF_RANGE),
+    }
+    for name, packet in expected.items():
+        assert f"| {name}".ljust(10) in doc
+        assert f"`{packet.hex(' ')}`" in doc, name
+    assert EXAMPLE_FRAME.hex(" ") in doc

@@ -40,6 +40,8 @@ _IDLE_POLL_S = 0.05
 
 
 class VirtualAdcBoard:
+    name = DEVICE  #: key of this device in the virtual rig's endpoints JSON
+
     def __init__(
         self,
         plant: Plant,
@@ -100,11 +102,12 @@ class VirtualAdcBoard:
         """What ``haptic rig virtual`` prints for this device."""
         return {"port": self.port, "baudrate": self.baudrate}
 
-    def start(self) -> VirtualAdcBoard:
+    def start(self) -> dict:
+        """Start serving; returns :meth:`endpoint` (the virtual rig's VirtualDevice protocol)."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="virtual-adc", daemon=True)
             self._thread.start()
-        return self
+        return self.endpoint()
 
     def stop(self) -> None:
         self._stop.set()
@@ -116,7 +119,8 @@ class VirtualAdcBoard:
     close = stop
 
     def __enter__(self) -> VirtualAdcBoard:
-        return self.start()
+        self.start()
+        return self
 
     def __exit__(self, *exc) -> None:
         self.stop()
@@ -233,3 +237,8 @@ class VirtualAdcBoard:
             c = float(deg_to_counts(angle, cal)) + self._rng.normal(0.0, self.noise_counts)
             out.append(int(min(max(round(c), 0), self.full_scale)))
         return out
+
+
+def virtual_adc(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> VirtualAdcBoard:
+    """The factory that :data:`haptic.virtual.rig.DEVICE_FACTORIES` registers as "adc"."""
+    return VirtualAdcBoard.from_config(plant, config, faults)
