@@ -45,6 +45,8 @@ COMM_TX_FAIL = -1001
 COMM_RX_TIMEOUT = -3001
 COMM_RX_CORRUPT = -3002
 
+#: where Linux shows each USB-serial adapter's FTDI latency timer
+SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
 #: how long a servo may take to answer again after REBOOT
 REBOOT_WAIT_S = 2.0
 
@@ -198,7 +200,7 @@ class ServoBus:
 
     def latency_timer_ms(self) -> int | None:
         """The FTDI latency timer of the adapter, or None (a pty, or not a usb-serial device)."""
-        p = Path("/sys/bus/usb-serial/devices") / self._tty_name() / "latency_timer"
+        p = SYSFS_USB_SERIAL / self._tty_name() / "latency_timer"
         try:
             return int(p.read_text().strip())
         except (OSError, ValueError):

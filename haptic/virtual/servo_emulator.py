@@ -47,6 +47,7 @@ SERVO_FAULTS = {
     "overload": "[=ID] servo ID (default the left one) trips its overload protection: Hardware Error "
                 "Status bit 5, torque off, alert bit in every status, until REBOOT",
     "stall": "the whole bus stops answering, for good",
+    "model": "=N the servos report model number N (a wrong servo on the bus; XL330-M288 is 1200)",
 }
 
 #: a partial packet older than this is dropped, like the servo's own receive timeout
@@ -213,6 +214,10 @@ class ServoBusEmulator:
         self.plant = plant
         s = config.servos
         self.servos = [Xl430(s.left_id, LEFT, plant), Xl430(s.right_id, RIGHT, plant)]
+        for f in self.faults:
+            if f.name == "model" and f.value is not None:
+                for sv in self.servos:
+                    sv.set(reg.MODEL_NUMBER, int(f.value))
         self._rng = random.Random(20210101)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
