@@ -52,6 +52,7 @@ def _servos(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> Virtual
 # ---- registered devices: one line each (engineers B: "adc", C: "tekscan") ------------------
 DEVICE_FACTORIES: dict[str, DeviceFactory] = {
     "servos": _servos,
+    "adc": lambda *args: __import__("haptic.virtual.adc_board", fromlist=["virtual_adc"]).virtual_adc(*args),
 }
 # ---- end of registered devices ------------------------------------------------------------
 
