@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -407,6 +408,7 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
             if len(dup) < 2:
                 continue
             labels = sorted({r.label for r in dup})
+            dup.sort(key=lambda r: _natural(r.group if r.group != r.uuid else r.file))
             names = ", ".join(r.group if r.group != r.uuid else r.file for r in dup[:8])
             more = f" and {len(dup) - 8} more" if len(dup) > 8 else ""
             if len(labels) > 1:
@@ -419,6 +421,10 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
                       "a grasp was stored twice; for training, group them (or drop the copies) so "
                       "copies never sit on both sides of a train/test split")
     _check_near_duplicates(c, rows)
+
+
+def _natural(text: str) -> tuple:
+    return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", text))
 
 
 def _check_near_duplicates(c: _Collector, rows: list[_Row]) -> None:

@@ -1,0 +1,77 @@
+"""``haptic show``: one grasp as in the paper's Fig. 2, a strip of tactile frames over the
+joint-angle curves. Matplotlib with the Agg backend (no display needed)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..grasp import KINESTHETIC_CHANNELS, Grasp
+
+#: tactile frames shown in the strip (of the 21 resampled ones)
+STRIP_FRAMES = 11
+_CHANNEL_LABELS = {
+    "theta_2l": r"$\theta_{2l}$ distal left",
+    "theta_2r": r"$\theta_{2r}$ distal right",
+    "theta_al": r"$\theta_{al}$ actuated left",
+    "theta_ar": r"$\theta_{ar}$ actuated right",
+}
+
+
+def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    has_t, has_k = grasp.tactile is not None, grasp.kinesthetic is not None
+    duration = grasp.resample.get("window_duration_s") if grasp.resample else None
+    n_strip = STRIP_FRAMES if has_t else 0
+    fig = plt.figure(figsize=(12, 6.5 if has_t and has_k else 4.2), layout="constrained")
+    rows = [1.25, 1.0] if has_t and has_k else [1.0]
+    gs = fig.add_gridspec(len(rows), max(n_strip, 1) + (1 if has_t else 0), height_ratios=rows,
+                          width_ratios=[1] * max(n_strip, 1) + ([0.08] if has_t else []))
+    title = f"{grasp.label}  |  grasp {grasp.uuid}"
+    group = grasp.provenance.get("group") if grasp.provenance else None
+    sub = f"source: {grasp.source}" + (f", {group}" if group else "") + (
+        f", session {grasp.session_id}" if grasp.session_id else "")
+    fig.suptitle(f"{title}\n{sub}", fontsize=11)
+    row = 0
+    if has_t:
+        tac = np.asarray(grasp.tactile, dtype=np.float32)
+        idx = np.linspace(0, tac.shape[0] - 1, n_strip).round().astype(int)
+        im = None
+        for j, t in enumerate(idx):
+            ax = fig.add_subplot(gs[row, j])
+            # shown upright: the sensor's 50-sensel (long) axis along the finger, vertically
+            im = ax.imshow(tac[t].T, cmap="inferno", vmin=0, vmax=255, origin="lower",
+                           interpolation="nearest", aspect="equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            when = f"{t / (tac.shape[0] - 1) * duration:.1f} s" if duration else f"step {t}"
+            ax.set_title(when, fontsize=8)
+            if j == 0:
+                ax.set_ylabel("col (50, along the finger)", fontsize=7)
+                ax.set_xlabel("row (28)", fontsize=7)
+        cax = fig.add_subplot(gs[row, n_strip])
+        fig.colorbar(im, cax=cax, label="raw units")
+        row += 1
+    if has_k:
+        kin = np.asarray(grasp.kinesthetic, dtype=np.float32)
+        ax = fig.add_subplot(gs[row, :n_strip] if has_t else gs[row, 0])
+        x = np.linspace(0, duration, kin.shape[0]) if duration else np.arange(kin.shape[0])
+        for k, ch in enumerate(KINESTHETIC_CHANNELS):
+            ax.plot(x, kin[:, k], marker=".", markersize=3, label=_CHANNEL_LABELS[ch])
+        ax.set_xlabel("time in the squeeze (s)" if duration else "resampled step (of 41)")
+        ax.set_ylabel("joint angle (deg)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=8, ncol=2)
+    if not (has_t or has_k):
+        fig.text(0.5, 0.5, "this grasp holds no resampled arrays", ha="center")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out

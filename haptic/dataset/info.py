@@ -1,0 +1,142 @@
+"""``haptic info``: what a dataset holds, read from the attributes and shapes only (fast)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..errors import DatasetError
+from . import schema as S
+from .hdf5io import _str_attr
+from .store import DatasetStore
+
+
+def _duration_s(f: h5py.File) -> float | None:
+    """The EP's length: the resampling window, else the span of the raw command stream."""
+    try:
+        params = json.loads(_str_attr(f.attrs, S.JSON_ATTRS["resample"], "{}") or "{}")
+    except json.JSONDecodeError:
+        params = {}
+    if isinstance(params, dict) and isinstance(params.get("window_duration_s"), (int, float)):
+        return float(params["window_duration_s"])
+    for group in ("commands", "servos"):
+        path = f"{S.GROUP_RAW}/{group}/t_s"
+        if path in f and f[path].shape and f[path].shape[0] >= 2:
+            t = f[path]
+            return float(t[-1] - t[0])
+    return None
+
+
+def _shape_key(shape) -> str:
+    return "x".join(str(int(s)) for s in shape)
+
+
+def _summary(records: list[dict], extra: dict) -> dict:
+    objects = Counter(r["label"] for r in records)
+    tactile_objects = Counter(r["label"] for r in records if "tactile" in r["modalities"])
+    kin_objects = Counter(r["label"] for r in records if "kinesthetic" in r["modalities"])
+    mods = Counter()
+    for r in records:
+        m = r["modalities"]
+        for x in m:
+            mods[x] += 1
+        mods["both" if len(m) == 2 else (f"{m[0]}_only" if m else "none")] += 1
+    durations = [r["duration_s"] for r in records if r.get("duration_s") is not None]
+    shapes: dict[str, Counter] = {"kinesthetic": Counter(), "tactile": Counter()}
+    for r in records:
+        for k, v in r["shapes"].items():
+            shapes[k][v] += 1
+    out = {
+        "grasps": len(records),
+        "objects": dict(sorted(objects.items())),
+        "object_count": len(objects),
+        "objects_with_tactile": len(tactile_objects),
+        "objects_with_kinesthetic": len(kin_objects),
+        "tactile_per_object": dict(sorted(tactile_objects.items())),
+        "sessions": dict(sorted(Counter(r["session_id"] or "(none)" for r in records).items())),
+        "sources": dict(sorted(Counter(r["source"] for r in records).items())),
+        "modalities": dict(sorted(mods.items())),
+        "shapes": {k: dict(v) for k, v in shapes.items()},
+        "schema_versions": {str(k): v for k, v in sorted(Counter(r["schema_version"] for r in records).items())},
+        "durations_s": ({"count": len(durations), "min": float(np.min(durations)),
+                         "median": float(np.median(durations)), "max": float(np.max(durations))}
+                        if durations else {"count": 0}),
+    }
+    out.update(extra)
+    return out
+
+
+def _record_of_file(path: Path) -> dict:
+    with h5py.File(path, "r") as f:
+        if _str_attr(f.attrs, S.ATTR_FORMAT) != S.FORMAT_GRASP:
+            raise DatasetError("not a grasp file")
+        res = f.get(S.GROUP_RESAMPLED, {})
+        shapes = {m: _shape_key(res[m].shape) for m in S.MODALITIES if m in res}
+        return {
+            "file": path.name,
+            "uuid": _str_attr(f.attrs, S.ATTR_UUID),
+            "label": _str_attr(f.attrs, S.ATTR_LABEL),
+            "source": _str_attr(f.attrs, S.ATTR_SOURCE),
+            "session_id": _str_attr(f.attrs, S.ATTR_SESSION_ID),
+            "schema_version": int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1)),
+            "modalities": [m for m in S.MODALITIES if m in res],
+            "shapes": shapes,
+            "duration_s": _duration_s(f),
+            "raw_streams": sorted(f[S.GROUP_RAW].keys()) if S.GROUP_RAW in f else [],
+        }
+
+
+def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
+    p = Path(path)
+    if p.is_file():
+        return _packed_info(p, list_grasps)
+    store = DatasetStore(p, create=False)
+    records, unreadable = [], []
+    for q in store.grasp_paths():
+        try:
+            records.append(_record_of_file(q))
+        except Exception:  # noqa: BLE001 -- a damaged file is counted, validate says why
+            unreadable.append(q.name)
+    extra = {"path": str(p), "kind": "directory", "unreadable": unreadable,
+             "temp_leftovers": len(store.temp_leftovers()),
+             "raw_streams": dict(sorted(Counter(s for r in records for s in r["raw_streams"]).items()))}
+    if list_grasps:
+        extra["grasp_list"] = [{k: r[k] for k in ("uuid", "label", "file", "source", "modalities")}
+                               for r in records]
+    return _summary(records, extra)
+
+
+def _packed_info(p: Path, list_grasps: bool) -> dict:
+    from .arrays import load_packed
+
+    if not h5py.is_hdf5(p):
+        raise DatasetError(f"{p}: not an HDF5 file",
+                           hint="give a dataset directory or a file made by 'haptic pack'")
+    with h5py.File(p, "r") as f:
+        version = int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1))
+        created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
+        source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
+    a = load_packed(p)
+    records = []
+    for i in range(len(a)):
+        mods = [m for m, has in (("kinesthetic", a.has_kinesthetic[i]), ("tactile", a.has_tactile[i])) if has]
+        records.append({
+            "uuid": str(a.grasp_ids[i]), "label": str(a.labels[i]), "source": str(a.sources[i]),
+            "session_id": "", "schema_version": version, "modalities": mods, "duration_s": None,
+            "shapes": {m: _shape_key(S.KINESTHETIC_SHAPE if m == "kinesthetic" else S.TACTILE_SHAPE)
+                       for m in mods},
+            "file": str(a.grasp_ids[i]),
+        })
+    extra = {"path": str(p), "kind": "packed", "fingerprint": a.fingerprint, "created_utc": created,
+             "packed_from": source, "bytes": p.stat().st_size}
+    out = _summary(records, extra)
+    out.pop("sessions")
+    if list_grasps:
+        out["grasp_list"] = [{k: r[k] for k in ("uuid", "label", "source", "modalities")} for r in records]
+    return out
+
