@@ -1,0 +1,486 @@
+"""Live Tekscan frames over TCP from the bridge on the sensor's Windows PC.
+
+Tekscan ships no Linux driver, so a small bridge program beside the sensor handle reads
+frames through Tekscan's TekAPI and serves them over TCP (``firmware_notes/tekscan_bridge.md``
+documents the protocol byte by byte; ``firmware_notes/tekscan_bridge/bridge_windows.py`` is
+the reference bridge and imports this module, so both ends encode the same bytes).
+
+Every message, both directions, little-endian::
+
+    magic "TK" | version u8 | type u8 | length u32 | seq u32 | t_us u64 | payload | crc32 u32
+
+``length`` counts the payload only; the CRC-32 (zlib/IEEE) covers everything before it.
+The bridge sends HELLO on connect and FRAMEs after the client's START. The codec half
+(:func:`encode_frame`, :class:`BridgeDecoder`, ...) does no I/O; the client half
+(:class:`TekscanBridgeClient`) connects, reconnects, counts dropped frames from sequence
+gaps and times out with an error naming host:port.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import struct
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import TekscanError
+from .tekscan import Frame
+
+MAGIC = b"TK"
+PROTOCOL_VERSION = 1
+HEADER = struct.Struct("<2sBBIIQ")  #: magic, version, type, payload length, seq, t_us
+CRC = struct.Struct("<I")
+HEADER_SIZE, CRC_SIZE = HEADER.size, CRC.size  # 20, 4
+
+MSG_HELLO = 1  #: bridge -> client, on connect: what the sensor is
+MSG_FRAME = 2  #: bridge -> client: one tactile image
+MSG_START = 3  #: client -> bridge: start streaming frames
+MSG_STOP = 4  #: client -> bridge: stop streaming
+MSG_ERROR = 5  #: bridge -> client: UTF-8 text, the bridge cannot serve frames
+TYPE_NAMES = {MSG_HELLO: "HELLO", MSG_FRAME: "FRAME", MSG_START: "START", MSG_STOP: "STOP", MSG_ERROR: "ERROR"}
+
+HELLO_HEAD = struct.Struct("<HHf")  #: rows, cols, frame rate (Hz); then two u8-length UTF-8 strings
+FRAME_HEAD = struct.Struct("<HH")  #: rows, cols; then rows*cols uint8 cells, row-major
+MAX_SIDE = 1024
+#: the longest payload of each type; a longer length field is a false magic, not a message
+MAX_PAYLOAD = {MSG_HELLO: HELLO_HEAD.size + 2 * 256, MSG_FRAME: FRAME_HEAD.size + MAX_SIDE * MAX_SIDE,
+               MSG_START: 0, MSG_STOP: 0, MSG_ERROR: 4096}
+SEQ_MODULO = 1 << 32
+
+HINT_NOT_RUNNING = "is the bridge running on the Tekscan PC? see firmware_notes/tekscan_bridge.md"
+
+
+# -- codec ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BridgeHello:
+    rows: int
+    cols: int
+    frame_rate_hz: float
+    sensor_type: str
+    bridge_version: str
+
+
+@dataclass(frozen=True)
+class Message:
+    type: int
+    seq: int
+    t_us: int
+    payload: bytes
+
+
+def encode_message(msg_type: int, payload: bytes = b"", *, seq: int = 0, t_us: int = 0) -> bytes:
+    head = HEADER.pack(MAGIC, PROTOCOL_VERSION, msg_type, len(payload), seq % SEQ_MODULO, t_us)
+    body = head + payload
+    return body + CRC.pack(zlib.crc32(body))
+
+
+def _short_str(text: str) -> bytes:
+    b = text.encode("utf-8")[:255]
+    return bytes([len(b)]) + b
+
+
+def encode_hello(hello: BridgeHello, *, t_us: int = 0) -> bytes:
+    payload = HELLO_HEAD.pack(hello.rows, hello.cols, hello.frame_rate_hz) + _short_str(hello.sensor_type) \
+        + _short_str(hello.bridge_version)
+    return encode_message(MSG_HELLO, payload, t_us=t_us)
+
+
+def encode_frame(seq: int, t_us: int, cells) -> bytes:
+    """A FRAME from (rows, cols) uint8 cells (a numpy array, or any 2-D sequence of 0..255)."""
+    a = np.asarray(cells)
+    if a.ndim != 2 or not (0 < a.shape[0] <= MAX_SIDE and 0 < a.shape[1] <= MAX_SIDE):
+        raise ValueError(f"cells must be (rows, cols) with 1..{MAX_SIDE} each, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        if a.size and (a.min() < 0 or a.max() > 255):
+            raise ValueError("cells must be 0..255")
+        a = a.astype(np.uint8)
+    payload = FRAME_HEAD.pack(a.shape[0], a.shape[1]) + np.ascontiguousarray(a).tobytes()
+    return encode_message(MSG_FRAME, payload, seq=seq, t_us=t_us)
+
+
+def encode_start() -> bytes:
+    return encode_message(MSG_START)
+
+
+def encode_stop() -> bytes:
+    return encode_message(MSG_STOP)
+
+
+def encode_error(text: str, *, t_us: int = 0) -> bytes:
+    return encode_message(MSG_ERROR, text.encode("utf-8")[: MAX_PAYLOAD[MSG_ERROR]], t_us=t_us)
+
+
+def parse_hello(payload: bytes) -> BridgeHello:
+    """ValueError when the payload is not a HELLO."""
+    rows, cols, rate = HELLO_HEAD.unpack_from(payload)
+    i = HELLO_HEAD.size
+    strings = []
+    for _ in range(2):
+        n = payload[i]
+        strings.append(payload[i + 1:i + 1 + n].decode("utf-8", errors="replace"))
+        if len(payload) < i + 1 + n:
+            raise ValueError("HELLO string runs past the payload")
+        i += 1 + n
+    if i != len(payload) or not (0 < rows <= MAX_SIDE and 0 < cols <= MAX_SIDE) or not rate >= 0:
+        raise ValueError("HELLO fields out of range")
+    return BridgeHello(rows, cols, float(rate), strings[0], strings[1])
+
+
+def parse_frame(payload: bytes) -> np.ndarray:
+    """(rows, cols) uint8 cells; ValueError when the payload is not a FRAME."""
+    rows, cols = FRAME_HEAD.unpack_from(payload)
+    if len(payload) != FRAME_HEAD.size + rows * cols or rows == 0 or cols == 0:
+        raise ValueError("FRAME length does not match rows x cols")
+    return np.frombuffer(payload, dtype=np.uint8, offset=FRAME_HEAD.size).reshape(rows, cols)
+
+
+class BridgeDecoder:
+    """Turns a byte stream into :class:`Message` s; never raises on any input.
+
+    Bytes that are not a message (a false magic, a CRC failure, a length out of range) are
+    skipped one at a time until the next magic, and counted: ``corrupt`` messages (a CRC or
+    layout failure after a plausible header) and ``garbage_bytes`` (everything skipped).
+    ``frame_payload`` (set once the HELLO is known) tightens the length check of FRAMEs, so
+    a corrupted length field is caught at once instead of waiting for bytes that never come.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.corrupt = 0
+        self.garbage_bytes = 0
+        self.wrong_version: int | None = None  #: a well-formed message of another protocol version
+        self.frame_payload: int | None = None
+
+    def feed(self, data: bytes) -> list[Message]:
+        buf = self._buf
+        buf += data
+        out: list[Message] = []
+        while True:
+            start = buf.find(MAGIC)
+            if start < 0:
+                keep = 1 if buf.endswith(MAGIC[:1]) else 0
+                self.garbage_bytes += len(buf) - keep
+                del buf[: len(buf) - keep]
+                return out
+            if start:
+                self.garbage_bytes += start
+                del buf[:start]
+            if len(buf) < HEADER_SIZE:
+                return out
+            _, version, mtype, length, seq, t_us = HEADER.unpack_from(buf)
+            limit = MAX_PAYLOAD.get(mtype, 4096 if version != PROTOCOL_VERSION else -1)
+            if mtype == MSG_FRAME and self.frame_payload is not None and version == PROTOCOL_VERSION:
+                limit = self.frame_payload if length == self.frame_payload else -1
+            if length > limit:
+                self._skip(buf)
+                continue
+            end = HEADER_SIZE + length
+            if len(buf) < end + CRC_SIZE:
+                return out
+            (crc,) = CRC.unpack_from(buf, end)
+            if zlib.crc32(memoryview(buf)[:end]) != crc:
+                self._skip(buf)
+                continue
+            payload = bytes(buf[HEADER_SIZE:end])
+            if version != PROTOCOL_VERSION:
+                self.wrong_version = version
+                del buf[: end + CRC_SIZE]
+                continue
+            del buf[: end + CRC_SIZE]
+            out.append(Message(mtype, seq, t_us, payload))
+
+    def _skip(self, buf: bytearray) -> None:
+        self.corrupt += 1
+        self.garbage_bytes += 1
+        del buf[:1]
+
+
+# -- client --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LiveFrame:
+    """A live :class:`Frame` (index = bridge sequence number, t_s = bridge clock) and the
+    host's ``time.monotonic()`` when it arrived: the recorder needs both clocks."""
+
+    frame: Frame
+    t_host_s: float
+    raw: np.ndarray  #: (rows, cols) uint8, the cells as they came over the wire
+
+    @property
+    def index(self) -> int:
+        return self.frame.index
+
+    @property
+    def t_s(self) -> float:
+        return self.frame.t_s
+
+
+@dataclass
+class BridgeStats:
+    frames: int = 0  #: frames received
+    dropped: int = 0  #: frames missing from sequence gaps (lost at the bridge, corrupted, or while away)
+    reconnects: int = 0
+    corrupt: int = 0  #: messages that failed their CRC or layout
+    garbage_bytes: int = 0
+    out_of_order: int = 0  #: frames whose sequence number went backwards (ignored)
+
+
+class TekscanBridgeClient:
+    """The Linux end of the bridge: ``with TekscanBridgeClient(host, port) as c: c.read(10)``.
+
+    ``timeout_s`` bounds the connect, the wait for HELLO, and how long :meth:`read` waits
+    without a frame. With ``reconnect`` a dropped connection is re-opened (and counted in
+    ``stats.reconnects``) until ``timeout_s`` has passed without success.
+    """
+
+    def __init__(self, host: str, port: int, *, timeout_s: float = 2.0, reconnect: bool = True) -> None:
+        self.host, self.port = host, int(port)
+        self.timeout_s = float(timeout_s)
+        self.reconnect = reconnect
+        self.where = f"{host}:{self.port}"
+        self.stats = BridgeStats()
+        self.hello: BridgeHello | None = None
+        self._sock: socket.socket | None = None
+        self._decoder = BridgeDecoder()
+        self._ready: list[LiveFrame] = []
+        self._last_seq: int | None = None
+        self._lost_at: float | None = None
+        self._opened = False
+        self._last_frame_host_s: float | None = None
+
+    # -- lifecycle --------------------------------------------------------------------------
+
+    def __enter__(self) -> TekscanBridgeClient:
+        if not self._opened:
+            self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self) -> BridgeHello:
+        """Connect, read the HELLO, start the stream."""
+        self._connect()
+        self._opened = True
+        assert self.hello is not None
+        return self.hello
+
+    def close(self) -> None:
+        sock, self._sock = self._sock, None
+        self._opened = False
+        if sock is None:
+            return
+        try:
+            sock.setblocking(True)
+            sock.settimeout(0.2)
+            sock.sendall(encode_stop())
+        except OSError:
+            pass
+        sock.close()
+
+    @property
+    def connected(self) -> bool:
+        return self._sock is not None
+
+    @property
+    def seconds_since_last_frame(self) -> float | None:
+        if self._last_frame_host_s is None:
+            return None
+        return time.monotonic() - self._last_frame_host_s
+
+    # -- reading ----------------------------------------------------------------------------
+
+    def read_available(self) -> list[LiveFrame]:
+        """Every frame that has arrived, without waiting (may be empty)."""
+        self._require_open()
+        self._pump(0.0)
+        out, self._ready = self._ready, []
+        return out
+
+    def read(self, n: int = 1, timeout_s: float | None = None) -> list[LiveFrame]:
+        """Wait for ``n`` frames; TekscanError when no frame comes for ``timeout_s``."""
+        self._require_open()
+        limit = self.timeout_s if timeout_s is None else float(timeout_s)
+        progress_at = time.monotonic()
+        have = len(self._ready)
+        while len(self._ready) < n:
+            now = time.monotonic()
+            if len(self._ready) > have:
+                have, progress_at = len(self._ready), now
+            remaining = progress_at + limit - now
+            if remaining <= 0:
+                raise TekscanError(f"no frame from the Tekscan bridge at {self.where} for {limit:g} s",
+                                   port=self.where,
+                                   hint="is the sensor handle plugged in and the bridge streaming? "
+                                        "see firmware_notes/tekscan_bridge.md")
+            self._pump(remaining)
+        out, self._ready = self._ready[:n], self._ready[n:]
+        return out
+
+    # -- internals --------------------------------------------------------------------------
+
+    def _require_open(self) -> None:
+        if not self._opened:
+            raise TekscanError(f"the Tekscan bridge client for {self.where} is not open", port=self.where,
+                               hint="call open() or use it as a context manager")
+
+    def _connect(self) -> None:
+        try:
+            sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
+        except ConnectionRefusedError:
+            raise TekscanError(f"cannot connect to the Tekscan bridge at {self.where}: connection refused",
+                               port=self.where, hint=HINT_NOT_RUNNING) from None
+        except TimeoutError:
+            raise TekscanError(f"no answer from {self.where} within {self.timeout_s:g} s",
+                               port=self.where, hint=HINT_NOT_RUNNING + " (and the firewall lets the port in?)") from None
+        except OSError as exc:
+            raise TekscanError(f"cannot connect to the Tekscan bridge at {self.where}: {exc.strerror or exc}",
+                               port=self.where, hint="check tekscan.host and tekscan.port in haptic.toml") from None
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            decoder = BridgeDecoder()
+            hello = self._await_hello(sock, decoder)
+            if self.hello is not None and (hello.rows, hello.cols) != (self.hello.rows, self.hello.cols):
+                raise TekscanError(f"the Tekscan bridge at {self.where} came back with a {hello.rows}x{hello.cols} "
+                                   f"sensor instead of {self.hello.rows}x{self.hello.cols}", port=self.where)
+            sock.settimeout(self.timeout_s)
+            sock.sendall(encode_start())
+            sock.setblocking(False)
+        except BaseException:
+            sock.close()
+            raise
+        decoder.frame_payload = FRAME_HEAD.size + hello.rows * hello.cols
+        self._carry_decoder_counts()
+        self._decoder, self._sock, self.hello = decoder, sock, hello
+        self._lost_at = None
+
+    def _await_hello(self, sock: socket.socket, decoder: BridgeDecoder) -> BridgeHello:
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            sock.settimeout(remaining)
+            try:
+                data = sock.recv(65536)
+            except TimeoutError:
+                break
+            except OSError as exc:
+                raise TekscanError(f"the Tekscan bridge at {self.where} dropped the connection before its HELLO: "
+                                   f"{exc.strerror or exc}", port=self.where, hint=HINT_NOT_RUNNING) from None
+            if not data:
+                raise TekscanError(f"{self.where} closed the connection before sending a HELLO",
+                                   port=self.where, hint="is that port the Tekscan bridge? " + HINT_NOT_RUNNING)
+            for m in decoder.feed(data):
+                if m.type == MSG_ERROR:
+                    raise self._bridge_error(m)
+                if m.type == MSG_HELLO:
+                    try:
+                        return parse_hello(m.payload)
+                    except (ValueError, struct.error, IndexError):
+                        raise TekscanError(f"the Tekscan bridge at {self.where} sent a malformed HELLO",
+                                           port=self.where) from None
+            self._check_version(decoder)
+        self._check_version(decoder)
+        raise TekscanError(f"connected to {self.where} but no HELLO came within {self.timeout_s:g} s",
+                           port=self.where, hint="is that port the Tekscan bridge? " + HINT_NOT_RUNNING)
+
+    def _check_version(self, decoder: BridgeDecoder) -> None:
+        if decoder.wrong_version is not None:
+            raise TekscanError(f"the Tekscan bridge at {self.where} speaks protocol version "
+                               f"{decoder.wrong_version}, this client version {PROTOCOL_VERSION}",
+                               port=self.where, hint="run the bridge from the same haptic version")
+
+    def _bridge_error(self, m: Message) -> TekscanError:
+        text = m.payload.decode("utf-8", errors="replace")
+        return TekscanError(f"the Tekscan bridge at {self.where} reports: {text}", port=self.where,
+                            hint="see the bridge's console on the Tekscan PC")
+
+    def _carry_decoder_counts(self) -> None:
+        self.stats.corrupt += self._decoder.corrupt
+        self.stats.garbage_bytes += self._decoder.garbage_bytes
+        self._decoder.corrupt = self._decoder.garbage_bytes = 0
+
+    def _pump(self, wait_s: float) -> None:
+        """Receive whatever arrives within ``wait_s`` (returns at the first data)."""
+        if self._sock is None:
+            self._try_reconnect(wait_s)
+            return
+        try:
+            r, _, _ = select.select([self._sock], [], [], max(wait_s, 0.0))
+        except (OSError, ValueError):
+            r = [self._sock]
+        if not r:
+            return
+        while self._sock is not None:
+            try:
+                data = self._sock.recv(1 << 20)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                data = b""
+            if not data:
+                self._on_disconnect()
+                return
+            self._handle(self._decoder.feed(data))
+        self._carry_decoder_counts()
+
+    def _handle(self, messages: list[Message]) -> None:
+        now = time.monotonic()
+        self._check_version(self._decoder)
+        for m in messages:
+            if m.type == MSG_FRAME:
+                try:
+                    raw = parse_frame(m.payload)
+                except (ValueError, struct.error):
+                    self.stats.corrupt += 1
+                    continue
+                if self._last_seq is not None:
+                    gap = (m.seq - self._last_seq) % SEQ_MODULO
+                    if gap == 0 or gap > SEQ_MODULO // 2:
+                        self.stats.out_of_order += 1
+                        continue
+                    self.stats.dropped += gap - 1
+                self._last_seq = m.seq
+                frame = Frame(index=m.seq, t_s=m.t_us / 1e6, cells=raw.astype(np.float64),
+                              mask=np.ones(raw.shape, dtype=bool))
+                self._ready.append(LiveFrame(frame, now, raw))
+                self.stats.frames += 1
+                self._last_frame_host_s = now
+            elif m.type == MSG_ERROR:
+                raise self._bridge_error(m)
+            # a HELLO mid-stream or a type this client does not know: nothing to do
+
+    def _on_disconnect(self) -> None:
+        self._carry_decoder_counts()
+        if self._sock is not None:
+            self._sock.close()
+        self._sock = None
+        if not self.reconnect:
+            raise TekscanError(f"the Tekscan bridge at {self.where} closed the connection", port=self.where,
+                               hint=HINT_NOT_RUNNING)
+        self._lost_at = time.monotonic()
+        self._try_reconnect(0.0)
+
+    def _try_reconnect(self, wait_s: float) -> None:
+        if not self.reconnect:
+            raise TekscanError(f"not connected to the Tekscan bridge at {self.where}", port=self.where)
+        lost_at = self._lost_at if self._lost_at is not None else time.monotonic()
+        try:
+            self._connect()
+        except TekscanError as exc:
+            if time.monotonic() - lost_at > self.timeout_s:
+                raise TekscanError(f"lost the Tekscan bridge at {self.where} and could not reconnect "
+                                   f"for {self.timeout_s:g} s: {exc.message}", port=self.where,
+                                   hint=HINT_NOT_RUNNING) from None
+            self._lost_at = lost_at
+            time.sleep(min(max(wait_s, 0.0), 0.05))
+            return
+        self.stats.reconnects += 1
