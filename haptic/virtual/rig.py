@@ -53,6 +53,7 @@ def _servos(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> Virtual
 DEVICE_FACTORIES: dict[str, DeviceFactory] = {
     "servos": _servos,
     "adc": lambda *args: __import__("haptic.virtual.adc_board", fromlist=["virtual_adc"]).virtual_adc(*args),
+    "tekscan": lambda *args: __import__("haptic.virtual.tekscan_bridge", fromlist=["make_virtual_bridge"]).make_virtual_bridge(*args),
 }
 # ---- end of registered devices ------------------------------------------------------------
 
