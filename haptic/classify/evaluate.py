@@ -1,0 +1,137 @@
+"""Repeated stratified evaluation: per repetition a split, a :func:`fit_set`, the test rates."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dataset.arrays import GraspArrays
+from .pipeline import CLASSIFIERS, Posteriors, fit_set
+from .presets import Preset
+from .protocol import repetition_seeds, stratified_split
+from .train import Progress
+
+
+@dataclass
+class ClassifierResult:
+    classes: list[str]
+    accuracy: float
+    n: int
+    confusion: np.ndarray  #: (k, k) counts, rows true, columns predicted
+
+    def recall(self) -> dict[str, float]:
+        tot = self.confusion.sum(1)
+        return {c: float(self.confusion[i, i] / tot[i]) if tot[i] else math.nan
+                for i, c in enumerate(self.classes)}
+
+
+@dataclass
+class Repetition:
+    seed: int
+    seconds: float
+    results: dict[str, ClassifierResult]
+
+
+@dataclass
+class Evaluation:
+    preset: str
+    train_per_class: int
+    seed: int
+    fingerprint: str
+    repetitions: list[Repetition] = field(default_factory=list)
+
+    def rates(self, name: str) -> np.ndarray:
+        return np.array([r.results[name].accuracy for r in self.repetitions if name in r.results])
+
+    def names(self) -> list[str]:
+        seen = {n for r in self.repetitions for n in r.results}
+        return [n for n in (*CLASSIFIERS, *sorted(seen - set(CLASSIFIERS))) if n in seen]
+
+    def summary(self) -> dict[str, dict]:
+        from scipy import stats
+
+        out = {}
+        for name in self.names():
+            x = self.rates(name)
+            mean = float(x.mean())
+            std = float(x.std(ddof=1)) if len(x) > 1 else 0.0
+            half = float(stats.t.ppf(0.975, len(x) - 1) * std / math.sqrt(len(x))) if len(x) > 1 else math.nan
+            first = next(r.results[name] for r in self.repetitions if name in r.results)
+            out[name] = {"mean": mean, "std": std, "ci95": [mean - half, mean + half],
+                         "n_repetitions": len(x), "n_classes": len(first.classes),
+                         "n_test_per_repetition": first.n,
+                         "recall": self.mean_recall(name)}
+        return out
+
+    def mean_confusion(self, name: str) -> tuple[list[str], np.ndarray]:
+        """Row-normalised confusion averaged over repetitions (the paper's Fig. 5)."""
+        res = [r.results[name] for r in self.repetitions if name in r.results]
+        mats = [c.confusion / np.maximum(c.confusion.sum(1, keepdims=True), 1) for c in res]
+        return res[0].classes, np.mean(mats, 0)
+
+    def mean_recall(self, name: str) -> dict[str, float]:
+        classes, m = self.mean_confusion(name)
+        return {c: float(m[i, i]) for i, c in enumerate(classes)}
+
+    def to_dict(self) -> dict:
+        return {
+            "preset": self.preset, "train_per_class": self.train_per_class, "seed": self.seed,
+            "dataset_fingerprint": self.fingerprint, "summary": self.summary(),
+            "repetitions": [
+                {"seed": r.seed, "seconds": r.seconds,
+                 "accuracy": {n: v.accuracy for n, v in r.results.items()},
+                 "results": {n: {"classes": v.classes, "n": v.n, "accuracy": v.accuracy,
+                                 "confusion": v.confusion.astype(int).tolist()}
+                             for n, v in r.results.items()}}
+                for r in self.repetitions],
+        }
+
+
+def score(post: Posteriors, labels: np.ndarray) -> ClassifierResult | None:
+    """Accuracy and confusion over the rows whose true object the classifier knows."""
+    truth = labels[post.rows]
+    keep = np.isin(truth, post.classes)
+    if not keep.any():
+        return None
+    pred = post.predicted()[keep]
+    truth = truth[keep]
+    index = {c: i for i, c in enumerate(post.classes)}
+    conf = np.zeros((len(post.classes), len(post.classes)), dtype=np.int64)
+    np.add.at(conf, ([index[t] for t in truth], [index[p] for p in pred]), 1)
+    return ClassifierResult(list(post.classes), float((pred == truth).mean()), int(keep.sum()), conf)
+
+
+def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_per_class: int = 15,
+             seed: int = 0, progress: Progress | None = None,
+             on_repetition: Callable[[int, Repetition], None] | None = None) -> Evaluation:
+    ev = Evaluation(preset.name, train_per_class, seed, arrays.fingerprint)
+    for r, s in enumerate(repetition_seeds(seed, repeats)):
+        t0 = time.perf_counter()
+        split = stratified_split(arrays.labels, arrays.groups, train_per_class, s)
+        ts = fit_set(arrays, split.train, preset, s, progress)
+        posts = ts.predict(arrays, split.test)
+        results = {}
+        for name, post in posts.items():
+            res = score(post, arrays.labels)
+            if res is not None:
+                results[name] = res
+        # kinesthetic over the fused objects only: how much of the fusion's gain is tactile
+        if "bayesian" in posts and "kinesthetic" in posts:
+            kp = posts["kinesthetic"]
+            fused = set(posts["bayesian"].rows.tolist())
+            sel = np.array([row in fused for row in kp.rows])
+            common = posts["bayesian"].classes
+            if sel.any():
+                sub = Posteriors(kp.rows[sel], kp.classes, kp.proba[sel])
+                res = score(sub, arrays.labels)
+                if res is not None and set(common) <= set(kp.classes):
+                    results["kinesthetic_fused_objects"] = res
+        rep = Repetition(s, time.perf_counter() - t0, results)
+        ev.repetitions.append(rep)
+        if on_repetition is not None:
+            on_repetition(r, rep)
+    return ev

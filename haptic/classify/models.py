@@ -1,0 +1,205 @@
+"""The networks: the paper's three (faithful to the original Keras defaults) and cheaper ones.
+
+Every network maps a batch of *prepared* inputs (see :mod:`haptic.classify.inputs`) to class
+logits; the softmax is applied by the caller, so training can use the numerically stable
+``cross_entropy`` on logits, which is what Keras' softmax + categorical cross-entropy computes.
+
+Paper networks (Pastor et al., RA-L 2021):
+
+* :class:`TactileConvLSTM`: one ConvLSTM layer (8 filters, 5 x 5, same padding, tanh,
+  recurrent activation hard_sigmoid), flatten, linear to N classes.
+* :class:`KinestheticLSTM`: LSTM 1000 -> LSTM 100 -> linear N, with the 4 joints as the time
+  axis and the 41 samples as the features, as the original feeds them.
+* :class:`FusionMLP`: 2N -> 64 -> 64 -> N with ReLU.
+
+Own designs (the ``default`` preset):
+
+* :class:`TactileCNN`: a two-block CNN on the temporal max and mean of the pressure images.
+* :class:`KinestheticConv1D`: a 1-D CNN over the 41 time steps with angles and velocities as
+  channels, global mean+max pooling.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def hard_sigmoid(x: torch.Tensor) -> torch.Tensor:
+    """Keras 2's ``hard_sigmoid``: clip(0.2 x + 0.5, 0, 1) (the ConvLSTM2D default)."""
+    return torch.clamp(0.2 * x + 0.5, 0.0, 1.0)
+
+
+def _keras_linear(layer: nn.Linear) -> nn.Linear:
+    nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class ConvLSTM2D(nn.Module):
+    """Keras-style ConvLSTM2D returning the last hidden state (return_sequences=False).
+
+    Separate input and recurrent kernels so that each gets Keras' initialiser: glorot-uniform
+    for the input kernel, orthogonal for the recurrent one, zero bias except the forget gate
+    (``unit_forget_bias=True``: 1).
+    """
+
+    def __init__(self, in_channels: int, filters: int, kernel_size: int = 5) -> None:
+        super().__init__()
+        pad = kernel_size // 2
+        self.filters = filters
+        self.conv_x = nn.Conv2d(in_channels, 4 * filters, kernel_size, padding=pad, bias=True)
+        self.conv_h = nn.Conv2d(filters, 4 * filters, kernel_size, padding=pad, bias=False)
+        nn.init.xavier_uniform_(self.conv_x.weight)
+        # Keras' Orthogonal flattens all but the output axis; torch's flattens all but the first.
+        # Both leave the (4F) x (F k k) matrix orthogonal.
+        nn.init.orthogonal_(self.conv_h.weight)
+        with torch.no_grad():
+            self.conv_x.bias.zero_()
+            self.conv_x.bias[filters:2 * filters] = 1.0  # gate order i, f, c, o as Keras
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: (batch, time, channels, height, width)
+        b, t, _, h, w = x.shape
+        hid = x.new_zeros(b, self.filters, h, w)
+        cell = x.new_zeros(b, self.filters, h, w)
+        gx_all = self.conv_x(x.reshape(b * t, *x.shape[2:])).reshape(b, t, 4 * self.filters, h, w)
+        for k in range(t):
+            gates = gx_all[:, k] + self.conv_h(hid)
+            i, f, g, o = gates.chunk(4, dim=1)
+            i, f, o = hard_sigmoid(i), hard_sigmoid(f), hard_sigmoid(o)
+            cell = f * cell + i * torch.tanh(g)
+            hid = o * torch.tanh(cell)
+        return hid
+
+
+class TactileConvLSTM(nn.Module):
+    """The paper's tactile network: ConvLSTM(8, 5x5, same) -> flatten -> linear N."""
+
+    def __init__(self, n_classes: int, height: int = 28, width: int = 50, filters: int = 8,
+                 kernel_size: int = 5) -> None:
+        super().__init__()
+        self.convlstm = ConvLSTM2D(1, filters, kernel_size)
+        self.head = _keras_linear(nn.Linear(filters * height * width, n_classes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: (batch, time, height, width), values 0..1
+        return self.head(self.convlstm(x.unsqueeze(2)).flatten(1))
+
+
+def _keras_lstm(lstm: nn.LSTM) -> nn.LSTM:
+    """Keras LSTM initialisation on a torch LSTM: glorot input weights, orthogonal recurrent
+    weights, forget-gate bias 1. torch has two bias vectors per layer; one carries Keras' bias."""
+    for name, p in lstm.named_parameters():
+        if name.startswith("weight_ih"):
+            for chunk in p.data.chunk(4, 0):
+                nn.init.xavier_uniform_(chunk)
+        elif name.startswith("weight_hh"):
+            for chunk in p.data.chunk(4, 0):
+                nn.init.orthogonal_(chunk)
+        elif name.startswith("bias_ih"):
+            p.data.zero_()
+            n = p.shape[0] // 4
+            p.data[n:2 * n] = 1.0  # torch gate order i, f, g, o
+        elif name.startswith("bias_hh"):
+            p.data.zero_()
+    return lstm
+
+
+class KinestheticLSTM(nn.Module):
+    """The paper's kinesthetic network: LSTM 1000 -> LSTM 100 -> linear N.
+
+    The original feeds the (4, 41) array as 4 time steps of 41 features, so the joints are the
+    sequence; this keeps that layout (the caller passes (batch, 4, 41))."""
+
+    def __init__(self, n_classes: int, n_features: int = 41, hidden1: int = 1000,
+                 hidden2: int = 100) -> None:
+        super().__init__()
+        self.lstm1 = _keras_lstm(nn.LSTM(n_features, hidden1, batch_first=True))
+        self.lstm2 = _keras_lstm(nn.LSTM(hidden1, hidden2, batch_first=True))
+        self.head = _keras_linear(nn.Linear(hidden2, n_classes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h, _ = self.lstm1(x)
+        _, (last, _) = self.lstm2(h)
+        return self.head(last[-1])
+
+
+class FusionMLP(nn.Module):
+    """The paper's fusion network on the two posteriors: 2N -> 64 -> 64 -> N, ReLU."""
+
+    def __init__(self, n_classes: int, hidden: int = 64) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            _keras_linear(nn.Linear(2 * n_classes, hidden)), nn.ReLU(),
+            _keras_linear(nn.Linear(hidden, hidden)), nn.ReLU(),
+            _keras_linear(nn.Linear(hidden, n_classes)),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class TactileCNN(nn.Module):
+    """Two conv blocks on (channels, 14, 25) summary images (temporal max and mean, pooled 2x).
+
+    The object identity is in the contact pattern far more than in its timing (a linear model on
+    the flattened frames already reaches ~99 %), so summarising the 21 frames costs little
+    accuracy and saves ~20x compute against a recurrence over them."""
+
+    def __init__(self, n_classes: int, in_channels: int = 2, height: int = 14, width: int = 25,
+                 width_mult: int = 24, dropout: float = 0.2) -> None:
+        super().__init__()
+        w = width_mult
+        self.features = nn.Sequential(
+            nn.Conv2d(in_channels, w, 3, padding=1), nn.BatchNorm2d(w), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.BatchNorm2d(2 * w), nn.ReLU(), nn.MaxPool2d(2),
+        )
+        flat = 2 * w * (height // 4) * (width // 4)
+        self.head = nn.Sequential(nn.Flatten(), nn.Dropout(dropout), nn.Linear(flat, n_classes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(x))
+
+
+class KinestheticConv1D(nn.Module):
+    """A 1-D CNN over time: (channels, 41) -> 3 conv layers -> mean and max over time -> N."""
+
+    def __init__(self, n_classes: int, in_channels: int = 8, width: int = 64,
+                 dropout: float = 0.3) -> None:
+        super().__init__()
+        w = width
+        self.features = nn.Sequential(
+            nn.Conv1d(in_channels, w, 5, padding=2), nn.BatchNorm1d(w), nn.ReLU(),
+            nn.Conv1d(w, w, 5, padding=2), nn.BatchNorm1d(w), nn.ReLU(), nn.MaxPool1d(2),
+            nn.Conv1d(w, w, 3, padding=1), nn.BatchNorm1d(w), nn.ReLU(),
+        )
+        self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(2 * w, n_classes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.features(x)
+        return self.head(torch.cat([h.mean(2), h.amax(2)], 1))
+
+
+#: architecture name -> network class; the names are stored in model bundles
+ARCHITECTURES: dict[str, type[nn.Module]] = {
+    "tactile_convlstm": TactileConvLSTM,
+    "kinesthetic_lstm": KinestheticLSTM,
+    "fusion_mlp": FusionMLP,
+    "tactile_cnn": TactileCNN,
+    "kinesthetic_conv1d": KinestheticConv1D,
+}
+
+
+def build(arch: str, n_classes: int, **hparams) -> nn.Module:
+    from ..errors import ModelError
+
+    try:
+        cls = ARCHITECTURES[arch]
+    except KeyError:
+        raise ModelError(f"unknown network architecture {arch!r}",
+                         hint=f"known: {', '.join(sorted(ARCHITECTURES))}") from None
+    try:
+        return cls(n_classes, **hparams)
+    except TypeError as exc:
+        raise ModelError(f"bad hyperparameters for {arch}: {exc}") from None

@@ -1,0 +1,80 @@
+"""Named training recipes: ``paper`` (the published method) and ``default`` (cheap and better).
+
+See docs/results.md for what ``default`` changes and the figures of both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from ..errors import UsageError
+from .train import TrainConfig
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    arch: str
+    transform: str
+    config: TrainConfig
+    hparams: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    tactile: NetworkSpec
+    kinesthetic: NetworkSpec
+    fusion: TrainConfig
+    fusion_hidden: int = 64
+    #: per object, the share of a network's training grasps held out for validation
+    val_fraction: float = 0.2
+    #: the neural arm: this share of the training grasps trains the fusion network, the rest
+    #: the two base networks (the paper: 5 of 15)
+    fusion_fraction: float = 1 / 3
+    #: BayesianFusion prior: "uniform" or "frequency"
+    prior: str = "uniform"
+    description: str = ""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PAPER = Preset(
+    name="paper",
+    tactile=NetworkSpec("tactile_convlstm", "tactile_unit",
+                        TrainConfig(lr=1e-4, epochs=30, batch_size=16)),
+    kinesthetic=NetworkSpec("kinesthetic_lstm", "kinesthetic_minmax_joints",
+                            TrainConfig(lr=1e-5, epochs=700, batch_size=16)),
+    fusion=TrainConfig(lr=1e-4, epochs=200, batch_size=16),
+    description="Pastor et al. 2021: ConvLSTM 30 epochs, LSTM 1000-100 700 epochs, fusion MLP "
+                "200 epochs, Adam, batch 16, 20 % validation",
+)
+
+DEFAULT = Preset(
+    name="default",
+    tactile=NetworkSpec(
+        "tactile_cnn", "tactile_summary",
+        TrainConfig(lr=3e-3, epochs=40, batch_size=32, optimizer="adamw", weight_decay=1e-2,
+                    schedule="onecycle", label_smoothing=0.1),
+        {"width_mult": 24, "dropout": 0.2}),
+    kinesthetic=NetworkSpec(
+        "kinesthetic_conv1d", "kinesthetic_angles_velocity",
+        TrainConfig(lr=3e-3, epochs=60, batch_size=32, optimizer="adamw", weight_decay=1e-2,
+                    schedule="onecycle", label_smoothing=0.1, mirror=True, time_shift=2,
+                    noise_std=0.05, scale_std=0.1),
+        {"width": 64, "dropout": 0.3}),
+    fusion=TrainConfig(lr=3e-3, epochs=100, batch_size=16, optimizer="adamw",
+                       weight_decay=1e-2, schedule="onecycle"),
+    val_fraction=0.0,
+    description="per-channel normalisation, small CNNs, AdamW + one-cycle, left/right mirror "
+                "and time-shift augmentation; all training grasps train (fixed schedule)",
+)
+
+PRESETS = {p.name: p for p in (PAPER, DEFAULT)}
+
+
+def get_preset(name: str) -> Preset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise UsageError(f"unknown preset {name!r}", hint=f"use one of: {', '.join(PRESETS)}") from None

@@ -1,0 +1,245 @@
+"""Training one modality's classifier: inputs, network, optimiser, schedule, early stopping.
+
+:class:`ModalityClassifier` is the unit that evaluation, ``haptic train`` and model bundles
+share: an input transform fitted on the training grasps, one or more networks (an ensemble of
+seeds), and the class names. Its whole state is tensors plus plain values.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ..errors import ModelError
+from .inputs import MIRROR_CHANNELS, InputTransform
+from .models import build
+
+#: progress(stage, done, total): called after every epoch
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one network is trained (a preset holds one per network)."""
+
+    lr: float = 1e-3
+    epochs: int = 30
+    batch_size: int = 16
+    optimizer: str = "adam"  #: "adam" (Keras epsilon 1e-7) or "adamw"
+    weight_decay: float = 0.0
+    schedule: str = "constant"  #: "constant" or "onecycle" (per batch)
+    label_smoothing: float = 0.0
+    early_stopping_patience: int = 0  #: 0: no early stopping; else epochs without val-loss gain
+    restore_best: bool = False  #: keep the weights of the best validation epoch
+    mirror: bool = False  #: kinesthetic: random left/right mirroring in training, averaged at test
+    time_shift: int = 0  #: kinesthetic: shift each batch by up to this many samples (edge-padded)
+    noise_std: float = 0.0  #: additive Gaussian noise on normalised inputs (training only)
+    scale_std: float = 0.0  #: per-channel multiplicative jitter (training only)
+    ensemble: int = 1  #: networks trained from different seeds, posteriors averaged
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FitHistory:
+    train_loss: list[float] = field(default_factory=list)
+    val_loss: list[float] = field(default_factory=list)
+    val_accuracy: list[float] = field(default_factory=list)
+    best_epoch: int = -1
+
+
+def make_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
+    if cfg.optimizer == "adam":
+        # Keras' Adam epsilon is 1e-7 (torch's default is 1e-8)
+        return torch.optim.Adam(params, lr=cfg.lr, eps=1e-7, weight_decay=cfg.weight_decay)
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(params, lr=cfg.lr, eps=1e-7, weight_decay=cfg.weight_decay)
+    raise ModelError(f"unknown optimizer {cfg.optimizer!r}", hint="use adam or adamw")
+
+
+def _batches(n: int, batch_size: int, gen: torch.Generator) -> list[torch.Tensor]:
+    perm = torch.randperm(n, generator=gen)
+    out = [perm[i:i + batch_size] for i in range(0, n, batch_size)]
+    # batch norm cannot train on a batch of one; fold a lone last grasp into the batch before
+    if len(out) > 1 and len(out[-1]) == 1:
+        out[-2] = torch.cat([out[-2], out.pop()])
+    return out
+
+
+def _augment(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    if cfg.mirror:
+        flip = torch.rand(x.shape[0], generator=gen) < 0.5
+        x = torch.where(flip.view(-1, *([1] * (x.dim() - 1))), x[:, MIRROR_CHANNELS], x)
+    if cfg.time_shift:
+        k = int(torch.randint(-cfg.time_shift, cfg.time_shift + 1, (1,), generator=gen))
+        # the squeeze window's start is only known to a sample or two; the class is not
+        if k > 0:
+            x = torch.cat([x[..., :1].expand(*x.shape[:-1], k), x[..., :-k]], -1)
+        elif k < 0:
+            x = torch.cat([x[..., -k:], x[..., -1:].expand(*x.shape[:-1], -k)], -1)
+    if cfg.noise_std:
+        x = x + cfg.noise_std * torch.randn(x.shape, generator=gen)
+    if cfg.scale_std:
+        x = x * (1 + cfg.scale_std * torch.randn(x.shape[0], x.shape[1], *([1] * (x.dim() - 2)),
+                                                 generator=gen))
+    return x
+
+
+def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConfig, *,
+                seed: int, x_val: torch.Tensor | None = None, y_val: torch.Tensor | None = None,
+                progress: Progress | None = None, stage: str = "") -> FitHistory:
+    """Train ``net`` in place on prepared inputs ``x`` and class indices ``y``."""
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    opt = make_optimizer(cfg, net.parameters())
+    steps_per_epoch = len(_batches(len(x), cfg.batch_size, torch.Generator().manual_seed(0)))
+    sched = None
+    if cfg.schedule == "onecycle":
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr,
+                                                    total_steps=cfg.epochs * steps_per_epoch)
+    elif cfg.schedule != "constant":
+        raise ModelError(f"unknown schedule {cfg.schedule!r}", hint="use constant or onecycle")
+    hist = FitHistory()
+    best_loss, best_state, stale = math.inf, None, 0
+    has_val = x_val is not None and len(x_val) > 0
+    for epoch in range(cfg.epochs):
+        net.train()
+        total, count = 0.0, 0
+        for idx in _batches(len(x), cfg.batch_size, gen):
+            xb = _augment(x[idx], cfg, gen)
+            loss = F.cross_entropy(net(xb), y[idx], label_smoothing=cfg.label_smoothing)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if sched is not None:
+                sched.step()
+            total += float(loss.detach()) * len(idx)
+            count += len(idx)
+        hist.train_loss.append(total / count)
+        if has_val:
+            logits = _logits(net, x_val, cfg)
+            vloss = float(F.cross_entropy(logits, y_val))
+            hist.val_loss.append(vloss)
+            hist.val_accuracy.append(float((logits.argmax(1) == y_val).float().mean()))
+            if vloss < best_loss - 1e-6:
+                best_loss, stale, hist.best_epoch = vloss, 0, epoch
+                if cfg.restore_best:
+                    best_state = copy.deepcopy(net.state_dict())
+            else:
+                stale += 1
+        if progress is not None:
+            progress(stage, epoch + 1, cfg.epochs)
+        if cfg.early_stopping_patience and has_val and stale >= cfg.early_stopping_patience:
+            if progress is not None:
+                progress(stage, cfg.epochs, cfg.epochs)
+            break
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    net.eval()
+    return hist
+
+
+def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256) -> torch.Tensor:
+    """Eval-mode log-posteriors (log-softmax), averaged over the mirror when trained with it."""
+    was_training = net.training
+    net.eval()
+    outs = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            xb = x[i:i + batch]
+            p = net(xb).softmax(1)
+            if cfg.mirror:
+                p = (p + net(xb[:, MIRROR_CHANNELS]).softmax(1)) / 2
+            outs.append(p)
+    net.train(was_training)
+    p = torch.cat(outs) if outs else torch.zeros(0, 0)
+    return torch.log(p.clamp_min(1e-30))
+
+
+class ModalityClassifier:
+    """One modality's classifier: transform + network(s) + class names."""
+
+    def __init__(self, modality: str, arch: str, hparams: dict, transform: str,
+                 config: TrainConfig) -> None:
+        self.modality = modality
+        self.arch = arch
+        self.hparams = dict(hparams)
+        self.transform = InputTransform(transform)
+        self.config = config
+        self.classes: list[str] = []
+        self.nets: list[nn.Module] = []
+        self.histories: list[FitHistory] = []
+
+    def fit(self, raw: np.ndarray, labels: Sequence[str], *, seed: int,
+            val_mask: np.ndarray | None = None, progress: Progress | None = None,
+            stage: str | None = None) -> ModalityClassifier:
+        labels = np.asarray(labels, dtype=str)
+        if len(raw) != len(labels) or len(raw) == 0:
+            raise ModelError(f"{self.modality}: {len(raw)} grasps and {len(labels)} labels to train on")
+        val_mask = np.zeros(len(raw), bool) if val_mask is None else np.asarray(val_mask, bool)
+        self.classes = sorted(set(labels.tolist()))
+        if len(self.classes) < 2:
+            raise ModelError(f"{self.modality}: training needs at least two objects, got {self.classes}")
+        index = {c: i for i, c in enumerate(self.classes)}
+        y_all = torch.tensor([index[c] for c in labels])
+        train = ~val_mask
+        self.transform.fit(raw[train])
+        x_all = self.transform(raw)
+        x, y = x_all[train], y_all[train]
+        xv, yv = x_all[val_mask], y_all[val_mask]
+        self.nets, self.histories = [], []
+        torch.manual_seed(seed)
+        for k in range(self.config.ensemble):
+            torch.manual_seed(seed + 7919 * k)
+            net = build(self.arch, len(self.classes), **self.hparams)
+            name = stage or self.modality
+            if self.config.ensemble > 1:
+                name = f"{name} {k + 1}/{self.config.ensemble}"
+            hist = fit_network(net, x, y, self.config, seed=seed + 7919 * k, x_val=xv, y_val=yv,
+                               progress=progress, stage=name)
+            self.nets.append(net)
+            self.histories.append(hist)
+        return self
+
+    def predict_proba(self, raw: np.ndarray) -> np.ndarray:
+        """(n, len(classes)) posteriors, float64, rows summing to 1."""
+        if not self.nets:
+            raise ModelError(f"{self.modality} classifier is not trained")
+        x = self.transform(raw)
+        p = sum(_logits(net, x, self.config).exp() for net in self.nets) / len(self.nets)
+        p = p.double().numpy()
+        return p / p.sum(1, keepdims=True)
+
+    # --- state: tensors and plain values only (see bundle.py) ---------------------------
+    def state(self) -> dict:
+        return {
+            "modality": self.modality, "arch": self.arch, "hparams": dict(self.hparams),
+            "transform": self.transform.name, "transform_state": self.transform.state(),
+            "config": self.config.to_dict(), "classes": list(self.classes),
+            "nets": [{k: v.detach().clone() for k, v in n.state_dict().items()} for n in self.nets],
+        }
+
+    @classmethod
+    def from_state(cls, st: dict) -> ModalityClassifier:
+        try:
+            out = cls(st["modality"], st["arch"], st["hparams"], st["transform"],
+                      TrainConfig(**st["config"]))
+            out.transform.load_state(st["transform_state"])
+            out.classes = [str(c) for c in st["classes"]]
+            for sd in st["nets"]:
+                net = build(out.arch, len(out.classes), **out.hparams)
+                net.load_state_dict(sd)
+                net.eval()
+                out.nets.append(net)
+        except (KeyError, TypeError, RuntimeError) as exc:
+            raise ModelError(f"model bundle: the {st.get('modality', '?')} classifier is damaged "
+                             f"({type(exc).__name__}: {exc})") from None
+        return out
