@@ -21,6 +21,7 @@ import contextlib
 import errno
 import os
 import signal
+import struct
 import threading
 import time
 import warnings
@@ -45,6 +46,11 @@ COMM_TX_FAIL = -1001
 COMM_RX_TIMEOUT = -3001
 COMM_RX_CORRUPT = -3002
 
+#: Present PWM (124, int16), Load (126, int16), Velocity (128, int32), Position (132, int32)
+_SAMPLE = struct.Struct("<hhii")
+assert _SAMPLE.size == reg.SAMPLE_LENGTH and reg.PRESENT_POSITION.address - reg.SAMPLE_START == 8
+_SAMPLE_SCALE = np.array([1 / reg.PWM_FULL_SCALE, 1 / reg.LOAD_FULL_SCALE,
+                          reg.RPM_PER_VELOCITY_UNIT * 6.0, reg.DEG_PER_PULSE])
 #: where Linux shows each USB-serial adapter's FTDI latency timer
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
 #: how long a servo may take to answer again after REBOOT
@@ -462,22 +468,17 @@ class ServoBus:
             missing = next((i for i in self.ids if not gsr.isAvailable(i, reg.SAMPLE_START, reg.SAMPLE_LENGTH)),
                            None)
             raise self._comm_error(missing, "SYNC READ Present PWM..Position", result)
-        get = gsr.getData
+        # one unpack per servo of the 12 bytes Present PWM, Load, Velocity, Position (signed)
         left, right = self.ids
-        pos = np.array([reg.PRESENT_POSITION.decode(get(left, 132, 4)),
-                        reg.PRESENT_POSITION.decode(get(right, 132, 4))], dtype=float)
-        pwm = np.array([reg.PRESENT_PWM.decode(get(left, 124, 2)),
-                        reg.PRESENT_PWM.decode(get(right, 124, 2))], dtype=float)
-        load = np.array([reg.PRESENT_LOAD.decode(get(left, 126, 2)),
-                         reg.PRESENT_LOAD.decode(get(right, 126, 2))], dtype=float)
-        vel = np.array([reg.PRESENT_VELOCITY.decode(get(left, 128, 4)),
-                        reg.PRESENT_VELOCITY.decode(get(right, 128, 4))], dtype=float)
+        data = gsr.data_dict
+        a = np.array((_SAMPLE.unpack(bytes(data[left])), _SAMPLE.unpack(bytes(data[right]))), dtype=float)
+        a *= _SAMPLE_SCALE
         return ServoSample(
             t_s=(t0 + t1) / 2,
-            position_deg=pos * reg.DEG_PER_PULSE - self.zero_deg,
-            pwm_frac=pwm / reg.PWM_FULL_SCALE,
-            load_frac=load / reg.LOAD_FULL_SCALE,
-            velocity_dps=vel * (reg.RPM_PER_VELOCITY_UNIT * 6.0),
+            position_deg=a[:, 3] - self.zero_deg,
+            pwm_frac=a[:, 0],
+            load_frac=a[:, 1],
+            velocity_dps=a[:, 2],
         )
 
     def check_hardware_errors(self) -> None:
