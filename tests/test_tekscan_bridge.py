@@ -275,3 +275,26 @@ def test_registered_in_the_virtual_rig():
         assert dev.name == "tekscan" and ep == {"host": "127.0.0.1", "port": ep["port"]} and ep["port"] > 0
     finally:
         dev.stop()
+
+
+def test_reference_windows_bridge_network_half_in_fake_mode():
+    # Only the --fake sensor can run here; the TekAPI half is untested (no Windows, no handle).
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "firmware_notes" / "tekscan_bridge" / "bridge_windows.py"
+    spec = importlib.util.spec_from_file_location("bridge_windows", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    bridge = mod.Bridge(mod.FakeSensor(ROWS, COLS), "6077", 200.0, "127.0.0.1", 0)
+    t = threading.Thread(target=bridge.serve_forever, daemon=True)
+    t.start()
+    try:
+        with TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=1.0) as c:
+            assert c.hello == BridgeHello(ROWS, COLS, 200.0, "6077", mod.BRIDGE_VERSION)
+            frames = c.read(10)
+        assert frames[-1].raw.shape == (ROWS, COLS)
+        assert [f.index for f in frames] == list(range(frames[0].index, frames[0].index + 10))
+    finally:
+        bridge.stop.set()
+        t.join(2.0)

@@ -222,21 +222,21 @@ class VirtualTekscanBridge:
 
     def _tick(self, conns: list[_Conn]) -> None:
         since = time.monotonic() - (self._stream_t0 or time.monotonic())
-        if "error" in self._f and since >= (self._f["error"].after_s or 1.0):
+        if "error" in self._f and since >= _after(self._f["error"]):
             for c in conns:
                 self._offer(c, encode_error("TekCaptureDataFrame failed (virtual fault tekscan.error)",
                                             t_us=self._t_us()))
                 self._flush(c)
                 self._close(c)
             return
-        if "disconnect" in self._f and not self._disconnected_once and since >= (self._f["disconnect"].after_s or 1.0):
+        if "disconnect" in self._f and not self._disconnected_once and since >= _after(self._f["disconnect"]):
             self._disconnected_once = True
             for c in conns:
                 self._close(c)
             return
         if "stall" in self._f:
             f = self._f["stall"]
-            start = f.after_s if f.after_s is not None else 1.0
+            start = _after(f)
             if since >= start and (f.value is None or since < start + f.value):
                 self.skipped["stall"] += 1
                 return
@@ -322,6 +322,11 @@ class VirtualTekscanBridge:
         with self._lock:
             if conn in self._conns:
                 self._conns.remove(conn)
+
+
+def _after(f: FaultSpec) -> float:
+    """When a timed fault begins, in seconds after the first START (default 1 s)."""
+    return f.after_s if f.after_s is not None else 1.0
 
 
 def make_virtual_bridge(plant: Plant, faults: list[FaultSpec], config) -> VirtualTekscanBridge:
