@@ -1,9 +1,90 @@
-"""Commands of this area (filled in by its issue)."""
+"""``haptic rig check``: is every device of the rig working?"""
 
 from __future__ import annotations
 
 import click
 
+from ._common import config_option, json_option, print_json
+
+_STYLE = {"pass": "green", "warn": "yellow", "fail": "bold red"}
+
 
 def register(cli: click.Group) -> None:
-    pass
+    cli.commands["rig"].add_command(check)
+
+
+@click.command("check")
+@config_option
+@click.option("--virtual", is_flag=True,
+              help="Start a virtual rig for the check and stop it afterwards (a rehearsal without hardware).")
+@click.option("--fault", "faults", multiple=True, metavar="SPEC",
+              help="With --virtual: inject a fault, e.g. adc.stuck=1, servos.stall (repeatable).")
+@click.option("--seconds", "stream_s", type=click.FloatRange(0.2, 30.0), default=1.0, show_default=True,
+              help="How long each stream (ADC, Tekscan) is watched.")
+@json_option
+def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], stream_s: float,
+          as_json: bool) -> None:
+    """Check every device: servos, the ADC board, the Tekscan source.
+
+    Servos: ping, model, firmware, input voltage, temperature, hardware error, latency
+    timer. ADC board: identify, achieved rate, link errors, channels not stuck at a rail.
+    Tekscan: frames arriving, rate, saturated and dead sensels. Prints a table with pass,
+    warn or fail and what to do for each problem; exits 1 when any check fails.
+    --json prints one object: {"ok": bool, "checks": [{"device", "check", "status",
+    "value", "hint"}]}.
+    """
+    from ..acquisition.rig_check import check_rig, passed
+    from ..config import load_config
+    from ..errors import ConfigError, UsageError
+
+    cfg = load_config(config_path)
+    if faults and not virtual:
+        raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
+    extra: dict = {}
+    if virtual:
+        from ..virtual.rig import VirtualRig
+
+        with VirtualRig(faults=list(faults), config_path=cfg.path) as rig:
+            missing = {"tekscan"} - set(rig.endpoints)
+            results = check_rig(rig.config(cfg), stream_s=stream_s, not_served=missing)
+        extra = {"virtual": True, "faults": list(faults)}
+        title = "virtual rig" + (f" with faults {', '.join(faults)}" if faults else "")
+    else:
+        if not cfg.is_configured:
+            raise ConfigError("no rig is described (servos.port is not set in any haptic.toml)",
+                              hint="describe the rig with 'haptic config init', or rehearse with "
+                                   "'haptic rig check --virtual'")
+        results = check_rig(cfg, stream_s=stream_s)
+        title = f"rig of {cfg.path}" if cfg.path else "rig"
+    ok = passed(results)
+    if as_json:
+        print_json({"ok": ok, "checks": [r.to_dict() for r in results], **extra})
+    else:
+        _print_table(title, results, ok)
+    if not ok:
+        raise SystemExit(1)
+
+
+def _print_table(title: str, results, ok: bool) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=escape(f"haptic rig check: {title}"), title_justify="left")
+    for col in ("device", "check", "status", "value", "what to do"):
+        table.add_column(col, overflow="fold")
+    for r in results:
+        table.add_row(escape(r.device), escape(r.check), f"[{_STYLE[r.status]}]{r.status}[/]",
+                      escape(r.value), escape(r.hint))
+    console = Console()
+    console.print(table)
+    fails = sum(r.status == "fail" for r in results)
+    warns = sum(r.status == "warn" for r in results)
+    if ok:
+        console.print(f"[green]all devices pass[/]{f' ({warns} warning(s))' if warns else ''}")
+        return
+    console.print(f"[bold red]{fails} check(s) failed[/]{f', {warns} warning(s)' if warns else ''}:")
+    # One unwrapped line per failure, whatever the terminal width: easy to read out or paste.
+    for r in results:
+        if r.status == "fail":
+            console.print(escape(f"  {r.device} {r.check}: {r.value} -> {r.hint}"), soft_wrap=True)

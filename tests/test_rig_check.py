@@ -1,0 +1,170 @@
+"""``haptic rig check``: the ADC checks against the virtual board, thresholds, the command."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from haptic.acquisition import rig_check as rc
+from haptic.cli import cli
+from haptic.config import AdcConfig, RigConfig
+from haptic.drivers.dynamixel import ServoInfo
+from haptic.virtual.adc_board import VirtualAdcBoard
+from haptic.virtual.faults import parse_fault
+
+
+class FixedPlant:
+    def distal_deg(self) -> tuple[float, float]:
+        return (20.0, 35.0)
+
+
+def adc_results(*faults: str, stream_s: float = 0.4, timeout_s: float = 0.4) -> list[rc.CheckResult]:
+    with VirtualAdcBoard(FixedPlant(), faults=[parse_fault(f) for f in faults], seed=3) as vb:
+        cfg = RigConfig(adc=AdcConfig(port=vb.port, timeout_s=timeout_s))
+        return rc.check_adc(cfg, stream_s=stream_s)
+
+
+def by_check(results: list[rc.CheckResult]) -> dict[str, rc.CheckResult]:
+    return {r.check: r for r in results}
+
+
+def test_healthy_adc_passes_every_check():
+    results = adc_results()
+    assert rc.passed(results)
+    checks = by_check(results)
+    assert set(checks) == {"identify", "rate", "link", "theta_2l (A0)", "theta_2r (A1)"}
+    assert all(r.status == rc.PASS and r.hint == "" for r in results)
+    assert checks["identify"].value == "firmware 1.0.0, 2 channels, 12 bit"
+    assert checks["theta_2l (A0)"].value.startswith("20.0 deg")
+    assert checks["theta_2r (A1)"].value.startswith("35.0 deg")
+
+
+def test_stuck_channel_fails_naming_the_joint():
+    results = adc_results("adc.stuck=1")
+    assert not rc.passed(results)
+    failed = [r for r in results if r.status == rc.FAIL]
+    assert [(r.device, r.check) for r in failed] == [("adc", "theta_2r (A1)")]
+    assert "stuck at the rail" in failed[0].value
+    assert "wire" in failed[0].hint
+
+
+def test_mute_board_fails_identify_with_the_port():
+    results = adc_results("adc.mute")
+    assert len(results) == 1
+    r = results[0]
+    assert (r.check, r.status) == ("identify", rc.FAIL)
+    assert "no reply from the ADC board on /dev/" in r.value and r.hint
+
+
+def test_lost_frames_fail_the_link():
+    checks = by_check(adc_results("adc.gap=0.3"))
+    assert checks["link"].status == rc.FAIL
+    assert "lost without corruption" in checks["link"].hint
+    assert checks["rate"].status in (rc.WARN, rc.FAIL)
+
+
+def test_line_noise_warns_but_passes():
+    checks = by_check(adc_results("adc.garbage=0.2"))
+    assert checks["link"].status == rc.WARN
+    assert "noise" in checks["link"].hint
+    assert checks["rate"].status == rc.PASS
+
+
+def test_stall_fails_the_stream_and_keeps_what_came():
+    results = adc_results("adc.stall@0.1", stream_s=0.5, timeout_s=0.2)
+    checks = by_check(results)
+    assert checks["stream"].status == rc.FAIL
+    assert "stopped streaming" in checks["stream"].value
+    assert checks["theta_2l (A0)"].status == rc.PASS  # the frames before the stall were judged
+
+
+def test_unconfigured_devices_fail_with_what_to_set():
+    cfg = RigConfig()
+    (adc,) = rc.check_adc(cfg)
+    assert (adc.status, adc.value) == (rc.FAIL, "adc.port is not set")
+    (servos,) = rc.check_servos(cfg)
+    assert "servos.port" in servos.value and "haptic.toml" in servos.hint
+    (tek,) = rc.check_tekscan(cfg)
+    assert "tekscan.host" in tek.value
+
+
+def test_not_served_devices_are_warned_not_checked():
+    results = rc.check_rig(RigConfig(), stream_s=0.2, not_served={"tekscan"})
+    tek = [r for r in results if r.device == "tekscan"]
+    assert [(r.check, r.status) for r in tek] == [("served", rc.WARN)]
+
+
+@pytest.mark.parametrize("volts,temp,hw,expect", [
+    (11.1, 31.0, 0, {"input voltage": "pass", "temperature": "pass", "hardware error": "pass"}),
+    (8.0, 65.0, 0, {"input voltage": "warn", "temperature": "warn"}),
+    (5.9, 71.0, 0x20, {"input voltage": "fail", "temperature": "fail", "hardware error": "fail"}),
+])
+def test_servo_thresholds(volts, temp, hw, expect):
+    from haptic.drivers import dxl_registers as reg
+
+    results = by_check(rc._servo_results(ServoInfo(1, 1060, 46, volts, temp, hw), reg))
+    for check, status in expect.items():
+        assert results[check].status == status, check
+        assert (results[check].hint == "") == (status == "pass")
+    if hw:
+        assert "overload" in results["hardware error"].value
+
+
+def test_result_json_shape():
+    r = rc.CheckResult("adc", "rate", rc.WARN, "150 Hz", "do this")
+    assert r.to_dict() == {"device": "adc", "check": "rate", "status": "warn", "value": "150 Hz", "hint": "do this"}
+
+
+# -- the command -----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def no_config(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("HAPTIC_CONFIG", raising=False)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+
+
+def test_no_rig_described_says_how(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check"])
+    assert res.exit_code == 1
+    assert "haptic config init" in res.output and "--virtual" in res.output
+
+
+def test_fault_needs_virtual(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--fault", "adc.stuck=1"])
+    assert res.exit_code == 2
+    assert "--virtual" in res.output
+
+
+def test_virtual_rig_passes(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--json", "--seconds", "0.5"])
+    out = json.loads(res.output)
+    assert res.exit_code == 0, res.output
+    assert out["ok"] is True
+    devices = {c["device"] for c in out["checks"]}
+    assert {"servo 1", "servo 2", "adc"} <= devices
+    assert all(set(c) == {"device", "check", "status", "value", "hint"} for c in out["checks"])
+
+
+@pytest.mark.parametrize("fault,device,check,words", [
+    ("adc.stuck=1", "adc", "theta_2r (A1)", "stuck at the rail"),
+    ("servos.stall", "servo 1", "ping", "no reply from servo 1"),
+])
+def test_virtual_rig_with_a_fault_fails_naming_it(no_config, fault, device, check, words):
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", fault, "--seconds", "0.5"])
+    assert res.exit_code == 1
+    assert words in res.output
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", fault, "--json", "--seconds", "0.5"])
+    out = json.loads(res.output)
+    assert out["ok"] is False and out["faults"] == [fault]
+    failed = [(c["device"], c["check"]) for c in out["checks"] if c["status"] == "fail"]
+    assert failed == [(device, check)]
+
+
+def test_unknown_fault_is_a_usage_error(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", "adc.explode"])
+    assert res.exit_code == 2
+    assert "unknown fault adc.explode" in res.output
