@@ -90,7 +90,7 @@ class EpConfig:
     pwm_max: float = _opt(0.90, "highest PWM of the triangle, as a fraction of 885", min=0.0, max=1.0)
     ramp_s: float = _opt(20.0, "seconds of each ramp (up, then down); the squeeze lasts about 2 x ramp_s", min=0.1, max=600)
     hold_s: float = _opt(0.0, "seconds held at pwm_max between the ramps", min=0.0, max=600)
-    approach_s: float = _opt(3.0, "seconds at pwm_min before the up ramp, for the fingers to close onto the object", min=0.0, max=600)
+    approach_s: float = _opt(6.0, "seconds at pwm_min before the up ramp, for the fingers to close onto the object", min=0.0, max=600)
     control_hz: float = _opt(100.0, "control and servo sampling rate", min=1.0, max=1000.0)
     kinesthetic_steps: int = _opt(41, "kinesthetic samples per resampled grasp", min=2, max=10000)
     tactile_steps: int = _opt(21, "tactile frames per resampled grasp", min=2, max=10000)
