@@ -59,10 +59,12 @@ DEVICE_FACTORIES: dict[str, DeviceFactory] = {
 
 
 def make_plant(object_name: str | None, seed: int | None) -> Plant:
-    """The physics behind every device of the rig (the gripper-and-object model replaces this)."""
-    from .simple_plant import SimpleMotorPlant
+    """The physics behind every device of the rig: the virtual gripper holding ``object_name``
+    (default ``sponge``); an unknown name is a UsageError listing the catalog."""
+    from .gripper import VirtualGripper
+    from .objects import get_object
 
-    return SimpleMotorPlant(seed=seed)
+    return VirtualGripper(get_object(object_name or "sponge"), seed=seed)
 
 
 def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
@@ -71,7 +73,8 @@ def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
         e = endpoints["servos"]
         out["servos"] = {"port": e["port"], **({"baudrate": e["baudrate"]} if "baudrate" in e else {})}
     if "adc" in endpoints:
-        out["adc"] = {"port": endpoints["adc"]["port"]}
+        e = endpoints["adc"]
+        out["adc"] = {"port": e["port"], **({"baudrate": e["baudrate"]} if "baudrate" in e else {})}
     if "tekscan" in endpoints:
         e = endpoints["tekscan"]
         out["tekscan"] = {"host": e.get("host", "127.0.0.1"), "port": e["port"]}
