@@ -28,6 +28,7 @@ import io
 import math
 import os
 import re
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -72,6 +73,7 @@ _ELAPSED_RE = re.compile(rf"^({_NUMBER})\s*(?:s|sec|seconds)?$")
 #: characters a row of cells may hold; letters other than B (and e for exponents) mean the
 #: row is not data, and keeping them out also keeps numpy from accepting nan/inf/1_0
 _BAD_CELL_CHAR = re.compile(r"[^0-9.,Bb+\-eE \t]")
+_BAD_FAST_CHAR = re.compile(r"[^0-9.,Bb+\-eE \t\n]")
 _UTF8_BOM = b"\xef\xbb\xbf"
 
 
@@ -358,30 +360,7 @@ class TekscanAsciiReader:
     def _read_frame(self, number: int, line: int, fields_text: str | None) -> AsciiFrame:
         h = self.header
         elapsed, abs_time, raw_sum = self._frame_fields(fields_text)
-        rows: list[str] = []
-        for r in range(h.rows):
-            text = self._next_line()
-            if text is None or not text.strip(",") or text.startswith(("@@", "Frame")):
-                found = "the end of the file" if text is None else repr(_clip(text)) if text else "a blank line"
-                raise self._error(f"frame {number}: expected row {r + 1} of {h.rows} ({h.cols} cells), found {found}",
-                                  line=self._lineno + 1 if text is None else None)
-            if text.endswith(","):
-                text = text.rstrip(", \t")
-            n = text.count(",") + 1
-            if n != h.cols:
-                raise self._error(f"frame {number}, row {r + 1}: expected {h.cols} cells, found {n}")
-            rows.append(text)
-        first_row_line = self._lineno - h.rows + 1
-        joined = ",".join(rows)
-        values = None
-        if not _BAD_CELL_CHAR.search(joined):
-            try:
-                values = np.array(joined.replace("B", "nan").replace("b", "nan").split(","), dtype=np.float64)
-            except ValueError:
-                values = None
-        if values is None:
-            self._raise_bad_cell(number, rows, first_row_line)
-        values = values.reshape(h.rows, h.cols)
+        values = self._read_cells(number)
         mask = ~np.isnan(values)
         values[~mask] = 0.0
         total = float(values.sum())
@@ -401,6 +380,57 @@ class TekscanAsciiReader:
             self._first_number = number
         return AsciiFrame(index=number, t_s=t_s, cells=values, mask=mask, line=line, elapsed_s=elapsed,
                           abs_time=abs_time, raw_sum=raw_sum, raw_sum_ok=ok)
+
+    def _read_cells(self, number: int) -> np.ndarray:
+        """The ROWS lines of a frame as (rows, cols) float64, NaN for B cells."""
+        h = self.header
+        readline = self._fh.readline
+        lines = [readline() for _ in range(h.rows)]
+        first = self._lineno + 1
+        want = h.cols - 1
+        # Fast path, the whole frame at once: every row has the right number of commas and
+        # only cell characters, and numpy reads exactly rows*cols finite numbers or NaNs.
+        if lines[-1] and all(line.count(",") == want for line in lines):
+            joined = "".join(lines)
+            if not _BAD_FAST_CHAR.search(joined):
+                text = joined.replace("\n", ",").replace("B", "nan").replace("b", "nan")
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)  # numpy: "unmatched data"
+                    try:
+                        values = np.fromstring(text, sep=",")
+                    except ValueError:
+                        values = None
+                if values is not None and values.size == h.rows * h.cols and not np.isinf(values).any():
+                    self._lineno += h.rows
+                    return values.reshape(h.rows, h.cols)
+        return self._read_cells_slowly(number, lines, first)
+
+    def _read_cells_slowly(self, number: int, lines: list[str], first: int) -> np.ndarray:
+        """Row by row, to accept padded rows and to name the exact line of a fault."""
+        h = self.header
+        rows: list[str] = []
+        for r, raw in enumerate(lines):
+            self._lineno = first + r
+            text = raw.strip()
+            if not raw or not text.strip(",") or text.startswith(("@@", "Frame")):
+                found = "the end of the file" if not raw else repr(_clip(text)) if text else "a blank line"
+                raise self._error(f"frame {number}: expected row {r + 1} of {h.rows} ({h.cols} cells), found {found}")
+            if text.endswith(","):
+                text = text.rstrip(", \t")
+            n = text.count(",") + 1
+            if n != h.cols:
+                raise self._error(f"frame {number}, row {r + 1}: expected {h.cols} cells, found {n}")
+            rows.append(text)
+        joined = ",".join(rows)
+        if not _BAD_CELL_CHAR.search(joined):
+            try:
+                values = np.array(joined.replace("B", "nan").replace("b", "nan").split(","), dtype=np.float64)
+                if not np.isinf(values).any():
+                    return values.reshape(h.rows, h.cols)
+            except ValueError:
+                pass
+        self._raise_bad_cell(number, rows, first)
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def _frame_fields(self, text: str | None) -> tuple[float | None, str | None, float | None]:
         if text is None:
