@@ -86,7 +86,9 @@ class Grasp:
     rig: dict[str, Any] = field(default_factory=dict)  #: rig description incl. calibration
     ep: dict[str, Any] = field(default_factory=dict)  #: EP parameters
     resample: dict[str, Any] = field(default_factory=dict)  #: resampling window and parameters
-    provenance: dict[str, Any] = field(default_factory=dict)  #: e.g. source files of an import
+    #: e.g. source files of an import; ``provenance["group"]`` (e.g. "sponge_tube/7") names
+    #: one physical grasp for grouped train/test splits (GraspArrays.groups; default the uuid)
+    provenance: dict[str, Any] = field(default_factory=dict)
     software_version: str = ""
     notes: dict[str, Any] = field(default_factory=dict)  #: anything else worth keeping (JSON-able)
 
