@@ -11,7 +11,7 @@ Blocks of the two alternate, so drifts in machine load hit both alike; ``ratio``
 median over rounds of servobus / bare_sdk of adjacent blocks. Goal: ratio >= 0.9. Prints
 ONE JSON object.
 
-    python benchmarks/servo_loop.py [--cycles 500] [--rounds 6]
+    python benchmarks/servo_loop.py [--cycles 100] [--rounds 40] [--plant simple|gripper]
 """
 
 from __future__ import annotations
@@ -68,11 +68,13 @@ def servobus_block(bus: ServoBus, cycles: int) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cycles", type=int, default=500, help="cycles per block")
-    ap.add_argument("--rounds", type=int, default=10, help="blocks of each kind, alternating")
+    ap.add_argument("--cycles", type=int, default=100, help="cycles per block")
+    ap.add_argument("--rounds", type=int, default=40, help="blocks of each kind, alternating")
+    ap.add_argument("--plant", default="simple", choices=["simple", "gripper"],
+                    help="physics behind the emulator (simple: the bus alone)")
     args = ap.parse_args()
     bare, ours = [], []
-    with VirtualRig() as rig:
+    with VirtualRig(plant=args.plant) as rig:
         cfg = rig.config().servos
         with ServoBus.from_config(cfg) as bus, bus.ep_session():
             # the same servos, the same settings (PWM mode, Return Delay 0), a second handle
@@ -82,9 +84,14 @@ def main() -> int:
             ph = PacketHandler(2.0)
             servobus_block(bus, 50)  # warm-up
             bare_block(port, ph, cfg.ids, 50)
-            for _ in range(args.rounds):
-                bare.append(bare_block(port, ph, cfg.ids, args.cycles))
-                ours.append(servobus_block(bus, args.cycles))
+            for r in range(args.rounds):
+                # ABBA order: neither kind always runs first after the other
+                if r % 2:
+                    ours.append(servobus_block(bus, args.cycles))
+                    bare.append(bare_block(port, ph, cfg.ids, args.cycles))
+                else:
+                    bare.append(bare_block(port, ph, cfg.ids, args.cycles))
+                    ours.append(servobus_block(bus, args.cycles))
             port.closePort()
             stats = bus.stats
     bare_rate, ours_rate = statistics.median(bare), statistics.median(ours)
@@ -100,7 +107,8 @@ def main() -> int:
         "ratio_of_medians": round(ours_rate / bare_rate, 3),
         "goal_ratio": 0.9,
         "meets_goal": ratio >= 0.9,
-        "per_block": {"bare_sdk": [round(x, 1) for x in bare], "servobus": [round(x, 1) for x in ours]},
+        "paired_ratio_quartiles": [round(q, 3) for q in statistics.quantiles(paired, n=4)],
+        "plant": args.plant,
         "cycles_per_block": args.cycles,
         "rounds": args.rounds,
         "servobus_retries": stats.retries,

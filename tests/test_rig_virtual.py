@@ -16,6 +16,7 @@ from haptic.config import RigConfig, parse_config
 from haptic.errors import UsageError
 from haptic.virtual.plant import Plant
 from haptic.virtual.rig import DEVICE_FACTORIES, VirtualRig, make_plant
+from haptic.virtual.simple_plant import SimpleMotorPlant
 
 
 def _start(*args: str) -> tuple[subprocess.Popen, dict]:
@@ -96,6 +97,18 @@ def test_sigterm_stops_it_with_exit_0_and_ids_come_from_the_config(tmp_path):
             proc.wait()
 
 
+def test_simple_plant_option():
+    proc, endpoints = _start("--plant", "simple", "--seed", "4")
+    try:
+        assert "servos" in endpoints
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def test_bad_fault_spec_is_a_one_line_usage_error():
     done = subprocess.run([sys.executable, "-m", "haptic", "rig", "virtual", "--fault", "servos.melt=1"],
                           capture_output=True, text=True, timeout=60)
@@ -132,10 +145,14 @@ def test_virtual_rig_start_errors_are_haptic_errors():
 
 def test_contract_servos_registered_and_plant_protocol():
     assert "servos" in DEVICE_FACTORIES
-    plant = make_plant(None, seed=1)
+    rig_plant = make_plant(None, seed=1)  # whatever physics the rig uses: the Plant protocol
+    assert isinstance(rig_plant, Plant)
+    assert rig_plant.tactile().shape == (28, 50) and rig_plant.tactile().dtype.name == "uint8"
+    plant = SimpleMotorPlant(seed=1)
     assert isinstance(plant, Plant)
     img = plant.tactile()
-    assert img.shape == (28, 50) and img.dtype.name == "uint8" and img.max() < 10
+    assert img.shape == (28, 50) and img.dtype.name == "uint8" and 0 < img.max() < 10  # noise only
+    assert plant.distal_deg() == plant.distal_deg()  # the distal joints do not move
     plant.command(0, 0.5, True)
     assert plant.servo_state(0).pwm_frac == 0.5
     assert plant.servo_state(1).pwm_frac == 0.0  # the other finger is untouched

@@ -42,7 +42,7 @@ def _sdk_read(port_name: str, servo_id: int, r: reg.Register) -> int:
 
 @pytest.fixture(scope="module")
 def rig():
-    with VirtualRig() as r:
+    with VirtualRig(plant="simple") as r:
         yield r
 
 
@@ -194,13 +194,13 @@ def test_latency_timer_above_1ms_warns_how_to_fix(rig, tmp_path, monkeypatch):
 
 
 def test_wrong_model_is_refused():
-    with VirtualRig(faults=["servos.model=1200"]) as rig:
+    with VirtualRig(faults=["servos.model=1200"], plant="simple") as rig:
         with pytest.raises(ServoError, match=r"servo 1 .* model number 1200, not an XL430-W250 \(1060\)"):
             _bus(rig).open()
 
 
 def test_dropped_replies_are_retried_and_counted():
-    with VirtualRig(faults=["servos.drop_reply=0.2"]) as rig:
+    with VirtualRig(faults=["servos.drop_reply=0.2"], plant="simple") as rig:
         with _bus(rig, retries=6) as bus, bus.ep_session():
             for _ in range(30):
                 bus.write_pwm((0.1, 0.1))
@@ -212,7 +212,7 @@ def test_dropped_replies_are_retried_and_counted():
 
 
 def test_every_reply_dropped_is_a_communication_error():
-    with VirtualRig(faults=["servos.drop_reply=1"]) as rig:
+    with VirtualRig(faults=["servos.drop_reply=1"], plant="simple") as rig:
         bus = _bus(rig, retries=2)
         with pytest.raises(ServoCommunicationError, match="no reply from servo 1"):
             bus.open()
@@ -220,7 +220,7 @@ def test_every_reply_dropped_is_a_communication_error():
 
 
 def test_corrupt_replies_are_retried_and_counted():
-    with VirtualRig(faults=["servos.corrupt_crc=0.2"]) as rig:
+    with VirtualRig(faults=["servos.corrupt_crc=0.2"], plant="simple") as rig:
         with _bus(rig, retries=6) as bus, bus.ep_session():
             for _ in range(30):
                 bus.write_pwm((0.1, 0.1))
@@ -229,7 +229,7 @@ def test_corrupt_replies_are_retried_and_counted():
 
 
 def test_always_corrupt_is_a_communication_error():
-    with VirtualRig(faults=["servos.corrupt_crc=1"]) as rig:
+    with VirtualRig(faults=["servos.corrupt_crc=1"], plant="simple") as rig:
         bus = _bus(rig, retries=1)
         with pytest.raises(ServoCommunicationError, match="corrupt replies from servo 1"):
             bus.open()
@@ -237,7 +237,7 @@ def test_always_corrupt_is_a_communication_error():
 
 
 def test_overload_gives_torque_off_reboot_and_a_hardware_error():
-    with VirtualRig(faults=["servos.overload=2@0.2"]) as rig:
+    with VirtualRig(faults=["servos.overload=2@0.2"], plant="simple") as rig:
         with _bus(rig) as bus:
             with pytest.raises(ServoHardwareError) as exc:
                 with bus.ep_session():
@@ -262,7 +262,7 @@ def test_overload_gives_torque_off_reboot_and_a_hardware_error():
 
 
 def test_stalled_bus_is_a_communication_error_and_close_never_raises():
-    with VirtualRig(faults=["servos.stall@0.2"]) as rig:
+    with VirtualRig(faults=["servos.stall@0.2"], plant="simple") as rig:
         bus = _bus(rig, retries=1)
         bus.open()
         with pytest.raises(ServoCommunicationError, match="no reply from servo"):

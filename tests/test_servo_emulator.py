@@ -26,7 +26,7 @@ from haptic.virtual.simple_plant import SimpleMotorPlant
 
 @pytest.fixture(scope="module")
 def rig():
-    with VirtualRig() as r:
+    with VirtualRig(plant="simple") as r:
         yield r
 
 

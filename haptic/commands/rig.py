@@ -21,8 +21,11 @@ def rig() -> None:
 @click.option("--seed", type=int, default=None, help="Random seed of the physics and sensor noise.")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC",
               help="Inject a fault, e.g. servos.drop_reply=0.2, servos.overload@1.5 (repeatable).")
+@click.option("--plant", type=click.Choice(["gripper", "simple"]), default="gripper", show_default=True,
+              help="Physics: the gripper with the object, or free fingers with nothing to grasp.")
 @config_option
-def virtual(object_name: str | None, seed: int | None, faults: tuple[str, ...], config_path: str | None) -> None:
+def virtual(object_name: str | None, seed: int | None, faults: tuple[str, ...], plant: str,
+            config_path: str | None) -> None:
     """Serve the virtual rig in the foreground until Ctrl-C or SIGTERM.
 
     The first line on stdout is one JSON object naming the endpoints, e.g.
@@ -34,4 +37,4 @@ def virtual(object_name: str | None, seed: int | None, faults: tuple[str, ...], 
     from ..virtual.rig import serve
 
     cfg = load_config(config_path)
-    raise SystemExit(serve(object_name, seed, list(faults), cfg))
+    raise SystemExit(serve(object_name, seed, list(faults), cfg, plant=plant))

@@ -14,6 +14,7 @@ or ``haptic rig virtual``.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import select
@@ -67,6 +68,20 @@ def make_plant(object_name: str | None, seed: int | None) -> Plant:
     return VirtualGripper(get_object(object_name or "sponge"), seed=seed)
 
 
+#: ``plant="simple"``: free fingers, first-order motors, no object (the servo bus's own tests)
+PLANT_KINDS = ("gripper", "simple")
+
+
+def _build_plant(kind: str, object_name: str | None, seed: int | None) -> Plant:
+    if kind not in PLANT_KINDS:
+        raise UsageError(f"unknown plant {kind!r}", hint="choose one of: " + ", ".join(PLANT_KINDS))
+    if kind == "simple":
+        from .simple_plant import SimpleMotorPlant
+
+        return SimpleMotorPlant(seed=seed)
+    return make_plant(object_name, seed)
+
+
 def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
     out: dict[str, dict] = {}
     if "servos" in endpoints:
@@ -82,18 +97,18 @@ def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
 
 
 def serve(object_name: str | None = None, seed: int | None = None, faults: list[str] | tuple = (),
-          config: RigConfig | None = None) -> int:
+          config: RigConfig | None = None, plant: str = "gripper") -> int:
     """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop."""
     cfg = config if config is not None else RigConfig()
     specs = [parse_fault(f) if isinstance(f, str) else f for f in faults]
     check_devices(specs, set(DEVICE_FACTORIES))
-    plant = make_plant(object_name, seed)
+    plant_obj = _build_plant(plant, object_name, seed)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     devices: list[VirtualDevice] = []
     try:
         # build every device first, so a bad fault spec fails before anything is served
-        built = [factory(plant, specs, cfg) for factory in DEVICE_FACTORIES.values()]
+        built = [factory(plant_obj, specs, cfg) for factory in DEVICE_FACTORIES.values()]
         endpoints = {}
         for dev in built:
             endpoints[dev.name] = dev.start()
@@ -122,7 +137,7 @@ class VirtualRig:
 
     def __init__(self, object_name: str | None = None, seed: int | None = None,
                  faults: list[str] | tuple = (), startup_timeout_s: float = 20,
-                 config_path: str | os.PathLike | None = None) -> None:
+                 config_path: str | os.PathLike | None = None, plant: str = "gripper") -> None:
         self.object_name = object_name
         self.seed = seed
         self.faults = [str(f) for f in faults]
@@ -130,6 +145,7 @@ class VirtualRig:
             parse_fault(f)  # a malformed spec is the caller's error, raised here and now
         self.startup_timeout_s = startup_timeout_s
         self.config_path = config_path
+        self.plant = plant
         self.endpoints: dict = {}
         self.proc: subprocess.Popen | None = None
 
@@ -141,6 +157,8 @@ class VirtualRig:
             cmd += ["--seed", str(self.seed)]
         for f in self.faults:
             cmd += ["--fault", f]
+        if self.plant != "gripper":
+            cmd += ["--plant", self.plant]
         if self.config_path is not None:
             cmd += ["--config", str(self.config_path)]
         return cmd
@@ -148,6 +166,10 @@ class VirtualRig:
     def __enter__(self) -> VirtualRig:
         self.proc = subprocess.Popen(self.command(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      start_new_session=True)
+        # drain stderr all along (a full pipe would block the rig), keeping the last lines
+        self.stderr_tail: collections.deque[str] = collections.deque(maxlen=50)
+        self._stderr_thread = threading.Thread(target=self._drain_stderr, daemon=True)
+        self._stderr_thread.start()
         line = self._first_line()
         try:
             self.endpoints = json.loads(line)
@@ -155,6 +177,11 @@ class VirtualRig:
             self._kill()
             raise DeviceError(f"virtual rig printed {line[:200]!r} instead of its endpoints") from None
         return self
+
+    def _drain_stderr(self) -> None:
+        assert self.proc is not None and self.proc.stderr is not None
+        for raw in self.proc.stderr:
+            self.stderr_tail.append(raw.decode(errors="replace").rstrip("\n"))
 
     def _first_line(self) -> str:
         assert self.proc is not None and self.proc.stdout is not None
@@ -175,8 +202,9 @@ class VirtualRig:
                 buf += chunk
         if b"\n" not in buf:
             self.proc.wait(timeout=5)
-            err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.stderr else ""
-            msg = err.splitlines()[-1] if err else f"exit code {self.proc.returncode}"
+            self._stderr_thread.join(timeout=5)
+            lines = [ln for ln in self.stderr_tail if ln.strip()]
+            msg = lines[-1] if lines else f"exit code {self.proc.returncode}"
             msg = msg.removeprefix("error: ")
             cls = UsageError if self.proc.returncode == UsageError.exit_code else DeviceError
             raise cls(f"virtual rig failed to start: {msg}")
@@ -205,6 +233,7 @@ class VirtualRig:
                 self.proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 self._kill()
+        self._stderr_thread.join(timeout=5)
         for f in (self.proc.stdout, self.proc.stderr):
             if f is not None:
                 f.close()
@@ -216,10 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--fault", action="append", default=[])
     ap.add_argument("--config", default=None)
+    ap.add_argument("--plant", default="gripper", choices=PLANT_KINDS)
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config) if args.config else RigConfig()
-        return serve(args.object_name, args.seed, args.fault, cfg)
+        return serve(args.object_name, args.seed, args.fault, cfg, plant=args.plant)
     except HapticError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return exc.exit_code
