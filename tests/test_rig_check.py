@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from haptic.acquisition import rig_check as rc
 from haptic.cli import cli
-from haptic.config import AdcConfig, RigConfig
+from haptic.config import AdcConfig, RigConfig, TekscanConfig
 from haptic.drivers.dynamixel import ServoInfo
+from haptic.drivers.tekscan import Frame
 from haptic.virtual.adc_board import VirtualAdcBoard
 from haptic.virtual.faults import parse_fault
 
@@ -168,3 +170,59 @@ def test_unknown_fault_is_a_usage_error(no_config):
     res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", "adc.explode"])
     assert res.exit_code == 2
     assert "unknown fault adc.explode" in res.output
+
+
+# -- Tekscan (engineer C's virtual bridge, in this process) ------------------------------------
+
+
+class PressedPlant:
+    """A contact patch of 120 raw with one dead column in it, and optional saturated sensels."""
+
+    def __init__(self, dead_col: int | None = None, saturated: int = 0) -> None:
+        img = np.zeros((28, 50), dtype=np.uint8)
+        img[5:16, 10:31] = 120
+        if dead_col is not None:
+            img[:, dead_col] = 0
+        if saturated:
+            img.flat[-saturated:] = 255  # the last row, outside the contact
+        self.img = img
+
+    def distal_deg(self) -> tuple[float, float]:
+        return (0.0, 0.0)
+
+    def tactile(self) -> np.ndarray:
+        return self.img.copy()
+
+
+def tekscan_results(plant, *faults: str) -> list[rc.CheckResult]:
+    from haptic.virtual.tekscan_bridge import VirtualTekscanBridge
+
+    bridge = VirtualTekscanBridge(plant, [parse_fault(f) for f in faults], seed=1)
+    ep = bridge.start()
+    try:
+        cfg = RigConfig(tekscan=TekscanConfig(host=ep["host"], port=ep["port"], timeout_s=0.5))
+        return rc.check_tekscan(cfg, stream_s=0.4)
+    finally:
+        bridge.stop()
+
+
+def test_tekscan_dead_column_in_a_contact_is_found():
+    checks = by_check(tekscan_results(PressedPlant(dead_col=20)))
+    assert checks["connect"].status == rc.PASS
+    assert checks["dead sensels"].status == rc.WARN
+    assert checks["dead sensels"].value.startswith("11 at 0 inside a contact")  # rows 5..15 of column 20
+    assert checks["saturated sensels"].status == rc.PASS
+
+
+def test_tekscan_saturated_sensels_fail():
+    checks = by_check(tekscan_results(PressedPlant(saturated=12)))
+    assert checks["saturated sensels"].status == rc.FAIL
+    assert checks["saturated sensels"].value.startswith("12 at 255")
+    assert checks["dead sensels"].status == rc.PASS
+
+
+def test_tekscan_resting_noise_is_not_judged_dead():
+    rng = np.random.default_rng(0)
+    frames = [Frame(i, i * 0.01, np.where(rng.random((28, 50)) < 0.2, rng.integers(4, 30, (28, 50)), 0).astype(float),
+                    np.ones((28, 50), bool)) for i in range(50)]
+    assert rc._dead_in_contact(frames) == (0, 0)

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Literal
 
+import numpy as np
+
 from ..config import RigConfig
 from ..errors import HapticError
 
@@ -46,6 +48,9 @@ LIMITS = {
     # Sensels at 255 in every frame of an unloaded check: a short in the sensor or its cable.
     "saturated_warn": 1,
     "saturated_fail": 10,
+    # Mean raw value of a sensel's neighbours that means "inside a contact": sensor noise
+    # stays below ~10 raw (the virtual sensor's resting pattern peaks at 10), a press is far above.
+    "dead_neighbour_mean_raw": 20.0,
 }
 
 HINT_ADC_WIRE = ("a wire is off or the wiper is broken: check that potentiometer's three wires "
@@ -205,16 +210,17 @@ def check_adc(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]:
     out = [CheckResult("adc", "identify", PASS,
                        f"firmware {info.firmware_version}, {info.channels} channels, {info.resolution_bits} bit")]
     samples = []
+    stream_error: HapticError | None = None
     try:
         board.start()
         end = time.monotonic() + stream_s
         while time.monotonic() < end:
             samples += board.read(1, timeout_s=ac.timeout_s)
-        stream_error = None
     except HapticError as exc:
         stream_error = exc
     finally:
-        samples += board.read_available()
+        if board.is_open:  # after a disconnect there is nothing more to drain
+            samples += board.read_available()
         board.close()
 
     if stream_error is not None:
@@ -277,7 +283,7 @@ def check_tekscan(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]
         return [CheckResult("tekscan", "configured", FAIL, "tekscan.host is not set",
                             'set host = "192.168.1.20" under [tekscan] in haptic.toml, '
                             "or enabled = false for a kinesthetic-only rig")]
-    from ..drivers.tekscan import RAW_SATURATED, dead_sensels, stuck_sensels
+    from ..drivers.tekscan import RAW_SATURATED, stuck_sensels
     from ..drivers.tekscan_bridge import TekscanBridgeClient
 
     client = TekscanBridgeClient(tc.host, tc.port, timeout_s=tc.timeout_s)
@@ -339,8 +345,33 @@ def check_tekscan(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]
                                "" if status == PASS else
                                "nothing should press the sensor during the check; if nothing does, the sensor "
                                "or its handle is damaged (a short)"))
-        dead = int(dead_sensels(plain).sum())
-        out.append(CheckResult("tekscan", "dead sensels", PASS if dead == 0 else WARN,
-                               f"{dead} at 0 in every loaded frame",
-                               "" if dead == 0 else "broken traces in the sensor: replace it if they cover the contact area"))
+        dead, judged = _dead_in_contact(plain)
+        if judged == 0:
+            out.append(CheckResult("tekscan", "dead sensels", PASS,
+                                   "not judged: nothing presses the sensor (press it during the check to test)"))
+        else:
+            out.append(CheckResult("tekscan", "dead sensels", PASS if dead == 0 else WARN,
+                                   f"{dead} at 0 inside a contact ({judged} sensels judged)",
+                                   "" if dead == 0 else
+                                   "broken traces in the sensor: replace it if they cover the contact area"))
     return out
+
+
+def _dead_in_contact(frames) -> tuple[int, int]:
+    """Dead sensels that can be told from unloaded ones: (dead, sensels judged).
+
+    A sensel that reads 0 is only suspicious where something presses: outside a contact a
+    healthy sensel reads 0 too (and sensor noise is no contact). So a sensel is judged only
+    when both its neighbours along its row, or both along its column, average at least
+    ``dead_neighbour_mean_raw`` over the check (it lies inside a contact, not on its rim),
+    and it is dead when it then reads 0 in every frame: the hole, row or column that a
+    broken trace leaves in a contact patch.
+    """
+    cells = np.stack([f.cells for f in frames])
+    mask = frames[0].mask
+    pressed = np.pad(np.where(mask, cells.mean(axis=0), 0.0) >= LIMITS["dead_neighbour_mean_raw"], 1)
+    between_row = pressed[1:-1, :-2] & pressed[1:-1, 2:]
+    between_col = pressed[:-2, 1:-1] & pressed[2:, 1:-1]
+    judged = (between_row | between_col) & mask
+    dead = judged & np.all(cells == 0, axis=0)
+    return int(dead.sum()), int(judged.sum())

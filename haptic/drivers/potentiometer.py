@@ -180,8 +180,17 @@ class PotentiometerBoard:
 
     # -- samples --------------------------------------------------------------------
 
+    @property
+    def is_open(self) -> bool:
+        """False before open(), after close(), and after the board disconnected."""
+        return self._ser is not None
+
     def read_available(self) -> list[PotSample]:
-        """Whatever arrived since the last call, without waiting."""
+        """Whatever arrived since the last call, without waiting.
+
+        After :meth:`read` raised, this first returns the samples that read had gathered;
+        once the port is gone (a disconnect) that is all it returns.
+        """
         if self._carry:
             out, self._carry = self._carry, []
             return out + (self._samples(self._read_bytes(0)) if self._ser is not None else [])
