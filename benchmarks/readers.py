@@ -3,9 +3,10 @@
 Each figure comes with a baseline measured in the same run on the same input:
 
 * ``ascii``: :func:`haptic.drivers.tekscan_ascii.iter_frames` over the shared I-Scan
-  fixture (``../shared/fixtures/tekscan/iscan_test.csv``) when present, else a generated
-  28 x 50 raw export; baseline: a naive pure-Python reader (``float()`` per cell) of the
-  same file, which checks nothing.
+  fixture (``../shared/fixtures/tekscan/iscan_test.csv``, 28 x 28, 309 frames) when present,
+  else a generated export; ``ascii_generated_28x50`` always over a generated 28 x 50 raw
+  export (the 6077's size). Baseline: a naive pure-Python reader (``float()`` per cell) of
+  the same file, which checks nothing.
 * ``adc``: ``haptic.drivers.adc_protocol.FrameDecoder().feed`` over a stream of
   ``encode_frame`` packets (2 channels) fed in 4 KiB chunks, as a serial port delivers
   them; baseline: ``struct.unpack_from`` over the same, perfectly aligned packets (no sync
@@ -13,9 +14,11 @@ Each figure comes with a baseline measured in the same run on the same input:
 * ``bridge``: ``BridgeDecoder().feed`` + ``parse_frame`` over 28 x 50 FRAME messages in
   64 KiB chunks; baseline: ``np.frombuffer`` slicing of the same aligned messages.
 
-Every figure is the median of ``--repeats`` runs. Prints ONE JSON object.
+Benchmark and baseline alternate ``--repeats`` times; each rate is the median, and each
+ratio the median of the paired ratios (load swings on a shared machine hit both alike).
+Prints ONE JSON object.
 
-    python benchmarks/readers.py [--repeats 5] [--frames 2000]
+    python benchmarks/readers.py [--repeats 9] [--frames 2000]
 """
 
 from __future__ import annotations
@@ -39,13 +42,22 @@ from haptic.drivers.tekscan_ascii import iter_frames
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "tekscan" / "iscan_test.csv"
 
 
-def _median_rate(fn, repeats: int) -> tuple[float, int]:
-    rates, n = [], 0
+def _paired(fn, baseline, repeats: int) -> tuple[float, float, float, int]:
+    """Alternate the two (A, B, A, B...) so load swings hit both; medians and paired ratio."""
+    rates, bases, ratios, n = [], [], [], 0
     for _ in range(repeats):
         t0 = time.perf_counter()
         n = fn()
-        rates.append(n / (time.perf_counter() - t0))
-    return statistics.median(rates), n
+        a = n / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        m = baseline()
+        b = m / (time.perf_counter() - t0)
+        if m != n:
+            raise RuntimeError(f"benchmark and baseline disagree: {n} vs {m} frames")
+        rates.append(a)
+        bases.append(b)
+        ratios.append(a / b)
+    return statistics.median(rates), statistics.median(bases), statistics.median(ratios), n
 
 
 def _generated_export(path: Path, frames: int, rows: int = 28, cols: int = 50) -> None:
@@ -77,24 +89,24 @@ def _naive_ascii(path: Path) -> int:
     return frames
 
 
-def bench_ascii(repeats: int, frames: int) -> dict:
+def bench_ascii(repeats: int, frames: int, path: Path | None) -> dict:
+    """The fixture when ``path`` is given, else a generated 28 x 50 raw export (the 6077's size)."""
     tmp = None
-    if FIXTURE.is_file():
-        path, source = FIXTURE, "shared fixture iscan_test.csv (I-Scan, 28x28, 309 frames)"
+    if path is not None:
+        source = f"shared fixture {path.name}"
     else:
         tmp = tempfile.TemporaryDirectory()
         path = Path(tmp.name) / "generated.csv"
         _generated_export(path, frames)
         source = f"generated raw export, 28x50, {frames} frames"
     try:
-        rate, n = _median_rate(lambda: sum(1 for _ in iter_frames(path)), repeats)
-        naive, n2 = _median_rate(lambda: _naive_ascii(path), repeats)
+        rate, naive, ratio, n = _paired(lambda: sum(1 for _ in iter_frames(path)), lambda: _naive_ascii(path),
+                                        repeats)
     finally:
         if tmp is not None:
             tmp.cleanup()
-    assert n == n2, (n, n2)
     return {"source": source, "frames": n, "frames_per_s": round(rate), "naive_python_frames_per_s": round(naive),
-            "ratio_vs_naive": round(rate / naive, 2)}
+            "ratio_vs_naive": round(ratio, 2)}
 
 
 def bench_adc(repeats: int, frames: int) -> dict:
@@ -121,11 +133,9 @@ def bench_adc(repeats: int, frames: int) -> dict:
             count += 1
         return count
 
-    rate, got = _median_rate(decode, repeats)
-    base, got2 = _median_rate(aligned, repeats)
-    assert got == got2 == n, (got, got2, n)
+    rate, base, ratio, _ = _paired(decode, aligned, repeats)
     return {"frames": n, "channels": 2, "packet_bytes": size, "frames_per_s": round(rate),
-            "aligned_unpack_frames_per_s": round(base), "ratio_vs_aligned": round(rate / base, 2)}
+            "aligned_unpack_frames_per_s": round(base), "ratio_vs_aligned": round(ratio, 2)}
 
 
 def bench_bridge(repeats: int, frames: int) -> dict:
@@ -153,16 +163,14 @@ def bench_bridge(repeats: int, frames: int) -> dict:
             count += 1
         return count
 
-    rate, got = _median_rate(decode, repeats)
-    base, got2 = _median_rate(aligned, repeats)
-    assert got == got2 == frames
+    rate, base, ratio, _ = _paired(decode, aligned, repeats)
     return {"frames": frames, "message_bytes": size, "frames_per_s": round(rate),
-            "aligned_frombuffer_frames_per_s": round(base), "ratio_vs_aligned": round(rate / base, 2)}
+            "aligned_frombuffer_frames_per_s": round(base), "ratio_vs_aligned": round(ratio, 2)}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--frames", type=int, default=2000)
     args = ap.parse_args()
     out = {
@@ -170,7 +178,8 @@ def main() -> int:
         "machine": {"platform": platform.platform(), "python": sys.version.split()[0], "numpy": np.__version__,
                     "cpus": os.cpu_count()},
         "repeats": args.repeats,
-        "ascii": bench_ascii(args.repeats, args.frames),
+        "ascii": bench_ascii(args.repeats, args.frames, FIXTURE if FIXTURE.is_file() else None),
+        "ascii_generated_28x50": bench_ascii(args.repeats, args.frames, None),
         "adc": bench_adc(args.repeats, args.frames),
         "bridge": bench_bridge(args.repeats, args.frames),
     }
