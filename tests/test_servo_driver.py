@@ -273,3 +273,16 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
                     bus.read_sample()
         bus.close()  # torque off cannot be confirmed: best effort, no exception
         assert bus.stats.rx_timeouts >= 2
+
+
+def test_one_stalled_servo_is_named():
+    with VirtualRig(faults=["servos.stall=2@0.2"], plant="simple") as rig:
+        with _bus(rig, retries=1) as bus:
+            with pytest.raises(ServoCommunicationError, match="no reply from servo 2") as exc:
+                with bus.ep_session():
+                    deadline = time.monotonic() + 5
+                    while time.monotonic() < deadline:
+                        bus.write_pwm((0.1, 0.1))
+                        bus.read_sample()
+            assert exc.value.servo_id == 2
+            assert bus.read_register(1, reg.TORQUE_ENABLE) == 0  # the healthy finger was stopped

@@ -465,8 +465,8 @@ class ServoBus:
                 port.is_using = False
             self._count_failure(result)
         else:
-            missing = next((i for i in self.ids if not gsr.isAvailable(i, reg.SAMPLE_START, reg.SAMPLE_LENGTH)),
-                           None)
+            # the SDK reads the replies in order and leaves the failed one's data empty
+            missing = next((i for i in self.ids if len(gsr.data_dict.get(i) or ()) < reg.SAMPLE_LENGTH), None)
             raise self._comm_error(missing, "SYNC READ Present PWM..Position", result)
         # one unpack per servo of the 12 bytes Present PWM, Load, Velocity, Position (signed)
         left, right = self.ids

@@ -42,11 +42,11 @@ from .plant import LEFT, RIGHT, Plant
 from .pty import PtyEndpoint
 
 SERVO_FAULTS = {
-    "drop_reply": "=P drop each status packet with probability P (default 1)",
-    "corrupt_crc": "=P corrupt the CRC of each status packet with probability P (default 1)",
-    "overload": "[=ID] servo ID (default the left one) trips its overload protection: Hardware Error "
+    "drop_reply": "[=P][@T] drop each status packet with probability P (default 1)",
+    "corrupt_crc": "[=P][@T] corrupt the CRC of each status packet with probability P (default 1)",
+    "overload": "[=ID][@T] servo ID (default the left one) trips its overload protection: Hardware Error "
                 "Status bit 5, torque off, alert bit in every status, until REBOOT",
-    "stall": "the whole bus stops answering, for good",
+    "stall": "[=ID][@T] servo ID (default: every servo) stops answering, for good",
     "model": "=N the servos report model number N (a wrong servo on the bus; XL330-M288 is 1200)",
 }
 
@@ -299,14 +299,18 @@ class ServoBusEmulator:
                         break
                     self._handle(pkt, time.monotonic())
 
+    def _stalled(self, sv: Xl430, now: float) -> bool:
+        f = self._active("stall", now)
+        return f is not None and (f.value is None or int(f.value) == sv.servo_id)
+
     def _listening(self, sv: Xl430, now: float) -> bool:
-        if self._active("stall", now) is not None:
+        if self._stalled(sv, now):
             return False
         return now >= self._deaf_until.get(sv.servo_id, 0.0)
 
     def _reply(self, sv: Xl430, error: int, params: bytes = b"") -> None:
         now = time.monotonic()
-        if self._active("stall", now) is not None:
+        if self._stalled(sv, now):
             return
         pkt = bytearray(encode_status(sv.servo_id, error | sv.status_error(), params))
         f = self._active("drop_reply", now)
