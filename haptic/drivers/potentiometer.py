@@ -70,6 +70,12 @@ class AdcStats:
 
 
 class PotentiometerBoard:
+    """The ADC board on one serial port: ``with PotentiometerBoard(port) as adc: adc.start(); adc.read(10)``.
+
+    Not thread-safe: one thread drives it (the recorder's loop). Every failure is an
+    :class:`~haptic.errors.AdcError` naming the port.
+    """
+
     def __init__(self, port: str, *, baudrate: int = 115200,
                  calibration: tuple[ChannelCalibration, ChannelCalibration] = (
                      ChannelCalibration(), ChannelCalibration()),
@@ -104,6 +110,8 @@ class PotentiometerBoard:
 
     def open(self) -> BoardInfo:
         """Open the port and identify the board; a board left streaming is stopped first."""
+        if self._ser is not None and self.info is not None:
+            return self.info
         try:
             self._ser = serial.Serial(self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s)
         except serial.SerialException as exc:
