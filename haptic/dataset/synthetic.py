@@ -60,7 +60,7 @@ def synthetic_grasp(label: str = "sponge_tube", *, seed: int = 0, ep_s: float = 
 
     res = resample_streams(servos=servos, potentiometers=pots, tactile=tac, commands=commands)
     g = Grasp(
-        label=label, uuid=str(uuidlib.UUID(int=int(rng.integers(0, 2**62)) << 64 | seed, version=4)),
+        label=label, uuid=str(uuidlib.UUID(bytes=rng.bytes(16), version=4)),
         source="virtual",
         started_utc=datetime(2026, 1, 1, tzinfo=UTC).isoformat(),
         session_id="synthetic", operator="test",
