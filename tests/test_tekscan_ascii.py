@@ -428,3 +428,22 @@ def test_fuzz_random_bytes(tmp_path_factory, blob):
         summarize(p)
     except FormatError:
         pass
+
+
+_HEADER_KEYS = ["ROWS", "COLS", "START_FRAME", "END_FRAME", "SECONDS_PER_FRAME", "UNITS", "ROW_SPACING",
+                "COL_SPACING", "SENSEL_AREA", "SATURATION_PRESSURE", "COMMENTS:", "ASCII_DATA", "Frame", "B,B"]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(_HEADER_KEYS), st.text(max_size=12)), max_size=8), st.data())
+def test_fuzz_header_values_of_any_unicode(tmp_path_factory, pairs, data):
+    good = _good_text(tmp_path_factory).splitlines()
+    for key, value in pairs:
+        i = data.draw(st.integers(0, len(good)))
+        good.insert(i, f"{key} {value}")
+    p = tmp_path_factory.mktemp("hdr") / "h.csv"
+    p.write_text("\n".join(good) + "\n", encoding="utf-8", errors="surrogatepass")
+    try:
+        summarize(p)
+    except FormatError:
+        pass

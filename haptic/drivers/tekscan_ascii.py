@@ -65,11 +65,11 @@ _LENGTH_TO_MM = {
 _AREA_TO_MM2 = {"mm2": 1.0, "cm2": 100.0, "in2": 645.16, "sqin": 645.16, "m2": 1e6}
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_NUMBER_RE = re.compile(rf"^{_NUMBER}$")
-_QUANTITY_RE = re.compile(rf"^({_NUMBER})\s*(.*)$")
-_KEY_RE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)(:?)(?:\s+(.*))?$")
-_FRAME_RE = re.compile(r"^Frame\s+(\d+)\s*(?:,(.*))?$")
-_ELAPSED_RE = re.compile(rf"^({_NUMBER})\s*(?:s|sec|seconds)?$")
+_NUMBER_RE = re.compile(rf"^{_NUMBER}$", re.ASCII)
+_QUANTITY_RE = re.compile(rf"^({_NUMBER})\s*(.*)$", re.ASCII)
+_KEY_RE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)(:?)(?:\s+(.*))?$", re.ASCII)
+_FRAME_RE = re.compile(r"^Frame\s+(\d+)\s*(?:,(.*))?$", re.ASCII)
+_ELAPSED_RE = re.compile(rf"^({_NUMBER})\s*(?:s|sec|seconds)?$", re.ASCII)
 #: characters a row of cells may hold; letters other than B (and e for exponents) mean the
 #: row is not data, and keeping them out also keeps numpy from accepting nan/inf/1_0
 _BAD_CELL_CHAR = re.compile(r"[^0-9.,Bb+\-eE \t]")
@@ -277,7 +277,7 @@ class TekscanAsciiReader:
 
     def _int(self, e: HeaderEntry, lo: int, hi: int) -> int:
         v = e.value.split()[0] if e.value.split() else ""
-        if not v.isdigit() or not (lo <= int(v) <= hi):
+        if not (v.isascii() and v.isdigit()) or not (lo <= int(v) <= hi):
             raise self._error(f"{e.key} must be a whole number in {lo}..{hi}, found {_clip(e.value)!r}", line=e.line)
         return int(v)
 
@@ -443,6 +443,8 @@ class TekscanAsciiReader:
                 raise self._error(f"frame line: expected the elapsed time in seconds after 'Frame N,', "
                                   f"found {_clip(fields[0])!r}")
             elapsed = float(m.group(1))
+            if not math.isfinite(elapsed):
+                raise self._error(f"frame line: elapsed time {_clip(fields[0])!r} is not a finite number")
         abs_time = fields[2] if len(fields) > 2 and fields[2] else None
         raw_sum = None
         for i, f in enumerate(fields):
