@@ -1,9 +1,187 @@
-"""Commands of this area (filled in by its issue)."""
+"""``haptic collect`` (a recording session) and ``haptic calibrate`` (potentiometers, servo zero)."""
 
 from __future__ import annotations
 
+import contextlib
+from pathlib import Path
+
 import click
+
+from ._common import config_option, json_option, print_json
+
+DEFAULT_OUT = "recordings"
 
 
 def register(cli: click.Group) -> None:
-    pass
+    cli.add_command(collect)
+    cli.add_command(calibrate)
+
+
+def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: int | None, what: str):
+    """A context giving the RigConfig to use: a VirtualRig's, or the described rig's."""
+    from ..errors import ConfigError, UsageError
+
+    if faults and not virtual:
+        raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
+    if virtual:
+        from ..virtual.rig import VirtualRig
+
+        @contextlib.contextmanager
+        def ctx():
+            with VirtualRig(object_name=object_name, seed=seed, faults=list(faults), config_path=cfg.path) as rig:
+                yield rig.config(cfg), set(rig.endpoints)
+        return ctx()
+    if not cfg.is_configured:
+        raise ConfigError("no rig is described (servos.port is not set in any haptic.toml)",
+                          hint=f"describe the rig with 'haptic config init', or rehearse on the virtual one "
+                               f"with '{what} --virtual'")
+    return contextlib.nullcontext((cfg, {"servos", "adc", "tekscan"}))
+
+
+@click.command("collect")
+@click.option("--object", "object_name", required=True, metavar="NAME",
+              help="Label of the object in the gripper (with --virtual: a catalog object, e.g. sponge).")
+@click.option("--grasps", type=click.IntRange(1, 100000), default=10, show_default=True,
+              help="Grasps to record.")
+@click.option("--out", "out", type=click.Path(file_okay=False), default=DEFAULT_OUT, show_default=True,
+              help="Dataset directory the grasps are written into (created if missing).")
+@config_option
+@click.option("--virtual", is_flag=True, help="Record from a virtual rig holding --object (a rehearsal).")
+@click.option("--operator", default="", help="Who records (stored in every grasp).")
+@click.option("--ep-seconds", type=click.FloatRange(0.2, 600.0), default=None,
+              help="Shorten (or stretch) the whole EP to this many seconds, keeping its shape.")
+@click.option("--yes", "-y", is_flag=True, help="No prompts: record the grasps one after the other.")
+@click.option("--seed", type=int, default=None, help="With --virtual: seed of the virtual object's poses.")
+@click.option("--fault", "faults", multiple=True, metavar="SPEC", hidden=True,
+              help="With --virtual: inject a device fault, e.g. adc.stall@3 (repeatable).")
+@json_option
+def collect(object_name: str, grasps: int, out: str, config_path: str | None, virtual: bool, operator: str,
+            ep_seconds: float | None, yes: bool, seed: int | None, faults: tuple[str, ...], as_json: bool) -> None:
+    """Record grasps of one object with the squeeze-and-release EP.
+
+    Checks the rig first (as 'haptic rig check'), then for each grasp: asks you to place the
+    object (Enter records, r records the last grasp again, q stops), runs the EP with a
+    live view, and writes the grasp into --out at once. Ends with a summary of the grasps
+    written and rejected. A grasp whose servo faults or whose stream stops is rejected,
+    not written. --json prints the summary as one JSON object.
+    """
+    from rich.console import Console
+
+    from ..acquisition.profile import EpProfile
+    from ..acquisition.rig_check import check_rig, passed
+    from ..acquisition.session import print_summary, run_session
+    from ..config import load_config
+    from ..dataset.store import DatasetStore
+    from ..errors import AcquisitionError, UsageError
+
+    if not object_name.strip():
+        raise UsageError("--object must name the object")
+    if virtual:
+        from ..virtual.objects import get_object
+
+        get_object(object_name)  # an unknown name lists the catalog, before anything starts
+    cfg = load_config(config_path)
+    profile = EpProfile.from_config(cfg.ep)
+    if ep_seconds is not None:
+        profile = profile.scaled_to(ep_seconds)
+    console = Console(stderr=as_json)
+    store = DatasetStore(out)
+    source = "virtual" if virtual else "real"
+    with _virtual_or_real(cfg, virtual, faults, object_name, seed, "haptic collect") as (rig_cfg, served):
+        console.print("checking the rig ...")
+        results = check_rig(rig_cfg, stream_s=0.5, not_served={"servos", "adc", "tekscan"} - served)
+        if not passed(results):
+            from .rig_check import _print_table
+
+            _print_table("before recording", results, False)
+            raise AcquisitionError("the rig check failed; nothing was recorded",
+                                   hint="fix what the table says, then run 'haptic collect' again")
+        if "tekscan" not in served:
+            import dataclasses
+
+            rig_cfg = dataclasses.replace(rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False))
+        notes = {"virtual_object": object_name, "virtual_seed": seed, "faults": list(faults)} if virtual else {}
+        summary = None
+        try:
+            summary = run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile,
+                                  source=source, operator=operator, yes=yes, console=console, notes=notes)
+        finally:
+            if summary is not None:
+                print_summary(console, summary, Path(out))
+    if as_json:
+        print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
+    if not summary.written:
+        raise SystemExit(1)
+
+
+@click.command("calibrate")
+@config_option
+@click.option("--virtual", is_flag=True, help="Calibrate a virtual rig holding the calibration gauge (a rehearsal).")
+@click.option("--gauge-deg", type=click.FloatRange(1.0, 120.0), default=45.0, show_default=True,
+              help="Distal angle the gauge holds the fingers at.")
+@click.option("--open-deg", type=click.FloatRange(-30.0, 30.0), default=0.0, show_default=True,
+              help="Distal angle of a finger resting open.")
+@click.option("--write", "write_to", type=click.Path(dir_okay=False), default=None,
+              help="File to write (default: the config file in use, else ./haptic.toml).")
+@click.option("--dry-run", is_flag=True, help="Show the new calibration, write nothing.")
+@click.option("--yes", "-y", is_flag=True, help="No prompts (the fingers must be open, then on the gauge).")
+@json_option
+def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg: float,
+              write_to: str | None, dry_run: bool, yes: bool, as_json: bool) -> None:
+    """Two-point calibration of each potentiometer and the servo zero.
+
+    Step 1: fingers open, torque off (the servo zero and the first potentiometer point).
+    Step 2: the gauge between the fingers, which close on it at low PWM (the second
+    point, at --gauge-deg). Shows before and after, then writes the config file (the old
+    one is kept as <file>.bak).
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..acquisition.calibrate import calibrate as run_calibration
+    from ..config import dump_toml, load_config
+    from ..errors import ConfigError
+
+    cfg = load_config(config_path)
+    console = Console(stderr=as_json)
+
+    def confirm(step: str) -> None:
+        text = {"open": "Let the fingers rest open (torque goes off), then press Enter: ",
+                "gauge": f"Put the {gauge_deg:g} deg gauge between the fingers, then press Enter "
+                         "(they will close on it): "}[step]
+        if yes:
+            console.print(text.split(",")[0].split(" (")[0] + " ...")
+        else:
+            console.input(text)
+
+    with _virtual_or_real(cfg, virtual, (), "gauge", 0, "haptic calibrate") as (rig_cfg, _served):
+        result = run_calibration(rig_cfg, gauge_deg=gauge_deg, open_deg=open_deg, confirm=confirm)
+    new = result.apply(cfg)
+    rows = [("servos.left_zero_deg", cfg.servos.left_zero_deg, new.servos.left_zero_deg),
+            ("servos.right_zero_deg", cfg.servos.right_zero_deg, new.servos.right_zero_deg)]
+    for side in ("left", "right"):
+        for key in ("counts_a", "deg_a", "counts_b", "deg_b"):
+            rows.append((f"adc.{side}.{key}", getattr(getattr(cfg.adc, side), key), getattr(getattr(new.adc, side), key)))
+    target = Path(write_to) if write_to else (cfg.path if cfg.path is not None else Path("haptic.toml"))
+    written = False
+    if not dry_run:
+        if target.exists():
+            target.with_name(target.name + ".bak").write_bytes(target.read_bytes())
+        try:
+            target.write_text(dump_toml(new), encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"cannot write {target}: {exc.strerror or exc}") from None
+        written = True
+    if as_json:
+        print_json({"virtual": virtual, "written": str(target) if written else None,
+                    "changes": [{"key": k, "before": b, "after": a} for k, b, a in rows]})
+        return
+    table = Table(title="calibration" + (" (virtual rig)" if virtual else ""), title_justify="left")
+    for col in ("key", "before", "after"):
+        table.add_column(col)
+    for k, b, a in rows:
+        style = "" if b == a else "bold"
+        table.add_row(k, f"{b:g}", f"[{style}]{a:g}[/]" if style else f"{a:g}")
+    console.print(table)
+    console.print(f"written to {target} (previous file kept as {target.name}.bak)" if written
+                  else "dry run: nothing written")

@@ -58,7 +58,7 @@ ARM_M = 0.05
 MM_PER_DEG = 1.0
 FINGER_COMPLIANCE = 2.5  #: N/mm of the finger itself
 DISTAL_N_PER_DEG = 8.0
-DISTAL_REST_DEG = 1.0
+DISTAL_REST_DEG = 0.0
 WRAP_ZONE_DEG = 10.0
 TRAVEL_DEG = (0.0, 130.0)
 #: limp fingers are opened by their return springs at about this speed

@@ -1,0 +1,418 @@
+"""One grasp: the exploratory procedure run on the rig's drivers, every stream recorded.
+
+The control loop runs on a deadline schedule (``t0 + k / control_hz`` on
+``time.monotonic()``; a late step is not made up, the next deadline after "now" is taken,
+and the PWM always comes from the real elapsed time, so lateness never distorts the
+profile). Per step: one sync write of Goal PWM, one sync read of both servos, and a
+non-blocking drain of the ADC board and the Tekscan bridge. Hardware errors are polled
+every ``HW_POLL_S``. A servo fault, a stream that stops, or a stream that does not cover
+the squeeze window aborts the grasp with :class:`GraspAborted`; the torque goes off on
+every way out (``ServoBus.ep_session``).
+
+Host time stamps of samples that arrive together (one USB read, one TCP read) are spread
+back from the arrival time along the device clock, so each sample gets its own strictly
+increasing host time; the arrival time of the newest sample of each batch is exact.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import time
+import uuid as _uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..config import RigConfig, to_dict
+from ..errors import (
+    AcquisitionError,
+    AdcError,
+    HapticError,
+    ServoError,
+    ServoHardwareError,
+    TekscanError,
+)
+from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
+from .profile import EpProfile
+from .resample import resample_streams
+
+#: how often Hardware Error Status is polled during the EP (two register reads)
+HW_POLL_S = 0.1
+#: a stream silent this long in the EP counts as stopped (when its config gives no timeout)
+DEFAULT_STREAM_TIMEOUT_S = 1.0
+#: before an EP the limp fingers must have opened: within this of their zero, or still
+OPEN_WITHIN_DEG = 3.0
+OPEN_WAIT_S = 3.0
+
+
+class GraspAborted(AcquisitionError):
+    """The grasp in flight could not be recorded; the session may go on."""
+
+    def __init__(self, message: str, *, cause: str, hint: str | None = None) -> None:
+        super().__init__(message, hint=hint)
+        self.cause = cause  #: servos.hardware, servos.bus, adc, tekscan, resample
+
+
+@dataclass
+class Live:
+    """What the live display shows; replaced (not mutated) by the loop, read by the display."""
+
+    t_rel_s: float = 0.0
+    duration_s: float = 0.0
+    phase: str = "approach"
+    pwm_frac: float = 0.0
+    position_deg: tuple[float, float] = (0.0, 0.0)
+    distal_deg: tuple[float, float] = (0.0, 0.0)
+    load_frac: tuple[float, float] = (0.0, 0.0)
+    tactile_sum: float = 0.0
+    tactile_peak: int = 0
+    control_hz: float = 0.0
+    servo_hz: float = 0.0
+    adc_hz: float = 0.0
+    tekscan_hz: float = 0.0
+    late_steps: int = 0
+
+
+@dataclass
+class RigDevices:
+    """The open drivers of one rig. ``tekscan`` is None for a kinesthetic-only rig."""
+
+    servos: Any  #: haptic.drivers.dynamixel.ServoBus
+    adc: Any  #: haptic.drivers.potentiometer.PotentiometerBoard
+    tekscan: Any | None  #: haptic.drivers.tekscan_bridge.TekscanBridgeClient
+
+    @classmethod
+    def open(cls, cfg: RigConfig) -> RigDevices:
+        from ..drivers.dynamixel import ServoBus
+        from ..drivers.potentiometer import PotentiometerBoard
+
+        servos = ServoBus.from_config(cfg.servos)
+        adc = tek = None
+        try:
+            servos.open()
+            adc = PotentiometerBoard.from_config(cfg.adc)
+            adc.open()
+            if cfg.tekscan.enabled and cfg.tekscan.host:
+                from ..drivers.tekscan_bridge import TekscanBridgeClient
+
+                # no silent reconnects inside an EP: a dropped link aborts the grasp
+                tek = TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port,
+                                          timeout_s=cfg.tekscan.timeout_s, reconnect=False)
+                tek.open()
+        except BaseException:
+            cls(servos, adc, tek).close()
+            raise
+        return cls(servos, adc, tek)
+
+    def reopen_tekscan(self, cfg: RigConfig) -> None:
+        """After a Tekscan fault: a fresh connection for the next grasp."""
+        from ..drivers.tekscan_bridge import TekscanBridgeClient
+
+        if self.tekscan is not None:
+            self.tekscan.close()
+        tek = TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port, timeout_s=cfg.tekscan.timeout_s,
+                                  reconnect=False)
+        tek.open()
+        self.tekscan = tek
+
+    def reopen_adc(self, cfg: RigConfig) -> None:
+        from ..drivers.potentiometer import PotentiometerBoard
+
+        if self.adc is not None:
+            self.adc.close()
+        adc = PotentiometerBoard.from_config(cfg.adc)
+        adc.open()
+        self.adc = adc
+
+    def close(self) -> None:
+        """Close everything, servos last-but-surely (their close turns torque off again)."""
+        for dev in (self.tekscan, self.adc, self.servos):
+            if dev is None:
+                continue
+            try:
+                dev.close()
+            except Exception:  # noqa: BLE001 - closing must reach every device
+                pass
+
+    def __enter__(self) -> RigDevices:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _spread(arrival_s: float, device_s: np.ndarray) -> np.ndarray:
+    """Host times of a batch that arrived together: the newest at ``arrival_s``, the others
+    earlier by their device-clock distance to it."""
+    return arrival_s - (device_s[-1] - device_s)
+
+
+@dataclass
+class _Buffers:
+    cmd_t: list[float] = field(default_factory=list)
+    cmd_p: list[float] = field(default_factory=list)
+    srv_t: list[float] = field(default_factory=list)
+    srv_pos: list[np.ndarray] = field(default_factory=list)
+    srv_pwm: list[np.ndarray] = field(default_factory=list)
+    srv_load: list[np.ndarray] = field(default_factory=list)
+    pot_t: list[float] = field(default_factory=list)
+    pot_dev: list[int] = field(default_factory=list)
+    pot_seq: list[int] = field(default_factory=list)
+    pot_counts: list[np.ndarray] = field(default_factory=list)
+    pot_deg: list[np.ndarray] = field(default_factory=list)
+    tac_t: list[float] = field(default_factory=list)
+    tac_dev: list[float] = field(default_factory=list)
+    tac_seq: list[int] = field(default_factory=list)
+    tac_frames: list[np.ndarray] = field(default_factory=list)
+
+    def add_pots(self, samples) -> None:
+        if not samples:
+            return
+        dev = np.array([s.t_device_us for s in samples], dtype=np.float64) * 1e-6
+        host = _spread(samples[-1].t_s, dev)
+        floor = self.pot_t[-1] if self.pot_t else -np.inf
+        for s, h in zip(samples, host, strict=True):
+            h = max(float(h), np.nextafter(floor, np.inf))
+            floor = h
+            self.pot_t.append(h)
+            self.pot_dev.append(int(s.t_device_us))
+            self.pot_seq.append(int(s.seq))
+            self.pot_counts.append(np.asarray(s.counts))
+            self.pot_deg.append(np.asarray(s.angle_deg))
+
+    def add_frames(self, frames) -> None:
+        if not frames:
+            return
+        dev = np.array([f.t_s for f in frames], dtype=np.float64)
+        host = _spread(frames[-1].t_host_s, dev)
+        floor = self.tac_t[-1] if self.tac_t else -np.inf
+        for f, h in zip(frames, host, strict=True):
+            h = max(float(h), np.nextafter(floor, np.inf))
+            floor = h
+            self.tac_t.append(h)
+            self.tac_dev.append(float(f.t_s))
+            self.tac_seq.append(int(f.index))
+            self.tac_frames.append(np.asarray(f.raw, dtype=np.uint8))
+
+    def streams(self, tactile_shape: tuple[int, int]):
+        n = len(self.srv_t)
+        commands = PwmCommandStream(t_s=np.array(self.cmd_t, dtype=np.float64),
+                                    pwm_frac=np.repeat(np.array(self.cmd_p, dtype=np.float32)[:, None], 2, axis=1))
+        servos = ServoStream(t_s=np.array(self.srv_t, dtype=np.float64), seq=np.arange(n, dtype=np.int64),
+                             position_deg=np.array(self.srv_pos, dtype=np.float32).reshape(n, 2),
+                             pwm_frac=np.array(self.srv_pwm, dtype=np.float32).reshape(n, 2),
+                             load_frac=np.array(self.srv_load, dtype=np.float32).reshape(n, 2))
+        m = len(self.pot_t)
+        pots = PotentiometerStream(t_s=np.array(self.pot_t, dtype=np.float64),
+                                   t_device_us=np.array(self.pot_dev, dtype=np.int64),
+                                   seq=np.array(self.pot_seq, dtype=np.int64),
+                                   counts=np.array(self.pot_counts, dtype=np.uint16).reshape(m, 2),
+                                   angle_deg=np.array(self.pot_deg, dtype=np.float32).reshape(m, 2))
+        k = len(self.tac_t)
+        tac = TactileStream(t_s=np.array(self.tac_t, dtype=np.float64),
+                            t_device_s=np.array(self.tac_dev, dtype=np.float64),
+                            seq=np.array(self.tac_seq, dtype=np.int64),
+                            frames=(np.stack(self.tac_frames) if k else np.zeros((0, *tactile_shape), np.uint8)))
+        return commands, servos, pots, tac
+
+
+class _Rate:
+    """Samples per second over the last ~second, for the live display."""
+
+    def __init__(self) -> None:
+        self.marks: list[tuple[float, int]] = []
+
+    def update(self, now: float, total: int) -> float:
+        self.marks.append((now, total))
+        while len(self.marks) > 2 and now - self.marks[0][0] > 1.0:
+            self.marks.pop(0)
+        (t0, n0) = self.marks[0]
+        return (total - n0) / (now - t0) if now > t0 else 0.0
+
+
+def _jitter_ms(t: list[float], period_s: float) -> dict[str, float]:
+    if len(t) < 3:
+        return {}
+    dt = np.diff(np.asarray(t))
+    dev = np.abs(dt - period_s) * 1e3
+    return {"interval_p50_ms": float(np.median(dt) * 1e3), "jitter_p50_ms": float(np.percentile(dev, 50)),
+            "jitter_p99_ms": float(np.percentile(dev, 99)), "interval_max_ms": float(dt.max() * 1e3)}
+
+
+def wait_open(bus, timeout_s: float = OPEN_WAIT_S) -> float:
+    """Torque is off: wait until the fingers rest open (near zero, or no longer moving);
+    the seconds waited. Grasps back to back would otherwise start half closed."""
+    t_start = time.monotonic()
+    still_since = None
+    prev = None
+    while True:
+        pos = np.asarray(bus.read_sample().position_deg, dtype=np.float64)
+        now = time.monotonic()
+        if np.all(pos < OPEN_WITHIN_DEG):
+            return now - t_start
+        if prev is not None and np.all(np.abs(pos - prev) < 0.2):
+            still_since = still_since or now
+            if now - still_since > 0.3:
+                return now - t_start
+        else:
+            still_since = None
+        prev = pos
+        if now - t_start > timeout_s:
+            return now - t_start
+        time.sleep(0.02)
+
+
+def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
+           on_live: Callable[[Live], None] | None = None) -> tuple[tuple, dict]:
+    """Run the EP once; the raw streams and the loop's statistics. Raises GraspAborted."""
+    period = 1.0 / profile.control_hz
+    bus, adc, tek = devices.servos, devices.adc, devices.tekscan
+    adc_timeout = cfg.adc.timeout_s or DEFAULT_STREAM_TIMEOUT_S
+    tek_timeout = cfg.tekscan.timeout_s or DEFAULT_STREAM_TIMEOUT_S
+    b = _Buffers()
+    late = 0
+    hw_every = max(1, int(round(HW_POLL_S * profile.control_hz)))
+    rates = {k: _Rate() for k in ("control", "servo", "adc", "tekscan")}
+    stats: dict[str, Any] = {}
+    try:
+        wait_open(bus)
+    except ServoError as exc:
+        raise GraspAborted(f"servo bus failed before the EP: {exc.message}", cause="servos.bus",
+                           hint=exc.hint) from None
+    try:
+        adc.start(cfg.adc.rate_hz)
+        adc.read_available()  # anything left from before belongs to no grasp
+        if tek is not None:
+            tek.read_available()
+    except AdcError as exc:
+        raise GraspAborted(f"the ADC board did not start streaming: {exc.message}", cause="adc",
+                           hint=exc.hint) from None
+    except TekscanError as exc:
+        raise GraspAborted(f"the Tekscan bridge failed before the EP: {exc.message}", cause="tekscan",
+                           hint=exc.hint) from None
+    try:
+        with bus.ep_session():
+            t0 = time.monotonic()
+            last_pot = last_tac = t0
+            k = 0
+            live_every = max(1, int(round(profile.control_hz / 20)))
+            while True:
+                deadline = t0 + k * period
+                wait = deadline - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                now = time.monotonic()
+                t_rel = now - t0
+                if t_rel > profile.duration_s:
+                    break
+                pwm = profile.pwm_at(t_rel)
+                bus.write_pwm((pwm, pwm))
+                b.cmd_t.append(now)
+                b.cmd_p.append(pwm)
+                s = bus.read_sample()
+                b.srv_t.append(s.t_s)
+                b.srv_pos.append(s.position_deg)
+                b.srv_pwm.append(s.pwm_frac)
+                b.srv_load.append(s.load_frac)
+                if k % hw_every == 0:
+                    bus.check_hardware_errors()
+                got = adc.read_available()
+                if got:
+                    b.add_pots(got)
+                    last_pot = now
+                elif now - last_pot > adc_timeout:
+                    raise AdcError(f"the ADC board on {adc.port} stopped streaming: no frame for "
+                                   f"{now - last_pot:.2f} s in the EP", port=adc.port,
+                                   hint="check the USB cable and the board's power")
+                if tek is not None:
+                    frames = tek.read_available()
+                    if frames:
+                        b.add_frames(frames)
+                        last_tac = now
+                    elif now - last_tac > tek_timeout:
+                        raise TekscanError(f"no frame from the Tekscan bridge at {tek.where} for "
+                                           f"{now - last_tac:.2f} s in the EP", port=tek.where,
+                                           hint="check the sensor handle and the bridge PC")
+                if on_live is not None and k % live_every == 0:
+                    on_live(Live(
+                        t_rel_s=t_rel, duration_s=profile.duration_s, phase=profile.phase_at(t_rel),
+                        pwm_frac=pwm, position_deg=tuple(map(float, s.position_deg)),
+                        distal_deg=tuple(map(float, b.pot_deg[-1])) if b.pot_deg else (0.0, 0.0),
+                        load_frac=tuple(map(float, s.load_frac)),
+                        tactile_sum=float(b.tac_frames[-1].sum()) if b.tac_frames else 0.0,
+                        tactile_peak=int(b.tac_frames[-1].max()) if b.tac_frames else 0,
+                        control_hz=rates["control"].update(now, len(b.cmd_t)),
+                        servo_hz=rates["servo"].update(now, len(b.srv_t)),
+                        adc_hz=rates["adc"].update(now, len(b.pot_t)),
+                        tekscan_hz=rates["tekscan"].update(now, len(b.tac_t)),
+                        late_steps=late))
+                k += 1
+                after = time.monotonic()
+                if after > t0 + k * period + period:
+                    # overran by more than a whole period: take the next deadline after now
+                    late += 1
+                    k = int((after - t0) / period) + 1
+            # the streams run on for a moment after the release, so they cover its end
+            stats["ep_end_s"] = time.monotonic()
+    except ServoHardwareError as exc:
+        raise GraspAborted(f"servo fault during the EP: {exc.message}", cause="servos.hardware",
+                           hint=exc.hint) from None
+    except ServoError as exc:
+        raise GraspAborted(f"servo bus failed during the EP: {exc.message}", cause="servos.bus",
+                           hint=exc.hint) from None
+    except AdcError as exc:
+        raise GraspAborted(f"potentiometer stream failed during the EP: {exc.message}", cause="adc",
+                           hint=exc.hint) from None
+    except TekscanError as exc:
+        raise GraspAborted(f"tactile stream failed during the EP: {exc.message}", cause="tekscan",
+                           hint=exc.hint) from None
+    finally:
+        try:
+            if adc.is_open and adc.streaming:
+                b.add_pots(adc.read_available())
+                adc.stop()
+        except HapticError:
+            pass
+    if tek is not None:
+        try:
+            b.add_frames(tek.read_available())
+        except TekscanError:
+            pass
+    stats.update(t0_s=t0, control_steps=len(b.cmd_t), late_steps=late,
+                 servo_samples=len(b.srv_t), potentiometer_samples=len(b.pot_t), tactile_frames=len(b.tac_t),
+                 adc_dropped=int(getattr(adc.stats, "dropped", 0)),
+                 tekscan_dropped=int(getattr(tek.stats, "dropped", 0)) if tek is not None else 0,
+                 servo_retries=int(getattr(bus.stats, "retries", 0)))
+    stats["control"] = _jitter_ms(b.cmd_t, period)
+    stats["servo"] = _jitter_ms(b.srv_t, period)
+    return b.streams((cfg.tekscan.rows, cfg.tekscan.cols)), stats
+
+
+def record_grasp(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *, label: str, source: str,
+                 operator: str = "", session_id: str = "",
+                 on_live: Callable[[Live], None] | None = None, notes: dict | None = None) -> Grasp:
+    """Run the EP, resample over the squeeze window, and return the labelled grasp."""
+    started = _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    (commands, servos, pots, tac), stats = run_ep(devices, cfg, profile, on_live=on_live)
+    t0 = stats["t0_s"]
+    ws, we = profile.squeeze_window_s
+    tactile = tac if devices.tekscan is not None else None
+    try:
+        res = resample_streams(servos=servos, potentiometers=pots, tactile=tactile, commands=commands,
+                               kinesthetic_steps=cfg.ep.kinesthetic_steps, tactile_steps=cfg.ep.tactile_steps,
+                               window=(t0 + ws, t0 + we))
+    except AcquisitionError as exc:
+        raise GraspAborted(f"the grasp cannot be resampled: {exc.message}", cause="resample",
+                           hint=exc.hint) from None
+    res.params["window_from_ep_start_s"] = [ws, we]
+    ep = profile.to_dict()
+    ep.update({"achieved": {k: v for k, v in stats.items() if k not in ("t0_s", "ep_end_s")}})
+    return Grasp(
+        label=label, uuid=str(_uuid.uuid4()), source=source, started_utc=started, session_id=session_id,
+        operator=operator, kinesthetic=res.kinesthetic, tactile=res.tactile, commands=commands,
+        servos=servos, potentiometers=pots, tactile_raw=tactile, rig=to_dict(cfg), ep=ep,
+        resample=res.params, software_version=__version__, notes=dict(notes or {}),
+    )

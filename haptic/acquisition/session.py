@@ -1,0 +1,165 @@
+"""A recording session: place the object, run the EP, write the grasp at once, next.
+
+Each finished grasp goes through :class:`haptic.dataset.store.DatasetStore` (atomic,
+fsynced) before the next begins, so a crash or a kill loses at most the grasp in flight.
+A grasp that fails (a servo fault, a stream that stops, a stream that does not cover the
+squeeze) is not written; the session goes on with the next one, after reopening the
+stream that failed, or stops with a message when the rig cannot go on. ``r`` at the
+prompt moves the last grasp into ``<dataset>/rerecorded/`` (kept, not deleted, and not
+part of the dataset) and records it again; ``q`` stops.
+"""
+
+from __future__ import annotations
+
+import shutil
+import uuid as _uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..config import RigConfig
+from ..errors import HapticError
+from .profile import EpProfile
+from .recorder import GraspAborted, RigDevices, record_grasp
+
+#: this many failed grasps in a row stop the session: something needs a person
+MAX_CONSECUTIVE_FAILURES = 3
+RERECORDED_DIR = "rerecorded"
+
+
+@dataclass
+class SessionSummary:
+    session_id: str
+    label: str
+    planned: int
+    written: list[Path] = field(default_factory=list)
+    rejected: list[tuple[int, str, str]] = field(default_factory=list)  #: (attempt, cause, message)
+    rerecorded: list[Path] = field(default_factory=list)
+    stopped: str = ""  #: why the session ended early ("" when it recorded every grasp)
+
+    def to_dict(self) -> dict:
+        return {"session_id": self.session_id, "label": self.label, "planned": self.planned,
+                "written": [str(p) for p in self.written],
+                "rejected": [{"attempt": a, "cause": c, "message": m} for a, c, m in self.rejected],
+                "rerecorded": [str(p) for p in self.rerecorded], "stopped": self.stopped}
+
+
+def _result_line(g) -> str:
+    parts = []
+    if g.kinesthetic is not None:
+        k = g.kinesthetic
+        parts.append(f"theta_a {float(k[0, 2:].mean()):.0f}->{float(k[-1, 2:].mean()):.0f} deg, theta_2 {float(k[0, :2].mean()):.0f}->{float(k[-1, :2].mean()):.0f} deg")
+    if g.tactile is not None:
+        parts.append(f"tactile peak {float(g.tactile.max()):.0f}")
+    a = g.ep.get("achieved", {})
+    c = a.get("control", {})
+    if c:
+        parts.append(f"control {1e3 / c['interval_p50_ms']:.0f} Hz, p99 jitter {c['jitter_p99_ms']:.1f} ms")
+    return "; ".join(parts)
+
+
+def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpProfile, source: str,
+                operator: str = "", yes: bool = False, console=None,
+                ask: Callable[[str], str] | None = None, live: bool = True,
+                notes: dict | None = None) -> SessionSummary:
+    """Record up to ``grasps`` grasps of ``label`` into ``store``; the summary.
+
+    ``ask`` reads the operator's answer at each prompt (default: rich's prompt); with
+    ``yes`` there are no prompts. KeyboardInterrupt and SIGTERM propagate after the torque
+    is off and the devices are closed; grasps already written stay written.
+    """
+    from rich.console import Console
+
+    console = console or Console()
+    if ask is None:
+        def ask(text: str) -> str:
+            return console.input(text)
+    summary = SessionSummary(session_id=_uuid.uuid4().hex[:12], label=label, planned=grasps)
+    attempt = 0
+    failures = 0
+    rates = {"control": profile.control_hz, "adc": cfg.adc.rate_hz}
+    with RigDevices.open(cfg) as devices:
+        while len(summary.written) < grasps:
+            n = len(summary.written) + 1
+            if not yes:
+                answer = ask(f"Place [bold]{label}[/] in the gripper; Enter records grasp {n}/{grasps}"
+                             f"{', r records the last one again' if summary.written else ''}, q stops: ")
+                answer = answer.strip().lower()
+                if answer == "q":
+                    summary.stopped = "stopped by the operator"
+                    break
+                if answer == "r" and summary.written:
+                    last = summary.written.pop()
+                    keep = store.path / RERECORDED_DIR
+                    keep.mkdir(exist_ok=True)
+                    moved = keep / last.name
+                    shutil.move(str(last), str(moved))
+                    summary.rerecorded.append(moved)
+                    console.print(f"moved {last.name} to {RERECORDED_DIR}/; recording grasp {n - 1} again")
+                    n -= 1
+            attempt += 1
+            title = f"{label}: grasp {n}/{grasps} ({source} rig)"
+            try:
+                if live and console.is_terminal:
+                    from .live import LiveView
+
+                    with LiveView(console, profile, title, rates_hz=rates) as view:
+                        g = record_grasp(devices, cfg, profile, label=label, source=source, operator=operator,
+                                         session_id=summary.session_id, on_live=view.update, notes=notes)
+                else:
+                    g = record_grasp(devices, cfg, profile, label=label, source=source, operator=operator,
+                                     session_id=summary.session_id, notes=notes)
+            except GraspAborted as exc:
+                failures += 1
+                summary.rejected.append((attempt, exc.cause, str(exc)))
+                console.print(f"[bold red]grasp {n} rejected[/] ({exc.cause}): {exc}", highlight=False)
+                stop = _recover(devices, cfg, exc, console)
+                if stop:
+                    summary.stopped = stop
+                    break
+                if failures >= MAX_CONSECUTIVE_FAILURES:
+                    summary.stopped = f"{failures} grasps in a row failed; check the rig ('haptic rig check')"
+                    break
+                continue
+            failures = 0
+            path = store.write(g)
+            summary.written.append(path)
+            console.print(f"[green]grasp {n}/{grasps} written[/] {path.name}: {_result_line(g)}", highlight=False)
+    return summary
+
+
+def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) -> str:
+    """Make the rig usable after a failed grasp; a reason to stop when it cannot be."""
+    try:
+        if exc.cause == "servos.bus":
+            return "the servo bus stopped answering; check its power and cable, then start again"
+        if exc.cause == "adc":
+            devices.reopen_adc(cfg)
+        elif exc.cause == "tekscan":
+            devices.reopen_tekscan(cfg)
+    except HapticError as again:
+        return f"the {exc.cause} device cannot be reopened: {again}"
+    return ""
+
+
+def print_summary(console, s: SessionSummary, out: Path) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table(title=f"session {s.session_id}: {escape(s.label)} into {escape(str(out))}", title_justify="left")
+    t.add_column("")
+    t.add_column("")
+    t.add_row("written", f"{len(s.written)} of {s.planned}")
+    t.add_row("rejected", str(len(s.rejected)))
+    causes: dict[str, int] = {}
+    for _, cause, _msg in s.rejected:
+        causes[cause] = causes.get(cause, 0) + 1
+    for cause, k in causes.items():
+        first = next(m for _, c, m in s.rejected if c == cause)
+        t.add_row(f"  {cause}", escape(f"{k} x: {first}"))
+    if s.rerecorded:
+        t.add_row("recorded again", f"{len(s.rerecorded)} (old files in {RERECORDED_DIR}/)")
+    if s.stopped:
+        t.add_row("stopped", escape(s.stopped))
+    console.print(t)
+
