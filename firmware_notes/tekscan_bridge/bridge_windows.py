@@ -144,6 +144,9 @@ class Bridge:
                     time.sleep(delay)
                 elif delay < -1.0:
                     next_t = time.monotonic()
+                # Paced by our own schedule (Python >= 3.11 sleeps with high-resolution timers on
+                # Windows). Whether TekCaptureDataFrame also waits for the handle's next scan is
+                # not known here: if the achieved rate is half the asked one, drop this pacing.
                 cells = self.sensor.capture()
                 self.seq += 1  # every capture attempt is one sensor frame: a failed one is a gap
                 if cells is None:
