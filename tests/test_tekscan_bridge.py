@@ -193,6 +193,19 @@ def test_disconnect_is_survived_by_reconnecting(bridge_factory):
         assert c.stats.reconnects == 1 and c.connected
 
 
+def test_disconnect_while_polling_read_available(bridge_factory):
+    b = bridge_factory("tekscan.disconnect@0.2")
+    with client_for(b) as c:
+        got = []
+        deadline = time.monotonic() + 5.0
+        while (c.stats.reconnects == 0 or len(got) < 80) and time.monotonic() < deadline:
+            got += c.read_available()
+            time.sleep(0.005)
+        assert c.stats.reconnects == 1 and len(got) >= 80
+        idx = [f.index for f in got]
+        assert idx == sorted(idx) and c.stats.frames == len(got)
+
+
 def test_disconnect_without_reconnect_is_an_error(bridge_factory):
     b = bridge_factory("tekscan.disconnect@0.1")
     with client_for(b, reconnect=False) as c:
