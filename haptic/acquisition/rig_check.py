@@ -227,7 +227,9 @@ def check_adc(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]:
         out.append(_error_result("adc", "stream", stream_error, "check the USB cable and the board's power"))
     n = len(samples)
     if n >= 2:
-        span = samples[-1].t_s - samples[0].t_s
+        # The board's clock, not the host's arrival times: over a second, USB and scheduler
+        # jitter at the host would blur the figure; lost frames still lower it.
+        span = (samples[-1].t_device_us - samples[0].t_device_us) * 1e-6
         achieved = (n - 1) / span if span > 0 else float("inf")
         status = _rate_status(achieved, ac.rate_hz)
         out.append(CheckResult(
@@ -314,7 +316,7 @@ def check_tekscan(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]
                                  "is the sensor handle plugged in and the bridge streaming?"))
     n = len(frames)
     if n >= 2:
-        span = frames[-1].t_host_s - frames[0].t_host_s
+        span = frames[-1].t_s - frames[0].t_s  # the bridge's clock, as for the ADC
         achieved = (n - 1) / span if span > 0 else float("inf")
         status = _rate_status(achieved, hello.frame_rate_hz) if hello.frame_rate_hz > 0 else PASS
         out.append(CheckResult("tekscan", "rate", status,

@@ -35,7 +35,9 @@ KNOWN_FAULTS = {
     "stuck": "=CH channel CH reads at the rail, like a wire off",
     "mute": " never answer (firmware not flashed, wrong baud rate)",
 }
-MAX_CATCH_UP = 20  #: ticks sent at once after the thread was late; older ones are lost (seq gap)
+#: after the thread was descheduled this long, older ticks are lost (a seq gap) rather than
+#: sent in one burst; generous, so that a loaded test machine does not look like a lossy board
+MAX_CATCH_UP_S = 0.25
 _IDLE_POLL_S = 0.05
 
 
@@ -192,13 +194,14 @@ class VirtualAdcBoard:
     def _send_due_frames(self, now: float) -> None:
         period = 1.0 / self.rate_hz
         late = int((now - self._next_tick) / period) + 1 if now >= self._next_tick else 0
-        if late > MAX_CATCH_UP:
+        most = max(1, int(MAX_CATCH_UP_S / period))
+        if late > most:
             # The timer kept ticking while this thread was descheduled: those samples are
             # lost, as on a board whose send buffer overflowed; the client sees a seq gap.
-            skipped = late - MAX_CATCH_UP
+            skipped = late - most
             self._seq += skipped
             self._next_tick += skipped * period
-            late = MAX_CATCH_UP
+            late = most
         out = bytearray()
         for _ in range(late):
             out += self._frame(self._next_tick)
