@@ -29,8 +29,8 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
     has_t, has_k = grasp.tactile is not None, grasp.kinesthetic is not None
     duration = grasp.resample.get("window_duration_s") if grasp.resample else None
     n_strip = STRIP_FRAMES if has_t else 0
-    fig = plt.figure(figsize=(12, 6.5 if has_t and has_k else 4.2), layout="constrained")
-    rows = [1.25, 1.0] if has_t and has_k else [1.0]
+    fig = plt.figure(figsize=(12, 5.6 if has_t and has_k else 3.8), layout="constrained")
+    rows = [0.9, 1.0] if has_t and has_k else [1.0]
     gs = fig.add_gridspec(len(rows), max(n_strip, 1) + (1 if has_t else 0), height_ratios=rows,
                           width_ratios=[1] * max(n_strip, 1) + ([0.08] if has_t else []))
     title = f"{grasp.label}  |  grasp {grasp.uuid}"
@@ -50,7 +50,8 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
                            interpolation="nearest", aspect="equal")
             ax.set_xticks([])
             ax.set_yticks([])
-            when = f"{t / (tac.shape[0] - 1) * duration:.1f} s" if duration else f"step {t}"
+            digits = 1 if duration and duration >= 5 else 2
+            when = f"{t / (tac.shape[0] - 1) * duration:.{digits}f} s" if duration else f"step {t}"
             ax.set_title(when, fontsize=8)
             if j == 0:
                 ax.set_ylabel("col (50, along the finger)", fontsize=7)

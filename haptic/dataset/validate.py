@@ -55,6 +55,8 @@ NEAR_DUPLICATE_REL = 0.005
 #: tolerance of the "resampled follows from raw" check
 RESAMPLE_ATOL_DEG = 0.05
 RESAMPLE_ATOL_TACTILE = 0.5
+#: rows per block of the near-duplicate distance matrix
+_BLOCK = 512
 
 
 @dataclass
@@ -446,14 +448,18 @@ def _check_near_duplicates(c: _Collector, rows: list[_Row]) -> None:
                 continue
             x = np.stack([getattr(r, fp_key) for r in uniq]).astype(np.float64)
             sq = (x * x).sum(axis=1)
-            d2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0) / x.shape[1]
-            np.fill_diagonal(d2, np.inf)
-            close = np.argwhere(np.sqrt(d2) < NEAR_DUPLICATE_REL * spread)
-            for i, j in close:
-                if i < j:
+            limit2 = (NEAR_DUPLICATE_REL * spread) ** 2
+            # blocks of rows bound the memory of the distance matrix for big classes
+            for start in range(0, len(uniq), _BLOCK):
+                blk = slice(start, start + _BLOCK)
+                d2 = np.maximum(sq[blk, None] + sq[None, :] - 2.0 * x[blk] @ x.T, 0.0) / x.shape[1]
+                for bi, j in np.argwhere(d2 < limit2):
+                    i = start + int(bi)
+                    if i >= j:
+                        continue
                     a, b = uniq[i], uniq[j]
                     c.add("warn", "duplicate.near", f"{modality} of {a.file} and {b.file} ({label}) "
-                          f"are nearly identical (RMS distance {np.sqrt(d2[i, j]):.3g}, spread {spread:.3g})",
+                          f"are nearly identical (RMS distance {np.sqrt(d2[bi, j]):.3g}, spread {spread:.3g})",
                           a.file, "the same grasp may have been stored twice with tiny changes")
 
 
