@@ -38,6 +38,7 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], strea
     from ..errors import ConfigError, UsageError
 
     cfg = load_config(config_path)
+    progress = None if as_json else _progress
     if faults and not virtual:
         raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
     extra: dict = {}
@@ -46,7 +47,7 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], strea
 
         with VirtualRig(faults=list(faults), config_path=cfg.path) as rig:
             missing = {"tekscan"} - set(rig.endpoints)
-            results = check_rig(rig.config(cfg), stream_s=stream_s, not_served=missing)
+            results = check_rig(rig.config(cfg), stream_s=stream_s, not_served=missing, progress=progress)
         extra = {"virtual": True, "faults": list(faults)}
         title = "virtual rig" + (f" with faults {', '.join(faults)}" if faults else "")
     else:
@@ -54,7 +55,7 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], strea
             raise ConfigError("no rig is described (servos.port is not set in any haptic.toml)",
                               hint="describe the rig with 'haptic config init', or rehearse with "
                                    "'haptic rig check --virtual'")
-        results = check_rig(cfg, stream_s=stream_s)
+        results = check_rig(cfg, stream_s=stream_s, progress=progress)
         title = f"rig of {cfg.path}" if cfg.path else "rig"
     ok = passed(results)
     if as_json:
@@ -63,6 +64,10 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], strea
         _print_table(title, results, ok)
     if not ok:
         raise SystemExit(1)
+
+
+def _progress(device: str) -> None:
+    click.echo(f"checking {device}...", err=True)
 
 
 def _print_table(title: str, results, ok: bool) -> None:
