@@ -6,12 +6,15 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from haptic.dataset import schema as S
 from haptic.dataset.hdf5io import grasp_equal, read_grasp, write_grasp_file
@@ -19,7 +22,7 @@ from haptic.dataset.store import DatasetStore
 from haptic.dataset.synthetic import synthetic_grasp
 from haptic.dataset.validate import validate
 from haptic.errors import DatasetError
-from haptic.grasp import Grasp
+from haptic.grasp import Grasp, PotentiometerStream, TactileStream
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -192,3 +195,29 @@ def test_schema_names_match_the_grasp_streams():
         stream = getattr(g, S.RAW_GRASP_FIELD[group])
         assert [f.name for f in dataclasses.fields(stream)] == [n for n, _ in fields]
 
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(2, 300), kin=st.booleans(), tac=st.booleans(), label=st.text(min_size=1, max_size=20),
+       seed=st.integers(0, 2**31))
+def test_any_grasp_round_trips(n, kin, tac, label, seed):
+    if not label.strip():
+        label = "x" + label
+    rng = np.random.default_rng(seed)
+    g = Grasp(
+        label=label, uuid=f"u{seed}-{n}-{int(kin)}{int(tac)}", source="real",
+        started_utc="2026-01-01T00:00:00+00:00",
+        kinesthetic=rng.normal(size=(41, 4)).astype(np.float32) if kin else None,
+        tactile=rng.uniform(0, 255, (21, 28, 50)).astype(np.float32) if tac else None,
+        potentiometers=PotentiometerStream(
+            t_s=np.cumsum(rng.uniform(0.001, 0.01, n)), t_device_us=np.arange(n, dtype=np.int64) * 5000,
+            seq=np.arange(n, dtype=np.int64), counts=rng.integers(0, 4096, (n, 2)).astype(np.uint16),
+            angle_deg=rng.normal(size=(n, 2)).astype(np.float32)),
+        tactile_raw=TactileStream(t_s=np.arange(n) * 0.01, t_device_s=np.arange(n) * 0.01,
+                                  seq=np.arange(n, dtype=np.int64),
+                                  frames=rng.integers(0, 256, (n, 28, 50)).astype(np.uint8)) if tac else None,
+        rig={"name": label, "values": [1, 2.5]}, notes={"n": n},
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        back = read_grasp(DatasetStore(tmp).write(g))
+    assert grasp_equal(g, back)
+    assert back.modalities == g.modalities
