@@ -49,8 +49,8 @@ COMM_RX_CORRUPT = -3002
 #: Present PWM (124, int16), Load (126, int16), Velocity (128, int32), Position (132, int32)
 _SAMPLE = struct.Struct("<hhii")
 assert _SAMPLE.size == reg.SAMPLE_LENGTH and reg.PRESENT_POSITION.address - reg.SAMPLE_START == 8
-_SAMPLE_SCALE = np.array([1 / reg.PWM_FULL_SCALE, 1 / reg.LOAD_FULL_SCALE,
-                          reg.RPM_PER_VELOCITY_UNIT * 6.0, reg.DEG_PER_PULSE])
+_PWM, _LOAD = 1 / reg.PWM_FULL_SCALE, 1 / reg.LOAD_FULL_SCALE
+_DPS, _DEG = reg.RPM_PER_VELOCITY_UNIT * 6.0, reg.DEG_PER_PULSE
 #: where Linux shows each USB-serial adapter's FTDI latency timer
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
 #: how long a servo may take to answer again after REBOOT
@@ -123,6 +123,7 @@ class ServoBus:
         self.pwm_limit = int(pwm_limit)
         self.retries = int(retries)
         self.zero_deg = np.asarray(zero_deg, dtype=float)
+        self._zero = (float(zero_deg[0]), float(zero_deg[1]))
         self.packet_timeout_ms = packet_timeout_ms
         self.stats = BusStats()
         self.infos: list[ServoInfo] = []
@@ -468,17 +469,19 @@ class ServoBus:
             # the SDK reads the replies in order and leaves the failed one's data empty
             missing = next((i for i in self.ids if len(gsr.data_dict.get(i) or ()) < reg.SAMPLE_LENGTH), None)
             raise self._comm_error(missing, "SYNC READ Present PWM..Position", result)
-        # one unpack per servo of the 12 bytes Present PWM, Load, Velocity, Position (signed)
+        # one unpack per servo of the 12 bytes Present PWM, Load, Velocity, Position (signed);
+        # plain floats then four small arrays: a third of the time of one (2, 4) array's maths
         left, right = self.ids
         data = gsr.data_dict
-        a = np.array((_SAMPLE.unpack(bytes(data[left])), _SAMPLE.unpack(bytes(data[right]))), dtype=float)
-        a *= _SAMPLE_SCALE
+        p0, l0, v0, x0 = _SAMPLE.unpack(bytes(data[left]))
+        p1, l1, v1, x1 = _SAMPLE.unpack(bytes(data[right]))
+        z0, z1 = self._zero
         return ServoSample(
             t_s=(t0 + t1) / 2,
-            position_deg=a[:, 3] - self.zero_deg,
-            pwm_frac=a[:, 0],
-            load_frac=a[:, 1],
-            velocity_dps=a[:, 2],
+            position_deg=np.array((x0 * _DEG - z0, x1 * _DEG - z1)),
+            pwm_frac=np.array((p0 * _PWM, p1 * _PWM)),
+            load_frac=np.array((l0 * _LOAD, l1 * _LOAD)),
+            velocity_dps=np.array((v0 * _DPS, v1 * _DPS)),
         )
 
     def check_hardware_errors(self) -> None:
