@@ -77,6 +77,19 @@ def test_missing_port_and_permission_denied(tmp_path):
     assert "dialout" in str(exc.value)
 
 
+def test_open_error_mapping_of_pyserial_exceptions():
+    # what pyserial raises for a port without rw permission (root never sees it, so check the
+    # mapping itself too)
+    import serial
+
+    bus = ServoBus("/dev/ttyUSB0")
+    err = bus._open_error(serial.SerialException(
+        13, "could not open port /dev/ttyUSB0: [Errno 13] Permission denied: '/dev/ttyUSB0'"))
+    assert "permission denied opening /dev/ttyUSB0" in str(err) and "dialout" in str(err)
+    err = bus._open_error(serial.SerialException(16, "could not open port /dev/ttyUSB0: [Errno 16] Device or resource busy"))
+    assert "in use" in str(err)
+
+
 def test_unknown_id_is_no_reply_naming_port_id_and_baud(rig):
     port = rig.endpoints["servos"]["port"]
     bus = ServoBus(port, ids=(1, 5), retries=1)
