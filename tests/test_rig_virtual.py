@@ -138,6 +138,12 @@ def test_virtual_rig_start_errors_are_haptic_errors():
     with pytest.raises(UsageError, match="unknown fault servos.melt"):
         with VirtualRig(faults=["servos.melt"]):
             pass
+    with pytest.raises(UsageError, match="probability"):
+        with VirtualRig(faults=["servos.drop_reply=1.5"]):
+            pass
+    with pytest.raises(UsageError, match="servo ids 1, 2"):
+        with VirtualRig(faults=["servos.overload=3@1"]):
+            pass
     with pytest.raises(UsageError, match="names no virtual device"):
         with VirtualRig(faults=["toaster.fire"]):
             pass

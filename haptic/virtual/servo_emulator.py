@@ -23,6 +23,7 @@ import time
 
 from ..config import RigConfig
 from ..drivers import dxl_registers as reg
+from ..errors import UsageError
 from .dxl_packet import (
     BROADCAST_ID,
     INST_PING,
@@ -214,6 +215,7 @@ class ServoBusEmulator:
         self.plant = plant
         s = config.servos
         self.servos = [Xl430(s.left_id, LEFT, plant), Xl430(s.right_id, RIGHT, plant)]
+        self._check_fault_values()
         for f in self.faults:
             if f.name == "model" and f.value is not None:
                 for sv in self.servos:
@@ -226,6 +228,20 @@ class ServoBusEmulator:
         self._deaf_until: dict[int, float] = {}
         self._overload_done = False
         self.lock = threading.Lock()  # held while a packet is handled (tests peek at tables)
+
+    def _check_fault_values(self) -> None:
+        ids = [sv.servo_id for sv in self.servos]
+        for f in self.faults:
+            v = f.value
+            bad = None
+            if f.name in ("drop_reply", "corrupt_crc") and v is not None and not 0.0 <= v <= 1.0:
+                bad = "a probability from 0 to 1"
+            elif f.name in ("overload", "stall") and v is not None and v not in ids:
+                bad = "one of the servo ids " + ", ".join(map(str, ids))
+            elif f.name == "model" and (v is None or v != int(v) or not 0 <= v <= 0xFFFF):
+                bad = "a model number from 0 to 65535"
+            if bad:
+                raise UsageError(f"fault {f}: the value must be {bad}")
 
     # -- VirtualDevice -----------------------------------------------------------------
     def start(self) -> dict:
