@@ -61,7 +61,7 @@ def _result_line(g) -> str:
 def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpProfile, source: str,
                 operator: str = "", yes: bool = False, console=None,
                 ask: Callable[[str], str] | None = None, live: bool = True,
-                notes: dict | None = None) -> SessionSummary:
+                notes: dict | None = None, summary: SessionSummary | None = None) -> SessionSummary:
     """Record up to ``grasps`` grasps of ``label`` into ``store``; the summary.
 
     ``ask`` reads the operator's answer at each prompt (default: rich's prompt); with
@@ -74,7 +74,26 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
     if ask is None:
         def ask(text: str) -> str:
             return console.input(text)
-    summary = SessionSummary(session_id=_uuid.uuid4().hex[:12], label=label, planned=grasps)
+    if summary is None:
+        summary = new_summary(label, grasps)
+    try:
+        _loop(cfg, store, summary, label=label, grasps=grasps, profile=profile, source=source,
+              operator=operator, yes=yes, console=console, ask=ask, live=live, notes=notes)
+    except KeyboardInterrupt:
+        summary.stopped = "interrupted (Ctrl-C); torque is off, the grasp in flight was not written"
+        raise
+    except SystemExit as exc:
+        summary.stopped = (f"terminated (exit {exc.code}); torque is off, the grasp in flight was not written")
+        raise
+    return summary
+
+
+def new_summary(label: str, grasps: int) -> SessionSummary:
+    return SessionSummary(session_id=_uuid.uuid4().hex[:12], label=label, planned=grasps)
+
+
+def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source, operator, yes, console,
+          ask, live, notes) -> None:
     attempt = 0
     failures = 0
     rates = {"control": profile.control_hz, "adc": cfg.adc.rate_hz}
@@ -125,7 +144,6 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
             path = store.write(g)
             summary.written.append(path)
             console.print(f"[green]grasp {n}/{grasps} written[/] {path.name}: {_result_line(g)}", highlight=False)
-    return summary
 
 
 def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) -> str:

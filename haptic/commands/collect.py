@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 from pathlib import Path
 
 import click
@@ -10,6 +11,10 @@ import click
 from ._common import config_option, json_option, print_json
 
 DEFAULT_OUT = "recordings"
+
+
+def _terminate(signum, frame) -> None:
+    raise SystemExit(128 + signal.SIGTERM)
 
 
 def register(cli: click.Group) -> None:
@@ -69,7 +74,7 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
 
     from ..acquisition.profile import EpProfile
     from ..acquisition.rig_check import check_rig, passed
-    from ..acquisition.session import print_summary, run_session
+    from ..acquisition.session import new_summary, print_summary, run_session
     from ..config import load_config
     from ..dataset.store import DatasetStore
     from ..errors import AcquisitionError, UsageError
@@ -101,13 +106,16 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
 
             rig_cfg = dataclasses.replace(rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False))
         notes = {"virtual_object": object_name, "virtual_seed": seed, "faults": list(faults)} if virtual else {}
-        summary = None
+        summary = new_summary(object_name, grasps)
+        # SIGTERM between EPs unwinds like Ctrl-C too, so the virtual rig and the devices close
+        # (inside an EP the servo bus's own handler does the same and puts this one back)
+        previous = signal.signal(signal.SIGTERM, _terminate)
         try:
-            summary = run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile,
-                                  source=source, operator=operator, yes=yes, console=console, notes=notes)
+            run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile, source=source,
+                        operator=operator, yes=yes, console=console, notes=notes, summary=summary)
         finally:
-            if summary is not None:
-                print_summary(console, summary, Path(out))
+            signal.signal(signal.SIGTERM, previous)
+            print_summary(console, summary, Path(out))
     if as_json:
         print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
     if not summary.written:

@@ -1,0 +1,166 @@
+"""``haptic collect`` end to end on the virtual rig: real drivers, real wire protocols.
+
+Each test runs the command in a subprocess (the signal tests need one anyway), with ~2 s
+EPs. Kept few: every run costs a few seconds of two shared cores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from haptic.config import dump_toml
+from haptic.dataset.store import DatasetStore
+from haptic.drivers import dxl_registers as reg
+from haptic.drivers.dynamixel import ServoBus
+from haptic.virtual.rig import VirtualRig
+
+HAPTIC = [sys.executable, "-m", "haptic"]
+
+
+def _run(args, timeout=90, **kw):
+    return subprocess.run(HAPTIC + args, capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def _validate(d: Path) -> dict:
+    r = _run(["validate", str(d), "--json"])
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads(r.stdout)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _wait_for_grasps(d: Path, n: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if d.exists() and len(DatasetStore(d, create=False).grasp_paths()) >= n:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"collect ended early: {proc.communicate()}")
+        time.sleep(0.05)
+    raise AssertionError(f"no {n} grasps within {timeout} s")
+
+
+def test_done_when_two_virtual_grasps_validate(tmp_path):
+    d = tmp_path / "D"
+    r = _run(["collect", "--object", "sponge", "--virtual", "--grasps", "2", "--ep-seconds", "2",
+              "--yes", "--out", str(d), "--seed", "3", "--json"])
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert len(summary["written"]) == 2 and not summary["rejected"] and summary["ok"]
+    report = _validate(d)
+    assert report.get("ok", True)
+    store = DatasetStore(d, create=False)
+    for p in store.grasp_paths():
+        g = store.read(p)
+        assert g.source == "virtual" and g.label == "sponge"
+        assert g.kinesthetic.shape == (41, 4) and g.tactile.shape == (21, 28, 50)
+        # the squeeze closes the fingers: the actuated joints end further closed than they start
+        assert np.all(g.kinesthetic[-1, 2:] > g.kinesthetic[0, 2:])
+        assert g.resample["window"] == "squeeze"
+        assert g.ep["duration_s"] == pytest.approx(2.0)
+
+
+def test_unknown_object_and_no_rig_are_clear_errors(tmp_path):
+    r = _run(["collect", "--object", "spnge", "--virtual", "--yes", "--out", str(tmp_path / "D")])
+    assert r.returncode == 2 and "sponge_tube" in r.stderr and "Traceback" not in r.stderr
+    env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path)}
+    env.pop("HAPTIC_CONFIG", None)
+    r = _run(["collect", "--object", "sponge", "--yes", "--out", str(tmp_path / "D")], cwd=tmp_path, env=env)
+    assert r.returncode == 1 and "haptic config init" in r.stderr and "--virtual" in r.stderr
+
+
+def test_sigkill_leaves_every_finished_grasp_valid(tmp_path):
+    d = tmp_path / "D"
+    proc = subprocess.Popen(HAPTIC + ["collect", "--object", "nut_m6", "--virtual", "--grasps", "20",
+                                      "--ep-seconds", "1.5", "--yes", "--out", str(d)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_grasps(d, 2, proc)
+        kids = _children(proc.pid)
+        proc.kill()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    for pid in kids:  # the virtual rig, orphaned by the SIGKILL
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    n = len(DatasetStore(d, create=False).grasp_paths())
+    assert 2 <= n < 20
+    report = _validate(d)
+    assert report.get("ok", True)
+
+
+# Ctrl-C: click's standalone mode reports "Aborted!" with exit 1 before haptic.cli.main
+# could turn the KeyboardInterrupt into 130; either means "interrupted" here
+@pytest.mark.parametrize("sig, codes", [(signal.SIGTERM, (143,)), (signal.SIGINT, (130, 1))])
+def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, codes):
+    d = tmp_path / "D"
+    with VirtualRig(object_name="sponge", seed=2) as rig:
+        cfg = rig.config()
+        cfg_file = tmp_path / "haptic.toml"
+        cfg_file.write_text(dump_toml(cfg))
+        proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file),
+                                          "--grasps", "5", "--ep-seconds", "3", "--yes", "--out", str(d)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _wait_for_grasps(d, 1, proc)
+            time.sleep(1.2)  # well inside the second EP (3 s)
+            proc.send_signal(sig)
+            _, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode in codes, err
+        assert "Traceback" not in err
+        # torque is off, as the emulated servos themselves say
+        bus = ServoBus(cfg.servos.port, baudrate=cfg.servos.baudrate, ids=cfg.servos.ids)
+        bus.open()
+        try:
+            assert [bus.read_register(i, reg.TORQUE_ENABLE) for i in cfg.servos.ids] == [0, 0]
+        finally:
+            bus.close()
+    paths = DatasetStore(d, create=False).grasp_paths()
+    assert len(paths) == 1  # the first grasp; the one in flight was not written
+    assert _validate(d).get("ok", True)
+    assert DatasetStore(d).read(paths[0]).source == "real"  # a described rig, as far as collect knows
+
+
+@pytest.mark.parametrize("fault, cause", [
+    ("servos.overload@0.8", "servos.hardware"),
+    ("adc.stall@2", "adc"),
+    ("tekscan.disconnect@2", "tekscan"),
+])
+def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
+    d = tmp_path / "D"
+    r = _run(["collect", "--object", "tennis_ball", "--virtual", "--grasps", "2", "--ep-seconds", "2",
+              "--yes", "--out", str(d), "--fault", fault, "--json"])
+    assert "Traceback" not in r.stderr, r.stderr
+    summary = json.loads(r.stdout)
+    causes = [x["cause"] for x in summary["rejected"]]
+    assert cause in causes, summary
+    # no rejected grasp was written; whatever was written is valid
+    written = DatasetStore(d).grasp_paths()
+    assert len(written) == len(summary["written"]) <= 2
+    if written:
+        assert _validate(d).get("ok", True)
+    assert r.returncode == (0 if written else 1)
