@@ -376,7 +376,8 @@ class ServoBus:
             # EEPROM: written only when different, to spare the flash
             if self.read_register(i, reg.RETURN_DELAY_TIME) != 0:
                 self.write_register(i, reg.RETURN_DELAY_TIME, 0)
-            self.write_register(i, reg.OPERATING_MODE, reg.OPERATING_MODE_PWM)
+            if self.read_register(i, reg.OPERATING_MODE) != reg.OPERATING_MODE_PWM:
+                self.write_register(i, reg.OPERATING_MODE, reg.OPERATING_MODE_PWM)
             if self.read_register(i, reg.PWM_LIMIT) != self.pwm_limit:
                 self.write_register(i, reg.PWM_LIMIT, self.pwm_limit)
             self.write_register(i, reg.BUS_WATCHDOG, 0)  # clears a tripped watchdog too
