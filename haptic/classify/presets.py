@@ -55,7 +55,7 @@ DEFAULT = Preset(
     tactile=NetworkSpec(
         "tactile_cnn", "tactile_summary",
         TrainConfig(lr=3e-3, epochs=40, batch_size=32, optimizer="adamw", weight_decay=1e-2,
-                    schedule="onecycle", label_smoothing=0.1),
+                    schedule="onecycle", label_smoothing=0.1, pixel_shift=1),
         {"width_mult": 24, "dropout": 0.2}),
     kinesthetic=NetworkSpec(
         "kinesthetic_conv1d", "kinesthetic_angles_velocity",

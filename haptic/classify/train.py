@@ -40,6 +40,7 @@ class TrainConfig:
     restore_best: bool = False  #: keep the weights of the best validation epoch
     mirror: bool = False  #: kinesthetic: random left/right mirroring in training, averaged at test
     time_shift: int = 0  #: kinesthetic: shift each batch by up to this many samples (edge-padded)
+    pixel_shift: int = 0  #: tactile images: roll each batch by up to this many cells per axis
     noise_std: float = 0.0  #: additive Gaussian noise on normalised inputs (training only)
     scale_std: float = 0.0  #: per-channel multiplicative jitter (training only)
     ensemble: int = 1  #: networks trained from different seeds, posteriors averaged
@@ -70,7 +71,8 @@ def _batches(n: int, batch_size: int, gen: torch.Generator) -> list[torch.Tensor
     out = [perm[i:i + batch_size] for i in range(0, n, batch_size)]
     # batch norm cannot train on a batch of one; fold a lone last grasp into the batch before
     if len(out) > 1 and len(out[-1]) == 1:
-        out[-2] = torch.cat([out[-2], out.pop()])
+        last = out.pop()
+        out[-1] = torch.cat([out[-1], last])
     return out
 
 
@@ -85,6 +87,11 @@ def _augment(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.T
             x = torch.cat([x[..., :1].expand(*x.shape[:-1], k), x[..., :-k]], -1)
         elif k < 0:
             x = torch.cat([x[..., -k:], x[..., -1:].expand(*x.shape[:-1], -k)], -1)
+    if cfg.pixel_shift and x.dim() == 4:
+        # the object never lands on exactly the same sensels twice
+        dy, dx = (int(v) for v in torch.randint(-cfg.pixel_shift, cfg.pixel_shift + 1, (2,),
+                                                generator=gen))
+        x = torch.roll(x, (dy, dx), (2, 3))
     if cfg.noise_std:
         x = x + cfg.noise_std * torch.randn(x.shape, generator=gen)
     if cfg.scale_std:
