@@ -10,6 +10,10 @@ drive it.
 It must run in a process other than the client's: the SDK busy-waits for replies and
 would starve an emulator thread beside it. Several emulators may share the rig process.
 
+Instructions served: PING (also broadcast), READ, WRITE, SYNC READ, SYNC WRITE, REBOOT.
+Other unicast instructions get an instruction error; other broadcasts (FAST SYNC READ,
+BULK READ/WRITE, ACTION) go unanswered, so an SDK call using them times out.
+
 Faults (``--fault servos.NAME[=VALUE][@T]``; T counts from the first Torque Enable on the
 bus, without it a fault is active from the start, an overload from the first torque on):
 see :data:`SERVO_FAULTS`.
