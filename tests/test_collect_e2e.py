@@ -164,3 +164,56 @@ def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
     if written:
         assert _validate(d).get("ok", True)
     assert r.returncode == (0 if written else 1)
+
+
+def test_prompts_rerecord_and_quit(tmp_path):
+    d = tmp_path / "D"
+    # Enter: grasp 1; r: grasp 1 again (the first file moves to rerecorded/); q: stop
+    r = _run(["collect", "--object", "sponge", "--virtual", "--grasps", "3", "--ep-seconds", "1.5",
+              "--out", str(d), "--json"], input="\nr\nq\n")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert len(summary["written"]) == 1 and len(summary["rerecorded"]) == 1
+    assert summary["stopped"] == "stopped by the operator"
+    assert len(DatasetStore(d).grasp_paths()) == 1
+    assert len(list((d / "rerecorded").glob("*.h5"))) == 1
+    assert _validate(d).get("ok", True)
+
+
+def test_calibrate_virtual_writes_the_config(tmp_path):
+    target = tmp_path / "haptic.toml"
+    r = _run(["calibrate", "--virtual", "--yes", "--write", str(target), "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["written"] == str(target)
+    from haptic.config import load_config
+
+    cfg = load_config(target)
+    # the virtual board follows the default calibration; the gauge holds 45 deg exactly
+    assert cfg.adc.left.deg_b == 45.0 and cfg.adc.right.deg_b == 45.0
+    assert cfg.adc.left.counts_a == pytest.approx(512, abs=3)
+    assert cfg.adc.left.counts_b == pytest.approx(512 + (3584 - 512) / 2, abs=3)
+    assert abs(cfg.servos.left_zero_deg) < 1.0
+    keys = {c["key"] for c in out["changes"]}
+    assert {"servos.left_zero_deg", "adc.right.counts_b"} <= keys
+
+
+def test_live_view_renders():
+    import io
+
+    from rich.console import Console
+
+    from haptic.acquisition.live import LiveView
+    from haptic.acquisition.profile import EpProfile
+    from haptic.acquisition.recorder import Live
+    from haptic.config import EpConfig
+
+    console = Console(file=io.StringIO(), width=110)
+    view = LiveView(console, EpProfile.from_config(EpConfig()), "sponge: grasp 1/2",
+                    rates_hz={"control": 100, "adc": 200})
+    view.update(Live(t_rel_s=15, duration_s=46, phase="up", pwm_frac=0.4, position_deg=(60.0, 61.0),
+                     distal_deg=(10.0, 12.0), load_frac=(0.3, 0.31), tactile_sum=5000, tactile_peak=80,
+                     control_hz=99.8, servo_hz=99.8, adc_hz=200.0, tekscan_hz=100.0))
+    console.print(view)
+    text = console.file.getvalue()
+    assert "PWM  40.0 %" in text and "L   60.0" in text and "peak  80" in text
