@@ -173,3 +173,17 @@ def test_thread_safe_under_concurrent_calls():
     for th in threads:
         th.join()
     assert not errors
+
+
+def test_full_pwm_against_a_blocked_finger_trips_overload():
+    clock = FakeClock()
+    g = VirtualGripper("soda_can", 0, clock=clock)
+    for f in (0, 1):
+        g.command(f, 1.0, True)
+    clock.t += 1.0
+    assert not g.servo_state(0).overload  # still closing, then blocked for less than 3 s
+    clock.t += 4.0
+    assert g.servo_state(0).overload and g.servo_state(1).overload
+    g.command(0, 0.9, True)
+    clock.t += 0.1
+    assert not g.servo_state(0).overload

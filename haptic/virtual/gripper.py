@@ -25,6 +25,9 @@ every call:
   noise, the I-Scan noise threshold (below 4 raw reads 0), 8-bit quantisation and
   saturation at 255.
 
+Full PWM against a blocked finger for ``OVERLOAD_S`` trips the servo's overload protection
+(``ServoPlantState.overload``), as the real XL430 does; the default EP (90 %) never does.
+
 A new object pose is drawn every time torque goes on after both fingers were limp.
 """
 
@@ -63,6 +66,9 @@ WRAP_ZONE_DEG = 10.0
 TRAVEL_DEG = (0.0, 130.0)
 #: limp fingers are opened by their return springs at about this speed
 OPEN_SPEED_DPS = 120.0
+#: the XL430's overload protection: this much PWM against a blocked joint for this long
+OVERLOAD_PWM = 0.95
+OVERLOAD_S = 3.0
 #: finger geometry: the gap to the fixed finger is GAP0 - LINK * sin(theta_a)
 GAP0_MM = 100.0
 LINK_MM = 80.0
@@ -97,6 +103,7 @@ class _Finger:
     force_n: float = 0.0
     load_nm: float = 0.0
     rested_s: float = 0.0  #: how long the joint has not moved
+    stalled_s: float = 0.0  #: how long it has been blocked at (nearly) full PWM
 
 
 @dataclass
@@ -239,6 +246,8 @@ class VirtualGripper:
             new = lo
         f.velocity_dps = (new - theta) / h if h > 0 else 0.0
         f.rested_s = f.rested_s + h if abs(new - theta) < 1e-6 else 0.0
+        blocked = f.torque_on and abs(f.pwm) >= OVERLOAD_PWM and abs(f.velocity_dps) < 1.0
+        f.stalled_s = f.stalled_s + h if blocked else 0.0
         f.theta_deg = new
         d = (new - f.contact_deg) * MM_PER_DEG
         if d > f.peak_mm:
@@ -284,6 +293,7 @@ class VirtualGripper:
                 velocity_dps=f.velocity_dps,
                 pwm_frac=pwm,
                 load_frac=float(min(1.0, max(-1.0, load))),
+                overload=f.stalled_s >= OVERLOAD_S,
             )
 
     def _distal(self, f: _Finger) -> float:
