@@ -277,6 +277,10 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
     hw_every = max(1, int(round(HW_POLL_S * profile.control_hz)))
     rates = {k: _Rate() for k in ("control", "servo", "adc", "tekscan")}
     stats: dict[str, Any] = {}
+    # driver counters run since open: this grasp's share is the difference
+    before = {"adc_dropped": int(getattr(adc.stats, "dropped", 0)),
+              "tekscan_dropped": int(getattr(tek.stats, "dropped", 0)) if tek is not None else 0,
+              "servo_retries": int(getattr(bus.stats, "retries", 0))}
     try:
         wait_open(bus)
     except ServoError as exc:
@@ -383,9 +387,10 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
             pass
     stats.update(t0_s=t0, control_steps=len(b.cmd_t), late_steps=late,
                  servo_samples=len(b.srv_t), potentiometer_samples=len(b.pot_t), tactile_frames=len(b.tac_t),
-                 adc_dropped=int(getattr(adc.stats, "dropped", 0)),
-                 tekscan_dropped=int(getattr(tek.stats, "dropped", 0)) if tek is not None else 0,
-                 servo_retries=int(getattr(bus.stats, "retries", 0)))
+                 adc_dropped=int(getattr(adc.stats, "dropped", 0)) - before["adc_dropped"],
+                 tekscan_dropped=(int(getattr(tek.stats, "dropped", 0)) - before["tekscan_dropped"]
+                                  if tek is not None else 0),
+                 servo_retries=int(getattr(bus.stats, "retries", 0)) - before["servo_retries"])
     stats["control"] = _jitter_ms(b.cmd_t, period)
     stats["servo"] = _jitter_ms(b.srv_t, period)
     return b.streams((cfg.tekscan.rows, cfg.tekscan.cols)), stats
