@@ -187,3 +187,17 @@ def test_full_pwm_against_a_blocked_finger_trips_overload():
     g.command(0, 0.9, True)
     clock.t += 0.1
     assert not g.servo_state(0).overload
+
+
+def test_a_rested_open_finger_still_closes_at_pwm_min():
+    # the fingers rest open for a while (torque off) before the EP: the approach must still close them
+    clock = FakeClock()
+    g = VirtualGripper("sponge_tube", 0, clock=clock)
+    clock.t += 5.0
+    g.servo_state(0)
+    for f in (0, 1):
+        g.command(f, 0.05, True)
+    clock.t += 6.0
+    g.servo_state(0)  # advance to now
+    snap = g.snapshot()
+    assert snap["force_n"][0] > 0 and snap["force_n"][1] > 0  # reached the object

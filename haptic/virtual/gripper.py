@@ -49,7 +49,8 @@ NO_LOAD_SPEED_DPS = 57.0 * 6.0
 #: gearbox friction while moving: a little, plus a share of the transmitted torque
 KINETIC_FRICTION_NM = 0.01
 FRICTION_SHARE = 0.1
-#: breakaway torque once the joint has rested DWELL_S (static friction grows with dwell time)
+#: breakaway torque once the joint has rested DWELL_S against an object (static friction
+#: grows with dwell time and needs the mesh loaded)
 STATIC_FRICTION_NM = 0.2
 DWELL_S = 0.25
 BACKDRIVE_NM = 0.35
@@ -220,7 +221,8 @@ class VirtualGripper:
         if not f.torque_on:
             return -OPEN_SPEED_DPS if theta > TRAVEL_DEG[0] else 0.0
         e = self._excess(f, theta)
-        if f.rested_s >= DWELL_S:
+        if f.rested_s >= DWELL_S and f.force_n > 0.0:
+            # a loaded gear mesh that has rested sticks; in free air only the spring loads it
             friction = STATIC_FRICTION_NM
         else:
             friction = KINETIC_FRICTION_NM + FRICTION_SHARE * abs(self._load_nm(f, theta))
