@@ -127,3 +127,12 @@ def test_default_preset_is_cheap_to_build():
     n = sum(p.numel() for p in models.build(DEFAULT.kinesthetic.arch, 36,
                                            **DEFAULT.kinesthetic.hparams).parameters())
     assert n < 100_000
+
+
+def test_ensemble_in_one_module_gives_member_logits():
+    torch.manual_seed(0)
+    k = models.KinestheticConv1D(5, width=8, members=3)
+    assert k(torch.rand(4, 8, 41)).shape == (4, 3, 5)
+    t = models.TactileCNN(5, width_mult=4, members=2)
+    assert t(torch.rand(4, 2, 14, 25)).shape == (4, 2, 5)
+    assert models.TactileCNN(5, width_mult=4)(torch.rand(4, 2, 14, 25)).shape == (4, 5)

@@ -145,40 +145,64 @@ class TactileCNN(nn.Module):
 
     The object identity is in the contact pattern far more than in its timing (a linear model on
     the flattened frames already reaches ~99 %), so summarising the 21 frames costs little
-    accuracy and saves ~20x compute against a recurrence over them."""
+    accuracy and saves ~20x compute against a recurrence over them.
+
+    ``members`` > 1 makes it an ensemble of that many independent networks in one module
+    (grouped convolutions: no weight is shared), trained on the same batches; the output is
+    then (batch, members, classes) logits. (Measured on the 2-core VM: the cost grows linearly
+    with the members, so this saves no time against separate networks; it is kept for the
+    single-module bundle layout.)"""
 
     def __init__(self, n_classes: int, in_channels: int = 2, height: int = 14, width: int = 25,
-                 width_mult: int = 24, dropout: float = 0.2) -> None:
+                 width_mult: int = 24, dropout: float = 0.2, members: int = 1) -> None:
         super().__init__()
-        w = width_mult
+        w, e = width_mult, members
+        self.members = e
         self.features = nn.Sequential(
-            nn.Conv2d(in_channels, w, 3, padding=1), nn.BatchNorm2d(w), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.BatchNorm2d(2 * w), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(in_channels * e, w * e, 3, padding=1, groups=e), nn.BatchNorm2d(w * e),
+            nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(w * e, 2 * w * e, 3, padding=1, groups=e), nn.BatchNorm2d(2 * w * e),
+            nn.ReLU(), nn.MaxPool2d(2),
         )
-        flat = 2 * w * (height // 4) * (width // 4)
-        self.head = nn.Sequential(nn.Flatten(), nn.Dropout(dropout), nn.Linear(flat, n_classes))
+        self.flat = 2 * w * (height // 4) * (width // 4)
+        self.dropout = nn.Dropout(dropout)
+        self.head = nn.Conv1d(self.flat * e, n_classes * e, 1, groups=e)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(x))
+        b = x.shape[0]
+        h = self.features(x.repeat(1, self.members, 1, 1) if self.members > 1 else x)
+        # (b, e*c, h, w) -> per member flatten -> (b, e*flat, 1)
+        h = h.reshape(b, self.members, -1).reshape(b, -1, 1)
+        out = self.head(self.dropout(h)).reshape(b, self.members, -1)
+        return out[:, 0] if self.members == 1 else out
 
 
 class KinestheticConv1D(nn.Module):
-    """A 1-D CNN over time: (channels, 41) -> 3 conv layers -> mean and max over time -> N."""
+    """A 1-D CNN over time: (channels, 41) -> 3 conv layers -> mean and max over time -> N.
+
+    ``members``: an ensemble in one module, as in :class:`TactileCNN`."""
 
     def __init__(self, n_classes: int, in_channels: int = 8, width: int = 64,
-                 dropout: float = 0.3) -> None:
+                 dropout: float = 0.3, members: int = 1) -> None:
         super().__init__()
-        w = width
+        w, e = width, members
+        self.members = e
         self.features = nn.Sequential(
-            nn.Conv1d(in_channels, w, 5, padding=2), nn.BatchNorm1d(w), nn.ReLU(),
-            nn.Conv1d(w, w, 5, padding=2), nn.BatchNorm1d(w), nn.ReLU(), nn.MaxPool1d(2),
-            nn.Conv1d(w, w, 3, padding=1), nn.BatchNorm1d(w), nn.ReLU(),
+            nn.Conv1d(in_channels * e, w * e, 5, padding=2, groups=e), nn.BatchNorm1d(w * e), nn.ReLU(),
+            nn.Conv1d(w * e, w * e, 5, padding=2, groups=e), nn.BatchNorm1d(w * e), nn.ReLU(),
+            nn.MaxPool1d(2),
+            nn.Conv1d(w * e, w * e, 3, padding=1, groups=e), nn.BatchNorm1d(w * e), nn.ReLU(),
         )
-        self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(2 * w, n_classes))
+        self.dropout = nn.Dropout(dropout)
+        self.head = nn.Conv1d(2 * w * e, n_classes * e, 1, groups=e)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.features(x)
-        return self.head(torch.cat([h.mean(2), h.amax(2)], 1))
+        b = x.shape[0]
+        h = self.features(x.repeat(1, self.members, 1) if self.members > 1 else x)
+        h = h.reshape(b, self.members, -1, h.shape[-1])  # (b, e, w, t)
+        z = torch.cat([h.mean(3), h.amax(3)], 2).reshape(b, -1, 1)  # per member: mean, max
+        out = self.head(self.dropout(z)).reshape(b, self.members, -1)
+        return out[:, 0] if self.members == 1 else out
 
 
 #: architecture name -> network class; the names are stored in model bundles

@@ -12,7 +12,7 @@ networks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -133,7 +133,10 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
     inner = stratified_split(sub_labels, arrays.groups[train_rows], n_per - n_fusion, seed + 2)
     base_rows, fusion_rows = train_rows[inner.train], train_rows[inner.test]
     for j, m in enumerate(MODALITIES):
-        out.neural_base[m] = _fit_modality(getattr(preset, m), m, arrays, base_rows, preset,
+        spec = getattr(preset, m)
+        if preset.neural_arm_ensemble is not None:
+            spec = replace(spec, config=replace(spec.config, ensemble=preset.neural_arm_ensemble))
+        out.neural_base[m] = _fit_modality(spec, m, arrays, base_rows, preset,
                                            seed * 100 + 10 + j, progress, f"{m} (neural arm)")
     both = fusion_rows[arrays.has_tactile[fusion_rows] & arrays.has_kinesthetic[fusion_rows]]
     nt, nk = out.neural_base["tactile"], out.neural_base["kinesthetic"]

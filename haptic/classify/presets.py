@@ -31,6 +31,8 @@ class Preset:
     #: the neural arm: this share of the training grasps trains the fusion network, the rest
     #: the two base networks (the paper: 5 of 15)
     fusion_fraction: float = 1 / 3
+    #: the neural arm's base networks: ensemble size (None: as the Bayesian arm's)
+    neural_arm_ensemble: int | None = None
     #: BayesianFusion prior: "uniform" or "frequency"
     prior: str = "uniform"
     description: str = ""
@@ -54,18 +56,19 @@ DEFAULT = Preset(
     name="default",
     tactile=NetworkSpec(
         "tactile_cnn", "tactile_summary",
-        TrainConfig(lr=3e-3, epochs=40, batch_size=32, optimizer="adamw", weight_decay=1e-2,
-                    schedule="onecycle", label_smoothing=0.1, pixel_shift=1),
+        TrainConfig(lr=3e-3, epochs=30, batch_size=32, optimizer="adamw", weight_decay=1e-2,
+                    schedule="onecycle", label_smoothing=0.1, pixel_shift=1, ensemble=2),
         {"width_mult": 24, "dropout": 0.2}),
     kinesthetic=NetworkSpec(
         "kinesthetic_conv1d", "kinesthetic_angles_velocity",
-        TrainConfig(lr=3e-3, epochs=60, batch_size=32, optimizer="adamw", weight_decay=1e-2,
+        TrainConfig(lr=5e-3, epochs=45, batch_size=64, optimizer="adamw", weight_decay=1e-2,
                     schedule="onecycle", label_smoothing=0.1, mirror=True, time_shift=2,
-                    noise_std=0.05, scale_std=0.1),
+                    noise_std=0.05, scale_std=0.1, ensemble=2),
         {"width": 64, "dropout": 0.3}),
     fusion=TrainConfig(lr=3e-3, epochs=100, batch_size=16, optimizer="adamw",
                        weight_decay=1e-2, schedule="onecycle"),
     val_fraction=0.0,
+    neural_arm_ensemble=1,
     description="per-channel normalisation, small CNNs, AdamW + one-cycle, left/right mirror "
                 "and time-shift augmentation; all training grasps train (fixed schedule)",
 )

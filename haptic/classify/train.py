@@ -122,7 +122,13 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
         total, count = 0.0, 0
         for idx in _batches(len(x), cfg.batch_size, gen):
             xb = _augment(x[idx], cfg, gen)
-            loss = F.cross_entropy(net(xb), y[idx], label_smoothing=cfg.label_smoothing)
+            out = net(xb)
+            if out.dim() == 3:  # an ensemble in one module: each member's own loss
+                yb = y[idx].repeat_interleave(out.shape[1])
+                loss = F.cross_entropy(out.reshape(-1, out.shape[2]), yb,
+                                       label_smoothing=cfg.label_smoothing) * out.shape[1]
+            else:
+                loss = F.cross_entropy(out, y[idx], label_smoothing=cfg.label_smoothing)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -154,6 +160,11 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
     return hist
 
 
+def _member_mean(logits: torch.Tensor) -> torch.Tensor:
+    p = logits.softmax(-1)
+    return p.mean(1) if p.dim() == 3 else p
+
+
 def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256) -> torch.Tensor:
     """Eval-mode log-posteriors (log-softmax), averaged over the mirror when trained with it."""
     was_training = net.training
@@ -162,9 +173,9 @@ def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256)
     with torch.no_grad():
         for i in range(0, len(x), batch):
             xb = x[i:i + batch]
-            p = net(xb).softmax(1)
+            p = _member_mean(net(xb))
             if cfg.mirror:
-                p = (p + net(xb[:, MIRROR_CHANNELS]).softmax(1)) / 2
+                p = (p + _member_mean(net(xb[:, MIRROR_CHANNELS]))) / 2
             outs.append(p)
     net.train(was_training)
     p = torch.cat(outs) if outs else torch.zeros(0, 0)
