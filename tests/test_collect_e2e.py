@@ -31,9 +31,12 @@ def _run(args, timeout=90, **kw):
 
 
 def _validate(d: Path) -> dict:
-    r = _run(["validate", str(d), "--json"])
-    assert r.returncode == 0, r.stdout + r.stderr
-    return json.loads(r.stdout)
+    """What ``haptic validate D`` reports (in process: the same function, no interpreter start)."""
+    from haptic.dataset.validate import validate
+
+    report = validate(str(d))
+    assert not report.fails("error"), report.to_dict()
+    return report.to_dict()
 
 
 def _children(pid: int) -> list[int]:
@@ -64,8 +67,9 @@ def test_done_when_two_virtual_grasps_validate(tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert len(summary["written"]) == 2 and not summary["rejected"] and summary["ok"]
-    report = _validate(d)
-    assert report.get("ok", True)
+    v = _run(["validate", str(d)])  # the command itself, as the issue's "done when" says
+    assert v.returncode == 0, v.stdout + v.stderr
+    assert "0 error(s), 0 warning(s)" in v.stdout
     store = DatasetStore(d, create=False)
     for p in store.grasp_paths():
         g = store.read(p)
@@ -89,7 +93,7 @@ def test_unknown_object_and_no_rig_are_clear_errors(tmp_path):
 def test_sigkill_leaves_every_finished_grasp_valid(tmp_path):
     d = tmp_path / "D"
     proc = subprocess.Popen(HAPTIC + ["collect", "--object", "nut_m6", "--virtual", "--grasps", "20",
-                                      "--ep-seconds", "1.5", "--yes", "--out", str(d)],
+                                      "--ep-seconds", "1", "--yes", "--out", str(d)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait_for_grasps(d, 2, proc)
@@ -120,11 +124,11 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
         cfg_file = tmp_path / "haptic.toml"
         cfg_file.write_text(dump_toml(cfg))
         proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file),
-                                          "--grasps", "5", "--ep-seconds", "3", "--yes", "--out", str(d)],
+                                          "--grasps", "5", "--ep-seconds", "2", "--yes", "--out", str(d)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             _wait_for_grasps(d, 1, proc)
-            time.sleep(1.2)  # well inside the second EP (3 s)
+            time.sleep(0.9)  # inside the second EP (2 s)
             proc.send_signal(sig)
             _, err = proc.communicate(timeout=30)
         finally:
@@ -146,13 +150,13 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
 
 
 @pytest.mark.parametrize("fault, cause", [
-    ("servos.overload@0.8", "servos.hardware"),
-    ("adc.stall@2", "adc"),
-    ("tekscan.disconnect@2", "tekscan"),
+    ("servos.overload@0.5", "servos.hardware"),
+    ("adc.stall@1.5", "adc"),
+    ("tekscan.disconnect@1.5", "tekscan"),
 ])
 def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
     d = tmp_path / "D"
-    r = _run(["collect", "--object", "tennis_ball", "--virtual", "--grasps", "2", "--ep-seconds", "2",
+    r = _run(["collect", "--object", "tennis_ball", "--virtual", "--grasps", "2", "--ep-seconds", "1.2",
               "--yes", "--out", str(d), "--fault", fault, "--json"])
     assert "Traceback" not in r.stderr, r.stderr
     summary = json.loads(r.stdout)
@@ -169,7 +173,7 @@ def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
 def test_prompts_rerecord_and_quit(tmp_path):
     d = tmp_path / "D"
     # Enter: grasp 1; r: grasp 1 again (the first file moves to rerecorded/); q: stop
-    r = _run(["collect", "--object", "sponge", "--virtual", "--grasps", "3", "--ep-seconds", "1.5",
+    r = _run(["collect", "--object", "sponge", "--virtual", "--grasps", "3", "--ep-seconds", "1",
               "--out", str(d), "--json"], input="\nr\nq\n")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
