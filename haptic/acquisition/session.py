@@ -101,8 +101,11 @@ def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source
         while len(summary.written) < grasps:
             n = len(summary.written) + 1
             if not yes:
-                answer = ask(f"Place [bold]{label}[/] in the gripper; Enter records grasp {n}/{grasps}"
-                             f"{', r records the last one again' if summary.written else ''}, q stops: ")
+                try:
+                    answer = ask(f"Place [bold]{label}[/] in the gripper; Enter records grasp {n}/{grasps}"
+                                 f"{', r records the last one again' if summary.written else ''}, q stops: ")
+                except EOFError:  # stdin closed: nobody there to place the object
+                    answer = "q"
                 answer = answer.strip().lower()
                 if answer == "q":
                     summary.stopped = "stopped by the operator"
@@ -164,7 +167,8 @@ def print_summary(console, s: SessionSummary, out: Path) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    t = Table(title=f"session {s.session_id}: {escape(s.label)} into {escape(str(out))}", title_justify="left")
+    console.print(f"[bold]session {s.session_id}[/]: {escape(s.label)} into {escape(str(out))}", highlight=False)
+    t = Table(show_header=False)
     t.add_column("")
     t.add_column("")
     t.add_row("written", f"{len(s.written)} of {s.planned}")
