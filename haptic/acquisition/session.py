@@ -48,7 +48,9 @@ def _result_line(g) -> str:
     parts = []
     if g.kinesthetic is not None:
         k = g.kinesthetic
-        parts.append(f"theta_a {float(k[0, 2:].mean()):.0f}->{float(k[-1, 2:].mean()):.0f} deg, theta_2 {float(k[0, :2].mean()):.0f}->{float(k[-1, :2].mean()):.0f} deg")
+        a0, a1 = round(float(k[0, 2:].mean())), round(float(k[-1, 2:].mean()))
+        d0, d1 = round(float(k[0, :2].mean())), round(float(k[-1, :2].mean()))
+        parts.append(f"theta_a {a0}->{a1} deg, theta_2 {d0}->{d1} deg")
     if g.tactile is not None:
         parts.append(f"tactile peak {float(g.tactile.max()):.0f}")
     a = g.ep.get("achieved", {})
