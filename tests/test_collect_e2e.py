@@ -84,6 +84,11 @@ def test_done_when_two_virtual_grasps_validate(tmp_path):
 def test_unknown_object_and_no_rig_are_clear_errors(tmp_path):
     r = _run(["collect", "--object", "spnge", "--virtual", "--yes", "--out", str(tmp_path / "D")])
     assert r.returncode == 2 and "sponge_tube" in r.stderr and "Traceback" not in r.stderr
+    from haptic.errors import UsageError
+
+    with pytest.raises(UsageError, match="nut_m6"):  # haptic rig virtual --object spnge
+        with VirtualRig(object_name="spnge"):
+            pass
     env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path)}
     env.pop("HAPTIC_CONFIG", None)
     r = _run(["collect", "--object", "sponge", "--yes", "--out", str(tmp_path / "D")], cwd=tmp_path, env=env)
