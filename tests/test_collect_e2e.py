@@ -133,7 +133,7 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             _wait_for_grasps(d, 1, proc)
-            time.sleep(0.9)  # inside the second EP (2 s)
+            time.sleep(1.6)  # the fingers open (~0.8 s), then inside the second EP (2 s)
             proc.send_signal(sig)
             _, err = proc.communicate(timeout=30)
         finally:
