@@ -197,7 +197,7 @@ def test_schema_names_match_the_grasp_streams():
 
 
 @settings(max_examples=25, deadline=None)
-@given(n=st.integers(2, 300), kin=st.booleans(), tac=st.booleans(), label=st.text(min_size=1, max_size=20),
+@given(n=st.integers(2, 300), kin=st.booleans(), tac=st.booleans(), label=st.text(st.characters(blacklist_categories=("Cc", "Cs")), min_size=1, max_size=20),
        seed=st.integers(0, 2**31))
 def test_any_grasp_round_trips(n, kin, tac, label, seed):
     if not label.strip():
@@ -221,3 +221,13 @@ def test_any_grasp_round_trips(n, kin, tac, label, seed):
         back = read_grasp(DatasetStore(tmp).write(g))
     assert grasp_equal(g, back)
     assert back.modalities == g.modalities
+
+
+@pytest.mark.parametrize("field", ["label", "operator", "session_id"])
+def test_control_characters_are_refused_before_writing(tmp_path, field):
+    g = synthetic_grasp(seed=1)
+    setattr(g, field, "sponge\x00")
+    store = DatasetStore(tmp_path)
+    with pytest.raises(DatasetError, match="control character"):
+        store.write(g)
+    assert store.grasp_paths() == [] and store.temp_leftovers() == []

@@ -10,6 +10,7 @@ import dataclasses
 import io
 import json
 import os
+import unicodedata
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,11 @@ def check_grasp(grasp: Grasp) -> None:
     """Refuse to write a grasp that a reader would reject (shapes, dtypes, label, source)."""
     if not isinstance(grasp.label, str) or not grasp.label.strip():
         raise DatasetError(f"grasp {grasp.uuid!r} has no object label", hint="set Grasp.label")
+    for what, text in (("label", grasp.label), ("operator", grasp.operator), ("session id", grasp.session_id)):
+        bad = [c for c in text if unicodedata.category(c) in ("Cc", "Cs")]
+        if bad:
+            raise DatasetError(f"grasp {grasp.uuid!r}: the {what} {text!r} contains control character {bad[0]!r}",
+                               hint="use printable text (HDF5 strings cannot hold NUL)")
     if not isinstance(grasp.uuid, str) or not grasp.uuid:
         raise DatasetError(f"grasp of {grasp.label!r} has no uuid")
     if S.NAME_SEP in grasp.uuid or "/" in grasp.uuid:
