@@ -28,6 +28,10 @@ class HapticGroup(click.Group):
                 raise
             click.echo(f"error: {exc}", err=True)
             ctx.exit(exc.exit_code)
+        except KeyboardInterrupt:
+            # click would turn it into "Aborted!" and exit 1; a shell expects 128 + SIGINT
+            click.echo("interrupted", err=True)
+            ctx.exit(130)
 
 
 @click.group(cls=HapticGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -95,6 +95,14 @@ def test_unknown_object_and_no_rig_are_clear_errors(tmp_path):
     assert r.returncode == 1 and "haptic config init" in r.stderr and "--virtual" in r.stderr
 
 
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except (FileNotFoundError, IndexError):
+        return False
+
+
 def test_sigkill_leaves_every_finished_grasp_valid(tmp_path):
     d = tmp_path / "D"
     proc = subprocess.Popen(HAPTIC + ["collect", "--object", "nut_m6", "--virtual", "--grasps", "20",
@@ -108,20 +116,25 @@ def test_sigkill_leaves_every_finished_grasp_valid(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    for pid in kids:  # the virtual rig, orphaned by the SIGKILL
+    # the virtual rig notices its parent is gone and stops by itself
+    deadline = time.monotonic() + 10
+    alive = list(kids)
+    while alive and time.monotonic() < deadline:
+        alive = [pid for pid in alive if _alive(pid)]
+        time.sleep(0.1)
+    for pid in alive:  # cleanup only; the assertion below fails the test
         try:
             os.killpg(pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
+    assert not alive, f"virtual rig processes {alive} outlived the SIGKILLed collect"
     n = len(DatasetStore(d, create=False).grasp_paths())
     assert 2 <= n < 20
     report = _validate(d)
     assert report.get("ok", True)
 
 
-# Ctrl-C: click's standalone mode reports "Aborted!" with exit 1 before haptic.cli.main
-# could turn the KeyboardInterrupt into 130; either means "interrupted" here
-@pytest.mark.parametrize("sig, codes", [(signal.SIGTERM, (143,)), (signal.SIGINT, (130, 1))])
+@pytest.mark.parametrize("sig, codes", [(signal.SIGTERM, (143,)), (signal.SIGINT, (130,))])
 def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, codes):
     d = tmp_path / "D"
     with VirtualRig(object_name="sponge", seed=2) as rig:

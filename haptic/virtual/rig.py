@@ -97,8 +97,12 @@ def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
 
 
 def serve(object_name: str | None = None, seed: int | None = None, faults: list[str] | tuple = (),
-          config: RigConfig | None = None, plant: str = "gripper") -> int:
-    """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop."""
+          config: RigConfig | None = None, plant: str = "gripper", parent_pid: int | None = None) -> int:
+    """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop.
+
+    With ``parent_pid``, also stop when that process is gone (re-parented away from it), so a
+    ``haptic collect --virtual`` killed with SIGKILL leaves no virtual rig behind.
+    """
     cfg = config if config is not None else RigConfig()
     specs = [parse_fault(f) if isinstance(f, str) else f for f in faults]
     check_devices(specs, set(DEVICE_FACTORIES))
@@ -116,7 +120,8 @@ def serve(object_name: str | None = None, seed: int | None = None, faults: list[
         sys.stdout.write(json.dumps(endpoints) + "\n")
         sys.stdout.flush()
         while not stop.wait(0.2):
-            pass
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break
     finally:
         for dev in reversed(devices):
             try:
@@ -150,7 +155,7 @@ class VirtualRig:
         self.proc: subprocess.Popen | None = None
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "haptic.virtual.rig"]
+        cmd = [sys.executable, "-m", "haptic.virtual.rig", "--parent-pid", str(os.getpid())]
         if self.object_name is not None:
             cmd += ["--object", self.object_name]
         if self.seed is not None:
@@ -246,10 +251,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fault", action="append", default=[])
     ap.add_argument("--config", default=None)
     ap.add_argument("--plant", default="gripper", choices=PLANT_KINDS)
+    ap.add_argument("--parent-pid", type=int, default=None, help="stop when this process is gone")
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config) if args.config else RigConfig()
-        return serve(args.object_name, args.seed, args.fault, cfg, plant=args.plant)
+        return serve(args.object_name, args.seed, args.fault, cfg, plant=args.plant, parent_pid=args.parent_pid)
     except HapticError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return exc.exit_code
