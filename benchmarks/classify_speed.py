@@ -83,6 +83,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--latency-trials", type=int, default=205)
     ap.add_argument("--out", default=None, help="also write the JSON here")
+    ap.add_argument("--report", default=None, help="write the default evaluation's report here")
     args = ap.parse_args()
 
     import numpy as np
@@ -128,6 +129,10 @@ def main() -> None:
                       "seconds_per_repetition": reps,
                       "accuracy": {n: {"mean": s["mean"], "std": s["std"], "ci95": s["ci95"]}
                                    for n, s in summ.items()}}
+    if args.report:
+        from haptic.classify.report import write_report
+
+        out["default"]["report"] = write_report(ev, args.report, extra={"seconds": total})
     out["ratio_paper_to_default_per_repetition"] = float(np.mean(paper_rep) / np.mean(reps))
 
     # latency: models of one repetition of each preset, one grasp at a time

@@ -62,7 +62,7 @@ class Evaluation:
             half = float(stats.t.ppf(0.975, len(x) - 1) * std / math.sqrt(len(x))) if len(x) > 1 else math.nan
             first = next(r.results[name] for r in self.repetitions if name in r.results)
             out[name] = {"mean": mean, "std": std, "ci95": [mean - half, mean + half],
-                         "n_repetitions": len(x), "n_classes": len(first.classes),
+                         "n_repetitions": len(x), "n_classes": int((first.confusion.sum(1) > 0).sum()),
                          "n_test_per_repetition": first.n,
                          "recall": self.mean_recall(name)}
         return out
@@ -74,8 +74,11 @@ class Evaluation:
         return res[0].classes, np.mean(mats, 0)
 
     def mean_recall(self, name: str) -> dict[str, float]:
+        """Per true object with test grasps, the mean share of them recognised."""
         classes, m = self.mean_confusion(name)
-        return {c: float(m[i, i]) for i, c in enumerate(classes)}
+        res = [r.results[name] for r in self.repetitions if name in r.results]
+        present = np.sum([c.confusion.sum(1) for c in res], 0) > 0
+        return {c: float(m[i, i]) for i, c in enumerate(classes) if present[i]}
 
     def to_dict(self) -> dict:
         return {

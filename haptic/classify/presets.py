@@ -63,7 +63,7 @@ DEFAULT = Preset(
         "kinesthetic_conv1d", "kinesthetic_angles_velocity",
         TrainConfig(lr=5e-3, epochs=45, batch_size=64, optimizer="adamw", weight_decay=1e-2,
                     schedule="onecycle", label_smoothing=0.1, mirror=True, time_shift=2,
-                    noise_std=0.05, scale_std=0.1, ensemble=2),
+                    noise_std=0.05, scale_std=0.1, ensemble=2, tta_shifts=2),
         {"width": 64, "dropout": 0.3}),
     fusion=TrainConfig(lr=3e-3, epochs=100, batch_size=16, optimizer="adamw",
                        weight_decay=1e-2, schedule="onecycle"),

@@ -41,6 +41,7 @@ class TrainConfig:
     mirror: bool = False  #: kinesthetic: random left/right mirroring in training, averaged at test
     time_shift: int = 0  #: kinesthetic: shift each batch by up to this many samples (edge-padded)
     pixel_shift: int = 0  #: tactile images: roll each batch by up to this many cells per axis
+    tta_shifts: int = 0  #: kinesthetic: also average the posteriors over shifts up to this
     noise_std: float = 0.0  #: additive Gaussian noise on normalised inputs (training only)
     scale_std: float = 0.0  #: per-channel multiplicative jitter (training only)
     ensemble: int = 1  #: networks trained from different seeds, posteriors averaged
@@ -76,6 +77,15 @@ def _batches(n: int, batch_size: int, gen: torch.Generator) -> list[torch.Tensor
     return out
 
 
+def _shift(x: torch.Tensor, k: int) -> torch.Tensor:
+    """Shift along the last (time) axis by ``k`` samples, repeating the edge sample."""
+    if k > 0:
+        return torch.cat([x[..., :1].expand(*x.shape[:-1], k), x[..., :-k]], -1)
+    if k < 0:
+        return torch.cat([x[..., -k:], x[..., -1:].expand(*x.shape[:-1], -k)], -1)
+    return x
+
+
 def _augment(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
     if cfg.mirror:
         flip = torch.rand(x.shape[0], generator=gen) < 0.5
@@ -83,10 +93,7 @@ def _augment(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.T
     if cfg.time_shift:
         k = int(torch.randint(-cfg.time_shift, cfg.time_shift + 1, (1,), generator=gen))
         # the squeeze window's start is only known to a sample or two; the class is not
-        if k > 0:
-            x = torch.cat([x[..., :1].expand(*x.shape[:-1], k), x[..., :-k]], -1)
-        elif k < 0:
-            x = torch.cat([x[..., -k:], x[..., -1:].expand(*x.shape[:-1], -k)], -1)
+        x = _shift(x, k)
     if cfg.pixel_shift and x.dim() == 4:
         # the object never lands on exactly the same sensels twice
         dy, dx = (int(v) for v in torch.randint(-cfg.pixel_shift, cfg.pixel_shift + 1, (2,),
@@ -173,9 +180,10 @@ def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256)
     with torch.no_grad():
         for i in range(0, len(x), batch):
             xb = x[i:i + batch]
-            p = _member_mean(net(xb))
-            if cfg.mirror:
-                p = (p + _member_mean(net(xb[:, MIRROR_CHANNELS]))) / 2
+            views = [xb] if not cfg.mirror else [xb, xb[:, MIRROR_CHANNELS]]
+            views = [_shift(v, k) for k in range(-cfg.tta_shifts, cfg.tta_shifts + 1) for v in views]
+            # all views in one forward call: one grasp costs one batched pass, not many
+            p = _member_mean(net(torch.cat(views))).reshape(len(views), len(xb), -1).mean(0)
             outs.append(p)
     net.train(was_training)
     p = torch.cat(outs) if outs else torch.zeros(0, 0)

@@ -119,7 +119,11 @@ def register(cli: click.Group) -> None:
             lo, hi = s["ci95"]
             table.add_row(name, str(s["n_classes"]), str(s["n_test_per_repetition"]), _pct(s["mean"]),
                           _pct(s["std"]), f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-")
-        Console().print(table)
+        console = Console()
+        console.print(table)
+        for name, s in summary.items():
+            worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
+            console.print(f"{name}: lowest recall " + ", ".join(f"{c} {_pct(r)} %" for c, r in worst))
         for k, p in paths.items():
             click.echo(f"{k}: {p}")
 
