@@ -136,6 +136,9 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
         spec = getattr(preset, m)
         if preset.neural_arm_ensemble is not None:
             spec = replace(spec, config=replace(spec.config, ensemble=preset.neural_arm_ensemble))
+        if preset.neural_arm_min_steps is not None:
+            spec = replace(spec, config=replace(spec.config,
+                                                             min_steps_per_class=preset.neural_arm_min_steps))
         out.neural_base[m] = _fit_modality(spec, m, arrays, base_rows, preset,
                                            seed * 100 + 10 + j, progress, f"{m} (neural arm)")
     both = fusion_rows[arrays.has_tactile[fusion_rows] & arrays.has_kinesthetic[fusion_rows]]

@@ -33,6 +33,9 @@ class Preset:
     fusion_fraction: float = 1 / 3
     #: the neural arm's base networks: ensemble size (None: as the Bayesian arm's)
     neural_arm_ensemble: int | None = None
+    #: the neural arm's base networks: ``TrainConfig.min_steps_per_class`` (None: as the
+    #: Bayesian arm's)
+    neural_arm_min_steps: float | None = None
     #: BayesianFusion prior: "uniform" or "frequency"
     prior: str = "uniform"
     description: str = ""
@@ -57,18 +60,21 @@ DEFAULT = Preset(
     tactile=NetworkSpec(
         "tactile_cnn", "tactile_summary",
         TrainConfig(lr=3e-3, epochs=30, batch_size=32, optimizer="adamw", weight_decay=1e-2,
-                    schedule="onecycle", label_smoothing=0.1, pixel_shift=1, ensemble=2),
+                    schedule="onecycle", label_smoothing=0.1, pixel_shift=1, ensemble=2,
+                    min_steps_per_class=15.0),
         {"width_mult": 24, "dropout": 0.2}),
     kinesthetic=NetworkSpec(
         "kinesthetic_conv1d", "kinesthetic_angles_velocity",
         TrainConfig(lr=5e-3, epochs=45, batch_size=64, optimizer="adamw", weight_decay=1e-2,
                     schedule="onecycle", label_smoothing=0.1, mirror=True, time_shift=2,
-                    noise_std=0.05, scale_std=0.1, ensemble=2, tta_shifts=2),
+                    noise_std=0.05, scale_std=0.1, ensemble=2, tta_shifts=2,
+                    min_steps_per_class=11.12),
         {"width": 64, "dropout": 0.3}),
     fusion=TrainConfig(lr=3e-3, epochs=100, batch_size=16, optimizer="adamw",
                        weight_decay=1e-2, schedule="onecycle"),
     val_fraction=0.0,
     neural_arm_ensemble=1,
+    neural_arm_min_steps=0.0,
     description="per-channel normalisation, small CNNs, AdamW + one-cycle, left/right mirror "
                 "and time-shift augmentation; all training grasps train (fixed schedule)",
 )

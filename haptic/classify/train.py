@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -44,6 +44,9 @@ class TrainConfig:
     tta_shifts: int = 0  #: kinesthetic: also average the posteriors over shifts up to this
     noise_std: float = 0.0  #: additive Gaussian noise on normalised inputs (training only)
     scale_std: float = 0.0  #: per-channel multiplicative jitter (training only)
+    #: at least this many optimiser steps per object (more epochs when there are few training
+    #: grasps per object, so that 5 grasps per object train as long as 15 do)
+    min_steps_per_class: float = 0.0
     ensemble: int = 1  #: networks trained from different seeds, posteriors averaged
 
     def to_dict(self) -> dict:
@@ -115,6 +118,9 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
     gen = torch.Generator().manual_seed(seed)
     opt = make_optimizer(cfg, net.parameters())
     steps_per_epoch = len(_batches(len(x), cfg.batch_size, torch.Generator().manual_seed(0)))
+    min_steps = math.ceil(cfg.min_steps_per_class * int(torch.unique(y).numel()))
+    if cfg.epochs * steps_per_epoch < min_steps:
+        cfg = replace(cfg, epochs=math.ceil(min_steps / steps_per_epoch))
     sched = None
     if cfg.schedule == "onecycle":
         sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr,

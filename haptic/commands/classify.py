@@ -50,6 +50,19 @@ class _Bars:
             self.prog.update(self.reps, completed=r + 1)
 
 
+def _check_writable(path: str) -> None:
+    """Fail before an hour of training, not after it."""
+    import os
+    from pathlib import Path
+
+    from ..errors import ModelError
+
+    parent = Path(path).resolve().parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise ModelError(f"cannot write the model bundle {path}: folder {parent} is missing or "
+                         "not writable", hint="create the folder or choose another -o")
+
+
 def _load(dataset: str):
     from ..dataset.arrays import load_arrays
 
@@ -144,6 +157,7 @@ def register(cli: click.Group) -> None:
         from ..classify.presets import get_preset
 
         _threads(threads)
+        _check_writable(model_path)
         arrays = _load(dataset)
         with _progress(True) as prog:
             bars = _Bars(prog, None)
