@@ -144,10 +144,16 @@ class RigDevices:
         self.close()
 
 
-def _spread(arrival_s: float, device_s: np.ndarray) -> np.ndarray:
+def _spread(arrival_s: float, device_s: np.ndarray, previous: list[float]) -> list[float]:
     """Host times of a batch that arrived together: the newest at ``arrival_s``, the others
-    earlier by their device-clock distance to it."""
-    return arrival_s - (device_s[-1] - device_s)
+    earlier by their device-clock distance to it, and each strictly after the one before
+    (``previous``: the stream's host times so far), as ``validate`` requires."""
+    floor = previous[-1] if previous else -np.inf
+    out = []
+    for h in arrival_s - (device_s[-1] - device_s):
+        floor = max(float(h), float(np.nextafter(floor, np.inf)))
+        out.append(floor)
+    return out
 
 
 @dataclass
@@ -172,11 +178,7 @@ class _Buffers:
         if not samples:
             return
         dev = np.array([s.t_device_us for s in samples], dtype=np.float64) * 1e-6
-        host = _spread(samples[-1].t_s, dev)
-        floor = self.pot_t[-1] if self.pot_t else -np.inf
-        for s, h in zip(samples, host, strict=True):
-            h = max(float(h), np.nextafter(floor, np.inf))
-            floor = h
+        for s, h in zip(samples, _spread(samples[-1].t_s, dev, self.pot_t), strict=True):
             self.pot_t.append(h)
             self.pot_dev.append(int(s.t_device_us))
             self.pot_seq.append(int(s.seq))
@@ -187,11 +189,7 @@ class _Buffers:
         if not frames:
             return
         dev = np.array([f.t_s for f in frames], dtype=np.float64)
-        host = _spread(frames[-1].t_host_s, dev)
-        floor = self.tac_t[-1] if self.tac_t else -np.inf
-        for f, h in zip(frames, host, strict=True):
-            h = max(float(h), np.nextafter(floor, np.inf))
-            floor = h
+        for f, h in zip(frames, _spread(frames[-1].t_host_s, dev, self.tac_t), strict=True):
             self.tac_t.append(h)
             self.tac_dev.append(float(f.t_s))
             self.tac_seq.append(int(f.index))
