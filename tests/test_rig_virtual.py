@@ -169,3 +169,21 @@ def test_contract_servos_registered_and_plant_protocol():
         assert set(ep) == {"port", "baudrate", "ids"}
     finally:
         dev.stop()
+
+
+def test_rig_faults_lists_every_device_fault_verbatim():
+    from click.testing import CliRunner
+
+    from haptic.cli import cli
+    from haptic.virtual.rig import known_faults
+
+    r = CliRunner().invoke(cli, ["rig", "faults", "--json"])
+    assert r.exit_code == 0
+    listed = json.loads(r.output)
+    assert listed == known_faults() and set(listed) == {"servos", "adc", "tekscan"}
+    r = CliRunner().invoke(cli, ["rig", "faults"], terminal_width=200)
+    assert r.exit_code == 0
+    for device, entries in listed.items():
+        for name in entries:
+            assert f"{device}.{name}" in r.output
+    assert "[@T]" in r.output  # rich must not eat the spec syntax as markup

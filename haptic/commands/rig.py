@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from ._common import config_option
+from ._common import config_option, json_option, print_json
 
 
 def register(cli: click.Group) -> None:
@@ -20,7 +20,8 @@ def rig() -> None:
 @click.option("--object", "object_name", default=None, help="Object between the fingers (physics model).")
 @click.option("--seed", type=int, default=None, help="Random seed of the physics and sensor noise.")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC",
-              help="Inject a fault, e.g. servos.drop_reply=0.2, servos.overload@1.5 (repeatable).")
+              help="Inject a fault, e.g. servos.drop_reply=0.2, servos.overload@1.5 (repeatable; "
+                   "'haptic rig faults' lists them).")
 @click.option("--plant", type=click.Choice(["gripper", "simple"]), default="gripper", show_default=True,
               help="Physics: the gripper with the object, or free fingers with nothing to grasp.")
 @config_option
@@ -38,3 +39,29 @@ def virtual(object_name: str | None, seed: int | None, faults: tuple[str, ...], 
 
     cfg = load_config(config_path)
     raise SystemExit(serve(object_name, seed, list(faults), cfg, plant=plant))
+
+
+@rig.command("faults")
+@json_option
+def faults(as_json: bool) -> None:
+    """List the faults the virtual devices can inject.
+
+    A spec is DEVICE.FAULT[=VALUE][@AFTER_S], for --fault of 'rig virtual', 'rig check
+    --virtual' and 'collect --virtual'; AFTER_S counts from the device's start of work
+    (torque on, or the start of streaming).
+    """
+    from ..virtual.rig import known_faults
+
+    table = known_faults()
+    if as_json:
+        print_json(table)
+        return
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    t = Table("spec", "what it does", show_header=True, header_style="bold")
+    for device, entries in table.items():
+        for name, what in entries.items():
+            t.add_row(f"{device}.{name}", escape(what.strip()))  # "[@T]" is not rich markup
+    Console().print(t)

@@ -59,6 +59,15 @@ DEVICE_FACTORIES: dict[str, DeviceFactory] = {
 # ---- end of registered devices ------------------------------------------------------------
 
 
+def known_faults() -> dict[str, dict[str, str]]:
+    """Every injectable fault: device -> fault name -> what it does (for ``haptic rig faults``)."""
+    from .adc_board import KNOWN_FAULTS as adc
+    from .servo_emulator import SERVO_FAULTS as servos
+    from .tekscan_bridge import KNOWN_FAULTS as tekscan
+
+    return {"servos": dict(servos), "adc": dict(adc), "tekscan": dict(tekscan)}
+
+
 def make_plant(object_name: str | None, seed: int | None) -> Plant:
     """The physics behind every device of the rig: the virtual gripper holding ``object_name``
     (default ``sponge``); an unknown name is a UsageError listing the catalog."""
