@@ -66,7 +66,10 @@ DEFAULT = Preset(
     kinesthetic=NetworkSpec(
         "kinesthetic_conv1d", "kinesthetic_angles_velocity",
         TrainConfig(lr=5e-3, epochs=45, batch_size=64, optimizer="adamw", weight_decay=1e-2,
-                    schedule="onecycle", label_smoothing=0.1, mirror=True, time_shift=2,
+                    # 0.2, not 0.1: softer kinesthetic posteriors cost the Bayesian product less
+                    # when they are wrong (tuning splits 100-102: +0.3 points with 5 grasps
+                    # per object, no change with 15)
+                    schedule="onecycle", label_smoothing=0.2, mirror=True, time_shift=2,
                     noise_std=0.05, scale_std=0.1, ensemble=2, tta_shifts=2,
                     min_steps_per_class=11.12),
         {"width": 64, "dropout": 0.3}),
