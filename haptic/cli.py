@@ -32,6 +32,14 @@ class HapticGroup(click.Group):
             # click would turn it into "Aborted!" and exit 1; a shell expects 128 + SIGINT
             click.echo("interrupted", err=True)
             ctx.exit(130)
+        except SystemExit as exc:
+            name = getattr(exc, "signal_name", None)  # a stop signal (drivers.dynamixel.Terminated)
+            if name:
+                try:
+                    click.echo(f"terminated by {name}; the servos' torque is off", err=True)
+                except OSError:  # SIGHUP: the terminal may be gone
+                    pass
+            raise
 
 
 @click.group(cls=HapticGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -62,6 +62,10 @@ class ServoCommunicationError(ServoError):
     """No reply, a corrupt reply, or retries exhausted on the servo bus."""
 
 
+class ServoWatchdogError(ServoError):
+    """A servo's Bus Watchdog tripped mid-EP: it heard no instruction for too long and stopped."""
+
+
 class ServoHardwareError(ServoError):
     """A servo reported a Hardware Error Status bit (overload, overheating, voltage...)."""
 

@@ -159,7 +159,8 @@ def test_bus_watchdog_stops_the_motor_and_locks_goals(sdk):
     assert ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 3) == (0, 0)  # 60 ms
     time.sleep(0.3)
     assert ph.read1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address)[0] == 0xFF  # -1: tripped
-    assert ph.read2ByteTxRx(port, 1, reg.GOAL_PWM.address)[0] == 0
+    assert ph.read2ByteTxRx(port, 1, reg.PRESENT_PWM.address)[0] == 0  # the motor stopped
+    assert ph.read2ByteTxRx(port, 1, reg.GOAL_PWM.address)[0] == 200  # kept, but read-only
     assert ph.write2ByteTxRx(port, 1, reg.GOAL_PWM.address, 100)[1] == reg.ERR_DATA_RANGE
     assert ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 0) == (0, 0)
     assert ph.write2ByteTxRx(port, 1, reg.GOAL_PWM.address, 100) == (0, 0)
@@ -233,3 +234,61 @@ def test_xl430_mode_write_resets_goal_pwm():
     assert sv.write(reg.GOAL_PWM.address, (10).to_bytes(2, "little")) == 0
     assert sv.write(reg.OPERATING_MODE.address, bytes([reg.OPERATING_MODE_PWM])) == 0
     assert sv.get(reg.GOAL_PWM) == 300
+
+
+class _Pty(_Recorder):
+    """The emulator's pty as its watchdog sees it: whether host bytes wait unread."""
+
+    def __init__(self, waiting: bool = False):
+        super().__init__()
+        self.waiting = waiting
+
+    def has_input(self) -> bool:
+        return self.waiting
+
+
+def _armed(units: int = 5, goal: int = 200) -> tuple[Xl430, SimpleMotorPlant]:
+    plant = SimpleMotorPlant(seed=0)
+    sv = Xl430(1, 0, plant)
+    assert sv.write(reg.OPERATING_MODE.address, bytes([reg.OPERATING_MODE_PWM])) == 0
+    assert sv.write(reg.GOAL_PWM.address, goal.to_bytes(2, "little")) == 0
+    assert sv.write(reg.BUS_WATCHDOG.address, bytes([units])) == 0
+    assert sv.write(reg.TORQUE_ENABLE.address, b"\x01") == 0
+    return sv, plant
+
+
+def test_bus_watchdog_follows_the_e_manual():
+    """ROBOTIS e-manual, Bus Watchdog (98): 0 off and clears the error, 1..127 armed in 20 ms
+    units, -1 the error state; goal values read-only (range error) while it is -1."""
+    sv, plant = _armed(units=5)  # 100 ms
+    assert not sv.watchdog_expired(0.09) and sv.get(reg.BUS_WATCHDOG) == 5
+    assert plant.servo_state(0).pwm_frac > 0
+    assert sv.watchdog_expired(0.11)
+    assert sv.get(reg.BUS_WATCHDOG) == -1 and sv.torque_on  # it stops, torque stays on
+    assert plant.servo_state(0).pwm_frac == 0.0
+    assert sv.get(reg.GOAL_PWM) == 200
+    assert sv.write(reg.GOAL_PWM.address, (50).to_bytes(2, "little")) == reg.ERR_DATA_RANGE
+    assert sv.write(reg.BUS_WATCHDOG.address, bytes([5])) == reg.ERR_DATA_RANGE  # only 0 clears
+    assert sv.write(reg.BUS_WATCHDOG.address, b"\xff") == reg.ERR_DATA_RANGE  # -1 is the servo's
+    assert sv.write(reg.TORQUE_ENABLE.address, b"\x00") == 0
+    assert sv.get(reg.BUS_WATCHDOG) == -1  # torque off does not clear it
+    assert sv.write(reg.BUS_WATCHDOG.address, b"\x00") == 0
+    assert sv.write(reg.GOAL_PWM.address, (0).to_bytes(2, "little")) == 0
+    # torque off: the watchdog does not watch
+    assert sv.write(reg.BUS_WATCHDOG.address, bytes([1])) == 0
+    assert not sv.watchdog_expired(10.0) and sv.get(reg.BUS_WATCHDOG) == 1
+
+
+def test_watchdog_silence_is_packets_not_the_emulators_own_wakeups():
+    """A starved emulator thread that wakes late must not trip while host bytes wait unread."""
+    bus = _bus()
+    bus._pty = _Pty(waiting=True)
+    for sv in bus.servos:
+        assert sv.write(reg.BUS_WATCHDOG.address, bytes([5])) == 0
+        assert sv.write(reg.TORQUE_ENABLE.address, b"\x01") == 0
+    now = time.monotonic()
+    bus._tick(now, now - 1.0)  # a second since the last packet it parsed, but bytes wait
+    assert all(sv.get(reg.BUS_WATCHDOG) == 5 for sv in bus.servos) and bus.watchdog_trips == 0
+    bus._pty.waiting = False  # nothing waiting: the host really went quiet
+    bus._tick(now, now - 1.0)
+    assert all(sv.get(reg.BUS_WATCHDOG) == -1 for sv in bus.servos) and bus.watchdog_trips == 2

@@ -33,6 +33,7 @@ from ..errors import (
     HapticError,
     ServoError,
     ServoHardwareError,
+    ServoWatchdogError,
     TekscanError,
 )
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
@@ -46,6 +47,13 @@ DEFAULT_STREAM_TIMEOUT_S = 1.0
 #: before an EP the limp fingers must have opened: within this of their zero, or still
 OPEN_WITHIN_DEG = 3.0
 OPEN_WAIT_S = 3.0
+#: the EP's hard end: torque goes off at most this long after the planned end. Every part
+#: of a control step is bounded: Goal PWM is one sync write, a sync read and the
+#: Hardware Error / Bus Watchdog poll give up after the bus's retries, and each stream's
+#: drain takes a bounded number of bytes in a bounded time (the drivers' DRAIN_MAX_*), so a
+#: device that floods or sends garbage cannot hold a step; no step starts past this margin.
+#: Should the host hang anyway, the servos' Bus Watchdog stops them 100 ms later.
+EP_END_MARGIN_S = 1.0
 
 
 class GraspAborted(AcquisitionError):
@@ -53,7 +61,7 @@ class GraspAborted(AcquisitionError):
 
     def __init__(self, message: str, *, cause: str, hint: str | None = None) -> None:
         super().__init__(message, hint=hint)
-        self.cause = cause  #: servos.hardware, servos.bus, adc, tekscan, resample
+        self.cause = cause  #: servos.hardware, servos.watchdog, servos.bus, adc, tekscan, resample, deadline
 
 
 @dataclass
@@ -298,6 +306,7 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
     try:
         with bus.ep_session():
             t0 = time.monotonic()
+            hard_end = t0 + profile.duration_s + EP_END_MARGIN_S
             last_pot = last_tac = t0
             k = 0
             live_every = max(1, int(round(profile.control_hz / 20)))
@@ -321,6 +330,11 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
                 b.srv_load.append(s.load_frac)
                 if k % hw_every == 0:
                     bus.check_hardware_errors()
+                if time.monotonic() > hard_end:
+                    stats["hard_end_hit"] = True
+                    break
+                # silence is "no VALID frame": a stream of bytes that are not frames gives no
+                # samples here, so it cannot hide that the device stopped
                 got = adc.read_available()
                 if got:
                     b.add_pots(got)
@@ -359,8 +373,12 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
                     k = int((after - t0) / period) + 1
             # the streams run on for a moment after the release, so they cover its end
             stats["ep_end_s"] = time.monotonic()
+        stats["ep_overrun_s"] = time.monotonic() - (t0 + profile.duration_s)  # torque is off now
     except ServoHardwareError as exc:
         raise GraspAborted(f"servo fault during the EP: {exc.message}", cause="servos.hardware",
+                           hint=exc.hint) from None
+    except ServoWatchdogError as exc:
+        raise GraspAborted(f"the servos stopped during the EP: {exc.message}", cause="servos.watchdog",
                            hint=exc.hint) from None
     except ServoError as exc:
         raise GraspAborted(f"servo bus failed during the EP: {exc.message}", cause="servos.bus",

@@ -67,7 +67,7 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
     """Record up to ``grasps`` grasps of ``label`` into ``store``; the summary.
 
     ``ask`` reads the operator's answer at each prompt (default: rich's prompt); with
-    ``yes`` there are no prompts. KeyboardInterrupt and SIGTERM propagate after the torque
+    ``yes`` there are no prompts. KeyboardInterrupt and the stop signals propagate after the torque
     is off and the devices are closed; grasps already written stay written.
     """
     from rich.console import Console
@@ -85,7 +85,8 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
         summary.stopped = "interrupted (Ctrl-C); torque is off, the grasp in flight was not written"
         raise
     except SystemExit as exc:
-        summary.stopped = (f"terminated (exit {exc.code}); torque is off, the grasp in flight was not written")
+        by = f" by {exc.signal_name}" if getattr(exc, "signal_name", None) else ""
+        summary.stopped = (f"terminated{by} (exit {exc.code}); torque is off, the grasp in flight was not written")
         raise
     return summary
 
@@ -131,6 +132,10 @@ def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source
                         g = record_grasp(devices, cfg, profile, label=label, source=source, operator=operator,
                                          session_id=summary.session_id, on_live=view.update, notes=notes)
                 else:
+                    # no live view: one line, so a log (or a script) sees each EP begin
+                    from rich.markup import escape
+
+                    console.print(f"{escape(title)}: recording ({profile.duration_s:g} s EP) ...", highlight=False)
                     g = record_grasp(devices, cfg, profile, label=label, source=source, operator=operator,
                                      session_id=summary.session_id, notes=notes)
             except GraspAborted as exc:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import signal
 from pathlib import Path
 
 import click
@@ -11,10 +10,6 @@ import click
 from ._common import config_option, json_option, print_json
 
 DEFAULT_OUT = "recordings"
-
-
-def _terminate(signum, frame) -> None:
-    raise SystemExit(128 + signal.SIGTERM)
 
 
 def register(cli: click.Group) -> None:
@@ -107,15 +102,21 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
             rig_cfg = dataclasses.replace(rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False))
         notes = {"virtual_object": object_name, "virtual_seed": seed, "faults": list(faults)} if virtual else {}
         summary = new_summary(object_name, grasps)
-        # SIGTERM between EPs unwinds like Ctrl-C too, so the virtual rig and the devices close
-        # (inside an EP the servo bus's own handler does the same and puts this one back)
-        previous = signal.signal(signal.SIGTERM, _terminate)
+        # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
+        # too, so the virtual rig and the devices close (inside an EP the servo bus's own
+        # handlers do the same and put these back)
+        from ..drivers.dynamixel import install_stop_handlers, raise_terminated, restore_handlers
+
+        previous = install_stop_handlers(raise_terminated)
         try:
             run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile, source=source,
                         operator=operator, yes=yes, console=console, notes=notes, summary=summary)
         finally:
-            signal.signal(signal.SIGTERM, previous)
-            print_summary(console, summary, Path(out))
+            restore_handlers(previous)
+            try:
+                print_summary(console, summary, Path(out))
+            except OSError:  # SIGHUP: the terminal may be gone; the exit code still tells
+                pass
     if as_json:
         print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
     if not summary.written:

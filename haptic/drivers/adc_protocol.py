@@ -22,6 +22,9 @@ HEADER_SIZE = 4  #: SYNC + TYPE + LEN
 CRC_SIZE = 2
 MAX_PAYLOAD = 64  #: longest payload either side sends; a longer LEN is a false sync
 PROTOCOL_VERSION = 1
+#: replies (INFO/ACK/NAK) kept for the host to pick up: a command waits for one reply at a
+#: time, so a few dozen is ample, and a board flooding ACKs cannot grow memory without end
+MAX_QUEUED_MESSAGES = 64
 
 # Packet types: host -> board commands have the high bit clear, board -> host messages set.
 CMD_IDENTIFY = 0x01
@@ -167,9 +170,11 @@ class FrameDecoder:
     stream is split into ``feed`` calls.
     """
 
-    def __init__(self, max_payload: int = MAX_PAYLOAD) -> None:
+    def __init__(self, max_payload: int = MAX_PAYLOAD, max_messages: int = MAX_QUEUED_MESSAGES) -> None:
         self.max_payload = max_payload
-        self.messages: deque[Message] = deque()
+        #: bounded: when full the oldest message goes (counted in :attr:`messages_dropped`)
+        self.messages: deque[Message] = deque(maxlen=max_messages)
+        self.messages_dropped = 0
         self.frames = 0
         self.crc_errors = 0
         self.resyncs = 0
@@ -229,6 +234,8 @@ class FrameDecoder:
                 counts = struct.unpack_from(f"<{nch}H", buf, start + DATA_HEAD.size)
                 out.append(AdcFrame(seq, t_us, counts))
             else:
+                if len(self.messages) == self.messages.maxlen:
+                    self.messages_dropped += 1
                 self.messages.append(Message(type_, bytes(buf[start:start + length])))
             pos = end
         if pos:

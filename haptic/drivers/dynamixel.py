@@ -8,7 +8,10 @@ SDK's GroupSyncRead drops each servo's status error byte, so an overload is othe
 invisible.
 
 Torque is never left on: :meth:`ServoBus.ep_session` turns it off on return, exception,
-Ctrl-C and SIGTERM, and :meth:`ServoBus.close` does it again, best effort.
+Ctrl-C and SIGTERM/SIGHUP/SIGQUIT/SIGUSR1/SIGUSR2, and :meth:`ServoBus.close` does it again,
+best effort. For the ways out no handler sees (SIGKILL, a dead host, an unplugged U2D2) the
+EP arms each servo's own Bus Watchdog (:data:`EP_BUS_WATCHDOG`): silence on the bus for
+longer than that stops the servos without the host.
 
 Set-up writes two EEPROM registers when (and only when) they differ: Operating Mode 16
 (PWM) and PWM Limit; it also sets Return Delay Time to 0, which every loop-rate-minded
@@ -32,7 +35,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import ConfigError, ServoCommunicationError, ServoError, ServoHardwareError
+from ..errors import ConfigError, ServoCommunicationError, ServoError, ServoHardwareError, ServoWatchdogError
 from . import dxl_registers as reg
 
 if TYPE_CHECKING:
@@ -90,12 +93,54 @@ class BusStats:
     reboots: int = 0
 
 
-class _Terminated(SystemExit):
-    """SIGTERM inside an EP session: unwinds like Ctrl-C, then exits with 128 + 15."""
+#: Bus Watchdog armed for the EP, in its units of 20 ms: 5 = 100 ms. The EP sends an
+#: instruction every 10 ms control step and the longest legitimate gap between two is one
+#: sync-read reply timeout before its retry (the SDK's ~34 ms), so 100 ms is ten missed
+#: steps and never a normal loop; a finger at the EP's top PWM moves only a few degrees in
+#: 100 ms, and a SIGKILLed host leaves the servos stopped well inside half a second.
+EP_BUS_WATCHDOG = 5
+assert EP_BUS_WATCHDOG * reg.BUS_WATCHDOG_S_PER_UNIT <= 0.1
+
+#: the signals that end an EP (and a session) the way SIGTERM does: torque off, the grasp in
+#: flight not written, exit 128 + the signal. SIGHUP is a dropped SSH session, SIGQUIT is
+#: Ctrl-backslash, SIGUSR1/2 are what some process supervisors and job schedulers send.
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2")
+                     if hasattr(signal, n))
 
 
-def _raise_terminated(signum, frame) -> None:
-    raise _Terminated(128 + signal.SIGTERM)
+class Terminated(SystemExit):
+    """A stop signal (:data:`STOP_SIGNALS`): unwinds like Ctrl-C, then exits with 128 + the signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(128 + int(signum))
+        self.signum = int(signum)
+
+    @property
+    def signal_name(self) -> str:
+        try:
+            return signal.Signals(self.signum).name
+        except ValueError:
+            return f"signal {self.signum}"
+
+
+_Terminated = Terminated  # the old private name
+
+
+def raise_terminated(signum, frame) -> None:
+    raise Terminated(signum)
+
+
+_raise_terminated = raise_terminated
+
+
+def install_stop_handlers(handler) -> dict[int, object]:
+    """``handler`` for every stop signal; the previous handlers, for :func:`restore_handlers`."""
+    return {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+
+
+def restore_handlers(previous: dict[int, object]) -> None:
+    for s, h in previous.items():
+        signal.signal(s, h if h is not None else signal.SIG_DFL)
 
 
 class ServoBus:
@@ -333,41 +378,66 @@ class ServoBus:
     def ep_session(self) -> Iterator[ServoBus]:
         """PWM mode with torque on for the exploratory procedure; torque off on every exit.
 
-        Set-up: torque off -> Operating Mode 16 (PWM) -> PWM Limit -> Goal PWM 0 -> torque
-        on (writing the mode resets Goal PWM to the PWM Limit, so Goal PWM goes to 0 before
-        torque). On exit, whatever the cause (return, exception, Ctrl-C, SIGTERM): the SDK
-        port's ``is_using`` flag is reset, Goal PWM 0, torque off. In the main thread SIGTERM
-        raises a SystemExit(143) subclass inside the block, so it unwinds like Ctrl-C; the
-        previous SIGTERM handler is restored on exit.
+        Set-up: torque off -> Operating Mode 16 (PWM) -> PWM Limit -> Bus Watchdog 0 (clears
+        a tripped one) -> Goal PWM 0 -> Bus Watchdog :data:`EP_BUS_WATCHDOG` -> torque on
+        (writing the mode resets Goal PWM to the PWM Limit, so Goal PWM goes to 0 before
+        torque). On exit, whatever the cause (return, exception, Ctrl-C, a stop signal): the
+        SDK port's ``is_using`` flag is reset, Goal PWM 0, torque off, then Bus Watchdog 0
+        (disarmed, and a trip cleared) and Goal PWM 0 again (refused while it was tripped).
+        In the main thread each of :data:`STOP_SIGNALS` raises :class:`Terminated` (a
+        SystemExit of 128 + the signal) inside the block, so it unwinds like Ctrl-C; the
+        previous handlers are restored on exit. What no handler sees (SIGKILL, a dead host)
+        the armed watchdog covers: the servos stop 100 ms after the last instruction.
         """
         self._require_open()
         in_main = threading.current_thread() is threading.main_thread()
-        previous = signal.getsignal(signal.SIGTERM) if in_main else None
-        if in_main:
-            signal.signal(signal.SIGTERM, _raise_terminated)
+        previous = install_stop_handlers(raise_terminated) if in_main else {}
         try:
             self._set_up_pwm_mode()
             # a latched error (say, an overload left from a crashed run) would refuse torque
             self.check_hardware_errors()
+            for i in self.ids:
+                self.write_register(i, reg.BUS_WATCHDOG, EP_BUS_WATCHDOG)
             for i in self.ids:
                 self.write_register(i, reg.TORQUE_ENABLE, 1)
             yield self
         finally:
             pending: list[int] = []
             if in_main:
-                # a second Ctrl-C / SIGTERM must not cut the torque-off short: hold them
+                # a second Ctrl-C / stop signal must not cut the torque-off short: hold them
                 old_int = signal.signal(signal.SIGINT, lambda s, f: pending.append(s))
-                signal.signal(signal.SIGTERM, lambda s, f: pending.append(s))
+                install_stop_handlers(lambda s, f: pending.append(s))
             try:
                 self._safe_stop()
+                self._disarm_watchdog()
             finally:
                 if in_main:
                     signal.signal(signal.SIGINT, old_int)
-                    signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+                    restore_handlers(previous)
             if pending:
-                if signal.SIGTERM in pending:
-                    raise _Terminated(128 + signal.SIGTERM)
+                stop = next((s for s in pending if s != signal.SIGINT), None)
+                if stop is not None:
+                    raise Terminated(stop)
                 raise KeyboardInterrupt
+
+    def _disarm_watchdog(self) -> None:
+        """Bus Watchdog 0 (off, and a trip cleared), then Goal PWM 0; best effort, never raises.
+
+        Torque is already off, so clearing a trip cannot let the old Goal PWM drive again."""
+        port = self._port
+        if port is None:
+            return
+        for i in self.ids:
+            for r, v in ((reg.BUS_WATCHDOG, 0), (reg.GOAL_PWM, 0)):
+                try:
+                    port.is_using = False
+                    self.write_register(i, r, v)
+                except Exception:  # noqa: BLE001 - a dead bus must not hide the EP's own error
+                    pass
+
+    def watchdog_tripped(self) -> list[int]:
+        """Ids of the servos whose Bus Watchdog reads -1 (tripped: they stopped driving)."""
+        return [i for i in self.ids if self.read_register(i, reg.BUS_WATCHDOG) == -1]
 
     def _set_up_pwm_mode(self) -> None:
         """Torque off, then PWM mode, PWM Limit and Goal PWM 0 on both (torque stays off)."""
@@ -488,6 +558,9 @@ class ServoBus:
     def check_hardware_errors(self) -> None:
         """Poll Hardware Error Status; on any bit: torque off, REBOOT, restore, raise.
 
+        Also polls the Bus Watchdog: a tripped one (-1) means the servo stopped itself
+        mid-EP; torque goes off, the watchdog is cleared, :class:`ServoWatchdogError`.
+
         Both servos' torque goes off (one finger alone would twist the object); the faulty
         one is rebooted (the only way to clear the error), PWM mode and limit are restored
         with Goal PWM 0 and torque left off, and :class:`ServoHardwareError` names the servo
@@ -496,6 +569,18 @@ class ServoBus:
         self._require_open()
         bad = [(i, bits) for i in self.ids if (bits := self.read_register(i, reg.HARDWARE_ERROR_STATUS))]
         if not bad:
+            tripped = self.watchdog_tripped()
+            if tripped:
+                # the servo stopped on its own and refuses goals: the squeeze is no longer
+                # the profile, so the grasp in flight is worth nothing
+                self._safe_stop()
+                self._disarm_watchdog()
+                ms = EP_BUS_WATCHDOG * reg.BUS_WATCHDOG_S_PER_UNIT * 1e3
+                raise ServoWatchdogError(
+                    f"servo {tripped[0]} on {self.port_name} stopped itself: its Bus Watchdog saw no "
+                    f"instruction for more than {ms:.0f} ms; torque is off", port=self.port_name,
+                    servo_id=tripped[0],
+                    hint="the computer stalled or the bus dropped out; close other heavy programs and record again")
             return
         self.stats.hardware_errors += len(bad)
         self._safe_stop()

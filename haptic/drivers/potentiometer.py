@@ -27,6 +27,10 @@ N_JOINTS = 2  #: channel 0 = theta_2l, channel 1 = theta_2r
 RAIL_MARGIN_COUNTS = 4  #: a reading this close to 0 or full scale is "at the rail"
 STUCK_FRACTION = 0.9  #: share of samples at a rail that marks a channel as stuck
 _CMD_RETRIES = 2  #: sends of one command within its timeout (a command lost to noise is resent)
+#: the most bytes one :meth:`PotentiometerBoard.read_available` takes off the port: the
+#: recorder drains once per 10 ms control step, and a board at 200 Hz sends ~3 kB/s, so
+#: 16 KiB is seconds of backlog while bounding the decoding a flooding board can cost a step
+DRAIN_MAX_BYTES = 16 * 1024
 
 
 def two_point(x, x_a: float, y_a: float, x_b: float, y_b: float):
@@ -67,6 +71,7 @@ class AdcStats:
     crc_errors: int = 0
     resyncs: int = 0
     garbage_bytes: int = 0
+    messages_dropped: int = 0  #: replies dropped from the full queue (a board flooding ACKs)
 
 
 class PotentiometerBoard:
@@ -194,16 +199,18 @@ class PotentiometerBoard:
         return self._ser is not None
 
     def read_available(self) -> list[PotSample]:
-        """Whatever arrived since the last call, without waiting.
+        """Whatever arrived since the last call, without waiting; at most
+        :data:`DRAIN_MAX_BYTES` are taken (the rest waits for the next call), so one call's
+        cost is bounded whatever the board sends.
 
         After :meth:`read` raised, this first returns the samples that read had gathered;
         once the port is gone (a disconnect) that is all it returns.
         """
         if self._carry:
             out, self._carry = self._carry, []
-            return out + (self._samples(self._read_bytes(0)) if self._ser is not None else [])
+            return out + (self._samples(self._read_bytes(0, DRAIN_MAX_BYTES)) if self._ser is not None else [])
         self._require_open()
-        return self._samples(self._read_bytes(0))
+        return self._samples(self._read_bytes(0, DRAIN_MAX_BYTES))
 
     def read(self, n: int = 1, timeout_s: float | None = None) -> list[PotSample]:
         """At least ``n`` samples (all that arrived); AdcError if none comes for ``timeout_s``."""
@@ -287,26 +294,28 @@ class PotentiometerBoard:
         self.stats.crc_errors = d.crc_errors
         self.stats.resyncs = d.resyncs
         self.stats.garbage_bytes = d.garbage_bytes
+        self.stats.messages_dropped = d.messages_dropped
 
     def _stats_text(self) -> str:
         s = self.stats
         return (f"{s.frames} frames, {s.dropped} dropped, {s.crc_errors} CRC errors, "
                 f"{s.garbage_bytes} garbage bytes")
 
-    def _read_bytes(self, timeout_s: float) -> bytes:
-        """What is waiting, or what arrives within ``timeout_s`` (select, no busy wait)."""
+    def _read_bytes(self, timeout_s: float, max_bytes: int = 65536) -> bytes:
+        """What is waiting (at most ``max_bytes``), or what arrives within ``timeout_s``
+        (select, no busy wait)."""
         ser = self._ser
         assert ser is not None
         try:
             ser.timeout = 0
-            data = ser.read(65536)
+            data = ser.read(max_bytes)
             if data or timeout_s <= 0:
                 return data
             ser.timeout = timeout_s
             data = ser.read(1)  # returns at the first byte; then take the rest of the burst
             if data:
                 ser.timeout = 0
-                data += ser.read(65536)
+                data += ser.read(max_bytes - 1)
             return data
         except serial.SerialException as exc:
             self._close_port()

@@ -51,6 +51,20 @@ MAX_PAYLOAD = {MSG_HELLO: HELLO_HEAD.size + 2 * 256, MSG_FRAME: FRAME_HEAD.size 
                MSG_START: 0, MSG_STOP: 0, MSG_ERROR: 4096}
 SEQ_MODULO = 1 << 32
 
+#: the most bytes one :meth:`TekscanBridgeClient.read_available` takes off the socket, and
+#: the most time it spends receiving: a 28 x 50 frame is 1.4 kB, 100 Hz is 140 kB/s, so
+#: 256 KiB is more than a second of backlog per 10 ms control step, and a bridge flooding
+#: bytes (or garbage) can cost one step no more than that
+DRAIN_MAX_BYTES = 256 * 1024
+DRAIN_MAX_S = 0.005
+#: one recv() at most this big
+RECV_BYTES = 64 * 1024
+#: back-off between reconnect attempts: the first after RECONNECT_BACKOFF_MIN_S, each next
+#: one twice as long, at most RECONNECT_BACKOFF_MAX_S; back to the minimum once a FRAME
+#: arrives (a bridge that says HELLO and hangs up is not a working bridge)
+RECONNECT_BACKOFF_MIN_S = 0.05
+RECONNECT_BACKOFF_MAX_S = 2.0
+
 HINT_NOT_RUNNING = "is the bridge running on the Tekscan PC? see firmware_notes/tekscan_bridge.md"
 
 
@@ -226,7 +240,8 @@ class LiveFrame:
 class BridgeStats:
     frames: int = 0  #: frames received
     dropped: int = 0  #: frames missing from sequence gaps (lost at the bridge, corrupted, or while away)
-    reconnects: int = 0
+    reconnects: int = 0  #: connections re-opened after a drop
+    reconnect_attempts: int = 0  #: tries to re-open (successful or not), paced by the back-off
     corrupt: int = 0  #: messages that failed their CRC or layout
     garbage_bytes: int = 0
     out_of_order: int = 0  #: frames whose sequence number went backwards (ignored)
@@ -236,8 +251,11 @@ class TekscanBridgeClient:
     """The Linux end of the bridge: ``with TekscanBridgeClient(host, port) as c: c.read(10)``.
 
     ``timeout_s`` bounds the connect, the wait for HELLO, and how long :meth:`read` waits
-    without a frame. With ``reconnect`` a dropped connection is re-opened (and counted in
-    ``stats.reconnects``) until ``timeout_s`` has passed without success.
+    without a valid frame (bytes that are not a frame, however many, do not count). With
+    ``reconnect`` a dropped connection is re-opened (counted in ``stats.reconnects``),
+    attempts spaced by a bounded exponential back-off (:data:`RECONNECT_BACKOFF_MIN_S`
+    doubling to :data:`RECONNECT_BACKOFF_MAX_S`), until ``timeout_s`` has passed without a
+    frame.
     """
 
     def __init__(self, host: str, port: int, *, timeout_s: float = 2.0, reconnect: bool = True) -> None:
@@ -254,6 +272,8 @@ class TekscanBridgeClient:
         self._lost_at: float | None = None
         self._opened = False
         self._last_frame_host_s: float | None = None
+        self._backoff_s = RECONNECT_BACKOFF_MIN_S
+        self._next_attempt_s = 0.0
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -298,7 +318,9 @@ class TekscanBridgeClient:
     # -- reading ----------------------------------------------------------------------------
 
     def read_available(self) -> list[LiveFrame]:
-        """Every frame that has arrived, without waiting (may be empty)."""
+        """The frames that have arrived, without waiting (may be empty). Takes at most
+        :data:`DRAIN_MAX_BYTES` off the socket and spends at most about :data:`DRAIN_MAX_S`
+        receiving; what is left waits for the next call."""
         self._require_open()
         self._pump(0.0)
         out, self._ready = self._ready, []
@@ -331,7 +353,7 @@ class TekscanBridgeClient:
             raise TekscanError(f"the Tekscan bridge client for {self.where} is not open", port=self.where,
                                hint="call open() or use it as a context manager")
 
-    def _connect(self) -> None:
+    def _connect(self, keep_lost: bool = False) -> None:
         try:
             sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
         except ConnectionRefusedError:
@@ -359,7 +381,8 @@ class TekscanBridgeClient:
         decoder.frame_payload = FRAME_HEAD.size + hello.rows * hello.cols
         self._carry_decoder_counts()
         self._decoder, self._sock, self.hello = decoder, sock, hello
-        self._lost_at = None
+        if not keep_lost:
+            self._lost_at = None
 
     def _await_hello(self, sock: socket.socket, decoder: BridgeDecoder) -> BridgeHello:
         deadline = time.monotonic() + self.timeout_s
@@ -409,7 +432,9 @@ class TekscanBridgeClient:
         self._decoder.corrupt = self._decoder.garbage_bytes = 0
 
     def _pump(self, wait_s: float) -> None:
-        """Receive whatever arrives within ``wait_s`` (returns at the first data)."""
+        """Receive what arrives within ``wait_s`` (returns at the first data), at most
+        :data:`DRAIN_MAX_BYTES` and about :data:`DRAIN_MAX_S` of receiving: a bridge that
+        never stops sending must not keep the caller here."""
         if self._sock is None:
             self._try_reconnect(wait_s)
             return
@@ -419,9 +444,11 @@ class TekscanBridgeClient:
             r = [self._sock]
         if not r:
             return
+        taken = 0
+        until = time.monotonic() + DRAIN_MAX_S
         while self._sock is not None:
             try:
-                data = self._sock.recv(1 << 20)
+                data = self._sock.recv(min(RECV_BYTES, DRAIN_MAX_BYTES - taken))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
@@ -429,7 +456,10 @@ class TekscanBridgeClient:
             if not data:
                 self._on_disconnect()
                 return
+            taken += len(data)
             self._handle(self._decoder.feed(data))
+            if taken >= DRAIN_MAX_BYTES or time.monotonic() >= until:
+                break
         self._carry_decoder_counts()
 
     def _handle(self, messages: list[Message]) -> None:
@@ -454,6 +484,8 @@ class TekscanBridgeClient:
                 self._ready.append(LiveFrame(frame, now, raw))
                 self.stats.frames += 1
                 self._last_frame_host_s = now
+                self._lost_at = None  # a working link again: the next drop starts afresh
+                self._backoff_s = RECONNECT_BACKOFF_MIN_S
             elif m.type == MSG_ERROR:
                 raise self._bridge_error(m)
             # a HELLO mid-stream or a type this client does not know: nothing to do
@@ -466,21 +498,36 @@ class TekscanBridgeClient:
         if not self.reconnect:
             raise TekscanError(f"the Tekscan bridge at {self.where} closed the connection", port=self.where,
                                hint=HINT_NOT_RUNNING)
-        self._lost_at = time.monotonic()
+        now = time.monotonic()
+        if self._lost_at is None:
+            self._lost_at = now
+        # never straight back: a bridge that accepts and hangs up would be hammered
+        self._next_attempt_s = max(self._next_attempt_s, now + self._backoff_s)
         self._try_reconnect(0.0)
+
+    def _give_up_if_lost_too_long(self, why: str) -> None:
+        lost_at = self._lost_at if self._lost_at is not None else time.monotonic()
+        self._lost_at = lost_at
+        if time.monotonic() - lost_at > self.timeout_s:
+            raise TekscanError(f"lost the Tekscan bridge at {self.where} and could not get a frame again "
+                               f"for {self.timeout_s:g} s ({self.stats.reconnect_attempts} reconnect attempts"
+                               f"{': ' + why if why else ''})", port=self.where, hint=HINT_NOT_RUNNING)
 
     def _try_reconnect(self, wait_s: float) -> None:
         if not self.reconnect:
             raise TekscanError(f"not connected to the Tekscan bridge at {self.where}", port=self.where)
-        lost_at = self._lost_at if self._lost_at is not None else time.monotonic()
+        self._give_up_if_lost_too_long("")
+        now = time.monotonic()
+        if now < self._next_attempt_s:
+            # back-off: wait (as much of it as the caller allows), do not connect yet
+            time.sleep(min(max(wait_s, 0.0), self._next_attempt_s - now))
+            return
+        self.stats.reconnect_attempts += 1
+        self._next_attempt_s = now + self._backoff_s
+        self._backoff_s = min(self._backoff_s * 2, RECONNECT_BACKOFF_MAX_S)
         try:
-            self._connect()
+            self._connect(keep_lost=True)
         except TekscanError as exc:
-            if time.monotonic() - lost_at > self.timeout_s:
-                raise TekscanError(f"lost the Tekscan bridge at {self.where} and could not reconnect "
-                                   f"for {self.timeout_s:g} s: {exc.message}", port=self.where,
-                                   hint=HINT_NOT_RUNNING) from None
-            self._lost_at = lost_at
-            time.sleep(min(max(wait_s, 0.0), 0.05))
+            self._give_up_if_lost_too_long(exc.message)
             return
         self.stats.reconnects += 1

@@ -34,7 +34,11 @@ KNOWN_FAULTS = {
     "disconnect": "[@T] close the port T s after streaming starts (no @: at START), like a pulled cable",
     "stuck": "=CH channel CH reads at the rail, like a wire off",
     "mute": " never answer (firmware not flashed, wrong baud rate)",
+    "ack_flood": "[@T] from T s after streaming starts (no @: at START) send ACKs as fast as the port "
+                 "takes them and no frames, like firmware stuck in its reply loop",
 }
+#: ACKs written per loop pass of the ack_flood fault (6 bytes each)
+ACK_FLOOD_BURST = 512
 #: after the thread was descheduled this long, older ticks are lost (a seq gap) rather than
 #: sent in one burst; generous, so that a loaded test machine does not look like a lossy board
 MAX_CATCH_UP_S = 0.25
@@ -74,6 +78,7 @@ class VirtualAdcBoard:
         self.max_rate_hz = max_rate_hz
         self.noise_counts = noise_counts
         self.frames_sent = 0
+        self.acks_flooded = 0
         self.disconnected = False
         self._seq = seq_start
         self._clock_start_us = clock_start_us
@@ -150,6 +155,10 @@ class VirtualAdcBoard:
                     ep.write(proto.encode_nak(proto.MSG_DATA, proto.ERR_UNKNOWN_COMMAND))
                 while self._decoder.messages:
                     self._handle(self._decoder.messages.popleft())
+            if self._due("ack_flood", now):
+                self.acks_flooded += ACK_FLOOD_BURST
+                ep.write(proto.encode_ack(proto.CMD_START) * ACK_FLOOD_BURST)
+                continue
             if self._streaming:
                 self._send_due_frames(time.monotonic())
 

@@ -39,6 +39,16 @@ class PtyEndpoint:
         except OSError:  # EIO: no client has the slave open right now
             return b""
 
+    def has_input(self) -> bool:
+        """Whether the client has written bytes nobody has read yet (does not wait)."""
+        if self.closed:
+            return False
+        try:
+            r, _, _ = select.select([self.master_fd], [], [], 0)
+        except (OSError, ValueError):
+            return False
+        return bool(r)
+
     def write(self, data: bytes) -> None:
         view = memoryview(data)
         while view and not self.closed:

@@ -3,7 +3,8 @@
 One :class:`ServoBusEmulator` serves one pty (one RS-485 bus) on which several
 :class:`Xl430` servos answer, each with its control table (EEPROM below address 64, RAM
 above), the status errors of the real firmware, the Goal PWM reset on a mode change, a
-Return Delay Time, a Bus Watchdog and a REBOOT. Present values come from the rig's
+Return Delay Time, a Bus Watchdog (as the e-manual has it; firmware_notes/servo_setup.md)
+and a REBOOT. Present values come from the rig's
 :class:`~haptic.virtual.plant.Plant`, stepped on every read; Goal PWM and Torque Enable
 drive it.
 
@@ -114,10 +115,16 @@ class Xl430:
         """The alert bit every status packet carries while a hardware error is latched."""
         return reg.ERR_ALERT if self.hardware_error else 0
 
+    @property
+    def watchdog_tripped(self) -> bool:
+        return self.get(reg.BUS_WATCHDOG) == -1
+
     def _drive(self) -> None:
         on = self.torque_on
         pwm = 0.0
-        if on and self.get(reg.OPERATING_MODE) == reg.OPERATING_MODE_PWM:
+        # a tripped watchdog stops the motor with torque on; Goal PWM keeps its value but is
+        # read-only until Bus Watchdog is written 0
+        if on and not self.watchdog_tripped and self.get(reg.OPERATING_MODE) == reg.OPERATING_MODE_PWM:
             pwm = self.get(reg.GOAL_PWM) / reg.PWM_FULL_SCALE
         self.plant.command(self.finger, pwm, on)
 
@@ -183,13 +190,18 @@ class Xl430:
         elif r is reg.PWM_LIMIT and not 0 <= v <= reg.PWM_FULL_SCALE:
             return reg.ERR_DATA_RANGE
         elif r is reg.GOAL_PWM:
-            if self.get(reg.BUS_WATCHDOG) == -1:
-                return reg.ERR_DATA_RANGE  # watchdog tripped: goals locked until it is cleared
+            if self.watchdog_tripped:
+                return reg.ERR_DATA_RANGE  # e-manual: goal values are read-only while tripped
             limit = values.get(reg.PWM_LIMIT, self.get(reg.PWM_LIMIT))
             if abs(v) > limit:
                 return reg.ERR_DATA_LIMIT
-        elif r is reg.BUS_WATCHDOG and not 0 <= v <= 127:
-            return reg.ERR_DATA_RANGE
+        elif r is reg.BUS_WATCHDOG:
+            if not 0 <= v <= 127:
+                return reg.ERR_DATA_RANGE  # -1 is the firmware's to set, never the host's
+            if v and self.watchdog_tripped:
+                # the e-manual names 0 as what clears the error; the emulator keeps the
+                # error latched against anything else rather than guess
+                return reg.ERR_DATA_RANGE
         elif r is reg.ID and not 0 <= v <= 252:
             return reg.ERR_DATA_RANGE
         elif r is reg.BAUD_RATE and v not in reg.BAUD_RATES:
@@ -200,12 +212,20 @@ class Xl430:
             return reg.ERR_DATA_RANGE
         return 0
 
-    def watchdog_expired(self, silent_s: float) -> None:
+    def watchdog_expired(self, silent_s: float) -> bool:
+        """Trip the Bus Watchdog when armed, torque on and ``silent_s`` (since the last
+        instruction packet) exceeds it: Bus Watchdog -1, the motor stops; True when it tripped."""
         wd = self.get(reg.BUS_WATCHDOG)
         if wd > 0 and self.torque_on and silent_s > wd * reg.BUS_WATCHDOG_S_PER_UNIT:
             self.set(reg.BUS_WATCHDOG, -1)
-            self.set(reg.GOAL_PWM, 0)
             self._drive()
+            return True
+        return False
+
+    def watchdog_limit_s(self) -> float | None:
+        """How long a silence trips this servo now, or None (off, tripped or torque off)."""
+        wd = self.get(reg.BUS_WATCHDOG)
+        return wd * reg.BUS_WATCHDOG_S_PER_UNIT if wd > 0 and self.torque_on else None
 
 
 class ServoBusEmulator:
@@ -231,6 +251,7 @@ class ServoBusEmulator:
         self._torque_t0: float | None = None
         self._deaf_until: dict[int, float] = {}
         self._overload_done = False
+        self.watchdog_trips = 0  #: Bus Watchdog trips on this bus (any servo), for tests
         self.lock = threading.Lock()  # held while a packet is handled (tests peek at tables)
 
     def _check_fault_values(self) -> None:
@@ -289,24 +310,34 @@ class ServoBusEmulator:
                 if target is not None:
                     target.trip(reg.HW_OVERLOAD)
                 self._overload_done = True
+        silent_s = now - last_rx
+        limits = [lim for sv in self.servos if (lim := sv.watchdog_limit_s()) is not None]
+        if not limits or silent_s <= min(limits):
+            return
+        # silence is measured in instruction packets, not in this thread's own wake-ups: on a
+        # loaded machine it may have slept long past its 10 ms poll while the host kept
+        # sending; bytes waiting in the pty mean the host is alive, so no trip until read
+        if self._pty is not None and self._pty.has_input():
+            return
         for sv in self.servos:
-            sv.watchdog_expired(now - last_rx)
+            if sv.watchdog_expired(silent_s):
+                self.watchdog_trips += 1
 
     # -- serving -----------------------------------------------------------------------
     def _serve(self) -> None:
         assert self._pty is not None
         parser = PacketParser()
-        last_rx = time.monotonic()
+        last_rx = time.monotonic()  # the last instruction packet: what the Bus Watchdog times
+        last_byte = last_rx
         while not self._stop.is_set():
             data = self._pty.read(0.01)
             now = time.monotonic()
             if data:
                 parser.feed(data)
-                last_rx = now
-            elif parser.pending and now - last_rx > INTER_BYTE_TIMEOUT_S:
+                last_byte = now
+            elif parser.pending and now - last_byte > INTER_BYTE_TIMEOUT_S:
                 parser.reset()
             with self.lock:
-                self._tick(now, last_rx)
                 while True:
                     try:
                         pkt = parser.next_packet()
@@ -317,7 +348,12 @@ class ServoBusEmulator:
                         continue
                     if pkt is None:
                         break
+                    if pkt.instruction != INST_STATUS:
+                        # e-manual: "the communication is defined as all the Instruction
+                        # Packet"; garbage bytes and bad CRCs do not feed the watchdog
+                        last_rx = now
                     self._handle(pkt, time.monotonic())
+                self._tick(time.monotonic(), last_rx)
 
     def _stalled(self, sv: Xl430, now: float) -> bool:
         f = self._active("stall", now)

@@ -18,7 +18,13 @@ Faults (``tekscan.NAME[=VALUE][@AFTER_S]``; AFTER_S counts from the first START)
   fails, or junk bytes before it);
 - ``saturate=N`` / ``dead=N``: N sensels stuck at 255 / at 0;
 - ``error[@T]``: from T s (default 1) send an ERROR message and hang up, on every
-  connection (a bridge whose TekAPI capture fails).
+  connection (a bridge whose TekAPI capture fails);
+- ``flood[@T]``: from T s (default 1) send, instead of frames, FRAME messages whose CRC is
+  wrong, as fast as the client takes them (a bridge gone bad that never stops sending);
+- ``hangup``: on every connection send the HELLO and hang up at once.
+
+It serves at most :data:`MAX_CLIENTS` connections at a time (one thread each); one more
+gets an ERROR message saying so and is closed.
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ DEFAULT_FRAME_RATE_HZ = 100.0
 BRIDGE_VERSION = "virtual-bridge 1.0"
 #: what may queue for one client before new frames are dropped (a client that stops reading)
 MAX_PENDING_BYTES = 256 * 1024
+#: connections served at once; the toolkit opens one, a check or a second tool one more
+MAX_CLIENTS = 8
 
 KNOWN_FAULTS = {
     "gap": "=P skip each frame with probability P (sequence numbers still advance)",
@@ -60,6 +68,8 @@ KNOWN_FAULTS = {
     "saturate": "=N N sensels stuck at 255",
     "dead": "=N N sensels stuck at 0",
     "error": "[@T] from T s (default 1) send an ERROR message and hang up",
+    "flood": "[@T] from T s (default 1) send bad-CRC FRAME messages as fast as the client reads, no frames",
+    "hangup": " send the HELLO on every connection, then hang up at once",
 }
 
 
@@ -111,6 +121,9 @@ class VirtualTekscanBridge:
         self.seq = 0
         #: frames not sent, by reason (for tests and debugging)
         self.skipped = {"gap": 0, "stall": 0, "backlog": 0}
+        self.refused = 0  #: connections turned away (over MAX_CLIENTS)
+        self.accepted = 0
+        self.flooded_bytes = 0
 
     # -- VirtualDevice ------------------------------------------------------------------------
 
@@ -166,12 +179,30 @@ class VirtualTekscanBridge:
                 continue
             except OSError:
                 return
+            with self._lock:
+                full = sum(1 for c in self._conns if not c.closed) >= MAX_CLIENTS
+            if full:
+                # no thread for it: say why and close, so a client in a loop cannot exhaust us
+                self.refused += 1
+                try:
+                    sock.settimeout(0.1)
+                    sock.sendall(encode_error(f"the bridge serves at most {MAX_CLIENTS} clients at a time",
+                                              t_us=self._t_us()))
+                except OSError:
+                    pass
+                sock.close()
+                continue
+            self.accepted += 1
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             sock.setblocking(False)
             conn = _Conn(sock, f"{addr[0]}:{addr[1]}")
             with self._lock:
                 self._conns.append(conn)
             self._offer(conn, encode_hello(self.hello, t_us=self._t_us()))
+            if "hangup" in self._f:
+                self._flush(conn)
+                self._close(conn)
+                continue
             t = threading.Thread(target=self._serve_conn, args=(conn,), name="tekscan-conn", daemon=True)
             t.start()
 
@@ -233,6 +264,18 @@ class VirtualTekscanBridge:
             self._disconnected_once = True
             for c in conns:
                 self._close(c)
+            return
+        if "flood" in self._f and since >= _after(self._f["flood"]):
+            bad = bytearray(encode_frame(self.seq, self._t_us(), self._image()))
+            bad[-1] ^= 0xFF  # the CRC: a plausible header, a frame's length, never valid
+            for c in conns:
+                with c.lock:
+                    room = MAX_PENDING_BYTES - len(c.pending)
+                    n = max(room // len(bad), 0)
+                    if not c.closed and n:
+                        c.pending += bytes(bad) * n
+                        self.flooded_bytes += n * len(bad)
+                self._flush(c)
             return
         if "stall" in self._f:
             f = self._f["stall"]
