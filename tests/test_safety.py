@@ -141,3 +141,259 @@ def test_sigkill_mid_ep_stops_the_servos_by_their_watchdog_alone(standalone, tmp
         assert sdk_read(port, i, reg.BUS_WATCHDOG) == -1
         assert sdk_read(port, i, reg.PRESENT_PWM) == 0
         assert sdk_read(port, i, reg.TORQUE_ENABLE) == 1  # the watchdog stops; torque stays on
+
+
+# -- no device can stall an EP ------------------------------------------------------------------
+
+import numpy as np  # noqa: E402
+
+from haptic.drivers import adc_protocol as proto  # noqa: E402
+from haptic.drivers import tekscan_bridge as tb  # noqa: E402
+from haptic.drivers.potentiometer import PotentiometerBoard  # noqa: E402
+from haptic.errors import AdcError, TekscanError  # noqa: E402
+from haptic.virtual.adc_board import VirtualAdcBoard  # noqa: E402
+from haptic.virtual.faults import parse_fault  # noqa: E402
+from haptic.virtual.tekscan_bridge import MAX_CLIENTS, VirtualTekscanBridge  # noqa: E402
+
+#: a bound that only a hang exceeds (the operations below take well under a second)
+HANG_S = 60.0
+
+
+class _TactilePlant:
+    def tactile(self) -> np.ndarray:
+        return np.full((28, 50), 40, dtype=np.uint8)
+
+
+class _DistalPlant:
+    def distal_deg(self) -> tuple[float, float]:
+        return (30.0, 50.0)
+
+
+@pytest.fixture
+def bridge():
+    made = []
+
+    def make(*faults: str) -> VirtualTekscanBridge:
+        b = VirtualTekscanBridge(_TactilePlant(), [parse_fault(f) for f in faults], frame_rate_hz=200.0, seed=7)
+        b.start()
+        made.append(b)
+        return b
+
+    yield make
+    for b in made:
+        b.stop()
+
+
+def _in_thread(fn):
+    """Run ``fn`` in a thread; (returned, raised). Fails the test if it hangs."""
+    box: dict = {}
+
+    def run():
+        try:
+            box["value"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            box["error"] = exc
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(HANG_S)
+    assert not t.is_alive(), f"{fn} still running after {HANG_S} s: it hangs"
+    return box.get("value"), box.get("error")
+
+
+def test_bridge_client_times_out_under_a_flood_of_bad_crc_frames():
+    from haptic.virtual.rig import VirtualRig
+
+    # the bridge in its own process, as on the Tekscan PC: it out-sends a Python client
+    with VirtualRig(plant="simple", faults=["tekscan.flood@0.2"]) as rig:
+        e = rig.endpoints["tekscan"]
+        c = tb.TekscanBridgeClient(e["host"], e["port"], timeout_s=0.5, reconnect=False)
+        c.open()
+        try:
+            _, err = _in_thread(lambda: c.read(10 ** 9))  # frames for 0.2 s, then garbage forever
+        finally:
+            c.close()
+    assert isinstance(err, TekscanError) and "no frame" in str(err), err
+    assert c.stats.corrupt > 100  # it was a flood, not a silence
+
+
+def test_read_available_takes_a_bounded_drain_per_call(bridge):
+    b = bridge("tekscan.flood@0")
+    with tb.TekscanBridgeClient("127.0.0.1", b.port, timeout_s=1.0, reconnect=False) as c:
+        while b.flooded_bytes < 4 * tb.DRAIN_MAX_BYTES:
+            time.sleep(0.01)
+        seen = []
+        for _ in range(20):
+            before = c.stats.garbage_bytes
+            assert c.read_available() == []
+            seen.append(c.stats.garbage_bytes - before)
+    frame = tb.HEADER_SIZE + tb.FRAME_HEAD.size + 28 * 50 + tb.CRC_SIZE
+    assert max(seen) <= tb.DRAIN_MAX_BYTES + frame  # plus what one partial message held back
+    assert sum(seen) > 0
+
+
+def test_reconnects_back_off_against_a_bridge_that_hangs_up(bridge):
+    b = bridge("tekscan.hangup")
+    timeout_s = 1.5
+    c = tb.TekscanBridgeClient("127.0.0.1", b.port, timeout_s=timeout_s, reconnect=True)
+
+    def run():
+        c.open()
+        c.read(1)
+
+    _, err = _in_thread(run)
+    c.close()
+    assert isinstance(err, TekscanError), err
+    # attempts k = 1, 2, ... start no earlier than MIN * (2**k - 1) after the drop
+    bound = 1
+    while tb.RECONNECT_BACKOFF_MIN_S * (2 ** bound - 1) <= timeout_s + tb.RECONNECT_BACKOFF_MAX_S:
+        bound += 1
+    assert c.stats.reconnect_attempts <= bound
+    assert b.accepted <= bound + 1
+    if c.stats.reconnect_attempts:  # (a very loaded machine may give up before the first)
+        assert "reconnect attempts" in str(err) or "no frame" in str(err)
+
+
+def test_virtual_bridge_serves_a_bounded_number_of_connections(bridge):
+    b = bridge()
+    extra = 5
+    socks = [socket_connect(b.port) for _ in range(MAX_CLIENTS + extra)]
+    try:
+        deadline = time.monotonic() + HANG_S
+        while b.accepted + b.refused < len(socks) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert b.accepted == MAX_CLIENTS and b.refused == extra
+        assert b.clients <= MAX_CLIENTS
+        # the turned-away ones are told why, then closed
+        dec = tb.BridgeDecoder()
+        refused = socks[-1]
+        refused.settimeout(HANG_S)
+        data = b""
+        while chunk := refused.recv(4096):
+            data += chunk
+        (msg,) = dec.feed(data)
+        assert msg.type == tb.MSG_ERROR and b"at most" in msg.payload
+    finally:
+        for s in socks:
+            s.close()
+
+
+def socket_connect(port: int):
+    import socket
+
+    return socket.create_connection(("127.0.0.1", port), timeout=HANG_S)
+
+
+def test_adc_ack_flood_keeps_a_bounded_queue_and_the_stream_times_out():
+    vb = VirtualAdcBoard(_DistalPlant(), faults=[parse_fault("adc.ack_flood@0.1")], seed=7)
+    vb.start()
+    try:
+        drv = PotentiometerBoard(vb.port, rate_hz=200.0, timeout_s=0.5)
+        drv.open()
+        try:
+            drv.start()
+            _, err = _in_thread(lambda: drv.read(10 ** 9))
+            assert isinstance(err, AdcError) and "no valid frame" in str(err), err
+            assert vb.acks_flooded > 10 * proto.MAX_QUEUED_MESSAGES
+            assert len(drv._decoder.messages) <= proto.MAX_QUEUED_MESSAGES
+            assert drv.stats.messages_dropped > 0
+        finally:
+            drv.close()
+    finally:
+        vb.stop()
+
+
+@pytest.mark.parametrize("timeout_s", [0.5, 30.0], ids=["stream-timeout", "planned-end"])
+def test_a_flooding_bridge_cannot_hold_the_ep_past_its_end(timeout_s):
+    """valid frames, then bad-CRC frames forever: with a short stream timeout the silence of
+    VALID frames aborts the grasp; with one longer than the EP the EP still ends on plan."""
+    from haptic.acquisition.profile import EpProfile
+    from haptic.acquisition.recorder import EP_END_MARGIN_S, GraspAborted, RigDevices, run_ep
+    from haptic.virtual.rig import VirtualRig
+
+    with VirtualRig(object_name="sponge", seed=2, faults=["tekscan.flood@0.5"]) as rig:
+        cfg = with_overrides(rig.config(), "test", tekscan={"timeout_s": timeout_s})
+        profile = EpProfile.from_config(cfg.ep).scaled_to(2.0)
+        with RigDevices.open(cfg) as dev:
+            result, err = _in_thread(lambda: run_ep(dev, cfg, profile))
+            torque = [dev.servos.read_register(i, reg.TORQUE_ENABLE) for i in cfg.servos.ids]
+            corrupt = dev.tekscan.stats.corrupt
+    assert torque == [0, 0]
+    assert corrupt > 100  # the flood reached the client
+    if timeout_s < profile.duration_s:
+        assert isinstance(err, GraspAborted) and err.cause == "tekscan" and "no frame" in str(err), err
+    else:
+        assert err is None or (isinstance(err, GraspAborted) and err.cause != "tekscan"), err
+        if err is None:
+            _, stats = result
+            assert stats["control_steps"] >= 1 and "ep_overrun_s" in stats
+            assert EP_END_MARGIN_S > 0
+
+
+# -- the Bus Watchdog through the driver -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def simple_rig():
+    from haptic.virtual.rig import VirtualRig
+
+    with VirtualRig(plant="simple") as r:
+        yield r
+
+
+def _servo_bus(rig):
+    from haptic.drivers.dynamixel import ServoBus
+
+    cfg = rig.config().servos
+    return ServoBus(cfg.port, baudrate=cfg.baudrate, ids=cfg.ids)
+
+
+def test_ep_session_arms_the_bus_watchdog_and_disarms_it_after(simple_rig):
+    from haptic.drivers.dynamixel import EP_BUS_WATCHDOG
+
+    with _servo_bus(simple_rig) as bus:
+        with bus.ep_session():
+            assert [bus.read_register(i, reg.BUS_WATCHDOG) for i in bus.ids] == [EP_BUS_WATCHDOG] * 2
+            assert [bus.read_register(i, reg.TORQUE_ENABLE) for i in bus.ids] == [1, 1]
+        assert [bus.read_register(i, reg.BUS_WATCHDOG) for i in bus.ids] == [0, 0]
+        assert [bus.read_register(i, reg.TORQUE_ENABLE) for i in bus.ids] == [0, 0]
+
+
+def test_a_host_stall_mid_ep_trips_the_watchdog_and_the_driver_says_so(simple_rig):
+    from haptic.errors import ServoWatchdogError
+
+    with _servo_bus(simple_rig) as bus:
+        with pytest.raises(ServoWatchdogError, match=r"Bus Watchdog saw no instruction for more than 100 ms"):
+            with bus.ep_session():
+                bus.write_pwm((0.3, 0.3))
+                time.sleep(0.5)  # the host sends nothing: as a stalled loop would
+                bus.check_hardware_errors()
+        assert [bus.read_register(i, reg.BUS_WATCHDOG) for i in bus.ids] == [0, 0]  # cleared
+        assert [bus.read_register(i, reg.TORQUE_ENABLE) for i in bus.ids] == [0, 0]
+        with bus.ep_session():  # the next EP works again
+            bus.write_pwm((0.2, 0.2))
+            assert bus.read_sample().pwm_frac[0] == pytest.approx(0.2, abs=0.01)
+
+
+def test_noise_on_the_bus_does_not_feed_the_watchdog(simple_rig):
+    """Only instruction packets count (e-manual): bytes that are not a packet do not."""
+    port = PortHandler(simple_rig.config().servos.port)
+    assert port.openPort()
+    ph = PacketHandler(2.0)
+    try:
+        assert ph.write1ByteTxRx(port, 1, reg.OPERATING_MODE.address, reg.OPERATING_MODE_PWM)[1] == 0
+        assert ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 0)[1] == 0
+        assert ph.write2ByteTxRx(port, 1, reg.GOAL_PWM.address, 100)[1] == 0
+        assert ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 5)[1] == 0
+        assert ph.write1ByteTxRx(port, 1, reg.TORQUE_ENABLE.address, 1)[1] == 0
+        for _ in range(40):  # 0.4 s of line noise every 10 ms
+            port.writePort([0x55, 0x00, 0x13])
+            time.sleep(0.01)
+        time.sleep(0.2)
+        value, result, _ = ph.read1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address)
+        assert result == COMM_SUCCESS and reg.BUS_WATCHDOG.decode(value) == -1
+        assert ph.read2ByteTxRx(port, 1, reg.PRESENT_PWM.address)[0] == 0
+    finally:
+        ph.write1ByteTxRx(port, 1, reg.TORQUE_ENABLE.address, 0)
+        ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 0)
+        port.closePort()

@@ -58,7 +58,7 @@ SEQ_MODULO = 1 << 32
 DRAIN_MAX_BYTES = 256 * 1024
 DRAIN_MAX_S = 0.005
 #: one recv() at most this big
-RECV_BYTES = 64 * 1024
+RECV_BYTES = 16 * 1024
 #: back-off between reconnect attempts: the first after RECONNECT_BACKOFF_MIN_S, each next
 #: one twice as long, at most RECONNECT_BACKOFF_MAX_S; back to the minimum once a FRAME
 #: arrives (a bridge that says HELLO and hangs up is not a working bridge)
@@ -375,6 +375,10 @@ class TekscanBridgeClient:
             sock.settimeout(self.timeout_s)
             sock.sendall(encode_start())
             sock.setblocking(False)
+        except OSError as exc:  # it hung up after its HELLO
+            sock.close()
+            raise TekscanError(f"the Tekscan bridge at {self.where} dropped the connection after its HELLO: "
+                               f"{exc.strerror or exc}", port=self.where, hint=HINT_NOT_RUNNING) from None
         except BaseException:
             sock.close()
             raise

@@ -80,6 +80,7 @@ class _Conn:
     pending: bytearray = field(default_factory=bytearray)
     streaming: bool = False
     closed: bool = False
+    flooding: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -266,16 +267,10 @@ class VirtualTekscanBridge:
                 self._close(c)
             return
         if "flood" in self._f and since >= _after(self._f["flood"]):
-            bad = bytearray(encode_frame(self.seq, self._t_us(), self._image()))
-            bad[-1] ^= 0xFF  # the CRC: a plausible header, a frame's length, never valid
             for c in conns:
-                with c.lock:
-                    room = MAX_PENDING_BYTES - len(c.pending)
-                    n = max(room // len(bad), 0)
-                    if not c.closed and n:
-                        c.pending += bytes(bad) * n
-                        self.flooded_bytes += n * len(bad)
-                self._flush(c)
+                if not c.flooding:
+                    c.flooding = True
+                    threading.Thread(target=self._flood, args=(c,), name="tekscan-flood", daemon=True).start()
             return
         if "stall" in self._f:
             f = self._f["stall"]
@@ -293,6 +288,25 @@ class VirtualTekscanBridge:
             if "garbage" in self._f and self._rng.random() < (self._f["garbage"].value or 0.0):
                 data = self._corrupt(msg)
             self._offer(c, data)
+
+    def _flood(self, conn: _Conn) -> None:
+        """Bad-CRC FRAMEs to ``conn`` as fast as its socket takes them, until it closes."""
+        bad = bytearray(encode_frame(self.seq, self._t_us(), self._image()))
+        bad[-1] ^= 0xFF  # the CRC: a plausible header and a frame's length, never valid
+        burst = bytes(bad) * max(1, 65536 // len(bad))
+        while not self._stop.is_set() and not conn.closed:
+            try:
+                select.select([], [conn.sock], [], 0.1)
+                with conn.lock:
+                    if conn.closed:
+                        return
+                    n = conn.sock.send(burst)
+                self.flooded_bytes += n
+            except (BlockingIOError, InterruptedError):
+                continue
+            except (OSError, ValueError):
+                break
+        self._close(conn)
 
     # -- helpers ------------------------------------------------------------------------------
 
