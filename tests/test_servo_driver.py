@@ -125,7 +125,10 @@ def test_read_sample_units_signs_and_zero_offsets(rig):
     with _bus(rig, zero_deg=(10.0, -5.0)) as bus, bus.ep_session():
         s0 = bus.read_sample()
         bus.write_pwm((0.4, -0.3))
-        time.sleep(0.2)
+        until = time.monotonic() + 0.2
+        while time.monotonic() < until:  # keep talking: 100 ms of silence trips the Bus Watchdog
+            bus.read_sample()
+            time.sleep(0.01)
         s1 = bus.read_sample()
     assert s1.position_deg.shape == s1.pwm_frac.shape == s1.load_frac.shape == (2,)
     assert s1.t_s > s0.t_s

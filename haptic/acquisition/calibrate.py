@@ -57,6 +57,36 @@ def _mean_counts(board, rate_hz: float) -> np.ndarray:
     return np.median(counts, axis=0)
 
 
+def _mean_counts_holding(board, rate_hz: float, bus, pwm: float) -> np.ndarray:
+    """:func:`_mean_counts` while the fingers keep pressing on the gauge: the servo loop
+    goes on meanwhile, since 100 ms without an instruction trips the servos' Bus Watchdog
+    (armed by ``ep_session``) and they would let go mid-measurement."""
+    from ..errors import AdcError
+
+    board.start(rate_hz)
+    samples = []
+    try:
+        timeout_s = max(1.0, 3 * READ_SAMPLES / rate_hz)
+        last = time.monotonic()
+        while len(samples) < READ_SAMPLES:
+            bus.write_pwm((pwm, pwm))
+            bus.read_sample()
+            got = board.read_available()
+            now = time.monotonic()
+            if got:
+                samples.extend(got)
+                last = now
+            elif now - last > timeout_s:
+                raise AdcError(f"the ADC board on {board.port} stopped streaming: no valid frame for "
+                               f"{timeout_s:g} s", port=board.port,
+                               hint="check the USB cable and the board's power")
+            time.sleep(0.01)
+    finally:
+        board.stop()
+    counts = np.stack([s.counts for s in samples]).astype(np.float64)
+    return np.median(counts, axis=0)
+
+
 def calibrate(cfg: RigConfig, *, gauge_deg: float, open_deg: float = 0.0,
               confirm=lambda step: None) -> CalibrationResult:
     """Run both steps on the rig of ``cfg``; ``confirm(step)`` waits for the operator
@@ -83,7 +113,7 @@ def calibrate(cfg: RigConfig, *, gauge_deg: float, open_deg: float = 0.0,
                 bus.write_pwm((CLOSE_PWM, CLOSE_PWM))
                 bus.read_sample()
                 time.sleep(0.02)
-            gauge_counts = _mean_counts(board, cfg.adc.rate_hz)
+            gauge_counts = _mean_counts_holding(board, cfg.adc.rate_hz, bus, CLOSE_PWM)
     finally:
         board.close()
         bus.close()
