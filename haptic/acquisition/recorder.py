@@ -4,7 +4,9 @@ The control loop runs on a deadline schedule (``t0 + k / control_hz`` on
 ``time.monotonic()``; a late step is not made up, the next deadline after "now" is taken,
 and the PWM always comes from the real elapsed time, so lateness never distorts the
 profile). Per step: one sync write of Goal PWM, one sync read of both servos, and a
-non-blocking drain of the ADC board and the Tekscan bridge. Hardware errors are polled
+non-blocking drain of the ADC board and the Tekscan bridge, each bounded in bytes and time
+by its driver, so a device that floods cannot hold the loop; the EP's torque goes off at
+most :data:`EP_END_MARGIN_S` after its planned end. Hardware errors are polled
 every ``HW_POLL_S``. A servo fault, a stream that stops, or a stream that does not cover
 the squeeze window aborts the grasp with :class:`GraspAborted`; the torque goes off on
 every way out (``ServoBus.ep_session``).
