@@ -12,7 +12,7 @@ import numpy as np
 from ..dataset.arrays import GraspArrays
 from .pipeline import CLASSIFIERS, Posteriors, fit_set
 from .presets import Preset
-from .protocol import repetition_seeds, stratified_split
+from .protocol import SplitPlan, SplitSpec, repetition_seeds
 from .train import Progress
 
 
@@ -34,6 +34,9 @@ class Repetition:
     seed: int
     seconds: float
     results: dict[str, ClassifierResult]
+    #: modality (and "neural_arm <modality>") -> test grasps with an identical array in training
+    leaked: dict[str, int] = field(default_factory=dict)
+    train_only: tuple = ()  #: objects with a single group (grouped split): never tested
 
 
 @dataclass
@@ -43,6 +46,15 @@ class Evaluation:
     seed: int
     fingerprint: str
     repetitions: list[Repetition] = field(default_factory=list)
+    split: dict = field(default_factory=dict)  #: SplitSpec.to_dict() plus the plan's counts
+
+    def leaked(self) -> dict[str, int]:
+        """Per modality, the most test grasps any repetition had with a copy in training."""
+        keys = sorted({k for r in self.repetitions for k in r.leaked})
+        return {k: max(r.leaked.get(k, 0) for r in self.repetitions) for k in keys}
+
+    def train_only(self) -> list[str]:
+        return sorted({c for r in self.repetitions for c in r.train_only})
 
     def rates(self, name: str) -> np.ndarray:
         return np.array([r.results[name].accuracy for r in self.repetitions if name in r.results])
@@ -84,8 +96,9 @@ class Evaluation:
         return {
             "preset": self.preset, "train_per_class": self.train_per_class, "seed": self.seed,
             "dataset_fingerprint": self.fingerprint, "summary": self.summary(),
+            "split": self.split, "leaked": self.leaked(), "train_only": self.train_only(),
             "repetitions": [
-                {"seed": r.seed, "seconds": r.seconds,
+                {"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
                  "accuracy": {n: v.accuracy for n, v in r.results.items()},
                  "results": {n: {"classes": v.classes, "n": v.n, "accuracy": v.accuracy,
                                  "confusion": v.confusion.astype(int).tolist()}
@@ -110,12 +123,21 @@ def score(post: Posteriors, labels: np.ndarray) -> ClassifierResult | None:
 
 def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_per_class: int = 15,
              seed: int = 0, progress: Progress | None = None,
-             on_repetition: Callable[[int, Repetition], None] | None = None) -> Evaluation:
-    ev = Evaluation(preset.name, train_per_class, seed, arrays.fingerprint)
+             on_repetition: Callable[[int, Repetition], None] | None = None,
+             split: SplitSpec | None = None) -> Evaluation:
+    """``split`` None: the paper's protocol with ``train_per_class`` (the CLI's default is the
+    grouped split, see protocol.py)."""
+    spec = split or SplitSpec("paper", train_per_class=train_per_class)
+    plan = SplitPlan(arrays, spec)
+    ev = Evaluation(preset.name, train_per_class, seed, arrays.fingerprint,
+                    split={**spec.to_dict(), "groups_per_object": plan.groups_per_object(),
+                           "grasps_with_session": plan.sessions_known})
     for r, s in enumerate(repetition_seeds(seed, repeats)):
         t0 = time.perf_counter()
-        split = stratified_split(arrays.labels, arrays.groups, train_per_class, s)
-        ts = fit_set(arrays, split.train, preset, s, progress)
+        split_ = plan.split(s)
+        inner = plan.group_ids if spec.kind == "grouped" else None
+        ts = fit_set(arrays, split_.train, preset, s, progress, group_ids=inner)
+        split = split_
         posts = ts.predict(arrays, split.test)
         results = {}
         for name, post in posts.items():
@@ -133,7 +155,9 @@ def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_pe
                 res = score(sub, arrays.labels)
                 if res is not None and set(common) <= set(kp.classes):
                     results["kinesthetic_fused_objects"] = res
-        rep = Repetition(s, time.perf_counter() - t0, results)
+        leaked = dict(split.leaked)
+        leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
+        rep = Repetition(s, time.perf_counter() - t0, results, leaked, split.train_only)
         ev.repetitions.append(rep)
         if on_repetition is not None:
             on_repetition(r, rep)

@@ -20,7 +20,7 @@ from ..dataset.arrays import GraspArrays
 from ..errors import DatasetError, ModelError
 from .fusion import BayesianFusion, LogLinearFusion, NeuralFusion
 from .presets import NetworkSpec, Preset
-from .protocol import per_class_holdout, stratified_split
+from .protocol import grouped_split, leak_counts, per_class_holdout, stratified_split
 from .train import ModalityClassifier, Progress
 
 MODALITIES = ("tactile", "kinesthetic")
@@ -45,6 +45,9 @@ class TrainedSet:
     bayesian: BayesianFusion | None = None
     neural: NeuralFusion | None = None
     loglinear: LogLinearFusion | None = None
+    #: the neural arm's inner split: per modality, fusion-training grasps whose array also
+    #: trained the arm's base networks
+    inner_leaked: dict[str, int] = field(default_factory=dict)
 
     @property
     def classes(self) -> dict[str, list[str]]:
@@ -108,8 +111,12 @@ def _fit_modality(spec: NetworkSpec, modality: str, arrays: GraspArrays, rows: n
 
 
 def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: int,
-            progress: Progress | None = None) -> TrainedSet:
-    """Train everything ``preset`` trains, on ``train_rows`` only."""
+            progress: Progress | None = None, group_ids: np.ndarray | None = None) -> TrainedSet:
+    """Train everything ``preset`` trains, on ``train_rows`` only.
+
+    ``group_ids`` (per row of ``arrays``, from a grouped split): the neural arm's inner split
+    keeps those groups whole too, so the fusion network learns from posteriors of grasps its
+    base networks never saw a copy of. None: the paper's inner split by grasp."""
     train_rows = np.asarray(train_rows)
     mods = present_modalities(arrays, train_rows)
     if not mods:
@@ -127,11 +134,23 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
     # neural arm: base networks on part of the training grasps, fusion on the rest
     sub_labels = arrays.labels[train_rows]
     n_per = _grasps_per_class(sub_labels, arrays.groups[train_rows])
-    n_fusion = max(1, int(round(preset.fusion_fraction * n_per)))
-    if n_per - n_fusion < 1:
-        return out  # too few grasps for a neural arm (one per object)
-    inner = stratified_split(sub_labels, arrays.groups[train_rows], n_per - n_fusion, seed + 2)
-    base_rows, fusion_rows = train_rows[inner.train], train_rows[inner.test]
+    if group_ids is None:
+        n_fusion = max(1, int(round(preset.fusion_fraction * n_per)))
+        if n_per - n_fusion < 1:
+            return out  # too few grasps for a neural arm (one per object)
+        inner = stratified_split(sub_labels, arrays.groups[train_rows], n_per - n_fusion, seed + 2)
+        base_rows, fusion_rows = train_rows[inner.train], train_rows[inner.test]
+    else:
+        tr, te, _ = grouped_split(sub_labels, np.asarray(group_ids)[train_rows],
+                                  preset.fusion_fraction, seed + 2)
+        both_te = te[arrays.has_tactile[train_rows[te]] & arrays.has_kinesthetic[train_rows[te]]]
+        if len(both_te) == 0:
+            return out
+        base_rows, fusion_rows = train_rows[tr], train_rows[te]
+    sub = np.concatenate([base_rows, fusion_rows])
+    hashes = {m: content_hashes_rows(arrays, m, sub) for m in MODALITIES}
+    out.inner_leaked = leak_counts(hashes, np.arange(len(base_rows)),
+                                   np.arange(len(base_rows), len(sub)))
     for j, m in enumerate(MODALITIES):
         spec = getattr(preset, m)
         if preset.neural_arm_ensemble is not None:
@@ -151,6 +170,16 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
         pt, pk, y, classes_a=nt.classes, classes_b=nk.classes, val_mask=val, progress=progress)
     out.loglinear = LogLinearFusion().fit(pt, pk, y, classes_a=nt.classes, classes_b=nk.classes)
     return out
+
+
+def content_hashes_rows(arrays: GraspArrays, modality: str, rows: np.ndarray) -> np.ndarray:
+    """:func:`content_hashes` of the given rows only (the inner split needs a few hundred)."""
+    import hashlib
+
+    has = modality_rows(arrays, modality)
+    raw = modality_raw(arrays, modality)
+    return np.array([hashlib.sha256(np.ascontiguousarray(raw[i], dtype="<f4").tobytes()).hexdigest()
+                     if has[i] else "" for i in rows], dtype=str)
 
 
 def _grasps_per_class(labels: np.ndarray, groups: np.ndarray) -> int:

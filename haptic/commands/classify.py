@@ -69,6 +69,29 @@ def _load(dataset: str):
     return load_arrays(dataset)
 
 
+def split_options(f):
+    """--split, --group-by, --test-share: how grasps are divided into training and test."""
+    from ..classify.protocol import (DEFAULT_GROUP_BY, DEFAULT_SPLIT, DEFAULT_TEST_SHARE, GROUP_BY,
+                                     SPLITS)
+
+    f = click.option("--test-share", type=click.FloatRange(0, 1, min_open=True, max_open=True),
+                     default=DEFAULT_TEST_SHARE, show_default=True,
+                     help="grouped: per object, whole groups up to this share of its grasps are "
+                          "test grasps (at least one group; at least one stays for training).")(f)
+    f = click.option("--group-by", type=click.Choice(GROUP_BY), default=DEFAULT_GROUP_BY,
+                     show_default=True,
+                     help="grouped: grasps with a bit-identical array in any modality (content) "
+                          "and/or of one recording session (session; imported grasps have "
+                          "none) form one group, transitively.")(f)
+    f = click.option("--split", "split_kind", type=click.Choice(SPLITS), default=DEFAULT_SPLIT,
+                     show_default=True,
+                     help="grouped: no group straddles training and test, so no test grasp has "
+                          "a copy in training (the honest figure). paper: random per-grasp "
+                          "splits with --train-per-class, the published protocol (on the "
+                          "published data it tests tactile on copies of training arrays).")(f)
+    return f
+
+
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.2f}"
 
@@ -80,7 +103,8 @@ def register(cli: click.Group) -> None:
     @click.option("--repeats", type=click.IntRange(1), default=20, show_default=True,
                   help="Random stratified splits.")
     @click.option("--train-per-class", type=click.IntRange(1), default=15, show_default=True,
-                  help="Training grasps per object; the rest are test grasps.")
+                  help="--split paper: training grasps per object; the rest are test grasps.")
+    @split_options
     @click.option("--seed", type=int, default=0, show_default=True,
                   help="Repetition r uses seed S+r.")
     @click.option("--report", "report_dir", type=click.Path(file_okay=False), default=None,
@@ -88,24 +112,34 @@ def register(cli: click.Group) -> None:
     @click.option("--threads", type=click.IntRange(1), default=None,
                   help="torch CPU threads (1 gives the most reproducible timings).")
     @json_option
-    def evaluate_cmd(dataset, preset, repeats, train_per_class, seed, report_dir, threads, as_json):
+    def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by, test_share,
+                     seed, report_dir, threads, as_json):
         """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
 
         Prints mean, standard deviation and 95 % interval of the recognition rate per
-        classifier over the repetitions (the paper's protocol: 15 training grasps per object).
+        classifier over the repetitions, and per modality how many test grasps had a
+        bit-identical array in training ("leaked").
+
+        The default, --split grouped, keeps grasps that share an array (or a recording session)
+        on one side of every split: a model is tested on arrays it has never seen, which is
+        what recognising a new grasp at the rig asks of it. Objects with a single group are
+        trained on and never tested (listed). --split paper is the published protocol
+        (15 random training grasps per object), kept for comparison with the paper.
         """
         import time
 
         from ..classify.evaluate import evaluate
         from ..classify.presets import get_preset
+        from ..classify.protocol import SplitSpec
 
         _threads(threads)
+        spec = SplitSpec(split_kind, group_by, test_share, train_per_class)
         arrays = _load(dataset)
         t0 = time.perf_counter()
         with _progress(True) as prog:
             bars = _Bars(prog, repeats)
             ev = evaluate(arrays, get_preset(preset), repeats=repeats, train_per_class=train_per_class,
-                          seed=seed, progress=bars.epoch, on_repetition=bars.repetition)
+                          seed=seed, progress=bars.epoch, on_repetition=bars.repetition, split=spec)
         seconds = time.perf_counter() - t0
         summary = ev.summary()
         paths = {}
@@ -116,16 +150,20 @@ def register(cli: click.Group) -> None:
         if as_json:
             print_json({"preset": preset, "repeats": repeats, "train_per_class": train_per_class,
                         "seed": seed, "seconds": seconds, "dataset_fingerprint": arrays.fingerprint,
+                        "split": ev.split, "leaked": ev.leaked(), "train_only": ev.train_only(),
                         "summary": summary, "report": paths,
-                        "repetitions": [{"seed": r.seed, "seconds": r.seconds,
+                        "repetitions": [{"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
+                                         "train_only": list(r.train_only),
                                          "accuracy": {n: v.accuracy for n, v in r.results.items()}}
                                         for r in ev.repetitions]})
             return
         from rich.console import Console
         from rich.table import Table
 
-        table = Table(title=f"preset {preset}, {repeats} repetitions, {train_per_class} training "
-                            f"grasps per object ({seconds:.0f} s)")
+        how = (f"{train_per_class} training grasps per object" if split_kind == "paper" else
+               f"grouped by {group_by}, test share {test_share:g}")
+        table = Table(title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
+                            f"({seconds:.0f} s)")
         for col in ("classifier", "objects", "test grasps", "mean %", "std %", "95 % interval"):
             table.add_column(col, justify="left" if col == "classifier" else "right")
         for name, s in summary.items():
@@ -134,6 +172,12 @@ def register(cli: click.Group) -> None:
                           _pct(s["std"]), f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-")
         console = Console()
         console.print(table)
+        leaked = ev.leaked()
+        console.print("leaked (most test grasps of a repetition with an identical array in "
+                      "training): " + ", ".join(f"{k} {v}" for k, v in leaked.items()), highlight=False)
+        if ev.train_only():
+            console.print(f"train only (one group, never tested): {', '.join(ev.train_only())}",
+                          highlight=False)
         for name, s in summary.items():
             worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
             console.print(f"{name}: lowest recall " + ", ".join(f"{c} {_pct(r)} %" for c, r in worst))

@@ -29,6 +29,9 @@ class GraspArrays:
     sources: np.ndarray  #: (n,) str
     groups: np.ndarray  #: (n,) str: "object/grasp number" for imported grasps, else the uuid
     fingerprint: str  #: SHA-256 over ids, labels and arrays
+    #: (n,) str recording session per grasp, "" where unknown (imported grasps, packed files);
+    #: not part of the fingerprint: it groups grasps for splits, it is not data
+    sessions: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.grasp_ids.shape[0])
@@ -36,6 +39,14 @@ class GraspArrays:
 
 def grasp_group(grasp: Grasp) -> str:
     return str(grasp.provenance.get("group") or grasp.uuid)
+
+
+def grasp_session(grasp: Grasp) -> str:
+    """The recording session, where one is known: an importer's dataset-wide session id names
+    the source, not a sitting at the rig, so imported grasps have none."""
+    if grasp.source == "imported":
+        return ""
+    return str(grasp.session_id or "")
 
 
 def row_sha256(grasp_id: str, label: str, kinesthetic: np.ndarray | None,
@@ -91,6 +102,7 @@ def arrays_from_grasps(grasps: list[Grasp]) -> GraspArrays:
         sources=np.array([g.source for g in grasps], dtype=str),
         groups=np.array([grasp_group(g) for g in grasps], dtype=str),
         fingerprint="",
+        sessions=np.array([grasp_session(g) for g in grasps], dtype=str),
     )
     out.fingerprint = fingerprint_of(row_hashes(out))
     return out
