@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -96,8 +97,12 @@ def test_bundle_with_objects_is_not_unpickled(tmp_path):
 def test_unknown_objects_and_wrong_shapes(trained, tmp_path):
     d, _ = trained
     write_dataset(toy_arrays(2, 3, seed=2, prefix="alien"), tmp_path / "alien")
-    code, out = run("predict", d / "model.pt", tmp_path / "alien")
-    assert code == 1 and "not trained on" in out and "alien0" in out
+    code, out = run("predict", d / "model.pt", tmp_path / "alien", "--json")
+    assert code == 0, out
+    res = json.loads(out)
+    assert res["unknown_objects"] == ["alien0", "alien1"] and res["n_unknown"] == 6
+    assert all(not g["known"] and "kinesthetic" in g for g in res["grasps"])
+    assert res["accuracy"]["kinesthetic"] is None  # nothing known to score
     st = load_bundle(d / "model.pt")
     a = toy_arrays(3, 2, seed=4)
     a.tactile = np.zeros((len(a), 21, 28, 40), np.float32)
@@ -118,3 +123,49 @@ def test_train_error_cases(tmp_path):
     assert code == 1 and "cannot write" in out
     code, out = run("evaluate", tmp_path / "small", "--preset", "nope")
     assert code == 2
+
+
+def test_predict_one_grasp_file_jsonl_and_model_info(trained):
+    d, _ = trained
+    one = sorted((d / "other").glob("*.h5"))[0]
+    code, out = run("predict", d / "model.pt", one, "--jsonl")
+    assert code == 0, out
+    lines = [json.loads(x) for x in out.strip().splitlines()]
+    assert len(lines) == 2 and lines[0]["known"] and len(lines[0]["kinesthetic"]) == 3
+    assert lines[1]["n"] == 1
+    code, out = run("predict", d / "model.pt", d / "other", "--jsonl")
+    assert code == 0 and len(out.strip().splitlines()) == 15 + 1
+    code, out = run("model", "info", d / "model.pt", "--json")
+    assert code == 0, out
+    card = json.loads(out)
+    assert card["classes"]["kinesthetic"] == ["obj0", "obj1", "obj2"] and card["n_train"] == 24
+    code, out = run("model", "info", d / "absent.pt")
+    assert code == 1 and "lhf" in out
+
+
+def test_recognition_record_and_a_failing_hook(trained, tmp_path):
+    from rich.console import Console
+
+    from haptic.acquisition.session import SessionSummary, _after_write
+    from haptic.classify.recognise import Recogniser, describe, write_prediction
+    from haptic.dataset.store import DatasetStore
+
+    d, _ = trained
+    store = DatasetStore(d / "other", create=False)
+    path = store.grasp_paths()[0]
+    g = store.read(path)
+    rec = Recogniser(d / "model.pt")
+    r = rec.recognise(g)
+    assert r["known"] and len(r["kinesthetic"]) == 3 and r["label"] == g.label
+    out = write_prediction(tmp_path, path, r)
+    assert json.loads(out.read_text())["grasp_file"] == path.name
+    g.label = "sponge"
+    assert describe(rec.recognise(g)).startswith("object sponge is unknown to the model")
+    s = SessionSummary("x", "sponge", 1)
+
+    def boom(grasp, p):
+        raise RuntimeError("disk on fire")
+
+    _after_write(boom, g, path, s, Console(file=open(os.devnull, "w")))
+    assert s.recognitions == [(path.name, "recognition failed (RuntimeError: disk on fire); "
+                                          "the grasp is written")]

@@ -36,12 +36,16 @@ class SessionSummary:
     rejected: list[tuple[int, str, str]] = field(default_factory=list)  #: (attempt, cause, message)
     rerecorded: list[Path] = field(default_factory=list)
     stopped: str = ""  #: why the session ended early ("" when it recorded every grasp)
+    #: per written grasp (collect --model), the recognition line shown after it was written
+    recognitions: list[tuple[str, str]] = field(default_factory=list)  #: (file name, line)
 
     def to_dict(self) -> dict:
         return {"session_id": self.session_id, "label": self.label, "planned": self.planned,
                 "written": [str(p) for p in self.written],
                 "rejected": [{"attempt": a, "cause": c, "message": m} for a, c, m in self.rejected],
-                "rerecorded": [str(p) for p in self.rerecorded], "stopped": self.stopped}
+                "rerecorded": [str(p) for p in self.rerecorded], "stopped": self.stopped,
+                **({"recognitions": [{"grasp": f, "recognition": r} for f, r in self.recognitions]}
+                   if self.recognitions else {})}
 
 
 def _result_line(g) -> str:
@@ -63,8 +67,13 @@ def _result_line(g) -> str:
 def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpProfile, source: str,
                 operator: str = "", yes: bool = False, console=None,
                 ask: Callable[[str], str] | None = None, live: bool = True,
-                notes: dict | None = None, summary: SessionSummary | None = None) -> SessionSummary:
+                notes: dict | None = None, summary: SessionSummary | None = None,
+                on_written: Callable[[object, Path], str] | None = None) -> SessionSummary:
     """Record up to ``grasps`` grasps of ``label`` into ``store``; the summary.
+
+    ``on_written(grasp, path)`` runs after each grasp is durably written (e.g. its
+    recognition); its line is shown and kept in the summary. Whatever it raises is shown and
+    the session goes on: it can never cost the grasp.
 
     ``ask`` reads the operator's answer at each prompt (default: rich's prompt); with
     ``yes`` there are no prompts. KeyboardInterrupt and the stop signals propagate after the torque
@@ -80,7 +89,8 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
         summary = new_summary(label, grasps)
     try:
         _loop(cfg, store, summary, label=label, grasps=grasps, profile=profile, source=source,
-              operator=operator, yes=yes, console=console, ask=ask, live=live, notes=notes)
+              operator=operator, yes=yes, console=console, ask=ask, live=live, notes=notes,
+              on_written=on_written)
     except KeyboardInterrupt:
         summary.stopped = "interrupted (Ctrl-C); torque is off, the grasp in flight was not written"
         raise
@@ -96,7 +106,7 @@ def new_summary(label: str, grasps: int) -> SessionSummary:
 
 
 def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source, operator, yes, console,
-          ask, live, notes) -> None:
+          ask, live, notes, on_written=None) -> None:
     attempt = 0
     failures = 0
     rates = {"control": profile.control_hz, "adc": cfg.adc.rate_hz}
@@ -154,6 +164,20 @@ def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source
             path = store.write(g)
             summary.written.append(path)
             console.print(f"[green]grasp {n}/{grasps} written[/] {path.name}: {_result_line(g)}", highlight=False)
+            if on_written is not None:
+                _after_write(on_written, g, path, summary, console)
+
+
+def _after_write(hook, g, path: Path, summary: SessionSummary, console) -> None:
+    """The grasp is on disk already; nothing here may stop the session."""
+    from rich.markup import escape
+
+    try:
+        line = str(hook(g, path))
+    except Exception as exc:  # noqa: BLE001 - a failing hook must never cost the session
+        line = f"recognition failed ({type(exc).__name__}: {exc}); the grasp is written"
+    summary.recognitions.append((path.name, line))
+    console.print(f"  recognised: {escape(line)}", highlight=False)
 
 
 def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) -> str:
@@ -190,5 +214,7 @@ def print_summary(console, s: SessionSummary, out: Path) -> None:
         t.add_row("recorded again", f"{len(s.rerecorded)} (old files in {RERECORDED_DIR}/)")
     if s.stopped:
         t.add_row("stopped", escape(s.stopped))
+    for name, line in s.recognitions:
+        t.add_row(f"  {escape(name[:24])}", escape(line))
     console.print(t)
 

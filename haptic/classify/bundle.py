@@ -146,3 +146,58 @@ def trained_set_from_state(st: dict) -> TrainedSet:
         raise ModelError(f"model bundle is damaged ({type(exc).__name__}: {exc})",
                          hint="retrain it with 'haptic train'") from None
     return ts
+
+
+# --- bundled models: a name instead of a path ------------------------------------------------
+
+#: models shipped inside the package (haptic/models/), by the name ``--model`` accepts
+BUNDLED_MODELS = {"lhf": Path(__file__).resolve().parent.parent / "models" / "lhf.pt"}
+
+
+def resolve_model(name_or_path: str | os.PathLike) -> Path:
+    """An existing file as given; else a bundled model's name (``lhf``); else a clear error."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    key = os.fspath(name_or_path)
+    if key in BUNDLED_MODELS:
+        q = BUNDLED_MODELS[key]
+        if not q.is_file():
+            raise ModelError(f"the bundled model {key!r} is missing from this installation ({q})",
+                             hint="reinstall haptic, or give a model file made by 'haptic train'")
+        return q
+    raise ModelError(f"model {key} does not exist",
+                     hint=f"give a model file made by 'haptic train' or a bundled model: "
+                          f"{', '.join(BUNDLED_MODELS)}")
+
+
+def recipe_of(path: str | os.PathLike) -> dict | None:
+    """The recipe card shipped beside a bundle (``<stem>.json``), if any."""
+    import json
+
+    q = Path(path).with_suffix(".json")
+    if not q.is_file():
+        return None
+    try:
+        return json.loads(q.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"{q}: unreadable model recipe ({exc})") from None
+
+
+def model_card(path: str | os.PathLike, st: dict) -> dict:
+    """What ``haptic model info`` prints: the bundle's own facts, plus its recipe's rates."""
+    recipe = recipe_of(path) or {}
+    return {
+        "model": next((n for n, p in BUNDLED_MODELS.items() if p.resolve() == Path(path).resolve()),
+                      Path(path).name),
+        "file": str(path), "size_bytes": Path(path).stat().st_size,
+        "preset": st.get("preset"), "seed": st.get("seed"),
+        "haptic_version": st.get("haptic_version"), "torch_version": st.get("torch_version"),
+        "train_per_class": st.get("train_per_class"),
+        "n_train": len(st.get("train_grasp_ids", [])),
+        "dataset_fingerprint": st.get("dataset_fingerprint", ""),
+        "train_fingerprint": st.get("train_fingerprint", ""),
+        "classes": {m: list(c["classes"]) for m, c in st.get("base", {}).items()},
+        "fusers": sorted(st.get("fusion", {})),
+        "recipe": recipe.get("recipe"), "evaluated": recipe.get("evaluated"),
+    }

@@ -7,7 +7,7 @@ import numpy as np
 from ..dataset.arrays import GraspArrays
 from ..errors import DatasetError, ModelError
 from .bundle import bundle_state, trained_set_from_state, training_fingerprint
-from .pipeline import FUSERS, MODALITIES, check_compatible, fit_set, present_modalities
+from .pipeline import FUSERS, MODALITIES, check_modalities, fit_set, present_modalities
 from .presets import Preset
 from .protocol import stratified_split
 from .train import Progress
@@ -36,7 +36,8 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
                     only_unseen: bool = False) -> dict:
     """Per grasp the top classes of every classifier; accuracies where the grasps are labelled."""
     ts = trained_set_from_state(state)
-    check_compatible(ts, arrays)
+    check_modalities(ts, arrays)
+    known = sorted({c for clf in ts.base.values() for c in clf.classes})
     trained_ids = set(state.get("train_grasp_ids", []))
     seen = np.array([g in trained_ids for g in arrays.grasp_ids.tolist()], dtype=bool)
     rows = np.flatnonzero(~seen) if only_unseen else np.arange(len(arrays))
@@ -46,7 +47,8 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
     posts = ts.predict(arrays, rows)
     per_grasp: dict[int, dict] = {int(r): {"grasp_id": str(arrays.grasp_ids[r]),
                                            "label": str(arrays.labels[r]),
-                                           "trained_on": bool(seen[r])} for r in rows}
+                                           "trained_on": bool(seen[r]),
+                                           "known": str(arrays.labels[r]) in known} for r in rows}
     accuracy: dict[str, float | None] = {k: None for k in REPORTED}
     n_scored: dict[str, int] = {k: 0 for k in REPORTED}
     for name, post in posts.items():
@@ -66,6 +68,8 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
         "n_trained_on": int(seen[rows].sum()),
         "accuracy": accuracy,
         "n_scored": n_scored,
+        "unknown_objects": sorted({str(arrays.labels[r]) for r in rows} - set(known)),
+        "n_unknown": int(sum(1 for r in rows if not per_grasp[int(r)]["known"])),
         "modalities": present_modalities(arrays, rows),
         "model": {"preset": state["preset"], "haptic_version": state.get("haptic_version"),
                   "train_fingerprint": state.get("train_fingerprint"),

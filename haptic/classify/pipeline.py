@@ -187,6 +187,15 @@ def _grasps_per_class(labels: np.ndarray, groups: np.ndarray) -> int:
     return int(min(counts))
 
 
+def check_modalities(ts: TrainedSet, arrays: GraspArrays) -> None:
+    """A dataset a bundle can be applied to at all: it holds a modality the bundle knows.
+    (Objects the bundle does not know are predicted and reported as unknown.)"""
+    mods = present_modalities(arrays)
+    if not [m for m in mods if m in ts.base]:
+        raise ModelError(f"the dataset holds {', '.join(mods) or 'no'} data, the model knows only "
+                         f"{', '.join(ts.base)}")
+
+
 def check_compatible(ts: TrainedSet, arrays: GraspArrays) -> None:
     """A dataset a bundle can be applied to: its objects are ones the bundle knows."""
     known = set()

@@ -92,6 +92,24 @@ def split_options(f):
     return f
 
 
+def _load_any(path: str):
+    """A dataset directory, a packed file, or one grasp file."""
+    from pathlib import Path
+
+    from ..dataset.arrays import arrays_from_grasps, load_arrays
+
+    p = Path(path)
+    if p.is_file():
+        from ..dataset import schema as S
+        from ..dataset.hdf5io import _str_attr, open_h5, read_grasp
+
+        with open_h5(p) as f:
+            kind = _str_attr(f.attrs, S.ATTR_FORMAT)
+        if kind == S.FORMAT_GRASP:
+            return arrays_from_grasps([read_grasp(p, raw=False)])
+    return load_arrays(path)
+
+
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.2f}"
 
@@ -219,39 +237,98 @@ def register(cli: click.Group) -> None:
                        + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else ""))
 
     @cli.command("predict")
-    @click.argument("model_path", type=click.Path())
+    @click.argument("model_path", metavar="MODEL", type=click.Path())
     @click.argument("dataset", type=click.Path())
     @click.option("--top", type=click.IntRange(1), default=3, show_default=True,
                   help="Classes listed per grasp and classifier.")
     @click.option("--only-unseen", is_flag=True,
                   help="Skip the grasps the model was trained on.")
+    @click.option("--jsonl", is_flag=True,
+                  help="One JSON object per grasp and line, then one summary line.")
     @json_option
-    def predict_cmd(model_path, dataset, top, only_unseen, as_json):
-        """Recognise the objects of a dataset's grasps with a trained model bundle."""
-        from ..classify.bundle import load_bundle
+    def predict_cmd(model_path, dataset, top, only_unseen, jsonl, as_json):
+        """Recognise the objects of grasps with a trained model.
+
+        MODEL is a bundle from 'haptic train' or a bundled model's name (lhf: trained on the
+        published grasps, see 'haptic model info lhf'). DATASET is a dataset directory, a
+        packed file or a single grasp file. Grasps of objects the model does not know are
+        predicted and listed as unknown; accuracies are over the grasps of known objects.
+        """
+        import json
+
+        from ..classify.bundle import load_bundle, resolve_model
         from ..classify.deploy import predict_dataset
 
-        state = load_bundle(model_path)
-        arrays = _load(dataset)
+        state = load_bundle(resolve_model(model_path))
+        arrays = _load_any(dataset)
         out = predict_dataset(state, arrays, top=top, only_unseen=only_unseen)
+        if jsonl:
+            for g in out["grasps"]:
+                click.echo(json.dumps(g, separators=(",", ":")))
+            click.echo(json.dumps({k: v for k, v in out.items() if k != "grasps"},
+                                  separators=(",", ":")))
+            return
         if as_json:
             print_json(out)
             return
         from rich.console import Console
         from rich.table import Table
 
-        names = [n for n in ("tactile", "kinesthetic", "bayesian", "neural", "loglinear")
+        names = [n for n in ("bayesian", "tactile", "kinesthetic", "neural", "loglinear")
                  if any(n in g for g in out["grasps"])]
-        table = Table(title=f"{out['n']} grasps ({out['n_trained_on']} seen in training)")
-        table.add_column("grasp")
-        table.add_column("object")
-        for n in names:
-            table.add_column(n)
-        for g in out["grasps"]:
-            table.add_row(g["grasp_id"], g["label"],
-                          *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names])
         console = Console()
+        if console.width < 120:  # the fusion and the two modalities are what a reader needs
+            names = [n for n in names if n in ("bayesian", "tactile", "kinesthetic")]
+        table = Table(title=f"{out['n']} grasps ({out['n_trained_on']} seen in training, "
+                            f"{out['n_unknown']} of objects the model does not know)")
+        # labels fold onto a second line rather than being cut
+        table.add_column("grasp", overflow="fold")
+        table.add_column("object", overflow="fold")
+        for n in names:
+            table.add_column(n, overflow="fold")
+        for g in out["grasps"]:
+            obj = g["label"] if g["known"] else f"{g['label']} (unknown)"
+            table.add_row(g["grasp_id"][:8], obj,
+                          *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names])
         console.print(table)
         for n in names:
             if out["accuracy"][n] is not None:
-                console.print(f"{n}: {_pct(out['accuracy'][n])} % of {out['n_scored'][n]} grasps")
+                console.print(f"{n}: {_pct(out['accuracy'][n])} % of {out['n_scored'][n]} grasps "
+                              "of known objects", highlight=False)
+        if out["unknown_objects"]:
+            console.print(f"unknown to the model (not scored): {', '.join(out['unknown_objects'])}",
+                          highlight=False)
+
+    @cli.group("model")
+    def model_group():
+        """Trained model bundles: what they know and how they were made."""
+
+    @model_group.command("info")
+    @click.argument("model_path", metavar="MODEL", type=click.Path())
+    @json_option
+    def model_info_cmd(model_path, as_json):
+        """Classes, preset, training data and evaluated rates of MODEL (a file or lhf)."""
+        from ..classify.bundle import load_bundle, model_card, resolve_model
+
+        path = resolve_model(model_path)
+        card = model_card(path, load_bundle(path))
+        if as_json:
+            print_json(card)
+            return
+        from rich.console import Console
+
+        console = Console()
+        console.print(f"[bold]{card['model']}[/] ({card['file']}, {card['size_bytes'] / 1e6:.1f} MB)",
+                      highlight=False)
+        console.print(f"preset {card['preset']}, seed {card['seed']}, {card['n_train']} training "
+                      f"grasps, made by haptic {card['haptic_version']}", highlight=False)
+        console.print(f"training data: dataset fingerprint {card['dataset_fingerprint'][:12]}..., "
+                      f"training fingerprint {card['train_fingerprint'][:12]}...", highlight=False)
+        if card.get("recipe"):
+            console.print("made with: " + " && ".join(card["recipe"]["commands"]), highlight=False)
+        for m, cl in card["classes"].items():
+            console.print(f"{m} ({len(cl)} objects): {', '.join(cl)}", highlight=False)
+        for split, rates in (card.get("evaluated") or {}).items():
+            console.print(f"evaluated, {split}: " + ", ".join(
+                f"{k} {v:.2f} %" for k, v in rates.items() if isinstance(v, (int, float))),
+                highlight=False)

@@ -54,9 +54,14 @@ def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: 
 @click.option("--seed", type=int, default=None, help="With --virtual: seed of the virtual object's poses.")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC", hidden=True,
               help="With --virtual: inject a device fault, e.g. adc.stall@3 (repeatable).")
+@click.option("--model", "model", default=None, metavar="MODEL",
+              help="Recognise each grasp once it is written: a model file from 'haptic train' or "
+                   "a bundled model (lhf). Top 3 of the Bayesian fusion and of each modality are "
+                   "shown and kept in <out>/predictions/<grasp>.json.")
 @json_option
 def collect(object_name: str, grasps: int, out: str, config_path: str | None, virtual: bool, operator: str,
-            ep_seconds: float | None, yes: bool, seed: int | None, faults: tuple[str, ...], as_json: bool) -> None:
+            ep_seconds: float | None, yes: bool, seed: int | None, faults: tuple[str, ...],
+            model: str | None, as_json: bool) -> None:
     """Record grasps of one object with the squeeze-and-release EP.
 
     Checks the rig first (as 'haptic rig check'), then for each grasp: asks you to place the
@@ -85,6 +90,7 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
     if ep_seconds is not None:
         profile = profile.scaled_to(ep_seconds)
     console = Console(stderr=as_json)
+    on_written = _recognition_hook(model, Path(out), console) if model else None
     store = DatasetStore(out)
     source = "virtual" if virtual else "real"
     with _virtual_or_real(cfg, virtual, faults, object_name, seed, "haptic collect") as (rig_cfg, served):
@@ -110,7 +116,8 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         previous = install_stop_handlers(raise_terminated)
         try:
             run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile, source=source,
-                        operator=operator, yes=yes, console=console, notes=notes, summary=summary)
+                        operator=operator, yes=yes, console=console, notes=notes, summary=summary,
+                        on_written=on_written)
         finally:
             restore_handlers(previous)
             try:
@@ -121,6 +128,21 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
     if not summary.written:
         raise SystemExit(1)
+
+
+def _recognition_hook(model: str, out: Path, console):
+    """Load the model once, before the rig moves (a bad model fails here, not mid-session)."""
+    from ..classify.recognise import Recogniser, describe, write_prediction
+
+    rec = Recogniser(model)
+    console.print(f"recognising with {rec.name}: {len(rec.known)} objects")
+
+    def hook(grasp, path: Path) -> str:
+        r = rec.recognise(grasp)
+        write_prediction(out, path, r)
+        return describe(r)
+
+    return hook
 
 
 @click.command("calibrate")
