@@ -69,9 +69,13 @@ def test_session_grouping():
     assert SplitPlan(a, SplitSpec("grouped", "session")).groups_per_object() == {"obj0": 6, "obj1": 6}
 
 
-def test_big_groups_still_give_one_test_group():
-    tr, te, only = grouped_split(["a"] * 10, np.array([0] * 6 + [1] * 4), 0.3, seed=0)
-    assert len(te) == 4 and len(tr) == 6 and only == []
+def test_big_groups_take_turns_on_the_test_side():
+    tested = set()
+    for seed in range(12):
+        tr, te, only = grouped_split(["a"] * 10, np.array([0] * 6 + [1] * 4), 0.3, seed=seed)
+        assert len(te) in (4, 6) and len(tr) == 10 - len(te) and only == []
+        tested.add(len(te))
+    assert tested == {4, 6}
 
 
 def test_leak_counts_and_bad_specs():

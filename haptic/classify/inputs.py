@@ -86,6 +86,42 @@ def _tactile_summary(x: torch.Tensor, stats: dict) -> torch.Tensor:
     return (_tactile_summary_raw(x) - stats["mean"]) / stats["std"]
 
 
+#: tactile_profiles: bins of the histogram of the peak-pressure image
+PROFILE_BINS = 16
+
+
+def _tactile_profiles_raw(x: torch.Tensor) -> torch.Tensor:
+    """Features that do not move when the object lands on other sensels: the peak image's
+    row and column sums sorted by size, its pressure histogram and contact area, and the
+    total pressure over time (the grasps of one object rarely share an array, the shape of
+    the contact and its force do)."""
+    u = x / TACTILE_FULL_SCALE
+    peak = u.amax(1)  # (n, 28, 50)
+    cols = peak.sum(1).sort(1, descending=True).values / 5
+    rows = peak.sum(2).sort(1, descending=True).values / 5
+    force = u.sum((2, 3)) / 100
+    contact = peak > 0.02
+    edges = torch.linspace(0, 1, PROFILE_BINS + 1)
+    idx = torch.bucketize(peak.clamp(0, 1 - 1e-6), edges[1:-1])
+    hist = torch.zeros(len(x), PROFILE_BINS).scatter_add_(
+        1, idx.flatten(1), contact.flatten(1).float()) / contact[0].numel()
+    return torch.cat([cols, rows, force, hist, contact.float().mean((1, 2))[:, None],
+                      peak.sum((1, 2))[:, None] / 100], 1)
+
+
+def _tactile_profiles_fit(raw: torch.Tensor) -> dict[str, torch.Tensor]:
+    f = _tactile_profiles_raw(raw)
+    return {"mean": f.mean(0), "std": f.std(0).clamp_min(1e-3)}
+
+
+def _tactile_profiles(x: torch.Tensor, stats: dict) -> torch.Tensor:
+    return (_tactile_profiles_raw(x) - stats["mean"]) / stats["std"]
+
+
+#: length of the tactile_profiles feature vector
+PROFILE_FEATURES = TACTILE_SHAPE[2] + TACTILE_SHAPE[1] + TACTILE_SHAPE[0] + PROFILE_BINS + 2
+
+
 def _kin_minmax_fit(raw: torch.Tensor) -> dict[str, torch.Tensor]:
     lo = raw.amin((0, 1))
     hi = raw.amax((0, 1))
@@ -120,6 +156,7 @@ def _kin_velocity(x: torch.Tensor, stats: dict) -> torch.Tensor:
 TRANSFORMS = {
     "tactile_unit": (_no_stats, _tactile_unit),
     "tactile_summary": (_tactile_summary_fit, _tactile_summary),
+    "tactile_profiles": (_tactile_profiles_fit, _tactile_profiles),
     "kinesthetic_minmax_joints": (_kin_minmax_fit, _kin_minmax_joints),
     "kinesthetic_angles_velocity": (_kin_velocity_fit, _kin_velocity),
 }

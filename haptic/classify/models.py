@@ -205,6 +205,20 @@ class KinestheticConv1D(nn.Module):
         return out[:, 0] if self.members == 1 else out
 
 
+class TactileMLP(nn.Module):
+    """A small MLP over a feature vector (``tactile_profiles``): few weights, for data with
+    few distinct tactile arrays per object."""
+
+    def __init__(self, n_classes: int, in_features: int = 117, hidden: int = 64,
+                 dropout: float = 0.3) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(in_features, hidden), nn.ReLU(), nn.Dropout(dropout),
+                                 nn.Linear(hidden, n_classes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
 #: architecture name -> network class; the names are stored in model bundles
 ARCHITECTURES: dict[str, type[nn.Module]] = {
     "tactile_convlstm": TactileConvLSTM,
@@ -212,6 +226,7 @@ ARCHITECTURES: dict[str, type[nn.Module]] = {
     "fusion_mlp": FusionMLP,
     "tactile_cnn": TactileCNN,
     "kinesthetic_conv1d": KinestheticConv1D,
+    "tactile_mlp": TactileMLP,
 }
 
 

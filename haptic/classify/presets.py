@@ -5,9 +5,10 @@ See docs/results.md for what ``default`` changes and the figures of both.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from ..errors import UsageError
+from .inputs import PROFILE_FEATURES
 from .train import TrainConfig
 
 
@@ -82,7 +83,21 @@ DEFAULT = Preset(
                 "and time-shift augmentation; all training grasps train (fixed schedule)",
 )
 
-PRESETS = {p.name: p for p in (PAPER, DEFAULT)}
+#: ``default`` with a tactile network that generalises across distinct arrays: an MLP over
+#: features that do not move with the object's place on the sensor (issue 11, grouped split)
+INVARIANT = replace(
+    DEFAULT, name="invariant",
+    tactile=NetworkSpec(
+        "tactile_mlp", "tactile_profiles",
+        TrainConfig(lr=3e-3, epochs=60, batch_size=32, optimizer="adamw", weight_decay=1e-2,
+                    schedule="onecycle", label_smoothing=0.1, noise_std=0.1, ensemble=2,
+                    min_steps_per_class=15.0),
+        {"in_features": PROFILE_FEATURES, "hidden": 64, "dropout": 0.3}),
+    description="default, with the tactile CNN replaced by an MLP over sorted row/column "
+                "profiles, pressure histogram and force over time of the tactile frames",
+)
+
+PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT)}
 
 
 def get_preset(name: str) -> Preset:

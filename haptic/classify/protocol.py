@@ -207,8 +207,9 @@ class SplitPlan:
 
 def grouped_split(labels: Sequence[str], group_ids: np.ndarray, test_share: float, seed: int,
                   ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Per object, whole groups to the test side up to ``test_share`` of its grasps (at least
-    one group, never all of them); the training rows, test rows and train-only objects."""
+    """Per object, whole groups to the test side: the first group drawn, then more while the
+    test grasps stay within ``test_share`` of the object's grasps, never all of them; the
+    training rows, test rows and train-only objects."""
     labels = np.asarray(labels, dtype=str)
     group_ids = np.asarray(group_ids)
     rng = np.random.default_rng(seed)
@@ -224,15 +225,17 @@ def grouped_split(labels: Sequence[str], group_ids: np.ndarray, test_share: floa
             continue
         sizes = {g: int((group_ids[rows] == g).sum()) for g in gs}
         budget = test_share * int(rows.sum())
-        chosen, n_test = [], 0
-        for g in rng.permutation(gs).tolist():
+        order = rng.permutation(gs).tolist()
+        # the first group drawn is always held out, whatever its size: over the repetitions
+        # every group (every distinct array) gets its turn, where "the smallest group that
+        # fits" would test the same one each time
+        chosen, n_test = [order[0]], sizes[order[0]]
+        for g in order[1:]:
             if len(chosen) == len(gs) - 1:
                 break
             if n_test + sizes[g] <= budget:
                 chosen.append(g)
                 n_test += sizes[g]
-        if not chosen:  # every group is bigger than the share: hold out the smallest one
-            chosen = [min(gs, key=lambda g: (sizes[g], g))]
         assigned.update(gs)
         is_test |= np.isin(group_ids, chosen)
     return np.flatnonzero(~is_test), np.flatnonzero(is_test), train_only
