@@ -96,6 +96,8 @@ def test_bundle_with_objects_is_not_unpickled(tmp_path):
 
 def test_unknown_objects_and_wrong_shapes(trained, tmp_path):
     d, _ = trained
+    import shutil
+
     write_dataset(toy_arrays(2, 3, seed=2, prefix="alien"), tmp_path / "alien")
     code, out = run("predict", d / "model.pt", tmp_path / "alien", "--json")
     assert code == 0, out
@@ -103,6 +105,11 @@ def test_unknown_objects_and_wrong_shapes(trained, tmp_path):
     assert res["unknown_objects"] == ["alien0", "alien1"] and res["n_unknown"] == 6
     assert all(not g["known"] and "kinesthetic" in g for g in res["grasps"])
     assert res["accuracy"]["kinesthetic"] is None  # nothing known to score
+    known = sorted((d / "other").glob("*.h5"))[0]
+    shutil.copy(known, tmp_path / "alien" / known.name)  # one grasp of a known object beside them
+    res = json.loads(run("predict", d / "model.pt", tmp_path / "alien", "--json")[1])
+    assert res["unknown_objects"] == ["alien0", "alien1"] and res["n_unknown"] == 6
+    assert res["n_scored"]["kinesthetic"] == 1
     st = load_bundle(d / "model.pt")
     a = toy_arrays(3, 2, seed=4)
     a.tactile = np.zeros((len(a), 21, 28, 40), np.float32)

@@ -37,7 +37,7 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
     """Per grasp the top classes of every classifier; accuracies where the grasps are labelled."""
     ts = trained_set_from_state(state)
     check_modalities(ts, arrays)
-    known = sorted({c for clf in ts.base.values() for c in clf.classes})
+    known_objects = set().union(*(clf.classes for clf in ts.base.values()))
     trained_ids = set(state.get("train_grasp_ids", []))
     seen = np.array([g in trained_ids for g in arrays.grasp_ids.tolist()], dtype=bool)
     rows = np.flatnonzero(~seen) if only_unseen else np.arange(len(arrays))
@@ -48,7 +48,8 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
     per_grasp: dict[int, dict] = {int(r): {"grasp_id": str(arrays.grasp_ids[r]),
                                            "label": str(arrays.labels[r]),
                                            "trained_on": bool(seen[r]),
-                                           "known": str(arrays.labels[r]) in known} for r in rows}
+                                           "known": str(arrays.labels[r]) in known_objects}
+                                for r in rows}
     accuracy: dict[str, float | None] = {k: None for k in REPORTED}
     n_scored: dict[str, int] = {k: 0 for k in REPORTED}
     for name, post in posts.items():
@@ -68,7 +69,7 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
         "n_trained_on": int(seen[rows].sum()),
         "accuracy": accuracy,
         "n_scored": n_scored,
-        "unknown_objects": sorted({str(arrays.labels[r]) for r in rows} - set(known)),
+        "unknown_objects": sorted({str(arrays.labels[r]) for r in rows} - known_objects),
         "n_unknown": int(sum(1 for r in rows if not per_grasp[int(r)]["known"])),
         "modalities": present_modalities(arrays, rows),
         "model": {"preset": state["preset"], "haptic_version": state.get("haptic_version"),
