@@ -21,8 +21,11 @@ Own designs (the ``default`` preset):
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 def hard_sigmoid(x: torch.Tensor) -> torch.Tensor:
@@ -219,6 +222,42 @@ class TactileMLP(nn.Module):
         return self.net(x)
 
 
+class TactileNearest(nn.Module):
+    """Soft nearest neighbours over a feature vector: the training grasps' features are kept
+    (buffers), a grasp's class score is the log mean of exp(-distance^2 / tau) over that
+    class's grasps; only tau is learned. In training a grasp never matches its own array or a
+    bit-identical copy (distance 0), so tau is fitted on how far *other* arrays of an object
+    lie, which is what a new grasp asks (issue 11: 1-2 distinct arrays per object)."""
+
+    def __init__(self, n_classes: int, in_features: int = 117) -> None:
+        super().__init__()
+        self.n_classes = n_classes
+        self.register_buffer("memory", torch.zeros(0, in_features))
+        self.register_buffer("memory_y", torch.zeros(0, dtype=torch.long))
+        self.log_tau = nn.Parameter(torch.tensor([math.log(float(in_features))]))
+
+    def memorise(self, x: torch.Tensor, y: torch.Tensor) -> None:
+        self.memory = x.detach().clone().float()
+        self.memory_y = y.detach().clone().long()
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        # the memory's size is the training set's, not known when the network is built
+        self.memory = state_dict["memory"].clone()
+        self.memory_y = state_dict["memory_y"].clone()
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        d = torch.cdist(x.float(), self.memory).pow(2)
+        s = -d / self.log_tau.exp()
+        if self.training:  # filled, not made infinite: an infinite distance's gradient is NaN
+            s = s.masked_fill(d.detach() < 1e-6, -1e4)
+        onehot = F.one_hot(self.memory_y, self.n_classes).T.bool()  # (classes, memory)
+        counts = onehot.sum(1).clamp_min(1).log()
+        out = torch.stack([torch.logsumexp(s.masked_fill(~onehot[c], -1e4), 1) - counts[c]
+                           for c in range(self.n_classes)], 1)
+        return out.clamp_min(-1e4)
+
+
 #: architecture name -> network class; the names are stored in model bundles
 ARCHITECTURES: dict[str, type[nn.Module]] = {
     "tactile_convlstm": TactileConvLSTM,
@@ -227,6 +266,7 @@ ARCHITECTURES: dict[str, type[nn.Module]] = {
     "tactile_cnn": TactileCNN,
     "kinesthetic_conv1d": KinestheticConv1D,
     "tactile_mlp": TactileMLP,
+    "tactile_nearest": TactileNearest,
 }
 
 

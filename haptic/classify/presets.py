@@ -97,7 +97,19 @@ INVARIANT = replace(
                 "profiles, pressure histogram and force over time of the tactile frames",
 )
 
-PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT)}
+#: ``default`` with soft nearest neighbours over the same shift-invariant tactile features
+NEAREST = replace(
+    DEFAULT, name="nearest",
+    tactile=NetworkSpec(
+        "tactile_nearest", "tactile_profiles",
+        TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
+        {"in_features": PROFILE_FEATURES}),
+    description="default, with the tactile CNN replaced by soft nearest neighbours over sorted "
+                "row/column profiles, pressure histogram and force over time (only the "
+                "temperature is learned; a grasp never matches its own array in training)",
+)
+
+PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT, NEAREST)}
 
 
 def get_preset(name: str) -> Preset:

@@ -232,6 +232,8 @@ class ModalityClassifier:
         for k in range(self.config.ensemble):
             torch.manual_seed(seed + 7919 * k)
             net = build(self.arch, len(self.classes), **self.hparams)
+            if hasattr(net, "memorise"):  # a nearest-neighbour network keeps its training grasps
+                net.memorise(x, y)
             name = stage or self.modality
             if self.config.ensemble > 1:
                 name = f"{name} {k + 1}/{self.config.ensemble}"

@@ -8,7 +8,7 @@ import click
 
 from ._common import json_option, print_json
 
-PRESET_NAMES = ("default", "paper", "invariant")
+PRESET_NAMES = ("default", "paper", "invariant", "nearest")
 
 
 def _threads(n: int | None) -> None:
