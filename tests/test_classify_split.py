@@ -105,3 +105,41 @@ def test_evaluate_grouped_reports_leaks_and_inner_split():
     assert d["split"]["groups_per_object"]["obj1"] == 1
     ev = evaluate(a, toy, repeats=1, seed=0, train_per_class=5)  # the library default: paper
     assert ev.leaked()["tactile"] > 0 and ev.split["split"] == "paper"
+
+
+def test_nearest_network_keeps_its_memory_through_a_bundle_state():
+    import torch
+
+    from haptic.classify.train import ModalityClassifier, TrainConfig
+
+    a = toy_arrays(3, 6, seed=5)
+    rng = np.random.default_rng(0)
+    a.tactile[:] = rng.uniform(0, 10, a.tactile.shape)
+    for i, label in enumerate(a.labels):  # the contact's size tells the objects apart, not its place
+        c, (r, q) = int(label[-1]), rng.integers(0, 10, 2)
+        a.tactile[i, :, r:r + 4 + 4 * c, q:q + 5 + 5 * c] += rng.uniform(100, 150)
+    clf = ModalityClassifier("tactile", "tactile_nearest", {"in_features": 117}, "tactile_profiles",
+                             TrainConfig(lr=0.05, epochs=3, batch_size=8))
+    clf.fit(a.tactile, a.labels, seed=0)
+    assert clf.nets[0].memory.shape == (18, 117) and torch.isfinite(clf.nets[0].log_tau).all()
+    again = ModalityClassifier.from_state(clf.state())
+    np.testing.assert_allclose(again.predict_proba(a.tactile), clf.predict_proba(a.tactile))
+    assert (np.array(clf.classes)[clf.predict_proba(a.tactile).argmax(1)] == a.labels).mean() > 0.9
+
+
+def test_train_per_class_reports_its_leaks(tmp_path):
+    import json
+
+    from _classify_toy import write_dataset
+    from click.testing import CliRunner
+
+    from haptic.cli import cli
+
+    a = copied(per_class=6)
+    write_dataset(a, tmp_path / "d")
+    res = CliRunner().invoke(cli, ["train", str(tmp_path / "d"), "-o", str(tmp_path / "m.pt"),
+                                   "--train-per-class", "3", "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output.strip().splitlines()[-1])
+    # obj1: one tactile array for all 6 grasps, obj0: two; so at least 3 + 3 left-out copies
+    assert info["leaked"]["tactile"] >= 6 and info["leaked"]["kinesthetic"] <= 3

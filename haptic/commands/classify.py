@@ -226,7 +226,18 @@ def register(cli: click.Group) -> None:
             state = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
                                  seed=seed, progress=bars.epoch)
         save_bundle(model_path, state)
+        leaked = None
+        if train_per_class is not None:
+            # the grasps left out are what a user will test on: say how many are copies
+            import numpy as np
+
+            from ..classify.protocol import MODALITIES, content_hashes, leak_counts
+
+            trained = np.isin(arrays.grasp_ids, state["train_grasp_ids"])
+            leaked = leak_counts({m: content_hashes(arrays, m) for m in MODALITIES},
+                                 np.flatnonzero(trained), np.flatnonzero(~trained))
         info = {"model": model_path, "preset": preset, "n_train": len(state["train_grasp_ids"]),
+                **({"leaked": leaked} if leaked is not None else {}),
                 "classes": {m: len(c["classes"]) for m, c in state["base"].items()},
                 "fusers": sorted(state["fusion"]), "train_fingerprint": state["train_fingerprint"]}
         if as_json:
@@ -235,6 +246,9 @@ def register(cli: click.Group) -> None:
             click.echo(f"wrote {model_path}: preset {preset}, {info['n_train']} training grasps, "
                        + ", ".join(f"{m} {n} objects" for m, n in info["classes"].items())
                        + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else ""))
+            if leaked is not None:
+                click.echo("leaked (grasps not trained on with an identical array in training): "
+                           + ", ".join(f"{k} {v}" for k, v in leaked.items()))
 
     @cli.command("predict")
     @click.argument("model_path", metavar="MODEL", type=click.Path())
