@@ -62,7 +62,7 @@ def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None 
                                 color="white" if m[i, j] > 0.5 else "black")
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="% of the true object's grasps")
     fig.suptitle(f"Mean confusion over {len(ev.repetitions)} repetitions, preset {ev.preset}, "
-                 f"{ev.train_per_class} training grasps per object")
+                 f"{split_words(ev)}")
     fig.tight_layout()
     paths["confusion"] = str(out / "confusion.png")
     fig.savefig(paths["confusion"], dpi=130)
@@ -81,7 +81,7 @@ def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None 
     ax.set_ylabel("recognition rate (%)")
     ax.grid(axis="y", alpha=0.3)
     ax.set_title(f"Recognition rate over {len(ev.repetitions)} repetitions (preset {ev.preset}, "
-                 f"{ev.train_per_class} training grasps per object)")
+                 f"{split_words(ev)})")
     fig.tight_layout()
     paths["rates"] = str(out / "rates.png")
     fig.savefig(paths["rates"], dpi=130)
@@ -95,3 +95,11 @@ def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None 
         json.dump(doc, fh, indent=1)
         fh.write("\n")
     return paths
+
+
+def split_words(ev) -> str:
+    """How the evaluation split its grasps, for figure titles."""
+    sp = getattr(ev, "split", None) or {}
+    if sp.get("split") == "grouped":
+        return f"grouped split by {sp['group_by']}, test share {sp['test_share']:g}"
+    return f"{ev.train_per_class} training grasps per object"

@@ -76,8 +76,9 @@ def split_options(f):
 
     f = click.option("--test-share", type=click.FloatRange(0, 1, min_open=True, max_open=True),
                      default=DEFAULT_TEST_SHARE, show_default=True,
-                     help="grouped: per object, whole groups up to this share of its grasps are "
-                          "test grasps (at least one group; at least one stays for training).")(f)
+                     help="grouped: per object, the first group drawn is tested, then more "
+                          "whole groups while the test grasps stay within this share of its "
+                          "grasps; at least one group stays for training.")(f)
     f = click.option("--group-by", type=click.Choice(GROUP_BY), default=DEFAULT_GROUP_BY,
                      show_default=True,
                      help="grouped: grasps with a bit-identical array in any modality (content) "
