@@ -45,9 +45,9 @@ def main() -> None:
         r = real.kinesthetic[real.labels == obj]
         v = virt.kinesthetic[virt.labels == obj]
         row["mean_abs_diff_deg"] = dict(zip(KINESTHETIC_CHANNELS,
-                                            np.abs(r.mean(0) - v.mean(0)).mean(0).round(2).tolist()))
-        row["real_final_deg"] = dict(zip(KINESTHETIC_CHANNELS, r.mean(0)[-1].round(1).tolist()))
-        row["virtual_final_deg"] = dict(zip(KINESTHETIC_CHANNELS, v.mean(0)[-1].round(1).tolist()))
+                                            np.abs(r.mean(0) - v.mean(0)).mean(0).round(2).tolist(), strict=True))
+        row["real_final_deg"] = dict(zip(KINESTHETIC_CHANNELS, r.mean(0)[-1].round(1).tolist(), strict=True))
+        row["virtual_final_deg"] = dict(zip(KINESTHETIC_CHANNELS, v.mean(0)[-1].round(1).tolist(), strict=True))
         per_object[obj] = row
     if args.png:
         import matplotlib
@@ -60,7 +60,7 @@ def main() -> None:
         fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
         colours = ["C0", "C1", "C2", "C3"]
         t = np.arange(41)
-        for ax, obj in zip(axes.ravel(), objects):
+        for ax, obj in zip(axes.ravel(), objects, strict=False):
             for data, ls, tag in ((real, "-", "real"), (virt, "--", "virtual")):
                 k = data.kinesthetic[data.labels == obj]
                 for c in range(4):

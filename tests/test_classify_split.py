@@ -6,8 +6,13 @@ import numpy as np
 import pytest
 from _classify_toy import toy_arrays
 
-from haptic.classify.protocol import (SplitPlan, SplitSpec, _union_find_groups, grouped_split,
-                                      leak_counts)
+from haptic.classify.protocol import (
+    SplitPlan,
+    SplitSpec,
+    _union_find_groups,
+    grouped_split,
+    leak_counts,
+)
 from haptic.errors import DatasetError
 
 

@@ -134,11 +134,10 @@ def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_pe
                            "grasps_with_session": plan.sessions_known})
     for r, s in enumerate(repetition_seeds(seed, repeats)):
         t0 = time.perf_counter()
-        split_ = plan.split(s)
+        sp = plan.split(s)
         inner = plan.group_ids if spec.kind == "grouped" else None
-        ts = fit_set(arrays, split_.train, preset, s, progress, group_ids=inner)
-        split = split_
-        posts = ts.predict(arrays, split.test)
+        ts = fit_set(arrays, sp.train, preset, s, progress, group_ids=inner)
+        posts = ts.predict(arrays, sp.test)
         results = {}
         for name, post in posts.items():
             res = score(post, arrays.labels)
@@ -155,9 +154,9 @@ def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_pe
                 res = score(sub, arrays.labels)
                 if res is not None and set(common) <= set(kp.classes):
                     results["kinesthetic_fused_objects"] = res
-        leaked = dict(split.leaked)
+        leaked = dict(sp.leaked)
         leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
-        rep = Repetition(s, time.perf_counter() - t0, results, leaked, split.train_only)
+        rep = Repetition(s, time.perf_counter() - t0, results, leaked, sp.train_only)
         ev.repetitions.append(rep)
         if on_repetition is not None:
             on_repetition(r, rep)

@@ -71,8 +71,13 @@ def _load(dataset: str):
 
 def split_options(f):
     """--split, --group-by, --test-share: how grasps are divided into training and test."""
-    from ..classify.protocol import (DEFAULT_GROUP_BY, DEFAULT_SPLIT, DEFAULT_TEST_SHARE, GROUP_BY,
-                                     SPLITS)
+    from ..classify.protocol import (
+        DEFAULT_GROUP_BY,
+        DEFAULT_SPLIT,
+        DEFAULT_TEST_SHARE,
+        GROUP_BY,
+        SPLITS,
+    )
 
     f = click.option("--test-share", type=click.FloatRange(0, 1, min_open=True, max_open=True),
                      default=DEFAULT_TEST_SHARE, show_default=True,
