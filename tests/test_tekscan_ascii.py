@@ -447,3 +447,48 @@ def test_fuzz_header_values_of_any_unicode(tmp_path_factory, pairs, data):
         summarize(p)
     except FormatError:
         pass
+
+
+# -- huge numbers: Python's int() refuses strings over 4300 digits with its own ValueError ------
+
+_HUGE = "9" * 5000
+
+
+@pytest.mark.parametrize("old, new", [
+    ("ROWS 3", f"ROWS {_HUGE}"),
+    ("COLS 3", f"COLS {_HUGE}"),
+    ("START_FRAME 1", f"START_FRAME {_HUGE}"),
+    ("END_FRAME 2", f"END_FRAME {_HUGE}"),
+    ("SECONDS_PER_FRAME 0.01", f"SECONDS_PER_FRAME {_HUGE}"),
+    ("SECONDS_PER_FRAME 0.01", f"SECONDS_PER_FRAME 0.{_HUGE}"),
+    ("Frame 1,", f"Frame {_HUGE},"),
+    ("Frame 2,", f"Frame {_HUGE},"),
+    ("Frame 1, 0,", f"Frame 1, {_HUGE},"),
+    ("Raw Sum=,,", f"Raw Sum=,,{_HUGE}"),
+])
+def test_5000_digit_numbers_are_format_errors(tmp_path, old, new):
+    text = make_export(tmp_path, some_frames(2, rows=3, cols=3)).read_text()
+    assert old in text
+    p = tmp_path / "huge.csv"
+    p.write_text(text.replace(old, new, 1))
+    try:
+        summarize(p)
+    except FormatError as exc:
+        assert "huge.csv" in str(exc) and "\n" not in str(exc)
+    res = CliRunner().invoke(cli, ["tekscan", "inspect", str(p)])
+    assert res.exit_code in (0, 1), res.output
+    assert "Traceback" not in res.output and "4300" not in res.output
+    if res.exit_code == 1:
+        assert "huge.csv" in res.output
+
+
+def test_5000_digit_cell_is_not_a_crash(tmp_path):
+    frames = some_frames(2, rows=3, cols=3)
+    text = make_export(tmp_path, frames).read_text()
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("Frame 1")) + 2
+    lines[i] = _HUGE + lines[i][lines[i].index(","):]
+    p = tmp_path / "cell.csv"
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FormatError):
+        read_movie(p)

@@ -65,6 +65,8 @@ _LENGTH_TO_MM = {
 _AREA_TO_MM2 = {"mm2": 1.0, "cm2": 100.0, "in2": 645.16, "sqin": 645.16, "m2": 1e6}
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+#: header and frame numbers longer than this are refused before int() sees them
+_MAX_INT_DIGITS = 12
 _NUMBER_RE = re.compile(rf"^{_NUMBER}$", re.ASCII)
 _QUANTITY_RE = re.compile(rf"^({_NUMBER})\s*(.*)$", re.ASCII)
 _KEY_RE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)(:?)(?:\s+(.*))?$", re.ASCII)
@@ -277,7 +279,8 @@ class TekscanAsciiReader:
 
     def _int(self, e: HeaderEntry, lo: int, hi: int) -> int:
         v = e.value.split()[0] if e.value.split() else ""
-        if not (v.isascii() and v.isdigit()) or not (lo <= int(v) <= hi):
+        # the length test first: int() of a 5000-digit string raises Python's own ValueError
+        if not (v.isascii() and v.isdigit()) or len(v) > _MAX_INT_DIGITS or not (lo <= int(v) <= hi):
             raise self._error(f"{e.key} must be a whole number in {lo}..{hi}, found {_clip(e.value)!r}", line=e.line)
         return int(v)
 
@@ -335,6 +338,8 @@ class TekscanAsciiReader:
                 where = "after the header" if prev_number is None else f"after the {h.rows} rows of frame {prev_number}"
                 found = "a row of cells (too many rows?)" if _looks_like_row(text) else repr(_clip(text))
                 raise self._error(f"expected 'Frame N' or '@@' {where}, found {found}")
+            if len(m.group(1)) > _MAX_INT_DIGITS:
+                raise self._error(f"frame number {_clip(m.group(1))!r} has more than {_MAX_INT_DIGITS} digits")
             number = int(m.group(1))
             if prev_number is None and h.start_frame is not None and number != h.start_frame:
                 raise self._error(f"first frame is {number} but START_FRAME is {h.start_frame}")
