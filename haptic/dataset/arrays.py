@@ -100,52 +100,101 @@ def is_packed(path: str | os.PathLike) -> bool:
     return Path(path).is_file()
 
 
-def _strings(ds) -> np.ndarray:
-    return np.array([x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in ds[()]], dtype=str)
+def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
+    """The arrays of a packed file, checked from its metadata before reading and, with
+    ``verify``, every row hashed while loading and compared with the manifest and the
+    fingerprint (the rows are in memory anyway: ~0.2 s per 1000 rows)."""
+    from .hdf5io import _str_attr
+    from .reader import Problem, first_line, open_h5, packed_file_problems, strings
 
-
-def load_packed(path: str | os.PathLike) -> GraspArrays:
-    from .hdf5io import _str_attr, open_h5, schema_version_of
-
+    where = str(path)
     with open_h5(path) as f:
-        if _str_attr(f.attrs, S.ATTR_FORMAT) != S.FORMAT_PACKED:
-            raise DatasetError(f"{path}: not a packed haptic dataset",
-                               hint="give a dataset directory or a file made by 'haptic pack'")
-        schema_version_of(f, str(path))
+        n, problems = packed_file_problems(f)
+        if problems:
+            raise problems[0].error(where)
         try:
             out = GraspArrays(
-                grasp_ids=_strings(f[S.PACKED_GRASP_IDS]),
-                labels=_strings(f[S.PACKED_LABELS]),
-                kinesthetic=f[S.PACKED_KINESTHETIC][()].astype(np.float32, copy=False),
+                grasp_ids=np.array(strings(f[S.PACKED_GRASP_IDS]), dtype=str),
+                labels=np.array(strings(f[S.PACKED_LABELS]), dtype=str),
+                kinesthetic=f[S.PACKED_KINESTHETIC][()],
                 has_kinesthetic=f[S.PACKED_HAS_KINESTHETIC][()].astype(bool),
-                tactile=f[S.PACKED_TACTILE][()].astype(np.float32, copy=False),
+                tactile=f[S.PACKED_TACTILE][()],
                 has_tactile=f[S.PACKED_HAS_TACTILE][()].astype(bool),
-                sources=_strings(f[S.PACKED_SOURCES]),
-                groups=_strings(f[S.PACKED_GROUPS]),
+                sources=np.array(strings(f[S.PACKED_SOURCES]), dtype=str),
+                groups=np.array(strings(f[S.PACKED_GROUPS]), dtype=str),
                 fingerprint=_str_attr(f.attrs, S.ATTR_FINGERPRINT),
             )
-        except (KeyError, OSError, ValueError) as exc:
-            raise DatasetError(f"{path}: packed dataset is damaged ({exc})",
-                               hint="run 'haptic validate' on it, or pack it again") from None
-    n = len(out.grasp_ids)
-    if out.kinesthetic.shape != (n, *S.KINESTHETIC_SHAPE) or out.tactile.shape != (n, *S.TACTILE_SHAPE):
-        raise DatasetError(f"{path}: packed arrays have shapes {out.kinesthetic.shape} and "
-                           f"{out.tactile.shape} for {n} grasps")
+            manifest = strings(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256]) if verify else []
+        except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
+            raise Problem("file.damaged", f"the packed file cannot be read to the end ({first_line(exc)})",
+                          "pack the dataset again").error(where) from None
+    if verify:
+        _verify_packed(out, manifest, where)
     return out
 
 
-def load_arrays(path: str | os.PathLike) -> GraspArrays:
-    """The training arrays of a dataset directory or a packed file (fast: one read)."""
+def _verify_packed(a: GraspArrays, manifest: list[str], where: str) -> None:
+    from .reader import Problem, value_problems
+
+    for name, arr, has in ((S.DS_KINESTHETIC, a.kinesthetic, a.has_kinesthetic),
+                           (S.DS_TACTILE, a.tactile, a.has_tactile)):
+        # absent rows are zeros, so the whole array can be checked without a copy
+        p = next(iter(value_problems(name, arr)), None)
+        if p is not None:
+            raise p.error(where)
+    hashes = row_hashes(a)
+    bad = [i for i, (h, m) in enumerate(zip(hashes, manifest, strict=True)) if h != m]
+    if bad:
+        raise Problem("pack.hash_mismatch", f"{len(bad)} row(s) do not match their manifest SHA-256 "
+                      f"(first: grasp {a.grasp_ids[bad[0]]})",
+                      "the packed file is corrupt or was edited; pack it again").error(where)
+    if fingerprint_of(hashes) != a.fingerprint:
+        raise Problem("pack.fingerprint", "the fingerprint attribute does not match the rows",
+                      "pack the dataset again").error(where)
+
+
+@dataclass
+class SkippedFile:
+    file: str
+    reason: str  #: the one-line error
+
+
+def load_arrays(path: str | os.PathLike, *, skip_invalid: bool = False,
+                skipped: list[SkippedFile] | None = None) -> GraspArrays:
+    """The training arrays of a dataset directory or a packed file (fast: one read).
+
+    Every grasp file goes through the checked reader; a file validate calls an error stops
+    the load with its one-line error, or with ``skip_invalid`` is left out and listed in
+    ``skipped``. A packed file is all or nothing: its rows are verified against its manifest.
+    """
     p = Path(path)
     if not p.exists():
         raise DatasetError(f"dataset {p} does not exist")
     if is_packed(p):
         return load_packed(p)
-    from .hdf5io import read_grasp
+    from .reader import read_grasp
     from .store import DatasetStore
 
     store = DatasetStore(p, create=False)
     paths = store.grasp_paths()
     if not paths:
         raise DatasetError(f"dataset {p} holds no grasp files")
-    return arrays_from_grasps([read_grasp(q, raw=False) for q in paths])
+    grasps, seen = [], {}
+    for q in paths:
+        try:
+            g = read_grasp(q, raw=False, values=True)
+        except DatasetError as exc:
+            if not skip_invalid:
+                raise
+            if skipped is not None:
+                skipped.append(SkippedFile(q.name, str(exc)))
+            continue
+        if g.uuid in seen:
+            raise DatasetError(f"{q}: [duplicate.uuid] grasp {g.uuid} is stored twice "
+                               f"({seen[g.uuid]} and {q.name})", hint="keep one copy")
+        seen[g.uuid] = q.name
+        grasps.append(g)
+    if not grasps:
+        raise DatasetError(f"dataset {p}: none of its {len(paths)} grasp file(s) is valid",
+                           hint="run 'haptic validate' on it")
+    return arrays_from_grasps(grasps)

@@ -205,30 +205,17 @@ def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
 
 def open_h5(path: str | os.PathLike) -> h5py.File:
     """Open read-only; a file that is not HDF5 (or truncated) is a DatasetError."""
-    try:
-        return h5py.File(path, "r")
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: not a readable HDF5 file ({_short(exc)})",
-                           hint="the file is truncated, corrupt or of another kind") from None
+    from .reader import open_h5 as _open
 
-
-def _short(exc: BaseException) -> str:
-    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    return text[:160]
+    return _open(path)
 
 
 def read_grasp(path: str | os.PathLike, *, raw: bool = True) -> Grasp:
-    """Read one grasp file. ``raw=False`` skips the raw streams (faster, for training)."""
-    with open_h5(path) as f:
-        try:
-            return decode_grasp(f, str(path), raw=raw)
-        except DatasetError:
-            raise
-        except (OSError, KeyError, ValueError, TypeError) as exc:
-            raise DatasetError(f"{path}: unreadable grasp ({_short(exc)})",
-                               hint="the file is damaged; run 'haptic validate'") from None
+    """Read one grasp file, checked before its arrays are read (see :mod:`.reader`).
+    ``raw=False`` skips the raw streams (faster, for training)."""
+    from .reader import read_grasp as _read
+
+    return _read(path, raw=raw)
 
 
 def grasp_equal(a: Grasp, b: Grasp) -> bool:

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import DatasetError
 from . import schema as S
 from .arrays import arrays_from_grasps, row_hashes
-from .hdf5io import decode_grasp
+from .reader import decode_checked, first_line
 from .store import DatasetStore, fsync_dir
 
 #: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache
@@ -37,14 +37,17 @@ class PackResult:
 
 
 def _read_one(path: Path):
-    data = path.read_bytes()
+    """The grasp (through the checked reader: pack refuses what validate refuses) and the
+    SHA-256 of the very bytes it was decoded from."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read ({exc.strerror or exc})") from None
     try:
         with h5py.File(io.BytesIO(data), "r") as f:
-            grasp = decode_grasp(f, str(path), raw=False)
-    except DatasetError:
-        raise
-    except (OSError, KeyError, ValueError, TypeError) as exc:
-        raise DatasetError(f"{path}: unreadable grasp file ({str(exc)[:120]})",
+            grasp = decode_checked(f, str(path), raw=False)
+    except OSError as exc:
+        raise DatasetError(f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
                            hint="run 'haptic validate' and move damaged files out before packing") from None
     return grasp, hashlib.sha256(data).hexdigest()
 
@@ -54,7 +57,8 @@ def _vlen(values) -> np.ndarray:
 
 
 def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
-                 progress: Callable[[int, int], None] | None = None) -> PackResult:
+                 progress: Callable[[int, int], None] | None = None, *,
+                 skip_invalid: bool = False, skipped: list | None = None) -> PackResult:
     store = DatasetStore(src, create=False)
     if Path(out).resolve().parent == store.path.resolve():
         raise DatasetError(f"{out}: the packed file cannot go inside the dataset it packs",
@@ -64,7 +68,14 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
         raise DatasetError(f"dataset {src} holds no grasp files")
     grasps, file_of, sha_of = [], {}, {}
     for i, p in enumerate(paths):
-        g, sha = _read_one(p)
+        try:
+            g, sha = _read_one(p)
+        except DatasetError as exc:
+            if not skip_invalid:
+                raise
+            if skipped is not None:
+                skipped.append((p.name, str(exc)))
+            continue
         if g.uuid in file_of:
             raise DatasetError(f"grasp {g.uuid} is stored twice: {file_of[g.uuid]} and {p.name}",
                                hint="remove one of them")
@@ -72,6 +83,9 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
         file_of[g.uuid], sha_of[g.uuid] = p.name, sha
         if progress:
             progress(i + 1, len(paths))
+    if not grasps:
+        raise DatasetError(f"dataset {src}: none of its {len(paths)} grasp file(s) is valid",
+                           hint="run 'haptic validate' on it")
     arr = arrays_from_grasps(grasps)
     hashes = row_hashes(arr)
     out = Path(out)

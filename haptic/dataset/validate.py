@@ -19,10 +19,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..grasp import KINESTHETIC_CHANNELS, SOURCES, Grasp
+from ..grasp import KINESTHETIC_CHANNELS, Grasp
 from . import schema as S
 from .arrays import fingerprint_of, row_sha256
 from .hdf5io import _str_attr, decode_grasp
+from .reader import (array_problems, grasp_file_problems, grasp_value_problems, packed_file_problems,
+                     packed_source_file, value_problems)
 from .store import DatasetStore
 
 SEVERITIES = ("info", "warn", "error")
@@ -135,21 +137,15 @@ def check_arrays(c: _Collector, file: str, label: str, kin: np.ndarray | None,
     """Shape, dtype and value checks of the resampled arrays; the row for the dataset checks
     (None when the arrays are too broken to compare)."""
     ok = True
-    for name, arr, shape in (("kinesthetic", kin, S.KINESTHETIC_SHAPE), ("tactile", tac, S.TACTILE_SHAPE)):
+    for name, arr in ((S.DS_KINESTHETIC, kin), (S.DS_TACTILE, tac)):
         if arr is None:
             continue
-        if arr.shape != shape:
-            c.add("error", f"shape.{name}", f"{name} has shape {arr.shape}, expected {shape}", file,
-                  "the grasp was resampled or converted wrongly; record or import it again")
-            ok = False
-        elif arr.dtype != S.RESAMPLED_DTYPE:
-            c.add("error", f"dtype.{name}", f"{name} is {arr.dtype}, expected {S.RESAMPLED_DTYPE}", file)
-            ok = False
-        elif not np.all(np.isfinite(arr)):
-            bad = int(np.count_nonzero(~np.isfinite(arr)))
-            c.add("error", "values.nonfinite", f"{name} holds {bad} NaN or Inf value(s)", file,
-                  "a sensor dropped out; record the grasp again")
-            ok = False
+        problems = array_problems(name, arr.shape, arr.dtype) or value_problems(name, arr)
+        # the range of tactile values is a finding of its own below, and does not stop the row
+        for p in problems:
+            if p.code != "tactile.range":
+                c.add("error", p.code, p.message, file, p.hint)
+                ok = False
     if not ok:
         return None
     if kin is not None:
@@ -170,10 +166,8 @@ def check_arrays(c: _Collector, file: str, label: str, kin: np.ndarray | None,
                   "the gripper did not close: check the servos and the EP")
     holes = None
     if tac is not None:
-        if tac.min() < 0 or tac.max() > S.TACTILE_MAX:
-            c.add("error", "tactile.range", f"tactile values span {tac.min():g}..{tac.max():g}, "
-                  f"outside 0..{S.TACTILE_MAX:g} raw units", file,
-                  "tactile must be stored in raw sensor units (0..255), not normalised")
+        for p in value_problems(S.DS_TACTILE, tac):
+            c.add("error", p.code, p.message, file, p.hint)
         sat = (tac >= S.TACTILE_MAX).reshape(tac.shape[0], -1).mean(axis=1)
         if sat.max() > SATURATED_FRACTION:
             c.add("warn", "tactile.saturated", f"{sat.max():.0%} of the sensels are at full scale "
@@ -278,13 +272,14 @@ def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
 
 
 def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
-    if not g.label.strip():
-        c.add("error", "label.missing", "the grasp has no object label", file,
-              "set the label attribute (the object's name)")
+    shared = {p.code: p for p in grasp_value_problems(g)}
+    if "label.missing" in shared:
+        p = shared["label.missing"]
+        c.add("error", p.code, p.message, file, p.hint)
     elif g.label != g.label.strip() or g.label.endswith("_"):
         c.add("warn", "label.odd", f"label {g.label!r} has leading/trailing spaces or a trailing '_'", file)
-    if g.source not in SOURCES:
-        c.add("error", "source.unknown", f"source {g.source!r} is not one of {', '.join(SOURCES)}", file)
+    if "source.unknown" in shared:
+        c.add("error", "source.unknown", shared["source.unknown"].message, file)
     if g.started_utc:
         try:
             datetime.fromisoformat(g.started_utc)
@@ -296,8 +291,8 @@ def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
     if uid is not None and uid != g.uuid:
         c.add("warn", "uuid.file_name", f"file name says uuid {uid} but the file holds {g.uuid}", file,
               "the file was renamed; rename it back to <label>--<uuid>.h5")
-    if not g.modalities:
-        c.add("error", "modality.none", "the grasp holds neither kinesthetic nor tactile arrays", file)
+    if "modality.none" in shared:
+        c.add("error", "modality.none", shared["modality.none"].message, file)
 
 
 # --------------------------------------------------------------------------- one grasp file
@@ -323,38 +318,12 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _check_open_file(c: _Collector, f: h5py.File, name: str, *, resample: bool) -> _Row | None:
-    fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
-    if fmt != S.FORMAT_GRASP:
-        c.add("error", "file.format", f"format attribute is {fmt!r}, not {S.FORMAT_GRASP!r}", name,
-              "not a haptic grasp file" + ("; a packed file goes outside the directory" if fmt == S.FORMAT_PACKED else ""))
+    # the checked reader's layout checks, from metadata only: nothing is read before they pass
+    problems = grasp_file_problems(f, raw=True)
+    for p in problems:
+        c.add("error", p.code, p.message, name, p.hint)
+    if any(p.fatal for p in problems):
         return None
-    if S.ATTR_SCHEMA_VERSION not in f.attrs:
-        c.add("error", "schema.missing", "no schema_version attribute", name)
-        return None
-    try:
-        version = int(f.attrs[S.ATTR_SCHEMA_VERSION])
-    except (TypeError, ValueError):
-        c.add("error", "schema.invalid", "schema_version is not an integer", name)
-        return None
-    if version not in S.KNOWN_SCHEMA_VERSIONS:
-        newer = version > S.SCHEMA_VERSION
-        c.add("error", "schema.newer" if newer else "schema.unknown",
-              f"schema version {version} is {'newer than' if newer else 'not one of'} the versions "
-              f"this haptic reads ({', '.join(map(str, S.KNOWN_SCHEMA_VERSIONS))})", name,
-              "upgrade haptic to read it" if newer else "")
-        return None
-    missing = [a for a in S.REQUIRED_ATTRS if a not in f.attrs]
-    if missing:
-        c.add("error", "schema.missing_attr", f"missing attribute(s): {', '.join(missing)}", name)
-    if S.GROUP_RESAMPLED not in f:
-        c.add("error", "schema.missing_node", f"no /{S.GROUP_RESAMPLED} group", name)
-        return None
-    declared = [m for m in _str_attr(f.attrs, S.ATTR_MODALITIES).split(",") if m]
-    res = f[S.GROUP_RESAMPLED]
-    for m in declared:
-        if m not in res:
-            c.add("error", "schema.missing_node", f"modalities says {m} but /{S.GROUP_RESAMPLED}/{m} "
-                  "is missing", name)
     g = decode_grasp(f, name, raw=True)
     _check_attrs(c, name, g, name)
     row = check_arrays(c, name, g.label, g.kinesthetic, g.tactile)
@@ -528,26 +497,11 @@ def _strs(ds) -> list[str]:
 
 def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationReport) -> None:
     name = path.name
-    fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
-    if fmt != S.FORMAT_PACKED:
-        c.add("error", "file.format", f"format attribute is {fmt!r}, not {S.FORMAT_PACKED!r}", name,
-              "give a dataset directory or a file made by 'haptic pack'")
-        return
-    try:
-        version = int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1))
-    except (TypeError, ValueError):
-        version = -1
-    if version not in S.KNOWN_SCHEMA_VERSIONS:
-        c.add("error", "schema.newer" if version > S.SCHEMA_VERSION else "schema.unknown",
-              f"schema version {version} is not one this haptic reads", name)
-        return
-    needed = [S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES, S.PACKED_GROUPS, S.PACKED_KINESTHETIC,
-              S.PACKED_HAS_KINESTHETIC, S.PACKED_TACTILE, S.PACKED_HAS_TACTILE,
-              f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILES}", f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}",
-              f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}"]
-    missing = [n for n in needed if n not in f]
-    if missing:
-        c.add("error", "schema.missing_node", f"missing dataset(s): {', '.join(missing)}", name)
+    n, problems = packed_file_problems(f)
+    if problems:
+        report.grasps_checked = n
+        for p in problems:
+            c.add("error", p.code, p.message, name, p.hint)
         return
     ids, labels, groups = _strs(f[S.PACKED_GRASP_IDS]), _strs(f[S.PACKED_LABELS]), _strs(f[S.PACKED_GROUPS])
     files = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILES])
@@ -585,8 +539,9 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
     if fp != fingerprint_of(recomputed):
         c.add("error", "pack.fingerprint", "the fingerprint attribute does not match the rows", name,
               "pack the dataset again")
-    src = Path(_str_attr(f.attrs, S.ATTR_SOURCE_PATH))
-    if str(src) and src.is_dir():
+    src_text = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
+    src = Path(src_text)
+    if src_text and src.is_absolute() and src.is_dir():
         _check_against_source(c, name, src, files, file_sha)
     _check_dataset(c, rows)
 
@@ -594,10 +549,18 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
 def _check_against_source(c: _Collector, name: str, src: Path, files: list[str], file_sha: list[str]) -> None:
     stale = []
     for fname, sha in zip(files, file_sha, strict=True):
-        p = src / fname
-        if not p.is_file():
-            stale.append(f"{fname} (gone)")
-        elif hashlib.sha256(p.read_bytes()).hexdigest() != sha:
+        # the manifest's names are never followed out of the source directory
+        p = packed_source_file(src, fname)
+        if p is None:
+            stale.append(f"{fname[:60]} (gone)" if Path(fname).name == fname and not (src / fname).exists()
+                         else f"{fname[:60]!r} (not a grasp file of the source; not opened)")
+            continue
+        try:
+            with open(p, "rb") as fh:
+                digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        except OSError:
+            digest = ""
+        if digest != sha:
             stale.append(f"{fname} (changed)")
     current = {p.name for p in DatasetStore(src, create=False).grasp_paths()}
     new = sorted(current - set(files))
