@@ -26,7 +26,8 @@ class HapticGroup(click.Group):
         except HapticError as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            click.echo(f"error: {exc}", err=True)
+            # one line whatever the message holds (a library's text can carry newlines)
+            click.echo("error: " + " ".join(str(exc).split()), err=True)
             ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
             # click would turn it into "Aborted!" and exit 1; a shell expects 128 + SIGINT

@@ -14,6 +14,7 @@ hyperparameters, input-transform statistics, class names, network tensors), ``fu
 
 from __future__ import annotations
 
+import io
 import os
 import pickle
 import zipfile
@@ -24,6 +25,7 @@ import torch
 
 from .. import __version__
 from ..errors import ModelError
+from ..writes import output_path
 from .fusion import BayesianFusion, LogLinearFusion, NeuralFusion
 from .models import FusionMLP
 from .pipeline import TrainedSet
@@ -78,44 +80,126 @@ def bundle_state(ts: TrainedSet, *, preset_config: dict, seed: int, train_per_cl
 
 def save_bundle(path: str | os.PathLike, state: dict) -> None:
     p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
+    # torch.save writes through its own C++ writer, which reports a full disk as a
+    # RuntimeError; the bytes are made in memory and written with plain writes instead
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    with output_path(p, ModelError, "the model bundle") as tmp:
+        with open(tmp, "xb") as fh:
+            fh.write(buf.getbuffer())
+
+
+def check_archive(p: Path) -> None:
+    """The archive's size, entry count and declared sizes, from the zip's central directory
+    only (nothing is inflated): torch.save writes stored (uncompressed) entries, so an entry
+    that inflates, or sizes over the limits in haptic.dataset.limits, are refused before
+    torch.load sees the file."""
+    from ..dataset import limits as L
+
+    size = p.stat().st_size
+    if size > L.MAX_BUNDLE_BYTES:
+        raise ModelError(f"{p}: {size} bytes, more than a model bundle may hold ({L.MAX_BUNDLE_BYTES})")
     try:
-        torch.save(state, tmp)
-        os.replace(tmp, p)
-    except (OSError, RuntimeError) as exc:
-        why = getattr(exc, "strerror", None) or str(exc)
-        raise ModelError(f"cannot write the model bundle {p}: {why}",
-                         hint="check that the folder exists and is writable") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        with zipfile.ZipFile(p) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError) as exc:
+        raise ModelError(f"{p}: not a loadable haptic model bundle (not a zip archive)",
+                         hint="make one with 'haptic train'") from None
+    if len(infos) > L.MAX_BUNDLE_ENTRIES:
+        raise ModelError(f"{p}: the archive has {len(infos)} entries (a bundle has at most {L.MAX_BUNDLE_ENTRIES})")
+    declared = 0
+    pickles = [i for i in infos if i.filename.endswith("/data.pkl") or i.filename == "data.pkl"]
+    for i in infos:
+        if i.compress_type != zipfile.ZIP_STORED or i.file_size != i.compress_size:
+            raise ModelError(f"{p}: archive entry {i.filename[:80]!r} is compressed ({i.compress_size} bytes "
+                             f"inflating to {i.file_size}); haptic train writes none",
+                             hint="not a bundle made by 'haptic train'")
+        declared += i.file_size
+    if declared > L.MAX_BUNDLE_BYTES:
+        raise ModelError(f"{p}: the archive declares {declared} bytes (a bundle has at most {L.MAX_BUNDLE_BYTES})")
+    if len(pickles) != 1:
+        raise ModelError(f"{p}: not a model bundle (the archive holds {len(pickles)} data.pkl entries, not 1)",
+                         hint="make one with 'haptic train'")
+    if pickles[0].file_size > L.MAX_BUNDLE_PICKLE_BYTES:
+        raise ModelError(f"{p}: the bundle's index is {pickles[0].file_size} bytes "
+                         f"(at most {L.MAX_BUNDLE_PICKLE_BYTES})")
+
+
+def _load_error(p: Path, exc: BaseException) -> ModelError:
+    # torch's own text asks the reader to file an issue or to allow more globals with
+    # weights_only=False: advice that must not reach a user holding a stranger's file
+    if isinstance(exc, pickle.UnpicklingError) or "Unpickler" in str(exc):
+        why = "it holds Python objects other than tensors and plain values; refused, nothing in it ran"
+    else:
+        why = f"{type(exc).__name__} while reading it"
+    return ModelError(f"{p}: not a loadable haptic model bundle ({why})",
+                      hint="bundles hold only tensors and plain values; make one with 'haptic train'")
 
 
 def load_bundle(path: str | os.PathLike) -> dict:
-    """The bundle's plain state, checked for format and version (no code runs while loading)."""
+    """The bundle's plain state, checked before and after loading (no code runs while
+    loading): the archive (:func:`check_archive`), then format, version, the types of the
+    state, and a dry run of every classifier and fuser on one all-zero grasp."""
     p = Path(path)
     if not p.is_file():
         raise ModelError(f"model bundle {p} does not exist", hint="make one with 'haptic train'")
+    check_archive(p)
     try:
         st = torch.load(p, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, zipfile.BadZipFile, EOFError, ValueError,
-            AttributeError, TypeError) as exc:
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-        # torch's refusal explains itself in its "WeightsUnpickler error" line
-        first = next((ln for ln in lines if "Unpickler error" in ln), lines[0] if lines else
-                     type(exc).__name__)
-        raise ModelError(f"{p}: not a loadable haptic model bundle ({first[:160]})",
-                         hint="bundles hold only tensors and plain values; make one with "
-                              "'haptic train'") from None
+    except Exception as exc:  # noqa: BLE001 -- any failure to unpickle a stranger's file is that file's fault
+        raise _load_error(p, exc) from None
     if not isinstance(st, dict) or st.get("format") != BUNDLE_FORMAT:
         raise ModelError(f"{p}: not a haptic model bundle", hint="make one with 'haptic train'")
     v = st.get("bundle_version")
     if v != BUNDLE_VERSION:
-        raise ModelError(f"{p}: model bundle version {v}, this haptic {__version__} reads version "
+        raise ModelError(f"{p}: model bundle version {str(v)[:20]}, this haptic {__version__} reads version "
                          f"{BUNDLE_VERSION}",
                          hint=f"retrain with this version (the bundle was made by haptic "
-                              f"{st.get('haptic_version', '?')})")
+                              f"{str(st.get('haptic_version', '?'))[:20]})")
+    _check_state(p, st)
     return st
+
+
+def _check_state(p: Path, st: dict) -> None:
+    def bad(what: str) -> ModelError:
+        what = " ".join(what.replace("model bundle: ", "").split())[:200]
+        return ModelError(f"{p}: the model bundle is damaged ({what})", hint="retrain it with 'haptic train'")
+
+    ids = st.get("train_grasp_ids")
+    if not isinstance(ids, list) or not all(isinstance(g, str) for g in ids):
+        raise bad("train_grasp_ids is not a list of grasp ids")
+    if not isinstance(st.get("preset"), str):
+        raise bad("preset is not a name")
+    for key in ("base", "neural_base", "fusion"):
+        if not isinstance(st.get(key), dict):
+            raise bad(f"{key} is not a table")
+    if not st["base"] or not set(st["base"]) <= {"tactile", "kinesthetic"}:
+        raise bad(f"base holds {', '.join(map(str, st['base'])) or 'no'} classifiers")
+    try:
+        ts = trained_set_from_state(st)
+        _dry_run(ts)
+    except ModelError as exc:
+        raise bad(exc.message.removeprefix("model bundle is damaged ").strip("()")) from None
+    except Exception as exc:  # noqa: BLE001 -- whatever a forged tensor makes torch or numpy raise
+        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+        raise bad(f"{type(exc).__name__}: {first[:120]}") from None
+
+
+def _dry_run(ts: TrainedSet) -> None:
+    """One all-zero grasp through every classifier and fuser: shapes and state must fit."""
+    from ..dataset.arrays import GraspArrays
+    from ..dataset.schema import KINESTHETIC_SHAPE, TACTILE_SHAPE
+
+    one = np.ones(1, dtype=bool)
+    a = GraspArrays(grasp_ids=np.array(["dry-run"]), labels=np.array([""]),
+                    kinesthetic=np.zeros((1, *KINESTHETIC_SHAPE), np.float32), has_kinesthetic=one,
+                    tactile=np.zeros((1, *TACTILE_SHAPE), np.float32), has_tactile=one,
+                    sources=np.array(["virtual"]), groups=np.array(["dry-run"]), fingerprint="")
+    for name, post in ts.predict(a, np.arange(1)).items():
+        proba = np.asarray(post.proba)
+        if proba.shape != (1, len(post.classes)) or not np.all(np.isfinite(proba)):
+            raise ModelError(f"the {name} classifier gives posteriors of shape {proba.shape} for "
+                             f"{len(post.classes)} classes")
 
 
 def trained_set_from_state(st: dict) -> TrainedSet:
@@ -132,6 +216,9 @@ def trained_set_from_state(st: dict) -> TrainedSet:
             lg = LogLinearFusion()
             lg._setup(fz["loglinear"]["classes_a"], fz["loglinear"]["classes_b"])
             lg.weights_ = fz["loglinear"]["weights"].double().numpy()
+            if lg.weights_.shape != (2,) or not np.all(np.isfinite(lg.weights_)):
+                raise ModelError(f"model bundle is damaged (log-linear weights of shape {lg.weights_.shape}, "
+                                 "expected 2)")
             ts.loglinear = lg
         if "neural" in fz:
             nf = NeuralFusion(hidden=int(fz["neural"]["hidden"]))

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import HapticError
+from ..writes import temp_name, write_error
 from .evaluate import Evaluation
 
 TITLES = {"tactile": "Tactile", "kinesthetic": "Kinesthetic", "neural": "Neural fusion",
@@ -23,17 +25,35 @@ def _pretty(label: str) -> str:
 
 
 def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None = None) -> dict[str, str]:
-    """Write ``confusion.png``, ``rates.png`` and ``evaluation.json``; return their paths."""
+    """Write ``confusion.png``, ``rates.png`` and ``evaluation.json``; return their paths.
+
+    The files are made in a temporary folder inside ``out_dir`` and moved into place only
+    once all are written, so a full disk or a quota leaves no half of a report."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        stage = out / temp_name("report")
+        stage.mkdir()
+    except OSError as exc:
+        raise write_error(out, exc, HapticError, "the report folder") from None
+    try:
+        staged = _write_report_into(ev, stage, extra)
+        final = {k: str(out / Path(p).name) for k, p in staged.items()}
+        for k, p in staged.items():
+            os.replace(p, final[k])
+        return final
+    except OSError as exc:
+        raise write_error(out, exc, HapticError, "the report into") from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _write_report_into(ev: Evaluation, out: Path, extra: dict | None) -> dict[str, str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise HapticError(f"cannot create the report folder {out}: {exc.strerror or exc}") from None
     paths = {}
     names = [n for n in CONFUSION_ORDER if n in ev.names()]
 

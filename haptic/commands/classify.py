@@ -63,10 +63,22 @@ def _check_writable(path: str) -> None:
                          "not writable", hint="create the folder or choose another -o")
 
 
-def _load(dataset: str):
+skip_invalid_option = click.option(
+    "--skip-invalid", is_flag=True,
+    help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr) "
+         "instead of stopping at the first. A packed file is verified whole either way.")
+
+
+def _load(dataset: str, skip_invalid: bool = False):
     from ..dataset.arrays import load_arrays
 
-    return load_arrays(dataset)
+    skipped: list = []
+    arrays = load_arrays(dataset, skip_invalid=skip_invalid, skipped=skipped)
+    for s in skipped:
+        click.echo(f"skipped {s.reason}", err=True)
+    if skipped:
+        click.echo(f"skipped {len(skipped)} invalid grasp file(s) of {dataset}", err=True)
+    return arrays
 
 
 def _pct(x) -> str:
@@ -87,8 +99,10 @@ def register(cli: click.Group) -> None:
                   help="Write confusion.png, rates.png and evaluation.json here.")
     @click.option("--threads", type=click.IntRange(1), default=None,
                   help="torch CPU threads (1 gives the most reproducible timings).")
+    @skip_invalid_option
     @json_option
-    def evaluate_cmd(dataset, preset, repeats, train_per_class, seed, report_dir, threads, as_json):
+    def evaluate_cmd(dataset, preset, repeats, train_per_class, seed, report_dir, threads, skip_invalid,
+                     as_json):
         """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
 
         Prints mean, standard deviation and 95 % interval of the recognition rate per
@@ -100,7 +114,7 @@ def register(cli: click.Group) -> None:
         from ..classify.presets import get_preset
 
         _threads(threads)
-        arrays = _load(dataset)
+        arrays = _load(dataset, skip_invalid)
         t0 = time.perf_counter()
         with _progress(True) as prog:
             bars = _Bars(prog, repeats)
@@ -149,8 +163,9 @@ def register(cli: click.Group) -> None:
                   help="Train on N grasps per object, drawn with --seed (default: all grasps).")
     @click.option("--seed", type=int, default=0, show_default=True)
     @click.option("--threads", type=click.IntRange(1), default=None)
+    @skip_invalid_option
     @json_option
-    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, as_json):
+    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, skip_invalid, as_json):
         """Train both networks and the fusers; save them as one model bundle."""
         from ..classify.bundle import save_bundle
         from ..classify.deploy import train_bundle
@@ -158,7 +173,7 @@ def register(cli: click.Group) -> None:
 
         _threads(threads)
         _check_writable(model_path)
-        arrays = _load(dataset)
+        arrays = _load(dataset, skip_invalid)
         with _progress(True) as prog:
             bars = _Bars(prog, None)
             state = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
@@ -187,8 +202,8 @@ def register(cli: click.Group) -> None:
         from ..classify.bundle import load_bundle
         from ..classify.deploy import predict_dataset
 
-        state = load_bundle(model_path)
         arrays = _load(dataset)
+        state = load_bundle(model_path)
         out = predict_dataset(state, arrays, top=top, only_unseen=only_unseen)
         if as_json:
             print_json(out)

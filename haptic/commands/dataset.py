@@ -16,9 +16,11 @@ def _progress(console_stderr: bool = True, *, transient: bool = False):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    console = Console(stderr=console_stderr)
+    # off where stderr is not a terminal: a bar drawn into a log leaves blank lines there
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), TextColumn("{task.fields[item]}"),
-                    console=Console(stderr=console_stderr), transient=transient)
+                    console=console, transient=transient, disable=not console.is_terminal)
 
 
 @click.group("import")
@@ -155,14 +157,23 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="The packed file to write, e.g. dataset.h5 (outside the dataset directory).")
+@click.option("--skip-invalid", is_flag=True,
+              help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr).")
 @json_option
-def pack_cmd(dataset: str, output: str, as_json: bool) -> None:
-    """Pack a dataset directory into one compressed file with a SHA-256 manifest."""
+def pack_cmd(dataset: str, output: str, skip_invalid: bool, as_json: bool) -> None:
+    """Pack a dataset directory into one compressed file with a SHA-256 manifest.
+
+    Refuses what 'haptic validate' calls an error in any grasp file (or, with
+    --skip-invalid, leaves those files out)."""
     from ..dataset.pack import pack_dataset
 
+    skipped: list = []
     with _progress(transient=True) as prog:
         task = prog.add_task("packing", total=None, item="")
-        res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t))
+        res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t),
+                           skip_invalid=skip_invalid, skipped=skipped)
+    for _, reason in skipped:
+        click.echo(f"skipped {reason}", err=True)
     out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes}
     if as_json:
         print_json(out)
@@ -218,14 +229,18 @@ def clean_cmd(dataset: str, dry_run: bool, include_live: bool, as_json: bool) ->
     from ..dataset.store import DatasetStore
 
     store = DatasetStore(dataset, create=False)
-    paths = store.temp_leftovers() if dry_run else store.remove_leftovers(include_live=include_live)
+    paths = store.removable_leftovers(include_live=include_live) if dry_run else \
+        store.remove_leftovers(include_live=include_live)
+    kept = [p.name for p in store.temp_leftovers() if p not in set(paths)]
     if as_json:
-        print_json({"removed" if not dry_run else "would_remove": [p.name for p in paths]})
+        print_json({"removed" if not dry_run else "would_remove": [p.name for p in paths],
+                    "kept_live": kept})
         return
     verb = "would remove" if dry_run else "removed"
     for p in paths:
         click.echo(f"{verb} {p.name}")
-    click.echo(f"{verb} {len(paths)} temporary file(s) from {dataset}")
+    click.echo(f"{verb} {len(paths)} temporary file(s) from {dataset}"
+               + (f"; kept {len(kept)} of writers still running (--include-live removes them)" if kept else ""))
 
 
 def register(cli: click.Group) -> None:

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DatasetError
 from ..grasp import KINESTHETIC_CHANNELS, Grasp
+from ..writes import output_path
 
 #: tactile frames shown in the strip (of the 21 resampled ones)
 STRIP_FRAMES = 11
@@ -27,14 +29,17 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
     import matplotlib.pyplot as plt
 
     has_t, has_k = grasp.tactile is not None, grasp.kinesthetic is not None
-    duration = grasp.resample.get("window_duration_s") if grasp.resample else None
+    duration = grasp.resample.get("window_duration_s") if isinstance(grasp.resample, dict) else None
+    # resample_json is the file's own text: use it only where it is a plausible duration
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration < 1e6:
+        duration = None
+    group = grasp.provenance.get("group") if isinstance(grasp.provenance, dict) else None
     n_strip = STRIP_FRAMES if has_t else 0
     fig = plt.figure(figsize=(12, 5.6 if has_t and has_k else 3.8), layout="constrained")
     rows = [0.9, 1.0] if has_t and has_k else [1.0]
     gs = fig.add_gridspec(len(rows), max(n_strip, 1) + (1 if has_t else 0), height_ratios=rows,
                           width_ratios=[1] * max(n_strip, 1) + ([0.08] if has_t else []))
     title = f"{grasp.label}  |  grasp {grasp.uuid}"
-    group = grasp.provenance.get("group") if grasp.provenance else None
     sub = f"source: {grasp.source}" + (f", {group}" if group else "") + (
         f", session {grasp.session_id}" if grasp.session_id else "")
     fig.suptitle(f"{title}\n{sub}", fontsize=11)
@@ -72,7 +77,9 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
     if not (has_t or has_k):
         fig.text(0.5, 0.5, "this grasp holds no resampled arrays", ha="center")
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
-    plt.close(fig)
+    try:
+        with output_path(out, DatasetError, "the figure") as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
     return out

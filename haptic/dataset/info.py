@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import DatasetError
 from . import schema as S
 from .hdf5io import _str_attr
+from .reader import Problem, first_line, grasp_file_problems, open_h5, packed_file_problems, strings
 from .store import DatasetStore
 
 
@@ -72,20 +73,21 @@ def _summary(records: list[dict], extra: dict) -> dict:
 
 
 def _record_of_file(path: Path) -> dict:
-    with h5py.File(path, "r") as f:
-        if _str_attr(f.attrs, S.ATTR_FORMAT) != S.FORMAT_GRASP:
-            raise DatasetError("not a grasp file")
-        res = f.get(S.GROUP_RESAMPLED, {})
-        shapes = {m: _shape_key(res[m].shape) for m in S.MODALITIES if m in res}
+    with open_h5(path) as f:
+        problems = [p for p in grasp_file_problems(f) if p.fatal]
+        if problems:
+            raise problems[0].error(path.name)
+        res = f[S.GROUP_RESAMPLED]
+        mods = [m for m in S.MODALITIES if res.get(m, getlink=True) is not None]
         return {
             "file": path.name,
             "uuid": _str_attr(f.attrs, S.ATTR_UUID),
             "label": _str_attr(f.attrs, S.ATTR_LABEL),
             "source": _str_attr(f.attrs, S.ATTR_SOURCE),
             "session_id": _str_attr(f.attrs, S.ATTR_SESSION_ID),
-            "schema_version": int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1)),
-            "modalities": [m for m in S.MODALITIES if m in res],
-            "shapes": shapes,
+            "schema_version": int(f.attrs[S.ATTR_SCHEMA_VERSION]),
+            "modalities": mods,
+            "shapes": {m: _shape_key(res[m].shape) for m in mods},
             "duration_s": _duration_s(f),
             "raw_streams": sorted(f[S.GROUP_RAW].keys()) if S.GROUP_RAW in f else [],
         }
@@ -96,8 +98,12 @@ def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
     if p.is_file():
         return _packed_info(p, list_grasps)
     store = DatasetStore(p, create=False)
+    paths = store.grasp_paths()
+    if not paths:
+        raise DatasetError(f"{p} holds no grasp files (*.h5): not a dataset",
+                           hint="give a dataset directory or a file made by 'haptic pack'")
     records, unreadable = [], []
-    for q in store.grasp_paths():
+    for q in paths:
         try:
             records.append(_record_of_file(q))
         except Exception:  # noqa: BLE001 -- a damaged file is counted, validate says why
@@ -112,31 +118,36 @@ def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
 
 
 def _packed_info(p: Path, list_grasps: bool) -> dict:
-    from .arrays import load_packed
-
-    if not h5py.is_hdf5(p):
-        raise DatasetError(f"{p}: not an HDF5 file",
-                           hint="give a dataset directory or a file made by 'haptic pack'")
-    with h5py.File(p, "r") as f:
-        version = int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1))
-        created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
-        source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
-    a = load_packed(p)
+    """From the metadata and the small per-row datasets only: the arrays are never read."""
+    with open_h5(p) as f:
+        n, problems = packed_file_problems(f)
+        if problems:
+            raise problems[0].error(p)
+        try:
+            version = int(f.attrs[S.ATTR_SCHEMA_VERSION])
+            created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
+            source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
+            fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
+            ids, labels, sources = (strings(f[k]) for k in (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES))
+            has_k = f[S.PACKED_HAS_KINESTHETIC][()].astype(bool)
+            has_t = f[S.PACKED_HAS_TACTILE][()].astype(bool)
+        except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
+            raise Problem("file.damaged", f"the packed file cannot be read ({first_line(exc)})",
+                          "pack the dataset again").error(p) from None
     records = []
-    for i in range(len(a)):
-        mods = [m for m, has in (("kinesthetic", a.has_kinesthetic[i]), ("tactile", a.has_tactile[i])) if has]
+    for i in range(n):
+        mods = [m for m, has in (("kinesthetic", has_k[i]), ("tactile", has_t[i])) if has]
         records.append({
-            "uuid": str(a.grasp_ids[i]), "label": str(a.labels[i]), "source": str(a.sources[i]),
+            "uuid": ids[i], "label": labels[i], "source": sources[i],
             "session_id": "", "schema_version": version, "modalities": mods, "duration_s": None,
             "shapes": {m: _shape_key(S.KINESTHETIC_SHAPE if m == "kinesthetic" else S.TACTILE_SHAPE)
                        for m in mods},
-            "file": str(a.grasp_ids[i]),
+            "file": ids[i],
         })
-    extra = {"path": str(p), "kind": "packed", "fingerprint": a.fingerprint, "created_utc": created,
+    extra = {"path": str(p), "kind": "packed", "fingerprint": fingerprint, "created_utc": created,
              "packed_from": source, "bytes": p.stat().st_size}
     out = _summary(records, extra)
     out.pop("sessions")
     if list_grasps:
         out["grasp_list"] = [{k: r[k] for k in ("uuid", "label", "source", "modalities")} for r in records]
     return out
-

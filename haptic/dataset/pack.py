@@ -22,6 +22,7 @@ from ..errors import DatasetError
 from . import schema as S
 from .arrays import arrays_from_grasps, row_hashes
 from .reader import decode_checked, first_line
+from ..writes import output_path
 from .store import DatasetStore, fsync_dir
 
 #: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache
@@ -89,40 +90,36 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
     arr = arrays_from_grasps(grasps)
     hashes = row_hashes(arr)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f"{S.TEMP_PREFIX}{out.name}.{os.getpid()}{S.TEMP_SUFFIX}"
     n = len(arr)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs[S.ATTR_FORMAT] = S.FORMAT_PACKED
-            f.attrs[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION
-            f.attrs[S.ATTR_FINGERPRINT] = arr.fingerprint
-            f.attrs[S.ATTR_CREATED_UTC] = datetime.now(UTC).isoformat(timespec="seconds")
-            f.attrs[S.ATTR_SOURCE_PATH] = str(Path(src).resolve())
-            f.attrs[S.ATTR_GRASPS] = n
-            for name, values in ((S.PACKED_GRASP_IDS, arr.grasp_ids), (S.PACKED_LABELS, arr.labels),
-                                 (S.PACKED_SOURCES, arr.sources), (S.PACKED_GROUPS, arr.groups)):
-                f.create_dataset(name, data=_vlen(values))
-            rows = min(_CHUNK_ROWS, n)
-            for name, data in ((S.PACKED_KINESTHETIC, arr.kinesthetic), (S.PACKED_TACTILE, arr.tactile)):
-                d = f.create_dataset(name, data=data, chunks=(rows, *data.shape[1:]),
-                                     compression="gzip", compression_opts=4, shuffle=True)
-                d.attrs[S.ATTR_UNITS] = S.KINESTHETIC_UNITS if name == S.PACKED_KINESTHETIC else S.TACTILE_UNITS
-            f[S.PACKED_TACTILE].attrs[S.ATTR_AXES] = "grasp," + S.TACTILE_AXES
-            f.create_dataset(S.PACKED_HAS_KINESTHETIC, data=arr.has_kinesthetic)
-            f.create_dataset(S.PACKED_HAS_TACTILE, data=arr.has_tactile)
-            m = f.create_group(S.GROUP_MANIFEST)
-            m.create_dataset(S.MANIFEST_FILES, data=_vlen(file_of[u] for u in arr.grasp_ids))
-            m.create_dataset(S.MANIFEST_FILE_SHA256, data=_vlen(sha_of[u] for u in arr.grasp_ids))
-            m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(hashes))
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    # HDF5 writes into memory, never onto the disk: after a failed write (ENOSPC) HDF5
+    # cannot close its file, and h5py closing it again at exit crashed the interpreter
+    # (SIGSEGV). The finished image is then written with plain writes, which fail cleanly.
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        f.attrs[S.ATTR_FORMAT] = S.FORMAT_PACKED
+        f.attrs[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION
+        f.attrs[S.ATTR_FINGERPRINT] = arr.fingerprint
+        f.attrs[S.ATTR_CREATED_UTC] = datetime.now(UTC).isoformat(timespec="seconds")
+        f.attrs[S.ATTR_SOURCE_PATH] = str(Path(src).resolve())
+        f.attrs[S.ATTR_GRASPS] = n
+        for name, values in ((S.PACKED_GRASP_IDS, arr.grasp_ids), (S.PACKED_LABELS, arr.labels),
+                             (S.PACKED_SOURCES, arr.sources), (S.PACKED_GROUPS, arr.groups)):
+            f.create_dataset(name, data=_vlen(values))
+        rows = min(_CHUNK_ROWS, n)
+        for name, data in ((S.PACKED_KINESTHETIC, arr.kinesthetic), (S.PACKED_TACTILE, arr.tactile)):
+            d = f.create_dataset(name, data=data, chunks=(rows, *data.shape[1:]),
+                                 compression="gzip", compression_opts=4, shuffle=True)
+            d.attrs[S.ATTR_UNITS] = S.KINESTHETIC_UNITS if name == S.PACKED_KINESTHETIC else S.TACTILE_UNITS
+        f[S.PACKED_TACTILE].attrs[S.ATTR_AXES] = "grasp," + S.TACTILE_AXES
+        f.create_dataset(S.PACKED_HAS_KINESTHETIC, data=arr.has_kinesthetic)
+        f.create_dataset(S.PACKED_HAS_TACTILE, data=arr.has_tactile)
+        m = f.create_group(S.GROUP_MANIFEST)
+        m.create_dataset(S.MANIFEST_FILES, data=_vlen(file_of[u] for u in arr.grasp_ids))
+        m.create_dataset(S.MANIFEST_FILE_SHA256, data=_vlen(sha_of[u] for u in arr.grasp_ids))
+        m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(hashes))
+    with output_path(out, DatasetError, "the packed file") as tmp:
+        with open(tmp, "xb") as fh:
+            fh.write(buf.getbuffer())
+    del buf
     fsync_dir(out.parent)
     return PackResult(path=out, grasps=n, fingerprint=arr.fingerprint, bytes=out.stat().st_size)

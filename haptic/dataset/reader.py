@@ -124,6 +124,8 @@ def _dtype_name(dt: np.dtype) -> str:
 def array_problems(name: str, shape: tuple, dtype: np.dtype) -> list[Problem]:
     """Shape and dtype of a resampled array (from metadata or from the array itself)."""
     expected = S.KINESTHETIC_SHAPE if name == S.DS_KINESTHETIC else S.TACTILE_SHAPE
+    if dtype.kind not in "biuf" or dtype.names:  # a string or a record: its shape says nothing
+        return [Problem(f"dtype.{name}", f"{name} is {_dtype_name(dtype)}, expected {S.RESAMPLED_DTYPE}")]
     if tuple(shape) != expected:
         return [Problem(f"shape.{name}", f"{name} has shape {tuple(shape)}, expected {expected}",
                         "the grasp was resampled or converted wrongly; record or import it again")]
@@ -190,7 +192,7 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
     return None
 
 
-def grasp_file_problems(f: h5py.File, *, raw: bool = True) -> list[Problem]:
+def grasp_file_problems(f: h5py.File) -> list[Problem]:
     """Everything about an open grasp file that can be known without reading its arrays."""
     from .hdf5io import _str_attr
 
@@ -222,7 +224,9 @@ def grasp_file_problems(f: h5py.File, *, raw: bool = True) -> list[Problem]:
             p = next(iter(array_problems(m, ds.shape, ds.dtype)), None) or storage_problem(ds, where)
         if p is not None:
             out.append(p)
-    if raw and f.get(S.GROUP_RAW, getlink=True) is not None:
+    # the raw layout is checked even where the raw streams will not be read: a file that
+    # validate refuses is refused by every reader
+    if f.get(S.GROUP_RAW, getlink=True) is not None:
         out += _raw_problems(f)
     return out
 
@@ -271,7 +275,7 @@ def decode_checked(f: h5py.File, where: str, *, raw: bool, values: bool = True) 
     range) with ``values`` -- what trains or packs needs them, a plot or a round trip not."""
     from .hdf5io import decode_grasp
 
-    problems = grasp_file_problems(f, raw=raw)
+    problems = grasp_file_problems(f)
     if problems:
         raise problems[0].error(where)
     try:

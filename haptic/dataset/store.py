@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import contextlib
 import os
-import secrets
+import shutil
 from pathlib import Path
 
 from ..errors import DatasetError
 from ..grasp import Grasp
+from ..writes import host_tag, temp_name, temp_writer
 from . import schema as S
 from .hdf5io import encode_grasp, read_grasp, write_grasp_file
 
@@ -40,7 +41,7 @@ def fsync_dir(path: Path) -> None:
 
 
 def _temp_name(uuid: str) -> str:
-    return f"{S.TEMP_PREFIX}{uuid}.{os.getpid()}.{secrets.token_hex(4)}{S.TEMP_SUFFIX}"
+    return temp_name(uuid)
 
 
 def durable_write_bytes(final: Path, data: bytes, *, temp_name: str | None = None,
@@ -84,11 +85,16 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _temp_pid(name: str) -> int | None:
-    parts = name[len(S.TEMP_PREFIX): -len(S.TEMP_SUFFIX)].split(".")
-    if len(parts) >= 3 and parts[-2].isdigit():
-        return int(parts[-2])
-    return None
+def _writer_alive(name: str) -> bool:
+    """Whether the writer named in a temporary file's name may still be running: its pid is
+    alive here, or the name says another host wrote it (that host's pids are not ours to
+    judge). A name that says no pid belongs to no live writer."""
+    pid, host = temp_writer(name)
+    if pid is None:
+        return False
+    if host is not None and host != host_tag():
+        return True
+    return pid != os.getpid() and _pid_alive(pid)
 
 
 class DatasetStore:
@@ -156,16 +162,22 @@ class DatasetStore:
     def temp_leftovers(self) -> list[Path]:
         return sorted(p for p in self.path.iterdir() if S.is_temp_name(p.name))
 
+    def removable_leftovers(self, *, include_live: bool = False) -> list[Path]:
+        """The temporaries whose writer is gone (all of them with ``include_live``)."""
+        return [p for p in self.temp_leftovers() if include_live or not _writer_alive(p.name)]
+
     def remove_leftovers(self, *, include_live: bool = False) -> list[Path]:
         """Delete temporary files of interrupted writes; those of a writer still running on
         this host (its pid in the name is alive) are kept unless ``include_live``."""
         removed = []
         for p in self.temp_leftovers():
-            pid = _temp_pid(p.name)
-            if not include_live and pid is not None and pid != os.getpid() and _pid_alive(pid):
+            if not include_live and _writer_alive(p.name):
                 continue
             try:
-                p.unlink()
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p)  # an interrupted import's staging folder
+                else:
+                    p.unlink()
             except FileNotFoundError:
                 continue
             except OSError as exc:

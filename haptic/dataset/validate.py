@@ -319,7 +319,7 @@ def _first_line(exc: BaseException) -> str:
 
 def _check_open_file(c: _Collector, f: h5py.File, name: str, *, resample: bool) -> _Row | None:
     # the checked reader's layout checks, from metadata only: nothing is read before they pass
-    problems = grasp_file_problems(f, raw=True)
+    problems = grasp_file_problems(f)
     for p in problems:
         c.add("error", p.code, p.message, name, p.hint)
     if any(p.fatal for p in problems):

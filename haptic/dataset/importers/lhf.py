@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import uuid as uuidlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,7 +26,8 @@ import numpy as np
 from ... import __version__
 from ...errors import DatasetError
 from ...grasp import Grasp
-from ..store import DatasetStore
+from ...writes import temp_name, write_error
+from ..store import DatasetStore, fsync_dir
 
 DATASET_NAME = "lstm-haptic-fusion"
 KINESTHETIC_DIR = "Kinesthetic-Data"
@@ -136,9 +138,22 @@ def _load_var(path: Path, var: str, shape: tuple[int, ...], root: Path) -> np.nd
     a = np.asarray(mat[var])
     if a.shape != shape:
         return f"{var} has shape {a.shape}, expected {shape}"
+    # a file of the right shape but the wrong kind is not a grasp to skip quietly: the
+    # import stops and names it (nothing is imported)
+    if a.dtype.kind not in "biuf" or a.dtype.names:
+        raise DatasetError(f"{path}: {var} holds {_kind(a.dtype)} values, expected numbers",
+                           hint="the file is not from the published dataset; move it out and import again")
     if not np.all(np.isfinite(a)):
         return f"{var} holds NaN or Inf"
+    if var == TACTILE_VAR and (a.min() < 0 or a.max() > 1):
+        raise DatasetError(f"{path}: {var} values span {a.min():g}..{a.max():g}, expected 0..1 "
+                           "(raw / 255)", hint="the file is not from the published Tactile_Data_Norm; "
+                           "move it out and import again")
     return a
+
+
+def _kind(dt: np.dtype) -> str:
+    return {"U": "character", "S": "character", "O": "object", "c": "complex", "V": "structured"}.get(dt.kind, str(dt))
 
 
 def import_lhf(src: str | os.PathLike, dest: str | os.PathLike, *, objects: list[str] | None = None,
@@ -153,8 +168,39 @@ def import_lhf(src: str | os.PathLike, dest: str | os.PathLike, *, objects: list
     if not (root / KINESTHETIC_DIR).is_dir() and not (root / TACTILE_DIR).is_dir():
         raise DatasetError(f"{root} does not look like the LSTM-Haptic-Fusion dataset",
                            hint=f"expected the folders {KINESTHETIC_DIR}/ and {TACTILE_DIR}/ inside it")
-    store = DatasetStore(dest)
-    report = ImportReport(source=str(root), dest=str(store.path))
+    dest_path = Path(dest)
+    existing = DatasetStore(dest_path, create=False) if dest_path.exists() else None
+    # all or nothing: grasps go into a staging folder (a temporary name that 'haptic clean'
+    # knows) and reach the dataset only once every file has been converted
+    if existing is None:
+        dest_path.parent.mkdir(parents=True, exist_ok=True)
+        staging = dest_path.parent / temp_name(dest_path.name)
+    else:
+        staging = dest_path / temp_name("import")
+    try:
+        store = DatasetStore(staging)
+        report = _import_into(root, store, existing, dest_path, objects, max_objects, progress)
+        if existing is None:
+            os.replace(staging, dest_path)
+        else:
+            for p in store.grasp_paths():
+                os.replace(p, dest_path / p.name)
+            staging.rmdir()
+        fsync_dir(dest_path)
+        fsync_dir(dest_path.parent)
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise write_error(dest_path, exc, DatasetError, "the imported grasps into") from None
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return report
+
+
+def _import_into(root: Path, store: DatasetStore, existing: DatasetStore | None, dest: Path,
+                 objects: list[str] | None, max_objects: int | None,
+                 progress: Callable[[int, int, str], None] | None) -> ImportReport:
+    report = ImportReport(source=str(root), dest=str(dest))
     wanted = set(objects) if objects else None
     kin = _scan(root, KINESTHETIC_DIR, report, wanted)
     tac = _scan(root, TACTILE_DIR, report, wanted)
@@ -164,7 +210,7 @@ def import_lhf(src: str | os.PathLike, dest: str | os.PathLike, *, objects: list
     folders = sorted(set(kin) | set(tac))
     if max_objects is not None:
         folders = folders[:max_objects]
-    present = {p.name for p in store.grasp_paths()}
+    present = {p.name for p in existing.grasp_paths()} if existing is not None else set()
     todo = [(folder, n) for folder in folders
             for n in sorted(set(kin.get(folder, {})) | set(tac.get(folder, {})))]
     for i, (folder, n) in enumerate(todo):
