@@ -102,7 +102,7 @@ def check_archive(p: Path) -> None:
     try:
         with zipfile.ZipFile(p) as z:
             infos = z.infolist()
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError) as exc:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError):
         raise ModelError(f"{p}: not a loadable haptic model bundle (not a zip archive)",
                          hint="make one with 'haptic train'") from None
     if len(infos) > L.MAX_BUNDLE_ENTRIES:

@@ -136,8 +136,7 @@ def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
 def _verify_packed(a: GraspArrays, manifest: list[str], where: str) -> None:
     from .reader import Problem, value_problems
 
-    for name, arr, has in ((S.DS_KINESTHETIC, a.kinesthetic, a.has_kinesthetic),
-                           (S.DS_TACTILE, a.tactile, a.has_tactile)):
+    for name, arr in ((S.DS_KINESTHETIC, a.kinesthetic), (S.DS_TACTILE, a.tactile)):
         # absent rows are zeros, so the whole array can be checked without a copy
         p = next(iter(value_problems(name, arr)), None)
         if p is not None:

@@ -10,7 +10,7 @@ may declare under them costs at most the memory stated next to it.
 from __future__ import annotations
 
 #: rows of a packed file; ``load_arrays`` needs ~117 KB of tactile per row, so a pack at
-#: the limit takes ~2.4 GB to load (the published dataset has 1 035 rows)
+#: the limit takes ~2.4 GB to load (the published dataset: 1800 rows)
 MAX_PACK_ROWS = 20_000
 #: samples of one raw stream of a grasp file (100 Hz for 2.7 hours)
 MAX_RAW_SAMPLES = 1_000_000

@@ -19,10 +19,10 @@ import h5py
 import numpy as np
 
 from ..errors import DatasetError
+from ..writes import output_path
 from . import schema as S
 from .arrays import arrays_from_grasps, row_hashes
 from .reader import decode_checked, first_line
-from ..writes import output_path
 from .store import DatasetStore, fsync_dir
 
 #: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache

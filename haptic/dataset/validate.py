@@ -23,8 +23,14 @@ from ..grasp import KINESTHETIC_CHANNELS, Grasp
 from . import schema as S
 from .arrays import fingerprint_of, row_sha256
 from .hdf5io import _str_attr, decode_grasp
-from .reader import (array_problems, grasp_file_problems, grasp_value_problems, packed_file_problems,
-                     packed_source_file, value_problems)
+from .reader import (
+    array_problems,
+    grasp_file_problems,
+    grasp_value_problems,
+    packed_file_problems,
+    packed_source_file,
+    value_problems,
+)
 from .store import DatasetStore
 
 SEVERITIES = ("info", "warn", "error")
