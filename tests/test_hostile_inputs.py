@@ -78,7 +78,8 @@ def test_bad_grasp_file(results, case):
     skip = r["pack_skip"]
     assert skip["code"] == 0 and json.loads(skip["stdout"])["grasps"] == 2 * H.GOOD_PER_CLASS
     assert any(bad in ln and ln.startswith("skipped ") for ln in skip["stderr"].splitlines())
-    assert r["left_behind"] == [f"{case}-skip.h5"], r["left_behind"]  # no partial output
+    # no partial output and no temporaries: only the figure show drew
+    assert r["left_behind"] == ([f"{case}.png"] if case in H.SHOW_READS else []), r["left_behind"]
 
 
 @pytest.mark.parametrize("case", list(H.PACK_CASES) + ["truncated"])
