@@ -303,3 +303,21 @@ def test_import_refuses_and_imports_nothing(tmp_path, what):
         after = sorted(p.name for p in dest.iterdir()) if dest.exists() else None
         assert after == before  # nothing imported, no staging folder left
         assert not [p for p in dest.parent.iterdir() if p.name.startswith(".tmp-")]
+
+
+@pytest.mark.parametrize("resample_json", ['{"window_duration_s": "abc"}', '{"window_duration_s": 0}',
+                                           '{"window_duration_s": true}', '[1, 2]', '"text"',
+                                           '{"window_duration_s": 1e308}'])
+def test_show_with_a_strange_resample_json(tmp_path, resample_json):
+    import h5py
+    from click.testing import CliRunner
+
+    from haptic.cli import cli
+
+    ds = _small_dataset(tmp_path / "ds", 1)
+    p = next(ds.glob("*.h5"))
+    with h5py.File(p, "r+") as f:
+        f.attrs["resample_json"] = resample_json
+    res = CliRunner().invoke(cli, ["show", str(ds), p.name, "-o", str(tmp_path / "g.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "g.png").read_bytes()[:4] == b"\x89PNG"
