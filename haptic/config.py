@@ -151,6 +151,8 @@ def load_config(explicit: str | os.PathLike | None = None) -> RigConfig:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except ValueError:  # tomllib's int() of a number over 4300 digits
+        raise ConfigError(f"{path}: not valid TOML: a number has too many digits") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from None
     cfg = _build(RigConfig, data, str(path), path, "")
@@ -163,7 +165,16 @@ def parse_config(text: str, origin: str = "<string>") -> RigConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+    except ValueError:  # tomllib's int() of a number over 4300 digits
+        raise ConfigError(f"{origin}: not valid TOML: a number has too many digits") from None
     return _build(RigConfig, data, origin, None, "")
+
+
+def _shown(value) -> str:
+    """repr() for a message; an integer of thousands of digits would not even convert."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"<a {len(hex(value)) - 2}-hex-digit integer>"
+    return repr(value)
 
 
 def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
@@ -219,18 +230,22 @@ def _check_value(key: str, value: Any, typ, meta, origin: str):
     )
     if not ok:
         raise ConfigError(
-            f"{origin}: {key} = {value!r} has the wrong type",
+            f"{origin}: {key} = {_shown(value)} has the wrong type",
             hint=f"expected {_type_name(typ)}: {meta.get('help', '')}",
         )
     if typ is float:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(f"{origin}: {key} = {_shown(value)} is out of range",
+                              hint=f"allowed: {meta.get('min')} to {meta.get('max')}") from None
     choices = meta.get("choices")
     if choices is not None and value not in choices:
-        raise ConfigError(f"{origin}: {key} = {value!r} is not allowed",
+        raise ConfigError(f"{origin}: {key} = {_shown(value)} is not allowed",
                           hint="allowed: " + ", ".join(str(c) for c in choices))
     lo, hi = meta.get("min"), meta.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{origin}: {key} = {value!r} is out of range", hint=f"allowed: {lo} to {hi}")
+        raise ConfigError(f"{origin}: {key} = {_shown(value)} is out of range", hint=f"allowed: {lo} to {hi}")
     return value
 
 

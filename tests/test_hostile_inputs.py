@@ -321,3 +321,17 @@ def test_show_with_a_strange_resample_json(tmp_path, resample_json):
     res = CliRunner().invoke(cli, ["show", str(ds), p.name, "-o", str(tmp_path / "g.png")])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "g.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("value", ["9" * 5000, "-" + "9" * 5000, "0x" + "f" * 5000, "1e999", "9" * 300])
+def test_config_with_huge_numbers(tmp_path, value):
+    from click.testing import CliRunner
+
+    from haptic.cli import cli
+
+    p = tmp_path / "rig.toml"
+    p.write_text(f"[servos]\nbaudrate = {value}\n")
+    res = CliRunner().invoke(cli, ["config", "show", "--config", str(p)])
+    assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "rig.toml" in lines[0], lines
