@@ -94,7 +94,7 @@ def test_clean_dry_run_and_remove(ds):
     leftover = ds / f"{S.TEMP_PREFIX}abc.999999999.00{S.TEMP_SUFFIX}"
     leftover.write_bytes(b"x")
     r = _run("clean", str(ds), "--dry-run", "--json")
-    assert json.loads(r.output) == {"would_remove": [leftover.name]} and leftover.exists()
+    assert json.loads(r.output) == {"would_remove": [leftover.name], "kept_live": []} and leftover.exists()
     r = _run("clean", str(ds))
     assert r.exit_code == 0 and "removed 1" in r.output and not leftover.exists()
     assert len(DatasetStore(ds).grasp_paths()) == 6
