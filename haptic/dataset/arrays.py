@@ -103,7 +103,7 @@ def is_packed(path: str | os.PathLike) -> bool:
 def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
     """The arrays of a packed file, checked from its metadata before reading and, with
     ``verify``, every row hashed while loading and compared with the manifest and the
-    fingerprint (the rows are in memory anyway: ~0.2 s per 1000 rows)."""
+    fingerprint (the rows are in memory anyway: 0.5 s per 1000 rows on the shared 2-core VM at load 22)."""
     from .hdf5io import _str_attr
     from .reader import Problem, first_line, open_h5, packed_file_problems, strings
 
