@@ -63,10 +63,22 @@ def _check_writable(path: str) -> None:
                          "not writable", hint="create the folder or choose another -o")
 
 
-def _load(dataset: str):
+skip_invalid_option = click.option(
+    "--skip-invalid", is_flag=True,
+    help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr) "
+         "instead of stopping at the first. A packed file is verified whole either way.")
+
+
+def _load(dataset: str, skip_invalid: bool = False):
     from ..dataset.arrays import load_arrays
 
-    return load_arrays(dataset)
+    skipped: list = []
+    arrays = load_arrays(dataset, skip_invalid=skip_invalid, skipped=skipped)
+    for s in skipped:
+        click.echo(f"skipped {s.reason}", err=True)
+    if skipped:
+        click.echo(f"skipped {len(skipped)} invalid grasp file(s) of {dataset}", err=True)
+    return arrays
 
 
 def split_options(f):
@@ -102,7 +114,7 @@ def _load_any(path: str):
     """A dataset directory, a packed file, or one grasp file."""
     from pathlib import Path
 
-    from ..dataset.arrays import arrays_from_grasps, load_arrays
+    from ..dataset.arrays import arrays_from_grasps
 
     p = Path(path)
     if p.is_file():
@@ -113,7 +125,7 @@ def _load_any(path: str):
             kind = _str_attr(f.attrs, S.ATTR_FORMAT)
         if kind == S.FORMAT_GRASP:
             return arrays_from_grasps([read_grasp(p, raw=False)])
-    return load_arrays(path)
+    return _load(path)
 
 
 def _pct(x) -> str:
@@ -135,9 +147,10 @@ def register(cli: click.Group) -> None:
                   help="Write confusion.png, rates.png and evaluation.json here.")
     @click.option("--threads", type=click.IntRange(1), default=None,
                   help="torch CPU threads (1 gives the most reproducible timings).")
+    @skip_invalid_option
     @json_option
     def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by, test_share,
-                     seed, report_dir, threads, as_json):
+                     seed, report_dir, threads, skip_invalid, as_json):
         """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
 
         Prints mean, standard deviation and 95 % interval of the recognition rate per
@@ -158,7 +171,7 @@ def register(cli: click.Group) -> None:
 
         _threads(threads)
         spec = SplitSpec(split_kind, group_by, test_share, train_per_class)
-        arrays = _load(dataset)
+        arrays = _load(dataset, skip_invalid)
         t0 = time.perf_counter()
         with _progress(True) as prog:
             bars = _Bars(prog, repeats)
@@ -217,8 +230,9 @@ def register(cli: click.Group) -> None:
                   help="Train on N grasps per object, drawn with --seed (default: all grasps).")
     @click.option("--seed", type=int, default=0, show_default=True)
     @click.option("--threads", type=click.IntRange(1), default=None)
+    @skip_invalid_option
     @json_option
-    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, as_json):
+    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, skip_invalid, as_json):
         """Train both networks and the fusers; save them as one model bundle."""
         from ..classify.bundle import save_bundle
         from ..classify.deploy import train_bundle
@@ -226,7 +240,7 @@ def register(cli: click.Group) -> None:
 
         _threads(threads)
         _check_writable(model_path)
-        arrays = _load(dataset)
+        arrays = _load(dataset, skip_invalid)
         with _progress(True) as prog:
             bars = _Bars(prog, None)
             state = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
