@@ -51,8 +51,9 @@ def paper_estimate(arrays, args, scale: float) -> tuple[list[float], dict]:
         kinesthetic=dataclasses.replace(full.kinesthetic, config=scaled(full.kinesthetic.config)),
         fusion=scaled(full.fusion))
     stamps: dict[str, list[float]] = {}
-    epochs_full = {"tactile": full.tactile.config.epochs, "kinesthetic": full.kinesthetic.config.epochs,
-                   "neural fusion": full.fusion.epochs}
+    epochs_full = {"tactile network": full.tactile.config.epochs,
+                   "kinesthetic network": full.kinesthetic.config.epochs,
+                   "fusion network": full.fusion.epochs}
 
     def progress(stage, done, total):
         stamps.setdefault(stage, []).append(time.perf_counter())
@@ -64,7 +65,8 @@ def paper_estimate(arrays, args, scale: float) -> tuple[list[float], dict]:
     detail = {}
     for stage, ts in stamps.items():
         per_epoch = statistics.median(b - a for a, b in zip(ts, ts[1:], strict=False))
-        n_full = epochs_full[stage.split(" (")[0]]
+        # "repetition 1/1 · kinesthetic network, neural arm" -> "kinesthetic network"
+        n_full = epochs_full[stage.split(" · ")[-1].split(",")[0]]
         extra = per_epoch * (n_full - len(ts))
         estimate += extra
         detail[stage] = {"epochs_run": len(ts), "epochs_preset": n_full, "seconds_per_epoch": per_epoch}

@@ -121,42 +121,67 @@ def score(post: Posteriors, labels: np.ndarray) -> ClassifierResult | None:
     return ClassifierResult(list(post.classes), float((pred == truth).mean()), int(keep.sum()), conf)
 
 
+def run_repetition(arrays: GraspArrays, preset: Preset, plan: SplitPlan, seed: int,
+                   progress: Progress | None = None) -> Repetition:
+    """One repetition: the split ``plan`` draws with ``seed``, everything ``preset`` trains, the
+    test rates. A pure function of its arguments (top level, picklable), so that a process pool
+    or a Ray cluster runs exactly what the serial loop runs."""
+    t0 = time.perf_counter()
+    sp = plan.split(seed)
+    inner = plan.group_ids if plan.spec.kind == "grouped" else None
+    ts = fit_set(arrays, sp.train, preset, seed, progress, group_ids=inner)
+    posts = ts.predict(arrays, sp.test)
+    results = {}
+    for name, post in posts.items():
+        res = score(post, arrays.labels)
+        if res is not None:
+            results[name] = res
+    # kinesthetic over the fused objects only: how much of the fusion's gain is tactile
+    if "bayesian" in posts and "kinesthetic" in posts:
+        kp = posts["kinesthetic"]
+        fused = set(posts["bayesian"].rows.tolist())
+        sel = np.array([row in fused for row in kp.rows])
+        common = posts["bayesian"].classes
+        if sel.any():
+            sub = Posteriors(kp.rows[sel], kp.classes, kp.proba[sel])
+            res = score(sub, arrays.labels)
+            if res is not None and set(common) <= set(kp.classes):
+                results["kinesthetic_fused_objects"] = res
+    leaked = dict(sp.leaked)
+    leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
+    return Repetition(seed, time.perf_counter() - t0, results, leaked, sp.train_only)
+
+
 def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_per_class: int = 15,
              seed: int = 0, progress: Progress | None = None,
              on_repetition: Callable[[int, Repetition], None] | None = None,
-             split: SplitSpec | None = None) -> Evaluation:
+             split: SplitSpec | None = None,
+             jobs: int = 1, backend: str = "local", address: str | None = None,
+             threads: int | None = None, device: str | None = None) -> Evaluation:
     """``split`` None: the paper's protocol with ``train_per_class`` (the CLI's default is the
-    grouped split, see protocol.py)."""
+    grouped split, see protocol.py). ``jobs`` > 1 or ``backend="ray"`` run the repetitions in
+    parallel (see :mod:`.parallel`); they come back in seed order whatever order they finish in."""
     spec = split or SplitSpec("paper", train_per_class=train_per_class)
     plan = SplitPlan(arrays, spec)
     ev = Evaluation(preset.name, train_per_class, seed, arrays.fingerprint,
                     split={**spec.to_dict(), "groups_per_object": plan.groups_per_object(),
                            "grasps_with_session": plan.sessions_known})
-    for r, s in enumerate(repetition_seeds(seed, repeats)):
-        t0 = time.perf_counter()
-        sp = plan.split(s)
-        inner = plan.group_ids if spec.kind == "grouped" else None
-        ts = fit_set(arrays, sp.train, preset, s, progress, group_ids=inner)
-        posts = ts.predict(arrays, sp.test)
-        results = {}
-        for name, post in posts.items():
-            res = score(post, arrays.labels)
-            if res is not None:
-                results[name] = res
-        # kinesthetic over the fused objects only: how much of the fusion's gain is tactile
-        if "bayesian" in posts and "kinesthetic" in posts:
-            kp = posts["kinesthetic"]
-            fused = set(posts["bayesian"].rows.tolist())
-            sel = np.array([row in fused for row in kp.rows])
-            common = posts["bayesian"].classes
-            if sel.any():
-                sub = Posteriors(kp.rows[sel], kp.classes, kp.proba[sel])
-                res = score(sub, arrays.labels)
-                if res is not None and set(common) <= set(kp.classes):
-                    results["kinesthetic_fused_objects"] = res
-        leaked = dict(sp.leaked)
-        leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
-        rep = Repetition(s, time.perf_counter() - t0, results, leaked, sp.train_only)
+    seeds = repetition_seeds(seed, repeats)
+    if jobs > 1 or backend != "local":
+        from .parallel import run_parallel
+
+        ev.repetitions.extend(run_parallel(arrays, preset, plan, seeds, jobs=jobs,
+                                           backend=backend, address=address, threads=threads,
+                                           device=device, progress=progress,
+                                           on_repetition=on_repetition))
+        return ev
+    from .parallel import rep_label
+
+    for r, s in enumerate(seeds):
+        def labelled(stage: str, done: int, total: int, _r: int = r) -> None:
+            progress(rep_label(_r, repeats, stage), done, total)
+
+        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None)
         ev.repetitions.append(rep)
         if on_repetition is not None:
             on_repetition(r, rep)

@@ -204,7 +204,7 @@ class NeuralFusion(_Fuser):
 
     def fit(self, proba_a, proba_b, y: Sequence[str], *, classes_a: Sequence[str],
             classes_b: Sequence[str], val_mask: np.ndarray | None = None,
-            progress=None, stage: str = "neural fusion") -> NeuralFusion:
+            progress=None, stage: str = "fusion network") -> NeuralFusion:
         import torch
 
         from .models import FusionMLP

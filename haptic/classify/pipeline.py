@@ -124,7 +124,8 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
     out = TrainedSet(preset.name)
     for k, m in enumerate(mods):
         spec = getattr(preset, m)
-        out.base[m] = _fit_modality(spec, m, arrays, train_rows, preset, seed * 100 + k, progress, m)
+        out.base[m] = _fit_modality(spec, m, arrays, train_rows, preset, seed * 100 + k, progress,
+                                  f"{m} network")
     if len(mods) < 2:
         return out
     t, k = out.base["tactile"], out.base["kinesthetic"]
@@ -159,7 +160,8 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
             spec = replace(spec, config=replace(spec.config,
                                                              min_steps_per_class=preset.neural_arm_min_steps))
         out.neural_base[m] = _fit_modality(spec, m, arrays, base_rows, preset,
-                                           seed * 100 + 10 + j, progress, f"{m} (neural arm)")
+                                           seed * 100 + 10 + j, progress,
+                                           f"{m} network, neural arm")
     both = fusion_rows[arrays.has_tactile[fusion_rows] & arrays.has_kinesthetic[fusion_rows]]
     nt, nk = out.neural_base["tactile"], out.neural_base["kinesthetic"]
     pt = _proba(nt, arrays, "tactile", both)

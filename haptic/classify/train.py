@@ -23,6 +23,27 @@ from .models import build
 
 #: progress(stage, done, total): called after every epoch
 Progress = Callable[[str, int, int], None]
+DEVICES = ("cpu", "cuda", "auto")
+#: where networks train; the networks return to the CPU after training, so a bundle saved
+#: from a GPU run loads anywhere and prediction runs on the CPU unless a device is set
+_device = torch.device("cpu")
+
+
+def set_device(name: str) -> torch.device:
+    """``cpu``, ``cuda`` (an error where there is none) or ``auto`` (cuda when present)."""
+    global _device
+    if name not in DEVICES:
+        raise ModelError(f"unknown device {name!r}", hint="use cpu, cuda or auto")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ModelError("--device cuda: torch sees no CUDA GPU on this machine",
+                         hint="use --device cpu (or auto), or install a CUDA build of torch")
+    _device = torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available())
+                           else "cpu")
+    return _device
+
+
+def current_device() -> torch.device:
+    return _device
 
 
 @dataclass(frozen=True)
@@ -115,7 +136,9 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
                 progress: Progress | None = None, stage: str = "") -> FitHistory:
     """Train ``net`` in place on prepared inputs ``x`` and class indices ``y``."""
     torch.manual_seed(seed)
-    gen = torch.Generator().manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)  # on the CPU: the same draws on every device
+    dev = current_device()
+    net.to(dev)
     opt = make_optimizer(cfg, net.parameters())
     steps_per_epoch = len(_batches(len(x), cfg.batch_size, torch.Generator().manual_seed(0)))
     min_steps = math.ceil(cfg.min_steps_per_class * int(torch.unique(y).numel()))
@@ -134,14 +157,14 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
         net.train()
         total, count = 0.0, 0
         for idx in _batches(len(x), cfg.batch_size, gen):
-            xb = _augment(x[idx], cfg, gen)
+            xb = _augment(x[idx], cfg, gen).to(dev)
+            yb = y[idx].to(dev)
             out = net(xb)
             if out.dim() == 3:  # an ensemble in one module: each member's own loss
-                yb = y[idx].repeat_interleave(out.shape[1])
-                loss = F.cross_entropy(out.reshape(-1, out.shape[2]), yb,
+                loss = F.cross_entropy(out.reshape(-1, out.shape[2]), yb.repeat_interleave(out.shape[1]),
                                        label_smoothing=cfg.label_smoothing) * out.shape[1]
             else:
-                loss = F.cross_entropy(out, y[idx], label_smoothing=cfg.label_smoothing)
+                loss = F.cross_entropy(out, yb, label_smoothing=cfg.label_smoothing)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -170,6 +193,7 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
     if best_state is not None:
         net.load_state_dict(best_state)
     net.eval()
+    net.to("cpu")
     return hist
 
 
@@ -182,15 +206,16 @@ def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256)
     """Eval-mode log-posteriors (log-softmax), averaged over the mirror when trained with it."""
     was_training = net.training
     net.eval()
+    dev = next(net.parameters()).device
     outs = []
     with torch.no_grad():
         for i in range(0, len(x), batch):
-            xb = x[i:i + batch]
+            xb = x[i:i + batch].to(dev)
             views = [xb] if not cfg.mirror else [xb, xb[:, MIRROR_CHANNELS]]
             views = [_shift(v, k) for k in range(-cfg.tta_shifts, cfg.tta_shifts + 1) for v in views]
             # all views in one forward call: one grasp costs one batched pass, not many
             p = _member_mean(net(torch.cat(views))).reshape(len(views), len(xb), -1).mean(0)
-            outs.append(p)
+            outs.append(p.cpu())
     net.train(was_training)
     p = torch.cat(outs) if outs else torch.zeros(0, 0)
     return torch.log(p.clamp_min(1e-30))
@@ -236,7 +261,7 @@ class ModalityClassifier:
                 net.memorise(x, y)
             name = stage or self.modality
             if self.config.ensemble > 1:
-                name = f"{name} {k + 1}/{self.config.ensemble}"
+                name = f"{name}, seed {k + 1} of {self.config.ensemble}"
             hist = fit_network(net, x, y, self.config, seed=seed + 7919 * k, x_val=xv, y_val=yv,
                                progress=progress, stage=name)
             self.nets.append(net)
@@ -248,6 +273,8 @@ class ModalityClassifier:
         if not self.nets:
             raise ModelError(f"{self.modality} classifier is not trained")
         x = self.transform(raw)
+        for net in self.nets:
+            net.to(current_device())
         p = sum(_logits(net, x, self.config).exp() for net in self.nets) / len(self.nets)
         p = p.double().numpy()
         return p / p.sum(1, keepdims=True)
@@ -258,7 +285,7 @@ class ModalityClassifier:
             "modality": self.modality, "arch": self.arch, "hparams": dict(self.hparams),
             "transform": self.transform.name, "transform_state": self.transform.state(),
             "config": self.config.to_dict(), "classes": list(self.classes),
-            "nets": [{k: v.detach().clone() for k, v in n.state_dict().items()} for n in self.nets],
+            "nets": [{k: v.detach().cpu().clone() for k, v in n.state_dict().items()} for n in self.nets],
         }
 
     @classmethod

@@ -18,36 +18,67 @@ def _threads(n: int | None) -> None:
         torch.set_num_threads(n)
 
 
+def _device(name: str) -> None:
+    from ..classify.train import set_device
+
+    set_device(name)
+
+
+def device_option(f):
+    return click.option("--device", type=click.Choice(("cpu", "cuda", "auto")), default="cpu",
+                        show_default=True,
+                        help="Where the networks run; auto picks cuda when torch sees a GPU. "
+                             "Results on cuda differ from cpu in the last digits.")(f)
+
+
 @contextlib.contextmanager
 def _progress(enabled: bool = True):
     """A rich progress display on stderr: one bar for the repetitions, one for the epochs."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
 
     console = Console(stderr=True)
-    prog = Progress(TextColumn("{task.description:<34}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), console=console, transient=True,
+    prog = Progress(TextColumn("{task.description:<52}"), BarColumn(bar_width=24),
+                    MofNCompleteColumn(), TextColumn("elapsed"), TimeElapsedColumn(),
+                    TextColumn("left"), TimeRemainingColumn(), console=console, transient=True,
                     disable=not (enabled and console.is_terminal))
     with prog:
         yield prog
 
 
 class _Bars:
+    """One bar for the repetitions, one per running repetition (or training run) for its epochs.
+
+    Stage labels come from the pipeline ("tactile network, neural arm") prefixed with their
+    repetition ("repetition 3/20 · ..."); parallel repetitions get a bar each.
+    """
+
     def __init__(self, prog, repeats: int | None) -> None:
         self.prog = prog
-        self.reps = prog.add_task("repetitions", total=repeats) if repeats else None
-        self.epochs = prog.add_task("epochs", total=1)
-        self.stage = None
+        self.reps = prog.add_task("repetitions done", total=repeats) if repeats else None
+        self.bars: dict[str, list] = {}  #: key -> [task id, description, finished]
+        self.done = 0
 
     def epoch(self, stage: str, done: int, total: int) -> None:
-        if stage != self.stage:
-            self.stage = stage
-            self.prog.reset(self.epochs, total=total, description=stage)
-        self.prog.update(self.epochs, completed=done)
+        key = stage.split(" · ")[0] if " · " in stage else ""
+        desc = stage.replace(" · ", ": ") + " epochs"
+        bar = self.bars.get(key)
+        if bar is None:
+            self.bars[key] = bar = [self.prog.add_task(desc, total=total), desc, False]
+        elif bar[1] != desc:
+            self.prog.reset(bar[0], total=total, description=desc)
+            bar[1] = desc
+        self.prog.update(bar[0], completed=done)
+        bar[2] = done >= total
 
     def repetition(self, r: int, rep) -> None:
+        self.done += 1
         if self.reps is not None:
-            self.prog.update(self.reps, completed=r + 1)
+            self.prog.update(self.reps, completed=self.done)
+        # the finished repetition's bar goes (its last network, the fusion's, has finished)
+        for key in [k for k, b in self.bars.items() if k.startswith("repetition ") and b[2]]:
+            self.prog.remove_task(self.bars.pop(key)[0])
 
 
 def _check_writable(path: str) -> None:
@@ -134,10 +165,22 @@ def register(cli: click.Group) -> None:
     @click.option("--report", "report_dir", type=click.Path(file_okay=False), default=None,
                   help="Write confusion.png, rates.png and evaluation.json here.")
     @click.option("--threads", type=click.IntRange(1), default=None,
-                  help="torch CPU threads (1 gives the most reproducible timings).")
+                  help="torch CPU threads per repetition  [default: 1]. The results depend on it "
+                       "(the last digits of a sum), not on --jobs.")
+    @click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
+                  help="Repetitions run at once, each in its own process (or Ray task). "
+                       "The results do not depend on it.")
+    @click.option("--backend", type=click.Choice(("local", "ray")), default="local",
+                  show_default=True,
+                  help="local: a process pool on this machine; ray: Ray tasks "
+                       "(pip install 'haptic[ray]').")
+    @click.option("--address", default=None, metavar="ADDR",
+                  help="The Ray cluster to use (e.g. ray://head:10001 or auto); default: start "
+                       "a local one with --jobs CPUs.")
+    @device_option
     @json_option
     def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by, test_share,
-                     seed, report_dir, threads, as_json):
+                     seed, report_dir, threads, jobs, backend, address, device, as_json):
         """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
 
         Prints mean, standard deviation and 95 % interval of the recognition rate per
@@ -153,17 +196,27 @@ def register(cli: click.Group) -> None:
         import time
 
         from ..classify.evaluate import evaluate
+        from ..classify.parallel import DEFAULT_THREADS, oversubscribed
         from ..classify.presets import get_preset
         from ..classify.protocol import SplitSpec
 
+        if address and backend != "ray":
+            raise click.UsageError("--address needs --backend ray")
+        threads = threads or DEFAULT_THREADS
+        note = oversubscribed(jobs, threads)
+        if note:
+            click.echo(note, err=True)
         _threads(threads)
         spec = SplitSpec(split_kind, group_by, test_share, train_per_class)
+        _device(device)
         arrays = _load(dataset)
         t0 = time.perf_counter()
         with _progress(True) as prog:
             bars = _Bars(prog, repeats)
             ev = evaluate(arrays, get_preset(preset), repeats=repeats, train_per_class=train_per_class,
-                          seed=seed, progress=bars.epoch, on_repetition=bars.repetition, split=spec)
+                          seed=seed, progress=bars.epoch, on_repetition=bars.repetition, split=spec,
+                          jobs=jobs, backend=backend, address=address, threads=threads,
+                          device=device)
         seconds = time.perf_counter() - t0
         summary = ev.summary()
         paths = {}
@@ -173,7 +226,9 @@ def register(cli: click.Group) -> None:
             paths = write_report(ev, report_dir, extra={"seconds": seconds})
         if as_json:
             print_json({"preset": preset, "repeats": repeats, "train_per_class": train_per_class,
-                        "seed": seed, "seconds": seconds, "dataset_fingerprint": arrays.fingerprint,
+                        "seed": seed, "seconds": seconds, "jobs": jobs, "backend": backend,
+                        "threads_per_job": threads, "device": device,
+                        "dataset_fingerprint": arrays.fingerprint,
                         "split": ev.split, "leaked": ev.leaked(), "train_only": ev.train_only(),
                         "summary": summary, "report": paths,
                         "repetitions": [{"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
@@ -187,7 +242,7 @@ def register(cli: click.Group) -> None:
         how = (f"{train_per_class} training grasps per object" if split_kind == "paper" else
                f"grouped by {group_by}, test share {test_share:g}")
         table = Table(title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
-                            f"({seconds:.0f} s)")
+                            f"({seconds:.0f} s, {jobs} job(s))")
         for col in ("classifier", "objects", "test grasps", "mean %", "std %", "95 % interval"):
             table.add_column(col, justify="left" if col == "classifier" else "right")
         for name, s in summary.items():
@@ -216,15 +271,17 @@ def register(cli: click.Group) -> None:
     @click.option("--train-per-class", type=click.IntRange(1), default=None,
                   help="Train on N grasps per object, drawn with --seed (default: all grasps).")
     @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--threads", type=click.IntRange(1), default=None)
+    @click.option("--threads", type=click.IntRange(1), default=None, help="torch CPU threads.")
+    @device_option
     @json_option
-    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, as_json):
+    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, device, as_json):
         """Train both networks and the fusers; save them as one model bundle."""
         from ..classify.bundle import save_bundle
         from ..classify.deploy import train_bundle
         from ..classify.presets import get_preset
 
         _threads(threads)
+        _device(device)
         _check_writable(model_path)
         arrays = _load(dataset)
         with _progress(True) as prog:
@@ -265,8 +322,9 @@ def register(cli: click.Group) -> None:
                   help="Skip the grasps the model was trained on.")
     @click.option("--jsonl", is_flag=True,
                   help="One JSON object per grasp and line, then one summary line.")
+    @device_option
     @json_option
-    def predict_cmd(model_path, dataset, top, only_unseen, jsonl, as_json):
+    def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
         """Recognise the objects of grasps with a trained model.
 
         MODEL is a bundle from 'haptic train' or a bundled model's name (lhf: trained on the
@@ -277,6 +335,8 @@ def register(cli: click.Group) -> None:
         import json
 
         from ..classify.bundle import load_bundle, resolve_model
+
+        _device(device)
         from ..classify.deploy import predict_dataset
 
         state = load_bundle(resolve_model(model_path))
