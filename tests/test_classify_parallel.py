@@ -8,9 +8,9 @@ import json
 
 import numpy as np
 import pytest
+from _classify_toy import toy_arrays, write_dataset
 from click.testing import CliRunner
 
-from _classify_toy import toy_arrays, write_dataset
 from haptic.classify.evaluate import evaluate
 from haptic.classify.presets import get_preset
 from haptic.cli import cli

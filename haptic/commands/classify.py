@@ -35,8 +35,14 @@ def device_option(f):
 def _progress(enabled: bool = True):
     """A rich progress display on stderr: one bar for the repetitions, one for the epochs."""
     from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     console = Console(stderr=True)
     prog = Progress(TextColumn("{task.description:<52}"), BarColumn(bar_width=24),
