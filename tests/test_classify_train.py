@@ -107,8 +107,9 @@ def test_same_seed_same_figures(tmp_path):
     from haptic.classify.report import write_report
 
     paths = write_report(ev1, tmp_path / "rep")
-    for k in ("confusion", "rates"):
+    for k in ("confusion", "rates", "confusion_tactile", "confusion_bayesian"):
         assert open(paths[k], "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+        assert open(paths[f"{k}_pdf"], "rb").read(5) == b"%PDF-"
     doc = json.loads(open(paths["json"]).read())
     assert [r["seed"] for r in doc["repetitions"]] == [5, 6]
     assert doc["repetitions"][1]["results"]["bayesian"]["n"] == 9

@@ -18,12 +18,56 @@ TITLES = {"tactile": "Tactile", "kinesthetic": "Kinesthetic", "neural": "Neural 
 CONFUSION_ORDER = ("tactile", "kinesthetic", "neural", "bayesian", "loglinear")
 
 
-def _pretty(label: str) -> str:
-    return label.replace("_", " ").strip()
+#: a journal's column width (IEEE: 3.5 in) and page width (7.16 in)
+COLUMN_IN = 3.5
+PAGE_IN = 7.16
+#: figure formats written side by side: PNG to look at, PDF (vector) for the paper
+FORMATS = ("png", "pdf")
+#: below this many repetitions a box plot is degenerate: the rates are shown as points
+MIN_BOX = 5
+_STYLE = {"font.size": 6, "axes.titlesize": 6.5, "axes.labelsize": 6, "xtick.labelsize": 4.5,
+          "ytick.labelsize": 4.5, "legend.fontsize": 5.5, "pdf.fonttype": 42,
+          "font.family": "DejaVu Sans"}
+
+
+def _save(fig, out: Path, stem: str, paths: dict[str, str], key: str, dpi: int = 300) -> None:
+    for fmt in FORMATS:
+        p = out / f"{stem}.{fmt}"
+        # tight: the matrices are square, so the figure is as wide as asked and no taller
+        # than its content
+        fig.savefig(p, dpi=dpi, bbox_inches="tight", pad_inches=0.03)
+        paths[key if fmt == "png" else f"{key}_{fmt}"] = str(p)
+
+
+def _matrix(ax, classes: list[str], m: np.ndarray, *, numbers: bool, ylabels: bool = True):
+    """One mean confusion matrix, object names as written (no underscore rewriting)."""
+    im = ax.imshow(m * 100, vmin=0, vmax=100, cmap="Blues", interpolation="nearest")
+    k = len(classes)
+    ax.set_xticks(range(k), classes, rotation=90)
+    ax.set_yticks(range(k), classes if ylabels else [])
+    ax.tick_params(length=1.5, width=0.4, pad=1)
+    for sp in ax.spines.values():
+        sp.set_linewidth(0.4)
+    if numbers:
+        for i in range(k):
+            for j in range(k):
+                if m[i, j] >= 0.005:
+                    ax.text(j, i, f"{m[i, j] * 100:.0f}", ha="center", va="center", fontsize=4,
+                            color="white" if m[i, j] > 0.5 else "black")
+    return im
+
+
+def _title(ev: Evaluation, name: str, summary: dict) -> str:
+    k = len(ev.mean_confusion(name)[0])
+    return f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} % ({k} objects)"
 
 
 def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None = None) -> dict[str, str]:
-    """Write ``confusion.png``, ``rates.png`` and ``evaluation.json``; return their paths."""
+    """Write the figures (PNG and PDF) and ``evaluation.json``; return their paths.
+
+    ``confusion_<classifier>``: one mean confusion matrix at column width;
+    ``confusion``: all of them on one page-wide figure; ``rates``: the per-repetition rates.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -34,59 +78,89 @@ def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None 
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise HapticError(f"cannot create the report folder {out}: {exc.strerror or exc}") from None
-    paths = {}
+    paths: dict[str, str] = {}
     names = [n for n in CONFUSION_ORDER if n in ev.names()]
-
-    # --- Fig. 5: mean row-normalised confusion per classifier ---------------------------
-    cols = 2 if len(names) <= 4 else 3
-    rows = int(np.ceil(len(names) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(7.5 * cols, 7.0 * rows), squeeze=False)
     summary = ev.summary()
-    for ax in axes.flat[len(names):]:
-        ax.axis("off")
-    for ax, name in zip(axes.flat, names, strict=False):
-        classes, m = ev.mean_confusion(name)
-        im = ax.imshow(m * 100, vmin=0, vmax=100, cmap="Blues")
-        k = len(classes)
-        ax.set_xticks(range(k), [_pretty(c) for c in classes], rotation=90, fontsize=6)
-        ax.set_yticks(range(k), [_pretty(c) for c in classes], fontsize=6)
-        ax.set_xlabel("predicted object")
-        ax.set_ylabel("true object")
-        ax.set_title(f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} % "
-                     f"({k} objects)")
-        if k <= 24:
-            for i in range(k):
-                for j in range(k):
-                    if m[i, j] >= 0.005:
-                        ax.text(j, i, f"{m[i, j] * 100:.0f}", ha="center", va="center", fontsize=4.5,
-                                color="white" if m[i, j] > 0.5 else "black")
-        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="% of the true object's grasps")
-    fig.suptitle(f"Mean confusion over {len(ev.repetitions)} repetitions, preset {ev.preset}, "
-                 f"{split_words(ev)}")
-    fig.tight_layout()
-    paths["confusion"] = str(out / "confusion.png")
-    fig.savefig(paths["confusion"], dpi=130)
-    plt.close(fig)
+    what = (f"mean over {len(ev.repetitions)} repetition{'s' if len(ev.repetitions) != 1 else ''}, "
+            f"preset {ev.preset}, {split_words(ev)}")
+    with plt.rc_context(_STYLE):
+        # --- Fig. 5, one classifier per figure, at column width ----------------------------
+        for name in names:
+            classes, m = ev.mean_confusion(name)
+            fig, ax = plt.subplots(figsize=(COLUMN_IN, COLUMN_IN + 0.2), layout="constrained")
+            im = _matrix(ax, classes, m, numbers=len(classes) <= 12)
+            ax.set_xlabel("predicted object")
+            ax.set_ylabel("true object")
+            ax.set_title(f"{_title(ev, name, summary)}\n{what}", fontsize=5.5)
+            cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02, shrink=0.8)
+            cb.set_label("% of the true object's test grasps", fontsize=5)
+            cb.ax.tick_params(labelsize=4.5, length=1.5, width=0.4)
+            cb.outline.set_linewidth(0.4)
+            _save(fig, out, f"confusion_{name}", paths, f"confusion_{name}")
+            plt.close(fig)
 
-    # --- Fig. 7: per-repetition recognition rates -----------------------------------------
-    box = [n for n in ev.names()]
-    fig, ax = plt.subplots(figsize=(1.6 * len(box) + 2, 4.8))
-    data = [ev.rates(n) * 100 for n in box]
-    ax.boxplot(data, showmeans=True)
-    ax.set_xticks(range(1, len(box) + 1), [TITLES.get(n, n).replace(" (", "\n(") for n in box],
-                  fontsize=8)
-    rng = np.random.default_rng(0)
-    for i, d in enumerate(data, start=1):
-        ax.scatter(i + rng.uniform(-0.12, 0.12, len(d)), d, s=8, alpha=0.5, color="tab:gray")
-    ax.set_ylabel("recognition rate (%)")
-    ax.grid(axis="y", alpha=0.3)
-    ax.set_title(f"Recognition rate over {len(ev.repetitions)} repetitions (preset {ev.preset}, "
-                 f"{split_words(ev)})")
-    fig.tight_layout()
-    paths["rates"] = str(out / "rates.png")
-    fig.savefig(paths["rates"], dpi=130)
-    plt.close(fig)
+        # --- all of them on one page-wide figure: no empty panels ----------------------------
+        if names:
+            top = [n for n in names if n in ("tactile", "kinesthetic")]
+            bottom = [n for n in names if n not in top]
+            rows = [r for r in (top, bottom) if r]
+            heights = [3.0 if len(r) <= 2 else 2.3 for r in rows]
+            fig = plt.figure(figsize=(PAGE_IN, sum(heights) + 0.9), layout="constrained")
+            # 6 columns: two panels of 3 on the modality row, three of 2 on the fusion row
+            gs = fig.add_gridspec(len(rows), 6, height_ratios=heights)
+            im, first_row = None, []
+            for r, row in enumerate(rows):
+                span = 6 // len(row)
+                shared = len({tuple(ev.mean_confusion(n)[0]) for n in row}) == 1
+                for j, name in enumerate(row):
+                    ax = fig.add_subplot(gs[r, j * span:(j + 1) * span])
+                    classes, m = ev.mean_confusion(name)
+                    im = _matrix(ax, classes, m, numbers=False, ylabels=not shared or j == 0)
+                    ax.set_title(_title(ev, name, summary))
+                    ax.set_xlabel("predicted object")
+                    if j == 0:
+                        ax.set_ylabel("true object")
+                    if r == 0:
+                        first_row.append(ax)
+            cb = fig.colorbar(im, ax=first_row, fraction=0.02, pad=0.01, shrink=0.6)
+            cb.set_label("% of the true object's test grasps")
+            cb.ax.tick_params(labelsize=5)
+            fig.suptitle(f"Mean confusion matrices ({what})", fontsize=7)
+            _save(fig, out, "confusion", paths, "confusion")
+            plt.close(fig)
 
+        # --- Fig. 7: per-repetition recognition rates ----------------------------------------
+        box = list(ev.names())
+        data = [ev.rates(n) * 100 for n in box]
+        fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.4), layout="constrained")
+        few = len(ev.repetitions) < MIN_BOX
+        if not few:
+            ax.boxplot(data, widths=0.55, showmeans=True, flierprops={"markersize": 2},
+                       meanprops={"markersize": 3}, medianprops={"linewidth": 0.8},
+                       boxprops={"linewidth": 0.6}, whiskerprops={"linewidth": 0.6},
+                       capprops={"linewidth": 0.6})
+        rng = np.random.default_rng(0)
+        for i, d in enumerate(data, start=1):
+            jitter = rng.uniform(-0.12, 0.12, len(d)) if len(d) > 1 else np.zeros(len(d))
+            ax.scatter(i + jitter, d, s=9 if few else 4, alpha=0.9 if few else 0.5,
+                       color="tab:blue" if few else "tab:gray", zorder=3, linewidths=0,
+                       label="one repetition" if i == 1 else None)
+            if few:
+                ax.hlines(d.mean(), i - 0.25, i + 0.25, color="black", linewidth=0.8,
+                          label="mean" if i == 1 else None)
+        if few:
+            ax.legend(loc="best", frameon=False)
+        ax.set_xticks(range(1, len(box) + 1),
+                      [TITLES.get(n, n).replace(" (", "\n(").replace(" fusion", "\nfusion")
+                       for n in box], fontsize=5)
+        ax.set_xlim(0.4, len(box) + 0.6)
+        ax.set_ylabel("recognition rate (%)")
+        ax.grid(axis="y", alpha=0.3, linewidth=0.4)
+        ax.set_title(f"Recognition rate per repetition ({len(ev.repetitions)} repetitions, "
+                     f"preset {ev.preset},\n{split_words(ev)})",
+                     fontsize=6)
+        _save(fig, out, "rates", paths, "rates")
+        plt.close(fig)
     paths["json"] = str(out / "evaluation.json")
     doc = ev.to_dict()
     if extra:
