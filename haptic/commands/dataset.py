@@ -173,21 +173,31 @@ def pack_cmd(dataset: str, output: str, as_json: bool) -> None:
 
 @click.command("show")
 @click.argument("dataset", type=_DATASET)
-@click.argument("grasp")
+@click.argument("grasp", required=False)
 @click.option("-o", "--output", default="grasp.png", show_default=True, type=click.Path(dir_okay=False),
-              help="PNG to write.")
-def show_cmd(dataset: str, grasp: str, output: str) -> None:
-    """Draw one GRASP (uuid, unique uuid prefix, or file name) like the paper's Fig. 2."""
+              help="Figure to write: .png, .pdf or .svg.")
+def show_cmd(dataset: str, grasp: str | None, output: str) -> None:
+    """Draw one GRASP (uuid, unique uuid prefix, or file name) like the paper's Fig. 2.
+
+    Without GRASP, the dataset's first grasp (by file name); 'haptic info DATASET --grasps'
+    lists them. Tactile frames are coloured on the grasp's own range, shown on the colour bar.
+    """
     from pathlib import Path
 
     from ..dataset.figure import grasp_figure
 
     if Path(dataset).is_file():
-        g = _grasp_from_packed(dataset, grasp)
+        g = _grasp_from_packed(dataset, grasp or "")
     else:
         from ..dataset.store import DatasetStore
 
-        g = DatasetStore(dataset, create=False).read(grasp, raw=False)
+        store = DatasetStore(dataset, create=False)
+        if grasp is None:
+            paths = store.grasp_paths()
+            if not paths:
+                raise DatasetError(f"{dataset} holds no grasps", hint="record or import some first")
+            grasp = paths[0].name
+        g = store.read(grasp, raw=False)
     click.echo(f"wrote {grasp_figure(g, output)} ({g.label}, {g.uuid})")
 
 
@@ -197,9 +207,11 @@ def _grasp_from_packed(path: str, key: str):
 
     a = load_packed(path)
     hits = [i for i, u in enumerate(a.grasp_ids) if str(u).startswith(key)]
+    if key == "" and hits:  # no grasp named: the first one
+        hits = hits[:1]
     if len(hits) != 1:
         raise DatasetError(f"{key!r} matches {len(hits)} grasps in {path}",
-                           hint="give a unique uuid prefix ('haptic info --grasps' lists them)")
+                           hint=f"give a unique uuid prefix ('haptic info {path} --grasps' lists them)")
     i = hits[0]
     return Grasp(label=str(a.labels[i]), uuid=str(a.grasp_ids[i]), source=str(a.sources[i]), started_utc="",
                  kinesthetic=a.kinesthetic[i] if a.has_kinesthetic[i] else None,

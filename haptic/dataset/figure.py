@@ -42,11 +42,15 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
     if has_t:
         tac = np.asarray(grasp.tactile, dtype=np.float32)
         idx = np.linspace(0, tac.shape[0] - 1, n_strip).round().astype(int)
+        # the grasp's own range: on a fixed 0..255 scale a grasp peaking at 54 looks black
+        lo, hi = float(tac.min()), float(tac.max())
+        if hi <= lo:
+            hi = lo + 1.0
         im = None
         for j, t in enumerate(idx):
             ax = fig.add_subplot(gs[row, j])
             # shown upright: the sensor's 50-sensel (long) axis along the finger, vertically
-            im = ax.imshow(tac[t].T, cmap="inferno", vmin=0, vmax=255, origin="lower",
+            im = ax.imshow(tac[t].T, cmap="inferno", vmin=lo, vmax=hi, origin="lower",
                            interpolation="nearest", aspect="equal")
             ax.set_xticks([])
             ax.set_yticks([])
@@ -57,7 +61,8 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
                 ax.set_ylabel("col (50, along the finger)", fontsize=7)
                 ax.set_xlabel("row (28)", fontsize=7)
         cax = fig.add_subplot(gs[row, n_strip])
-        fig.colorbar(im, cax=cax, label="raw units")
+        cb = fig.colorbar(im, cax=cax)
+        cb.set_label(f"pressure, raw units\n(this grasp: {lo:.0f} to {hi:.0f} of 0..255)", fontsize=8)
         row += 1
     if has_k:
         kin = np.asarray(grasp.kinesthetic, dtype=np.float32)

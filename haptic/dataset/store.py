@@ -146,7 +146,7 @@ class DatasetStore:
             return hits[0]
         if not hits:
             raise DatasetError(f"no grasp {key!r} in {self.path}",
-                               hint="give a uuid, a unique uuid prefix, or a file name ('haptic info' lists them)")
+                               hint="give a uuid, a unique uuid prefix, or a file name ('haptic info DATASET --grasps' lists them)")
         raise DatasetError(f"{key!r} matches {len(hits)} grasps in {self.path}",
                            hint="give more characters of the uuid")
 
