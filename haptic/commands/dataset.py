@@ -14,10 +14,12 @@ _DATASET = click.Path(exists=True, file_okay=True, dir_okay=True)
 
 def _progress(console_stderr: bool = True, *, transient: bool = False):
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), TextColumn("{task.fields[item]}"),
+                    TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("left"),
+                    TimeRemainingColumn(), TextColumn("{task.fields[item]}"),
                     console=Console(stderr=console_stderr), transient=transient)
 
 
@@ -44,7 +46,7 @@ def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | 
 
     wanted = [o.strip() for o in objects.split(",") if o.strip()] if objects else None
     with _progress() as prog:
-        task = prog.add_task("importing", total=None, item="")
+        task = prog.add_task("importing grasps", total=None, item="")
 
         def tick(done: int, total: int, item: str) -> None:
             prog.update(task, completed=done, total=total, item=item)
@@ -161,7 +163,7 @@ def pack_cmd(dataset: str, output: str, as_json: bool) -> None:
     from ..dataset.pack import pack_dataset
 
     with _progress(transient=True) as prog:
-        task = prog.add_task("packing", total=None, item="")
+        task = prog.add_task("packing: reading grasps", total=None, item="")
         res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t))
     out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes}
     if as_json:
@@ -219,6 +221,36 @@ def _grasp_from_packed(path: str, key: str):
                  provenance={"group": str(a.groups[i])})
 
 
+@click.command("export")
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["lhf"]), default="lhf", show_default=True,
+              help="lhf: the published LSTM-Haptic-Fusion layout (MATLAB .mat per grasp), read by "
+                   "the paper's notebooks and 'haptic import lhf'.")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+              help="A new (or empty) folder to write.")
+@json_option
+def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
+    """Write DATASET in another tool's layout.
+
+    lhf: Kinesthetic-Data/<object>_/<object>_<n>.mat holding datos2 (4 x 41 degrees) and
+    Tactile_Data_Norm/<object>_/<object>_<n>.mat holding frames2 (50 x 28 x 21, raw / 255).
+    (A LeRobot export is not offered: the lerobot package pins torch < 2.11, see docs/dataset.md.)
+    """
+    from ..dataset.export import export_lhf
+
+    with _progress(transient=True) as prog:
+        task = prog.add_task("exporting", total=None, item="")
+        res = export_lhf(dataset, output,
+                         progress=lambda d, t, item: prog.update(task, completed=d, total=t, item=item))
+    if as_json:
+        print_json(res.to_dict())
+        return
+    click.echo(f"exported {res.grasps} grasps of {len(res.objects)} objects to {res.dest} "
+               f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
+               + (f"; {res.renumbered} numbered by file order (no imported grasp number)"
+                  if res.renumbered else ""))
+
+
 @click.command("clean")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("--dry-run", is_flag=True, help="Only list what would be removed.")
@@ -241,5 +273,5 @@ def clean_cmd(dataset: str, dry_run: bool, include_live: bool, as_json: bool) ->
 
 
 def register(cli: click.Group) -> None:
-    for cmd in (import_group, validate_cmd, info_cmd, pack_cmd, show_cmd, clean_cmd):
+    for cmd in (import_group, validate_cmd, info_cmd, pack_cmd, show_cmd, export_cmd, clean_cmd):
         cli.add_command(cmd)
