@@ -6,12 +6,12 @@ import json
 
 import numpy as np
 import scipy.io
-from click.testing import CliRunner
-
 from _classify_toy import toy_arrays, write_dataset
+from click.testing import CliRunner
+from test_dataset_lhf import _fake_lhf
+
 from haptic.cli import cli
 from haptic.dataset.arrays import load_arrays
-from test_dataset_lhf import _fake_lhf
 
 
 def _run(*args):
