@@ -252,3 +252,40 @@ def test_packed_manifest_verified(ds, tmp_path):
 def test_validate_missing_path_is_one_line_error(tmp_path):
     result = CliRunner().invoke(cli, ["validate", str(tmp_path / "nope")])
     assert result.exit_code == 2 and "Traceback" not in result.output
+
+
+def test_repeated_findings_are_grouped(capsys):
+    from haptic.commands.dataset import _print_findings
+    from haptic.dataset.validate import Finding, ValidationReport
+
+    rep = ValidationReport("d", "directory")
+    rep.findings = [Finding("warn", "duplicate.near", f"near {i}", f"g{i}.h5", "same hint")
+                    for i in range(6)]
+    rep.findings.append(Finding("error", "shape.tactile", "bad shape", "x.h5", "fix it"))
+    _print_findings(rep, False, "grouped")
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("error x.h5: [shape.tactile]")
+    grouped = [line for line in out if "[duplicate.near] x6" in line]
+    assert grouped == ["warn  [duplicate.near] x6: g0.h5, g1.h5, g2.h5 and 3 more"]
+    assert sum("hint: same hint" in line for line in out) == 1
+    _print_findings(rep, False, "summary")
+    out = capsys.readouterr().out
+    assert "[shape.tactile] x1: x.h5" in out and "[duplicate.near] x6" in out
+    _print_findings(rep, False, "all")
+    assert capsys.readouterr().out.count("[duplicate.near]") == 6
+
+
+def test_many_identical_arrays_say_the_data_repeats(tmp_path):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _classify_toy import toy_arrays, write_dataset
+
+    a = toy_arrays(2, 6)
+    a.tactile[:5] = a.tactile[0]  # five grasps of obj0 share one tactile array
+    a.kinesthetic[7] = a.kinesthetic[6]  # two of obj1 share one kinesthetic array
+    write_dataset(a, tmp_path / "d")
+    report = validate(tmp_path / "d", resample=False)
+    dup = {f.message.split(" have")[0]: f.hint for f in report.findings if f.code == "duplicate.data"}
+    assert "the data repeats" in dup["5 grasps of obj0"]
+    assert "stored twice" in dup["2 grasps of obj1"]

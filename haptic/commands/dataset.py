@@ -10,6 +10,9 @@ from ..errors import DatasetError
 from ._common import json_option, print_json
 
 _DATASET = click.Path(exists=True, file_okay=True, dir_okay=True)
+#: validate: a kind of finding seen more often than this is printed as one line with a count
+_GROUP_OVER = 3
+_EXAMPLES = 3
 
 
 def _progress(console_stderr: bool = True, *, transient: bool = False):
@@ -81,10 +84,15 @@ def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | 
               help="Exit 1 when a finding of this severity or worse is present.")
 @click.option("--no-resample-check", is_flag=True, help="Skip re-deriving resampled arrays from raw streams.")
 @click.option("--show-info", is_flag=True, help="Also list findings of severity info.")
+@click.option("--summary", "mode", flag_value="summary",
+              help="One line per kind of finding: its count and a few example files.")
+@click.option("--all", "mode", flag_value="all",
+              help="Every finding on its own lines (default: a kind found more than "
+                   f"{_GROUP_OVER} times is one line with its count and examples).")
 @json_option
 @click.pass_context
 def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_check: bool,
-                 show_info: bool, as_json: bool) -> None:
+                 show_info: bool, mode: str | None, as_json: bool) -> None:
     """Check a dataset directory or packed file; exit 1 if anything reaches --fail-on."""
     from ..dataset.validate import validate
 
@@ -101,7 +109,7 @@ def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_che
         out["fail_on"], out["ok"] = fail_on, not failed
         print_json(out)
     else:
-        _print_findings(report, show_info)
+        _print_findings(report, show_info, mode or "grouped")
         verdict = "FAILED" if failed else "ok"
         click.echo(f"{verdict}: {report.grasps_checked} grasp file(s) checked in {report.path}; "
                    f"{report.count('error')} error(s), {report.count('warn')} warning(s), "
@@ -109,13 +117,30 @@ def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_che
     ctx.exit(1 if failed else 0)
 
 
-def _print_findings(report, show_info: bool) -> None:
+def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
+    """``all``: every finding; ``summary``: one line per (severity, code); ``grouped``: as
+    ``all`` for kinds found at most :data:`_GROUP_OVER` times, as ``summary`` for the rest."""
     order = {"error": 0, "warn": 1, "info": 2}
     rows = [f for f in report.findings if show_info or f.severity != "info"]
-    for f in sorted(rows, key=lambda f: (order[f.severity], f.file or "", f.code)):
-        click.echo(f"{f.severity:5} {f.file or '(dataset)'}: [{f.code}] {f.message}")
-        if f.hint:
-            click.echo(f"      hint: {f.hint}")
+    kinds: dict[tuple[str, str], list] = {}
+    for f in sorted(rows, key=lambda f: (order[f.severity], f.code, f.file or "")):
+        kinds.setdefault((f.severity, f.code), []).append(f)
+    for (severity, code), found in kinds.items():
+        if mode == "all" or (mode == "grouped" and len(found) <= _GROUP_OVER):
+            for f in found:
+                click.echo(f"{f.severity:5} {f.file or '(dataset)'}: [{f.code}] {f.message}")
+                if f.hint:
+                    click.echo(f"      hint: {f.hint}")
+            continue
+        files = [f.file or "(dataset)" for f in found]
+        examples = ", ".join(files[:_EXAMPLES]) + (f" and {len(files) - _EXAMPLES} more"
+                                                   if len(files) > _EXAMPLES else "")
+        click.echo(f"{severity:5} [{code}] x{len(found)}: {examples}")
+        click.echo(f"      e.g. {found[0].message}")
+        if found[0].hint:
+            click.echo(f"      hint: {found[0].hint}")
+    if mode == "grouped" and any(len(v) > _GROUP_OVER for v in kinds.values()):
+        click.echo("(repeated kinds are grouped; --all lists every finding, --json gives them all)")
 
 
 @click.command("info")

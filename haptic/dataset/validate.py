@@ -417,11 +417,19 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
                 c.add("error", "duplicate.across_labels", f"{len(dup)} grasps labelled "
                       f"{', '.join(labels)} have identical {modality} arrays ({names}{more})", dup[0].file,
                       "one of the labels is wrong, or a file was copied")
+            elif len(dup) == 2:
+                c.add("warn", "duplicate.data", f"2 grasps of {labels[0]} have identical "
+                      f"{modality} arrays ({names})", dup[0].file,
+                      "a grasp was stored twice; for training, group them (or drop the copy) so "
+                      "copies never sit on both sides of a train/test split")
             else:
                 c.add("warn", "duplicate.data", f"{len(dup)} grasps of {labels[0]} have identical "
                       f"{modality} arrays ({names}{more})", dup[0].file,
-                      "a grasp was stored twice; for training, group them (or drop the copies) so "
-                      "copies never sit on both sides of a train/test split")
+                      f"{len(dup)} grasps sharing one {modality} array is not a grasp stored twice: "
+                      f"the data repeats (one recording copied into many grasps, or a {modality} "
+                      "stream that never changed); their other modality may still differ. Check "
+                      "how they were made; a test grasp that shares its array with a training "
+                      "grasp is no unseen data")
     _check_near_duplicates(c, rows)
 
 
