@@ -61,6 +61,29 @@ def test_pack_then_arrays_and_info_agree(ds, tmp_path):
     assert _run("validate", str(out)).exit_code == 0
 
 
+def test_pack_raw_keeps_the_raw_streams(ds, tmp_path):
+    import h5py
+
+    plain, raw = tmp_path / "plain.h5", tmp_path / "raw.h5"
+    assert _run("pack", str(ds), "-o", str(plain)).exit_code == 0
+    r = _run("pack", str(ds), "-o", str(raw), "--raw", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["raw_grasps"] == 6
+    store = DatasetStore(ds, create=False)
+    with h5py.File(plain) as f:
+        assert S.PACKED_RAW not in f and not f.attrs[S.ATTR_PACKED_RAW]
+    with h5py.File(raw) as f:
+        assert f.attrs[S.ATTR_PACKED_RAW]
+        for p in store.grasp_paths():
+            g = store.read(p)
+            kept = f[S.PACKED_RAW][g.uuid]
+            np.testing.assert_array_equal(kept["servos"]["position_deg"][()], g.servos.position_deg)
+            assert set(kept) == {k for k, v in S.RAW_GRASP_FIELD.items() if getattr(g, v) is not None}
+    # the resampled arrays are the same with or without --raw
+    assert load_arrays(raw).fingerprint == load_arrays(plain).fingerprint
+    assert _run("validate", str(raw)).exit_code == 0
+
+
 def test_pack_refuses_to_write_into_the_dataset(ds):
     r = _run("pack", str(ds), "-o", str(ds / "p.h5"))
     assert r.exit_code == 1 and "cannot go inside" in r.output

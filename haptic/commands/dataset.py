@@ -188,20 +188,31 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="The packed file to write, e.g. dataset.h5 (outside the dataset directory).")
+@click.option("--raw", is_flag=True,
+              help="Also keep each grasp's raw streams (servo, potentiometer, tactile samples "
+                   "at their own rates) under raw/<grasp id>; a bigger file.")
 @json_option
-def pack_cmd(dataset: str, output: str, as_json: bool) -> None:
-    """Pack a dataset directory into one compressed file with a SHA-256 manifest."""
+def pack_cmd(dataset: str, output: str, raw: bool, as_json: bool) -> None:
+    """Pack a dataset directory into one compressed file with a SHA-256 manifest.
+
+    The file holds, per grasp (sorted by grasp id): id, object, source, group, the resampled
+    kinesthetic (41 x 4 degrees) and tactile (21 x 28 x 50 raw) arrays, and the manifest
+    (source file name, its SHA-256, the row's SHA-256). --raw adds the raw streams.
+    """
     from ..dataset.pack import pack_dataset
 
     with _progress(transient=True) as prog:
         task = prog.add_task("packing: reading grasps", total=None, item="")
-        res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t))
-    out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes}
+        res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t),
+                           raw=raw)
+    out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes,
+           "raw_grasps": res.raw_grasps if raw else None}
     if as_json:
         print_json(out)
     else:
         click.echo(f"packed {res.grasps} grasps into {res.path} ({res.bytes / 1e6:.1f} MB), "
-                   f"fingerprint {res.fingerprint[:16]}")
+                   f"fingerprint {res.fingerprint[:16]}"
+                   + (f"; raw streams of {res.raw_grasps} grasp(s) kept" if raw else ""))
 
 
 @click.command("show")

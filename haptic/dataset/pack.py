@@ -34,6 +34,7 @@ class PackResult:
     grasps: int
     fingerprint: str
     bytes: int
+    raw_grasps: int = 0  #: grasps whose raw streams were kept (pack --raw)
 
 
 def _read_one(path: Path):
@@ -53,8 +54,23 @@ def _vlen(values) -> np.ndarray:
     return np.array([str(v) for v in values], dtype=h5py.string_dtype("utf-8"))
 
 
+def _copy_raw(f: h5py.File, paths: list[Path], file_of: dict[str, str]) -> int:
+    """raw/<grasp id> in the packed file: each grasp file's raw group, copied as stored."""
+    by_name = {p.name: p for p in paths}
+    raw = f.create_group(S.PACKED_RAW)
+    n = 0
+    for uid, name in sorted(file_of.items()):
+        with h5py.File(by_name[name], "r") as g:
+            if S.GROUP_RAW in g:
+                g.copy(g[S.GROUP_RAW], raw, name=uid)
+                n += 1
+    return n
+
+
 def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
-                 progress: Callable[[int, int], None] | None = None) -> PackResult:
+                 progress: Callable[[int, int], None] | None = None, *, raw: bool = False) -> PackResult:
+    """``raw``: also keep every grasp's raw streams (``raw/<grasp id>``), several times the
+    size; without it the packed file holds the resampled arrays only."""
     store = DatasetStore(src, create=False)
     if Path(out).resolve().parent == store.path.resolve():
         raise DatasetError(f"{out}: the packed file cannot go inside the dataset it packs",
@@ -101,6 +117,8 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
             m.create_dataset(S.MANIFEST_FILES, data=_vlen(file_of[u] for u in arr.grasp_ids))
             m.create_dataset(S.MANIFEST_FILE_SHA256, data=_vlen(sha_of[u] for u in arr.grasp_ids))
             m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(hashes))
+            f.attrs[S.ATTR_PACKED_RAW] = bool(raw)
+            raw_grasps = _copy_raw(f, paths, file_of) if raw else 0
         fd = os.open(tmp, os.O_RDONLY)
         try:
             os.fsync(fd)
@@ -111,4 +129,5 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(out.parent)
-    return PackResult(path=out, grasps=n, fingerprint=arr.fingerprint, bytes=out.stat().st_size)
+    return PackResult(path=out, grasps=n, fingerprint=arr.fingerprint, bytes=out.stat().st_size,
+                      raw_grasps=raw_grasps)

@@ -110,6 +110,10 @@ PACKED_HAS_KINESTHETIC = "has_kinesthetic"
 PACKED_TACTILE = "tactile"  #: (n, 21, 28, 50) float32
 PACKED_HAS_TACTILE = "has_tactile"
 GROUP_MANIFEST = "manifest"
+#: ``pack --raw``: raw/<grasp id>/<stream> copied from each grasp file's raw group (absent
+#: without --raw, and for grasps that have no raw streams, e.g. imported ones)
+PACKED_RAW = "raw"
+ATTR_PACKED_RAW = "raw_streams_included"
 MANIFEST_FILES = "file_name"  #: the grasp file each row came from
 MANIFEST_FILE_SHA256 = "file_sha256"  #: SHA-256 of that file's bytes when packed
 MANIFEST_ROW_SHA256 = "row_sha256"  #: SHA-256 of the row (see arrays.row_sha256)
