@@ -261,7 +261,7 @@ class ModalityClassifier:
                 net.memorise(x, y)
             name = stage or self.modality
             if self.config.ensemble > 1:
-                name = f"{name}, seed {k + 1} of {self.config.ensemble}"
+                name = f"{name}, ensemble member {k + 1} of {self.config.ensemble}"
             hist = fit_network(net, x, y, self.config, seed=seed + 7919 * k, x_val=xv, y_val=yv,
                                progress=progress, stage=name)
             self.nets.append(net)

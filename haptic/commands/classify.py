@@ -68,7 +68,7 @@ class _Bars:
 
     def epoch(self, stage: str, done: int, total: int) -> None:
         key = stage.split(" · ")[0] if " · " in stage else ""
-        desc = stage.replace(" · ", ": ") + " epochs"
+        desc = stage.replace(" · ", ": ") + ", epoch"
         bar = self.bars.get(key)
         if bar is None:
             self.bars[key] = bar = [self.prog.add_task(desc, total=total), desc, False]
