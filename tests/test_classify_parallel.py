@@ -101,3 +101,22 @@ def test_cli_errors(tmp_path):
         res = runner.invoke(cli, ["evaluate", str(tmp_path / "d"), "--device", "cuda"])
         assert res.exit_code == 1 and "no CUDA GPU" in res.output
         assert "Traceback" not in res.output
+
+
+def test_a_repetition_error_comes_back_as_itself(toy):
+    from haptic.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="too few grasps") as exc:
+        evaluate(toy, _small_preset(), repeats=2, train_per_class=6, seed=0, jobs=2)
+    assert exc.value.hint == "lower --train-per-class"
+
+
+def test_ray_missing_is_one_line(toy, monkeypatch):
+    import sys
+
+    from haptic.classify.parallel import ParallelError
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(ParallelError, match="needs Ray") as exc:
+        evaluate(toy, _small_preset(), repeats=1, train_per_class=4, backend="ray")
+    assert "haptic[ray]" in exc.value.hint
