@@ -30,6 +30,21 @@ _STYLE = {"font.size": 6, "axes.titlesize": 6.5, "axes.labelsize": 6, "xtick.lab
           "font.family": "DejaVu Sans"}
 
 
+def evaluation_from_json(path: str | os.PathLike) -> Evaluation:
+    """The :class:`Evaluation` an ``evaluation.json`` was written from (to redraw its figures)."""
+    from .evaluate import ClassifierResult, Repetition
+
+    doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    ev = Evaluation(doc["preset"], doc["train_per_class"], doc["seed"], doc["dataset_fingerprint"],
+                    split=doc.get("split") or {})
+    for r in doc["repetitions"]:
+        ev.repetitions.append(Repetition(r["seed"], r["seconds"], {
+            n: ClassifierResult(v["classes"], v["accuracy"], v["n"], np.array(v["confusion"]))
+            for n, v in r["results"].items()}, dict(r.get("leaked") or {}),
+            tuple(r.get("train_only") or ())))
+    return ev
+
+
 def _save(fig, out: Path, stem: str, paths: dict[str, str], key: str, dpi: int = 300) -> None:
     for fmt in FORMATS:
         p = out / f"{stem}.{fmt}"
@@ -144,20 +159,18 @@ def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None 
             jitter = rng.uniform(-0.12, 0.12, len(d)) if len(d) > 1 else np.zeros(len(d))
             ax.scatter(i + jitter, d, s=9 if few else 4, alpha=0.9 if few else 0.5,
                        color="tab:blue" if few else "tab:gray", zorder=3, linewidths=0,
-                       label="one repetition" if i == 1 else None)
+)
             if few:
-                ax.hlines(d.mean(), i - 0.25, i + 0.25, color="black", linewidth=0.8,
-                          label="mean" if i == 1 else None)
-        if few:
-            ax.legend(loc="best", frameon=False)
+                ax.hlines(d.mean(), i - 0.25, i + 0.25, color="black", linewidth=0.8)
         ax.set_xticks(range(1, len(box) + 1),
                       [TITLES.get(n, n).replace(" (", "\n(").replace(" fusion", "\nfusion")
                        for n in box], fontsize=5)
         ax.set_xlim(0.4, len(box) + 0.6)
         ax.set_ylabel("recognition rate (%)")
         ax.grid(axis="y", alpha=0.3, linewidth=0.4)
+        key = "dots: the repetitions, bars: their mean" if few else "dots: the repetitions"
         ax.set_title(f"Recognition rate per repetition ({len(ev.repetitions)} repetitions, "
-                     f"preset {ev.preset},\n{split_words(ev)})",
+                     f"preset {ev.preset},\n{split_words(ev)}; {key})",
                      fontsize=6)
         _save(fig, out, "rates", paths, "rates")
         plt.close(fig)
