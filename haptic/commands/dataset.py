@@ -136,9 +136,15 @@ def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
         examples = ", ".join(files[:_EXAMPLES]) + (f" and {len(files) - _EXAMPLES} more"
                                                    if len(files) > _EXAMPLES else "")
         click.echo(f"{severity:5} [{code}] x{len(found)}: {examples}")
-        click.echo(f"      e.g. {found[0].message}")
-        if found[0].hint:
-            click.echo(f"      hint: {found[0].hint}")
+        # one example per distinct hint: a kind can mean different things (2 copies of a grasp
+        # vs 50 grasps sharing one array) and each reading needs its own advice
+        by_hint: dict[str, object] = {}
+        for f in found:
+            by_hint.setdefault(f.hint, f)
+        for f in list(by_hint.values())[:_EXAMPLES]:
+            click.echo(f"      e.g. {f.message}")
+            if f.hint:
+                click.echo(f"      hint: {f.hint}")
     if mode == "grouped" and any(len(v) > _GROUP_OVER for v in kinds.values()):
         click.echo("(repeated kinds are grouped; --all lists every finding, --json gives them all)")
 

@@ -425,7 +425,7 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
             else:
                 c.add("warn", "duplicate.data", f"{len(dup)} grasps of {labels[0]} have identical "
                       f"{modality} arrays ({names}{more})", dup[0].file,
-                      f"{len(dup)} grasps sharing one {modality} array is not a grasp stored twice: "
+                      f"three or more grasps sharing one {modality} array is no grasp stored twice: "
                       f"the data repeats (one recording copied into many grasps, or a {modality} "
                       "stream that never changed); their other modality may still differ. Check "
                       "how they were made; a test grasp that shares its array with a training "
