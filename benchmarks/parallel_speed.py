@@ -64,11 +64,14 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--preset", default="default")
     ap.add_argument("--train-per-class", type=int, default=15)
+    ap.add_argument("--split", default="paper",
+                    help="evaluate --split (runs 1 and 2 in docs/benchmarks.md: paper)")
     ap.add_argument("--profile-paper", type=float, default=0.0, metavar="SCALE")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
 
-    extra = ["--preset", args.preset, "--train-per-class", str(args.train_per_class)]
+    extra = ["--preset", args.preset, "--split", args.split,
+             "--train-per-class", str(args.train_per_class)]
     out: dict = {"benchmark": "parallel_speed", "cores": os.cpu_count(), "dataset": args.dataset,
                  "repeats": args.repeats, "preset": args.preset, "goal_ratio": GOAL_RATIO,
                  "load_before": load()}
