@@ -10,16 +10,27 @@ from ..errors import DatasetError
 from ._common import json_option, print_json
 
 _DATASET = click.Path(exists=True, file_okay=True, dir_okay=True)
+#: validate: a kind of finding seen more often than this is printed as one line with a count
+_GROUP_OVER = 3
+_EXAMPLES = 3
 
 
 def _progress(console_stderr: bool = True, *, transient: bool = False):
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     console = Console(stderr=console_stderr)
     # off where stderr is not a terminal: a bar drawn into a log leaves blank lines there
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), TextColumn("{task.fields[item]}"),
+                    TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("left"),
+                    TimeRemainingColumn(), TextColumn("{task.fields[item]}"),
                     console=console, transient=transient, disable=not console.is_terminal)
 
 
@@ -46,7 +57,7 @@ def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | 
 
     wanted = [o.strip() for o in objects.split(",") if o.strip()] if objects else None
     with _progress() as prog:
-        task = prog.add_task("importing", total=None, item="")
+        task = prog.add_task("importing grasps", total=None, item="")
 
         def tick(done: int, total: int, item: str) -> None:
             prog.update(task, completed=done, total=total, item=item)
@@ -75,10 +86,15 @@ def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | 
               help="Exit 1 when a finding of this severity or worse is present.")
 @click.option("--no-resample-check", is_flag=True, help="Skip re-deriving resampled arrays from raw streams.")
 @click.option("--show-info", is_flag=True, help="Also list findings of severity info.")
+@click.option("--summary", "mode", flag_value="summary",
+              help="One line per kind of finding: its count and a few example files.")
+@click.option("--all", "mode", flag_value="all",
+              help="Every finding on its own lines (default: a kind found more than "
+                   f"{_GROUP_OVER} times is one line with its count and examples).")
 @json_option
 @click.pass_context
 def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_check: bool,
-                 show_info: bool, as_json: bool) -> None:
+                 show_info: bool, mode: str | None, as_json: bool) -> None:
     """Check a dataset directory or packed file; exit 1 if anything reaches --fail-on."""
     from ..dataset.validate import validate
 
@@ -95,7 +111,7 @@ def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_che
         out["fail_on"], out["ok"] = fail_on, not failed
         print_json(out)
     else:
-        _print_findings(report, show_info)
+        _print_findings(report, show_info, mode or "grouped")
         verdict = "FAILED" if failed else "ok"
         click.echo(f"{verdict}: {report.grasps_checked} grasp file(s) checked in {report.path}; "
                    f"{report.count('error')} error(s), {report.count('warn')} warning(s), "
@@ -103,13 +119,36 @@ def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_che
     ctx.exit(1 if failed else 0)
 
 
-def _print_findings(report, show_info: bool) -> None:
+def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
+    """``all``: every finding; ``summary``: one line per (severity, code); ``grouped``: as
+    ``all`` for kinds found at most :data:`_GROUP_OVER` times, as ``summary`` for the rest."""
     order = {"error": 0, "warn": 1, "info": 2}
     rows = [f for f in report.findings if show_info or f.severity != "info"]
-    for f in sorted(rows, key=lambda f: (order[f.severity], f.file or "", f.code)):
-        click.echo(f"{f.severity:5} {f.file or '(dataset)'}: [{f.code}] {f.message}")
-        if f.hint:
-            click.echo(f"      hint: {f.hint}")
+    kinds: dict[tuple[str, str], list] = {}
+    for f in sorted(rows, key=lambda f: (order[f.severity], f.code, f.file or "")):
+        kinds.setdefault((f.severity, f.code), []).append(f)
+    for (severity, code), found in kinds.items():
+        if mode == "all" or (mode == "grouped" and len(found) <= _GROUP_OVER):
+            for f in found:
+                click.echo(f"{f.severity:5} {f.file or '(dataset)'}: [{f.code}] {f.message}")
+                if f.hint:
+                    click.echo(f"      hint: {f.hint}")
+            continue
+        files = [f.file or "(dataset)" for f in found]
+        examples = ", ".join(files[:_EXAMPLES]) + (f" and {len(files) - _EXAMPLES} more"
+                                                   if len(files) > _EXAMPLES else "")
+        click.echo(f"{severity:5} [{code}] x{len(found)}: {examples}")
+        # one example per distinct hint: a kind can mean different things (2 copies of a grasp
+        # vs 50 grasps sharing one array) and each reading needs its own advice
+        by_hint: dict[str, object] = {}
+        for f in found:
+            by_hint.setdefault(f.hint, f)
+        for f in list(by_hint.values())[:_EXAMPLES]:
+            click.echo(f"      e.g. {f.message}")
+            if f.hint:
+                click.echo(f"      hint: {f.hint}")
+    if mode == "grouped" and any(len(v) > _GROUP_OVER for v in kinds.values()):
+        click.echo("(repeated kinds are grouped; --all lists every finding, --json gives them all)")
 
 
 @click.command("info")
@@ -157,48 +196,67 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="The packed file to write, e.g. dataset.h5 (outside the dataset directory).")
+@click.option("--raw", is_flag=True,
+              help="Also keep each grasp's raw streams (servo, potentiometer, tactile samples "
+                   "at their own rates) under raw/<grasp id>; a bigger file.")
 @click.option("--skip-invalid", is_flag=True,
               help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr).")
 @json_option
-def pack_cmd(dataset: str, output: str, skip_invalid: bool, as_json: bool) -> None:
+def pack_cmd(dataset: str, output: str, raw: bool, skip_invalid: bool, as_json: bool) -> None:
     """Pack a dataset directory into one compressed file with a SHA-256 manifest.
 
+    The file holds, per grasp (sorted by grasp id): id, object, source, group, the resampled
+    kinesthetic (41 x 4 degrees) and tactile (21 x 28 x 50 raw) arrays, and the manifest
+    (source file name, its SHA-256, the row's SHA-256). --raw adds the raw streams.
     Refuses what 'haptic validate' calls an error in any grasp file (or, with
-    --skip-invalid, leaves those files out)."""
+    --skip-invalid, leaves those files out).
+    """
     from ..dataset.pack import pack_dataset
 
     skipped: list = []
     with _progress(transient=True) as prog:
-        task = prog.add_task("packing", total=None, item="")
+        task = prog.add_task("packing: reading grasps", total=None, item="")
         res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t),
-                           skip_invalid=skip_invalid, skipped=skipped)
+                           raw=raw, skip_invalid=skip_invalid, skipped=skipped)
     for _, reason in skipped:
         click.echo(f"skipped {reason}", err=True)
-    out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes}
+    out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes,
+           "raw_grasps": res.raw_grasps if raw else None}
     if as_json:
         print_json(out)
     else:
         click.echo(f"packed {res.grasps} grasps into {res.path} ({res.bytes / 1e6:.1f} MB), "
-                   f"fingerprint {res.fingerprint[:16]}")
+                   f"fingerprint {res.fingerprint[:16]}"
+                   + (f"; raw streams of {res.raw_grasps} grasp(s) kept" if raw else ""))
 
 
 @click.command("show")
 @click.argument("dataset", type=_DATASET)
-@click.argument("grasp")
+@click.argument("grasp", required=False)
 @click.option("-o", "--output", default="grasp.png", show_default=True, type=click.Path(dir_okay=False),
-              help="PNG to write.")
-def show_cmd(dataset: str, grasp: str, output: str) -> None:
-    """Draw one GRASP (uuid, unique uuid prefix, or file name) like the paper's Fig. 2."""
+              help="Figure to write: .png, .pdf or .svg.")
+def show_cmd(dataset: str, grasp: str | None, output: str) -> None:
+    """Draw one GRASP (uuid, unique uuid prefix, or file name) like the paper's Fig. 2.
+
+    Without GRASP, the dataset's first grasp (by file name); 'haptic info DATASET --grasps'
+    lists them. Tactile frames are coloured on the grasp's own range, shown on the colour bar.
+    """
     from pathlib import Path
 
     from ..dataset.figure import grasp_figure
 
     if Path(dataset).is_file():
-        g = _grasp_from_packed(dataset, grasp)
+        g = _grasp_from_packed(dataset, grasp or "")
     else:
         from ..dataset.store import DatasetStore
 
-        g = DatasetStore(dataset, create=False).read(grasp, raw=False)
+        store = DatasetStore(dataset, create=False)
+        if grasp is None:
+            paths = store.grasp_paths()
+            if not paths:
+                raise DatasetError(f"{dataset} holds no grasps", hint="record or import some first")
+            grasp = paths[0].name
+        g = store.read(grasp, raw=False)
     click.echo(f"wrote {grasp_figure(g, output)} ({g.label}, {g.uuid})")
 
 
@@ -208,14 +266,46 @@ def _grasp_from_packed(path: str, key: str):
 
     a = load_packed(path)
     hits = [i for i, u in enumerate(a.grasp_ids) if str(u).startswith(key)]
+    if key == "" and hits:  # no grasp named: the first one
+        hits = hits[:1]
     if len(hits) != 1:
         raise DatasetError(f"{key!r} matches {len(hits)} grasps in {path}",
-                           hint="give a unique uuid prefix ('haptic info --grasps' lists them)")
+                           hint=f"give a unique uuid prefix ('haptic info {path} --grasps' lists them)")
     i = hits[0]
     return Grasp(label=str(a.labels[i]), uuid=str(a.grasp_ids[i]), source=str(a.sources[i]), started_utc="",
                  kinesthetic=a.kinesthetic[i] if a.has_kinesthetic[i] else None,
                  tactile=a.tactile[i] if a.has_tactile[i] else None,
                  provenance={"group": str(a.groups[i])})
+
+
+@click.command("export")
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["lhf"]), default="lhf", show_default=True,
+              help="lhf: the published LSTM-Haptic-Fusion layout (MATLAB .mat per grasp), read by "
+                   "the paper's notebooks and 'haptic import lhf'.")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+              help="A new (or empty) folder to write.")
+@json_option
+def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
+    """Write DATASET in another tool's layout.
+
+    lhf: Kinesthetic-Data/<object>_/<object>_<n>.mat holding datos2 (4 x 41 degrees) and
+    Tactile_Data_Norm/<object>_/<object>_<n>.mat holding frames2 (50 x 28 x 21, raw / 255).
+    (A LeRobot export is not offered: the lerobot package pins torch < 2.11, see docs/dataset.md.)
+    """
+    from ..dataset.export import export_lhf
+
+    with _progress(transient=True) as prog:
+        task = prog.add_task("exporting", total=None, item="")
+        res = export_lhf(dataset, output,
+                         progress=lambda d, t, item: prog.update(task, completed=d, total=t, item=item))
+    if as_json:
+        print_json(res.to_dict())
+        return
+    click.echo(f"exported {res.grasps} grasps of {len(res.objects)} objects to {res.dest} "
+               f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
+               + (f"; {res.renumbered} numbered by file order (no imported grasp number)"
+                  if res.renumbered else ""))
 
 
 @click.command("clean")
@@ -244,5 +334,5 @@ def clean_cmd(dataset: str, dry_run: bool, include_live: bool, as_json: bool) ->
 
 
 def register(cli: click.Group) -> None:
-    for cmd in (import_group, validate_cmd, info_cmd, pack_cmd, show_cmd, clean_cmd):
+    for cmd in (import_group, validate_cmd, info_cmd, pack_cmd, show_cmd, export_cmd, clean_cmd):
         cli.add_command(cmd)
