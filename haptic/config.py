@@ -10,7 +10,9 @@ the file, the key and what is allowed. Every value remembers where it came from,
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+import reprlib
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -20,6 +22,13 @@ from .errors import ConfigError
 
 ENV_VAR = "HAPTIC_CONFIG"
 FILE_NAME = "haptic.toml"
+
+#: every value in an error message is shown this short, so that a hostile file (a huge
+#: string, an array nested thousands deep) still gives a one-line message
+_SHOW = reprlib.Repr()
+_SHOW.maxstring, _SHOW.maxother, _SHOW.maxlevel, _SHOW.maxlist, _SHOW.maxdict = 60, 60, 2, 4, 4
+#: longest string value: a serial port or a host name is far shorter; a longer one is a mistake
+MAX_STRING_CHARS = 1024
 
 
 def _opt(default: Any, help: str, *, min: float | None = None, max: float | None = None,
@@ -148,22 +157,39 @@ def load_config(explicit: str | os.PathLike | None = None) -> RigConfig:
     if path is None:
         return _build(RigConfig, {}, "default", None, "")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+        text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from None
+    data = _decode(text, str(path))
     cfg = _build(RigConfig, data, str(path), path, "")
     return dataclasses.replace(cfg, path=path)
 
 
 def parse_config(text: str, origin: str = "<string>") -> RigConfig:
     """Load a config from TOML text (tests, and the virtual rig's overrides)."""
+    return _build(RigConfig, _decode(text, origin), origin, None, "")
+
+
+def _decode(text: str, origin: str) -> dict:
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
-    return _build(RigConfig, data, origin, None, "")
+        raise ConfigError(f"{origin}: not valid TOML: {_one_line(str(exc))}") from None
+    except RecursionError:
+        # tomllib parses nested arrays and inline tables recursively; no rig description
+        # nests deeper than [adc.left], so this is a broken or hostile file
+        raise ConfigError(f"{origin}: not valid TOML: arrays or inline tables nested too deeply",
+                          hint="a haptic.toml holds tables of plain values; see 'haptic config init'") from None
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _key(name: object) -> str:
+    """A key as the message shows it: as written when plain, quoted when odd (newlines, ...)."""
+    text = str(name)
+    return text if text.isprintable() and len(text) <= 60 else _SHOW.repr(text)
 
 
 def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
@@ -173,7 +199,7 @@ def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
     if unknown:
         where = f"[{prefix.rstrip('.')}]" if prefix else "the top level"
         raise ConfigError(
-            f"{origin}: unknown key {prefix}{unknown[0]!s} in {where}",
+            f"{origin}: unknown key {prefix}{_key(unknown[0])} in {where}",
             hint="allowed: " + ", ".join(sorted(known)),
         )
     kwargs: dict[str, Any] = {}
@@ -184,7 +210,8 @@ def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
         if dataclasses.is_dataclass(typ):
             sub = data.get(name, {})
             if not isinstance(sub, dict):
-                raise ConfigError(f"{origin}: {key} must be a table [{key}], not {type(sub).__name__}")
+                raise ConfigError(f"{origin}: {key} must be a table [{key}], not {type(sub).__name__}",
+                                  hint=f"write [{key}] on a line of its own, then its keys")
             obj, sub_origins = _build(typ, sub, origin, path, key + ".")
             kwargs[name] = obj
             origins.update(sub_origins)
@@ -219,18 +246,32 @@ def _check_value(key: str, value: Any, typ, meta, origin: str):
     )
     if not ok:
         raise ConfigError(
-            f"{origin}: {key} = {value!r} has the wrong type",
+            f"{origin}: {key} = {_SHOW.repr(value)} has the wrong type",
             hint=f"expected {_type_name(typ)}: {meta.get('help', '')}",
         )
+    lo, hi = meta.get("min"), meta.get("max")
     if typ is float:
+        # NaN passes every comparison below (nan < lo and nan > hi are both false), so a
+        # NaN ramp_s would make an EP that never ends: refuse anything not finite first
+        if isinstance(value, int) and not -1e300 < value < 1e300:
+            raise ConfigError(f"{origin}: {key} = {_SHOW.repr(value)} is out of range", hint=f"allowed: {lo} to {hi}")
         value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{origin}: {key} = {value!r} is not a finite number",
+                              hint=f"give a number from {lo} to {hi}: {meta.get('help', '')}")
+    if typ is str:
+        if len(value) > MAX_STRING_CHARS:
+            raise ConfigError(f"{origin}: {key} is a string of {len(value)} characters",
+                              hint=f"at most {MAX_STRING_CHARS}: {meta.get('help', '')}")
+        if not value.isprintable():
+            raise ConfigError(f"{origin}: {key} = {_SHOW.repr(value)} contains a control character",
+                              hint=f"expected printable text: {meta.get('help', '')}")
     choices = meta.get("choices")
     if choices is not None and value not in choices:
-        raise ConfigError(f"{origin}: {key} = {value!r} is not allowed",
+        raise ConfigError(f"{origin}: {key} = {_SHOW.repr(value)} is not allowed",
                           hint="allowed: " + ", ".join(str(c) for c in choices))
-    lo, hi = meta.get("min"), meta.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{origin}: {key} = {value!r} is out of range", hint=f"allowed: {lo} to {hi}")
+        raise ConfigError(f"{origin}: {key} = {_SHOW.repr(value)} is out of range", hint=f"allowed: {lo} to {hi}")
     return value
 
 
@@ -250,6 +291,89 @@ def _check_consistency(cfg: RigConfig, origin: str) -> None:
         if c.counts_a == c.counts_b:
             raise ConfigError(f"{origin}: adc.{side}.counts_a and counts_b are equal ({c.counts_a})",
                               hint="the two calibration points need different readings; run 'haptic calibrate'")
+        # closer points than this make the slope (deg per count) noise: a reading off by one
+        # count would move the angle by degrees
+        if abs(c.counts_b - c.counts_a) < MIN_CAL_COUNTS_APART or abs(c.deg_b - c.deg_a) < MIN_CAL_DEG_APART:
+            raise ConfigError(
+                f"{origin}: adc.{side} calibration points are too close "
+                f"({c.counts_a:g} counts at {c.deg_a:g} deg, {c.counts_b:g} counts at {c.deg_b:g} deg)",
+                hint=f"they must be at least {MIN_CAL_COUNTS_APART:g} ADC count and {MIN_CAL_DEG_APART:g} deg apart; "
+                     "run 'haptic calibrate'")
+    _check_timing(cfg, origin)
+
+
+#: the two calibration points of a potentiometer must be at least this far apart
+MIN_CAL_COUNTS_APART = 1.0
+MIN_CAL_DEG_APART = 1.0
+#: serial bits per byte on the servo bus and the ADC link (8N1: start, 8 data, stop)
+BITS_PER_BYTE = 10
+#: the USB-serial turnaround of one reply with the adapter's latency timer at 1 ms, the
+#: setting firmware_notes/servo_setup.md asks for (the factory 16 ms would cap the loop at ~30 Hz)
+USB_LATENCY_S = 0.001
+#: a stream timeout shorter than this many sample periods would end every EP on one late sample
+MIN_TIMEOUT_PERIODS = 2.0
+
+
+def servo_step_bytes(n_servos: int = 2) -> int:
+    """Bytes on the servo bus per control step of the EP (Protocol 2.0).
+
+    One GroupSyncWrite of Goal PWM (no reply) and one GroupSyncRead of the sample registers,
+    answered by a status packet per servo. A packet is 10 bytes (header 4, id 1, length 2,
+    instruction 1, CRC 2) plus its parameters; a status packet 11 plus its data.
+    """
+    from .drivers import dxl_registers as reg
+
+    write = 10 + 4 + n_servos * (1 + reg.GOAL_PWM.size)
+    read = 10 + 4 + n_servos
+    replies = n_servos * (11 + reg.SAMPLE_LENGTH)
+    return write + read + replies
+
+
+def adc_frame_bytes(channels: int = 2) -> int:
+    """Bytes of one ADC data frame on the wire (firmware_notes/adc_firmware)."""
+    from .drivers import adc_protocol as ap
+
+    return ap.HEADER_SIZE + ap.DATA_HEAD.size + 2 * channels + ap.CRC_SIZE
+
+
+def _check_timing(cfg: RigConfig, origin: str) -> None:
+    """Values that must agree with each other for an EP to run as planned."""
+    ep, servos, adc, tek = cfg.ep, cfg.servos, cfg.adc, cfg.tekscan
+    step_s = servo_step_bytes() * BITS_PER_BYTE / servos.baudrate + USB_LATENCY_S
+    if step_s > 1.0 / ep.control_hz:
+        raise ConfigError(
+            f"{origin}: ep.control_hz = {ep.control_hz:g} is faster than the servo bus can go: one control "
+            f"step takes {step_s * 1e3:.1f} ms at servos.baudrate = {servos.baudrate} "
+            f"(at most {math.floor(1.0 / step_s)} Hz)",
+            hint="lower ep.control_hz, or raise the servos' Baud Rate register and servos.baudrate together "
+                 "(1000000 is usual)")
+    frame_s = adc_frame_bytes() * BITS_PER_BYTE / adc.baudrate
+    if adc.rate_hz * frame_s > 1.0:
+        raise ConfigError(
+            f"{origin}: adc.rate_hz = {adc.rate_hz:g} does not fit adc.baudrate = {adc.baudrate} "
+            f"(at most {math.floor(1.0 / frame_s)} frames per second)",
+            hint="lower adc.rate_hz, or raise the board's baud rate and adc.baudrate together")
+    ep_s = ep.approach_s + 2.0 * ep.ramp_s + ep.hold_s
+    window_s = ep.ramp_s + ep.hold_s
+    streams = [("adc.timeout_s", adc.timeout_s)] + ([("tekscan.timeout_s", tek.timeout_s)] if tek.enabled else [])
+    for key, timeout_s in streams:
+        if timeout_s >= ep_s:
+            raise ConfigError(
+                f"{origin}: {key} = {timeout_s:g} s is not shorter than the EP ({ep_s:g} s from "
+                "ep.approach_s + 2 x ep.ramp_s + ep.hold_s): a stream that stops would go unnoticed "
+                "for the whole grasp",
+                hint=f"lower {key} or lengthen the EP")
+    if adc.timeout_s < MIN_TIMEOUT_PERIODS / adc.rate_hz:
+        raise ConfigError(
+            f"{origin}: adc.timeout_s = {adc.timeout_s:g} s is under {MIN_TIMEOUT_PERIODS:g} sample periods "
+            f"at adc.rate_hz = {adc.rate_hz:g}: one late frame would end the EP",
+            hint=f"raise adc.timeout_s to at least {MIN_TIMEOUT_PERIODS / adc.rate_hz:g} s or adc.rate_hz")
+    for key, rate_hz in (("ep.control_hz", ep.control_hz), ("adc.rate_hz", adc.rate_hz)):
+        if window_s * rate_hz < ep.kinesthetic_steps:
+            raise ConfigError(
+                f"{origin}: the squeeze (ep.ramp_s + ep.hold_s = {window_s:g} s) at {key} = {rate_hz:g} "
+                f"gives {window_s * rate_hz:.0f} samples, fewer than ep.kinesthetic_steps = {ep.kinesthetic_steps}",
+                hint="lengthen ep.ramp_s, raise the rate, or lower ep.kinesthetic_steps")
 
 
 def flatten(cfg: RigConfig) -> dict[str, Any]:

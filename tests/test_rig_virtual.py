@@ -85,7 +85,8 @@ def test_sdk_only_program_pings_configures_and_sync_reads_the_virtual_rig():
 
 def test_sigterm_stops_it_with_exit_0_and_ids_come_from_the_config(tmp_path):
     cfg = tmp_path / "haptic.toml"
-    cfg.write_text("[servos]\nleft_id = 7\nright_id = 9\nbaudrate = 57600\n")
+    # 57600 baud carries at most 66 control steps a second (the config says so at load time)
+    cfg.write_text("[servos]\nleft_id = 7\nright_id = 9\nbaudrate = 57600\n[ep]\ncontrol_hz = 50\n")
     proc, endpoints = _start("--config", str(cfg))
     try:
         assert endpoints["servos"]["ids"] == [7, 9] and endpoints["servos"]["baudrate"] == 57600

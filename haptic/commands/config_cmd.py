@@ -39,32 +39,42 @@ def show(config_path: str | None, as_json: bool) -> None:
         })
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
-    console.print(f"config file: {cfg.path if cfg.path else 'none found (all defaults)'}")
+    console.print(escape(f"config file: {cfg.path if cfg.path else 'none found (all defaults)'}"))
     table = Table(show_header=True, header_style="bold")
     table.add_column("key")
     table.add_column("value")
     table.add_column("from")
     for k, v in values.items():
-        table.add_row(k, "-" if v is None else str(v), cfg.origins.get(k, "default"))
+        table.add_row(k, "-" if v is None else escape(str(v)), escape(cfg.origins.get(k, "default")))
     console.print(table)
 
 
 @config.command("init")
-@click.argument("path", type=click.Path(dir_okay=False), default="haptic.toml")
+@click.argument("path", type=click.Path(dir_okay=False), default=None, required=False)
+@click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None,
+              help="File to write (the same as PATH). Default: ./haptic.toml.")
 @click.option("--force", is_flag=True, help="Overwrite an existing file.")
-def init(path: str, force: bool) -> None:
+def init(path: str | None, output: str | None, force: bool) -> None:
     """Write a commented haptic.toml with every key at its default.
 
     Edit the ports (servos.port, adc.port, tekscan.host) to describe your rig.
     """
     from ..config import RigConfig, dump_toml
-    from ..errors import ConfigError
+    from ..errors import ConfigError, UsageError
 
-    p = Path(path)
+    if path and output and path != output:
+        raise UsageError(f"two files to write: {path} and -o {output}", hint="give one of them")
+    p = Path(output or path or "haptic.toml")
     if p.exists() and not force:
         raise ConfigError(f"{p} already exists", hint="pass --force to overwrite it")
-    p.write_text("# haptic rig description; see 'haptic config show'\n\n" + dump_toml(RigConfig()), encoding="utf-8")
+    try:
+        p.write_text("# haptic rig description; see 'haptic config show'\n\n" + dump_toml(RigConfig()),
+                     encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot write {p}: {exc.strerror or exc}",
+                          hint="check that the folder exists and is writable") from None
     click.echo(f"wrote {p}")
