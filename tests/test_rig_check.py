@@ -226,3 +226,41 @@ def test_tekscan_resting_noise_is_not_judged_dead():
     frames = [Frame(i, i * 0.01, np.where(rng.random((28, 50)) < 0.2, rng.integers(4, 30, (28, 50)), 0).astype(float),
                     np.ones((28, 50), bool)) for i in range(50)]
     assert rc._dead_in_contact(frames) == (0, 0)
+
+
+# Seeds whose unloaded virtual sensor once gave "dead sensels: 1 at 0 inside a contact": two
+# hot sensels of its fixed pattern either side of a quiet one looked like a contact.
+SPECKLE_SEEDS = (0, 16, 28, 29, 38)
+
+
+def test_an_unloaded_sensors_fixed_pattern_is_no_contact_for_any_seed():
+    from haptic.virtual.gripper import VirtualGripper
+
+    for seed in range(120):
+        plant = VirtualGripper("sponge", seed=seed)
+        frames = [Frame(i, i * 0.01, plant.tactile().astype(float), np.ones((28, 50), bool)) for i in range(10)]
+        assert rc._dead_in_contact(frames) == (0, 0), seed
+
+
+@pytest.mark.parametrize("seed", SPECKLE_SEEDS[:3])
+def test_rig_check_tekscan_is_not_spurious_on_the_virtual_rig(seed):
+    from haptic.virtual.gripper import VirtualGripper
+
+    checks = by_check(tekscan_results(VirtualGripper("sponge", seed=seed)))
+    assert checks["dead sensels"].status == rc.PASS and checks["dead sensels"].value.startswith("not judged")
+
+
+def test_rig_check_with_adc_stuck_warns_of_nothing_on_the_tekscan():
+    for seed in SPECKLE_SEEDS[:2]:
+        res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", "adc.stuck=1", "--seed", str(seed),
+                                       "--seconds", "0.5", "--json"])
+        out = json.loads(res.stdout)
+        assert res.exit_code == 1 and out["seed"] == seed  # the stuck channel fails the check ...
+        tek = {c["check"]: c["status"] for c in out["checks"] if c["device"] == "tekscan"}
+        assert tek["dead sensels"] == "pass" and "warn" not in tek.values(), (seed, tek)  # ... and only it
+        assert any(c["device"] == "adc" and c["status"] == "fail" for c in out["checks"])
+
+
+def test_seed_needs_virtual():
+    res = CliRunner().invoke(cli, ["rig", "check", "--seed", "3"])
+    assert res.exit_code == 2 and "--seed only applies to a virtual rig" in res.output

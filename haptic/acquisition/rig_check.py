@@ -49,8 +49,13 @@ LIMITS = {
     "saturated_warn": 1,
     "saturated_fail": 10,
     # Mean raw value of a sensel's neighbours that means "inside a contact": sensor noise
-    # stays below ~10 raw (the virtual sensor's resting pattern peaks at 10), a press is far above.
+    # stays below ~10 raw, a press is far above. (An unloaded sensor's fixed pattern has a few
+    # hotter sensels: the virtual one's reach ~60 raw, which is why a patch is asked for too.)
     "dead_neighbour_mean_raw": 20.0,
+    # Of a sensel's 8 neighbours, this many pressed make it "inside a contact patch": a dead
+    # column or row in a patch keeps 4 even on the patch's edge (its two neighbours in the row,
+    # or column, and the two beyond them), a lone hot sensel of an unloaded sensor gives 1 or 2.
+    "dead_patch_neighbours": 4,
 }
 
 HINT_ADC_WIRE = ("a wire is off or the wiper is broken: check that potentiometer's three wires "
@@ -365,7 +370,8 @@ def _dead_in_contact(frames) -> tuple[int, int]:
     A sensel that reads 0 is only suspicious where something presses: outside a contact a
     healthy sensel reads 0 too (and sensor noise is no contact). So a sensel is judged only
     when both its neighbours along its row, or both along its column, average at least
-    ``dead_neighbour_mean_raw`` over the check (it lies inside a contact, not on its rim),
+    ``dead_neighbour_mean_raw`` over the check (it lies inside a contact, not on its rim)
+    and at least ``dead_patch_neighbours`` of its 8 neighbours do (the contact is a patch),
     and it is dead when it then reads 0 in every frame: the hole, row or column that a
     broken trace leaves in a contact patch.
     """
@@ -374,6 +380,10 @@ def _dead_in_contact(frames) -> tuple[int, int]:
     pressed = np.pad(np.where(mask, cells.mean(axis=0), 0.0) >= LIMITS["dead_neighbour_mean_raw"], 1)
     between_row = pressed[1:-1, :-2] & pressed[1:-1, 2:]
     between_col = pressed[:-2, 1:-1] & pressed[2:, 1:-1]
-    judged = (between_row | between_col) & mask
+    # ... and the contact is a patch around it, not two hot sensels of an unloaded sensor's
+    # fixed pattern that happen to flank a quiet one
+    around = sum(pressed[1 + dr: pressed.shape[0] - 1 + dr, 1 + dc: pressed.shape[1] - 1 + dc].astype(int)
+                 for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0))
+    judged = (between_row | between_col) & (around >= LIMITS["dead_patch_neighbours"]) & mask
     dead = judged & np.all(cells == 0, axis=0)
     return int(dead.sum()), int(judged.sum())

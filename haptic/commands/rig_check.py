@@ -19,10 +19,12 @@ def register(cli: click.Group) -> None:
               help="Start a virtual rig for the check and stop it afterwards (a rehearsal without hardware).")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC",
               help="With --virtual: inject a fault, e.g. adc.stuck=1, servos.stall (repeatable).")
+@click.option("--seed", type=int, default=None,
+              help="With --virtual: seed of the virtual rig (its object pose and sensor pattern), to repeat a check.")
 @click.option("--seconds", "stream_s", type=click.FloatRange(0.2, 30.0), default=1.0, show_default=True,
               help="How long each stream (ADC, Tekscan) is watched.")
 @json_option
-def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], stream_s: float,
+def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed: int | None, stream_s: float,
           as_json: bool) -> None:
     """Check every device: servos, the ADC board, the Tekscan source.
 
@@ -39,16 +41,16 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], strea
 
     cfg = load_config(config_path)
     progress = None if as_json else _progress
-    if faults and not virtual:
-        raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
+    if (faults or seed is not None) and not virtual:
+        raise UsageError(f"{'--fault' if faults else '--seed'} only applies to a virtual rig", hint="add --virtual")
     extra: dict = {}
     if virtual:
         from ..virtual.rig import VirtualRig
 
-        with VirtualRig(faults=list(faults), config_path=cfg.path) as rig:
+        with VirtualRig(faults=list(faults), seed=seed, config_path=cfg.path) as rig:
             missing = {"tekscan"} - set(rig.endpoints)
             results = check_rig(rig.config(cfg), stream_s=stream_s, not_served=missing, progress=progress)
-        extra = {"virtual": True, "faults": list(faults)}
+        extra = {"virtual": True, "faults": list(faults), "seed": seed}
         title = "virtual rig" + (f" with faults {', '.join(faults)}" if faults else "")
     else:
         if not cfg.is_configured:
