@@ -38,10 +38,15 @@ def test_info_json(ds):
     assert info["modalities"]["tactile"] == 5 and info["modalities"]["kinesthetic_only"] == 1
     assert info["sessions"] == {"synthetic": 6} and info["sources"] == {"virtual": 6}
     assert info["shapes"]["tactile"] == {"21x28x50": 5}
-    assert info["durations_s"]["count"] == 6 and info["durations_s"]["median"] == pytest.approx(1.0)
+    # the squeeze window (what the arrays cover) and the whole EP are two lengths, named apart
+    assert info["squeeze_window_s"]["count"] == 6 and info["squeeze_window_s"]["median"] == pytest.approx(1.0)
+    assert info["ep_duration_s"]["count"] == 6 and info["ep_duration_s"]["median"] == pytest.approx(2.0)
+    assert "durations_s" not in info
     assert info["schema_versions"] == {str(S.SCHEMA_VERSION): 6}
     assert "raw_streams" in info and info["raw_streams"]["servos"] == 6
-    assert _run("info", str(ds)).exit_code == 0
+    text = _run("info", str(ds))
+    assert text.exit_code == 0 and "EP durations" not in text.output
+    assert "squeeze window (resampled): 1.00..1.00 s" in text.output and "whole EP: 2.00..2.00 s" in text.output
 
 
 def test_pack_then_arrays_and_info_agree(ds, tmp_path):

@@ -137,11 +137,13 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
             con.print(f"{key}: " + ", ".join(f"{k} {v}" for k, v in info[key].items()))
     con.print("shapes: " + "; ".join(f"{m} " + ", ".join(f"{s} ({n})" for s, n in v.items())
                                      for m, v in info["shapes"].items() if v))
-    d = info["durations_s"]
-    if d.get("count"):
-        con.print(f"EP durations: {d['min']:.2f}..{d['max']:.2f} s (median {d['median']:.2f}, {d['count']} grasps)")
-    else:
-        con.print("EP durations: not recorded (no raw streams)")
+    for key, name, absent in (("squeeze_window_s", "squeeze window (resampled)", "not recorded"),
+                              ("ep_duration_s", "whole EP", "not recorded (no EP description or raw streams)")):
+        d = info[key]
+        if d.get("count"):
+            con.print(f"{name}: {d['min']:.2f}..{d['max']:.2f} s (median {d['median']:.2f}, {d['count']} grasps)")
+        else:
+            con.print(f"{name}: {absent}")
     if info.get("unreadable"):
         con.print(f"[red]{len(info['unreadable'])} unreadable file(s)[/]: run 'haptic validate'")
     if info.get("temp_leftovers"):

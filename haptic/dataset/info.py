@@ -16,20 +16,41 @@ from .hdf5io import _str_attr
 from .store import DatasetStore
 
 
-def _duration_s(f: h5py.File) -> float | None:
-    """The EP's length: the resampling window, else the span of the raw command stream."""
+def _json_attr(f: h5py.File, what: str) -> dict:
     try:
-        params = json.loads(_str_attr(f.attrs, S.JSON_ATTRS["resample"], "{}") or "{}")
+        value = json.loads(_str_attr(f.attrs, S.JSON_ATTRS[what], "{}") or "{}")
     except json.JSONDecodeError:
-        params = {}
-    if isinstance(params, dict) and isinstance(params.get("window_duration_s"), (int, float)):
-        return float(params["window_duration_s"])
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
+def _number(value) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _squeeze_window_s(f: h5py.File) -> float | None:
+    """The length of the window the grasp was resampled over (the squeeze: up ramp + hold)."""
+    return _number(_json_attr(f, "resample").get("window_duration_s"))
+
+
+def _ep_duration_s(f: h5py.File) -> float | None:
+    """The whole EP's length (approach, squeeze, release): as planned, else the command stream's span."""
+    planned = _number(_json_attr(f, "ep").get("duration_s"))
+    if planned is not None:
+        return planned
     for group in ("commands", "servos"):
         path = f"{S.GROUP_RAW}/{group}/t_s"
         if path in f and f[path].shape and f[path].shape[0] >= 2:
             t = f[path]
             return float(t[-1] - t[0])
     return None
+
+
+def _stats(values: list[float]) -> dict:
+    if not values:
+        return {"count": 0}
+    return {"count": len(values), "min": float(np.min(values)), "median": float(np.median(values)),
+            "max": float(np.max(values))}
 
 
 def _shape_key(shape) -> str:
@@ -46,7 +67,6 @@ def _summary(records: list[dict], extra: dict) -> dict:
         for x in m:
             mods[x] += 1
         mods["both" if len(m) == 2 else (f"{m[0]}_only" if m else "none")] += 1
-    durations = [r["duration_s"] for r in records if r.get("duration_s") is not None]
     shapes: dict[str, Counter] = {"kinesthetic": Counter(), "tactile": Counter()}
     for r in records:
         for k, v in r["shapes"].items():
@@ -63,9 +83,9 @@ def _summary(records: list[dict], extra: dict) -> dict:
         "modalities": dict(sorted(mods.items())),
         "shapes": {k: dict(v) for k, v in shapes.items()},
         "schema_versions": {str(k): v for k, v in sorted(Counter(r["schema_version"] for r in records).items())},
-        "durations_s": ({"count": len(durations), "min": float(np.min(durations)),
-                         "median": float(np.median(durations)), "max": float(np.max(durations))}
-                        if durations else {"count": 0}),
+        # two different lengths, named apart: the squeeze the grasp's arrays cover, and the EP
+        "squeeze_window_s": _stats([r["squeeze_window_s"] for r in records if r.get("squeeze_window_s") is not None]),
+        "ep_duration_s": _stats([r["ep_duration_s"] for r in records if r.get("ep_duration_s") is not None]),
     }
     out.update(extra)
     return out
@@ -86,7 +106,8 @@ def _record_of_file(path: Path) -> dict:
             "schema_version": int(f.attrs.get(S.ATTR_SCHEMA_VERSION, -1)),
             "modalities": [m for m in S.MODALITIES if m in res],
             "shapes": shapes,
-            "duration_s": _duration_s(f),
+            "squeeze_window_s": _squeeze_window_s(f),
+            "ep_duration_s": _ep_duration_s(f),
             "raw_streams": sorted(f[S.GROUP_RAW].keys()) if S.GROUP_RAW in f else [],
         }
 
@@ -127,7 +148,8 @@ def _packed_info(p: Path, list_grasps: bool) -> dict:
         mods = [m for m, has in (("kinesthetic", a.has_kinesthetic[i]), ("tactile", a.has_tactile[i])) if has]
         records.append({
             "uuid": str(a.grasp_ids[i]), "label": str(a.labels[i]), "source": str(a.sources[i]),
-            "session_id": "", "schema_version": version, "modalities": mods, "duration_s": None,
+            "session_id": "", "schema_version": version, "modalities": mods,
+            "squeeze_window_s": None, "ep_duration_s": None,
             "shapes": {m: _shape_key(S.KINESTHETIC_SHAPE if m == "kinesthetic" else S.TACTILE_SHAPE)
                        for m in mods},
             "file": str(a.grasp_ids[i]),
