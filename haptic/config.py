@@ -12,13 +12,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import reprlib
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from .errors import ConfigError
+from .errors import ConfigError, did_you_mean
 
 ENV_VAR = "HAPTIC_CONFIG"
 FILE_NAME = "haptic.toml"
@@ -199,7 +200,7 @@ def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
     if unknown:
         where = f"[{prefix.rstrip('.')}]" if prefix else "the top level"
         raise ConfigError(
-            f"{origin}: unknown key {prefix}{_key(unknown[0])} in {where}",
+            f"{origin}: unknown key {prefix}{_key(unknown[0])} in {where}{did_you_mean(unknown[0], known)}",
             hint="allowed: " + ", ".join(sorted(known)),
         )
     kwargs: dict[str, Any] = {}
@@ -446,3 +447,81 @@ def with_overrides(cfg: RigConfig, origin: str, **sections: dict[str, Any]) -> R
         for k in values:
             origins[f"{sec}.{k}"] = origin
     return dataclasses.replace(new, origins=origins)
+
+
+_HEADER_RE = re.compile(r"^\s*\[(?!\[)\s*([^\]\"']+?)\s*\]\s*(#.*)?$")
+_KEY_RE = re.compile(r"^(?P<lead>\s*)(?P<key>[A-Za-z0-9_-]+(?:\s*\.\s*[A-Za-z0-9_-]+)*)(?P<eq>\s*=\s*)"
+                     r"(?P<value>[^\s#]+)(?P<tail>\s*(?:#.*)?)$")
+
+
+def _dotted(name: str) -> str:
+    return ".".join(part.strip() for part in name.split("."))
+
+
+def _flat_data(data: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out.update(_flat_data(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def edit_toml(text: str, changes: dict[str, Any], origin: str = "<string>") -> str:
+    """``text`` with the scalar values of ``changes`` (dotted key -> value) set in place.
+
+    Every other byte is kept: comments, blank lines, key order, the values not changed. A
+    key the file does not set yet goes at the end of its table, or into a new table at the
+    end of the file. The result is parsed back and compared: it must load as a valid config
+    whose values are the old ones plus ``changes``, else a ConfigError (an inline table or a
+    layout this editor does not follow) says to write the values to another file.
+    """
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines[-1] += "\n"
+    todo = dict(changes)
+    table = ""
+    last_line_of: dict[str, int] = {}  # table -> index of its last key line (or its header)
+    for i, line in enumerate(lines):
+        m = _HEADER_RE.match(line.rstrip("\r\n"))
+        if m:
+            table = _dotted(m.group(1))
+            last_line_of[table] = i
+            continue
+        m = _KEY_RE.match(line.rstrip("\r\n"))
+        if not m:
+            continue
+        key = _dotted((table + "." if table else "") + m.group("key"))
+        last_line_of[table] = i
+        if key in todo:
+            end = line[len(line.rstrip("\r\n")):]
+            lines[i] = f"{m.group('lead')}{m.group('key')}{m.group('eq')}{_toml_value(todo.pop(key))}{m.group('tail')}{end}"
+    by_table: dict[str, list[tuple[str, Any]]] = {}
+    for key, value in todo.items():
+        t, _, leaf = key.rpartition(".")
+        by_table.setdefault(t, []).append((leaf, value))
+    inserts: dict[int, list[str]] = {}
+    appended: list[str] = []
+    for t, items in by_table.items():
+        new_lines = [f"{leaf} = {_toml_value(v)}\n" for leaf, v in items]
+        if t in last_line_of:
+            inserts.setdefault(last_line_of[t], []).extend(new_lines)
+        else:
+            appended += ["\n", f"[{t}]\n", *new_lines]
+    out: list[str] = []
+    for i, line in enumerate(lines):
+        out.append(line)
+        out += inserts.get(i, [])
+    result = "".join(out + appended)
+    before = _flat_data(_decode(text, origin))
+    try:
+        after = _flat_data(_decode(result, origin))
+    except ConfigError:
+        after = None
+    if after != {**before, **changes}:
+        raise ConfigError(f"{origin}: cannot change {', '.join(sorted(changes))} in place "
+                          "(an inline table or an unusual layout)",
+                          hint="write the new values to another file with --write NEW.toml and copy them over")
+    parse_config(result, origin)  # the edited file must still load (e.g. calibration points apart)
+    return result

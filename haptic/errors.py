@@ -25,6 +25,19 @@ class HapticError(Exception):
         return self.message
 
 
+def did_you_mean(name: str, choices) -> str:
+    """``": did you mean sponge?"`` for a near miss among ``choices``, else ``""``.
+
+    For messages about a mistyped name: the caller appends it to "unknown object 'spnge'".
+    """
+    import difflib
+
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=3, cutoff=0.6)
+    if not close:
+        return ""
+    return ": did you mean " + " or ".join(close) + "?"
+
+
 class UsageError(HapticError):
     """The command line itself is wrong (exit code 2, like click's own usage errors)."""
 

@@ -75,7 +75,8 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
     recognition); its line is shown and kept in the summary. Whatever it raises is shown and
     the session goes on: it can never cost the grasp.
 
-    ``ask`` reads the operator's answer at each prompt (default: rich's prompt); with
+    ``ask`` reads the operator's answer at each prompt (default: one key on a terminal, a
+    line from a pipe, see :mod:`haptic.acquisition.prompt`); with
     ``yes`` there are no prompts. KeyboardInterrupt and the stop signals propagate after the torque
     is off and the devices are closed; grasps already written stay written.
     """
@@ -83,10 +84,15 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
 
     console = console or Console()
     if ask is None:
+        from .prompt import read_key
+
         def ask(text: str) -> str:
-            return console.input(text)
+            return read_key(console, text)
     if summary is None:
         summary = new_summary(label, grasps)
+    from ..dataset.store import check_names
+
+    check_names(label, operator, summary.session_id)  # before the EP, not when its grasp is written
     try:
         _loop(cfg, store, summary, label=label, grasps=grasps, profile=profile, source=source,
               operator=operator, yes=yes, console=console, ask=ask, live=live, notes=notes,

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
-from ..errors import UsageError
+from ..errors import UsageError, did_you_mean
 from .inputs import PROFILE_FEATURES
 from .train import TrainConfig
 
@@ -116,4 +116,4 @@ def get_preset(name: str) -> Preset:
     try:
         return PRESETS[name]
     except KeyError:
-        raise UsageError(f"unknown preset {name!r}", hint=f"use one of: {', '.join(PRESETS)}") from None
+        raise UsageError(f"unknown preset {name!r}{did_you_mean(name, PRESETS)}", hint=f"use one of: {', '.join(PRESETS)}") from None

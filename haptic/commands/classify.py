@@ -131,7 +131,7 @@ def register(cli: click.Group) -> None:
     @split_options
     @click.option("--seed", type=int, default=0, show_default=True,
                   help="Repetition r uses seed S+r.")
-    @click.option("--report", "report_dir", type=click.Path(file_okay=False), default=None,
+    @click.option("-o", "--report", "report_dir", type=click.Path(file_okay=False), default=None,
                   help="Write confusion.png, rates.png and evaluation.json here.")
     @click.option("--threads", type=click.IntRange(1), default=None,
                   help="torch CPU threads (1 gives the most reproducible timings).")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import difflib
 from pathlib import Path
 
 import click
@@ -43,7 +44,8 @@ def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: 
               help="Label of the object in the gripper (with --virtual: a catalog object, e.g. sponge).")
 @click.option("--grasps", type=click.IntRange(1, 100000), default=10, show_default=True,
               help="Grasps to record.")
-@click.option("--out", "out", type=click.Path(file_okay=False), default=DEFAULT_OUT, show_default=True,
+@click.option("-o", "--out", "--output", "out", type=click.Path(file_okay=False), default=DEFAULT_OUT,
+              show_default=True,
               help="Dataset directory the grasps are written into (created if missing).")
 @config_option
 @click.option("--virtual", is_flag=True, help="Record from a virtual rig holding --object (a rehearsal).")
@@ -81,6 +83,12 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
 
     if not object_name.strip():
         raise UsageError("--object must name the object")
+    from ..dataset.store import name_problem
+
+    for option, text in (("--object", object_name), ("--operator", operator)):
+        problem = name_problem(option.lstrip("-").replace("object", "object label"), text)
+        if problem:  # checked before the EP: the grasp would be lost when its file is named
+            raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
     if virtual:
         from ..virtual.objects import get_object
 
@@ -152,10 +160,13 @@ def _recognition_hook(model: str, out: Path, console):
               help="Distal angle the gauge holds the fingers at.")
 @click.option("--open-deg", type=click.FloatRange(-30.0, 30.0), default=0.0, show_default=True,
               help="Distal angle of a finger resting open.")
-@click.option("--write", "write_to", type=click.Path(dir_okay=False), default=None,
-              help="File to write (default: the config file in use, else ./haptic.toml).")
+@click.option("-o", "--write", "write_to", type=click.Path(dir_okay=False), default=None,
+              help="File to write (default: the config file in use, else ./haptic.toml; with --virtual: "
+                   "none, unless you confirm at the prompt).")
 @click.option("--dry-run", is_flag=True, help="Show the new calibration, write nothing.")
-@click.option("--yes", "-y", is_flag=True, help="No prompts (the fingers must be open, then on the gauge).")
+@click.option("--yes", "-y", is_flag=True,
+              help="No prompts (the fingers must be open, then on the gauge); writes without asking, "
+                   "except a virtual rig's values, which go only where --write says.")
 @json_option
 def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg: float,
               write_to: str | None, dry_run: bool, yes: bool, as_json: bool) -> None:
@@ -163,15 +174,17 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
 
     Step 1: fingers open, torque off (the servo zero and the first potentiometer point).
     Step 2: the gauge between the fingers, which close on it at low PWM (the second
-    point, at --gauge-deg). Shows before and after, then writes the config file (the old
-    one is kept as <file>.bak).
+    point, at --gauge-deg). Shows before and after and the diff of the config file, asks,
+    then changes only those keys in it: its comments and layout stay as they were (the old
+    file is kept as <file>.bak). A virtual rig's values (a rehearsal) are written only to
+    --write PATH, or to the config file if you answer y at the prompt.
     """
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     from ..acquisition.calibrate import calibrate as run_calibration
-    from ..config import dump_toml, load_config
-    from ..errors import ConfigError
+    from ..config import load_config
 
     cfg = load_config(config_path)
     console = Console(stderr=as_json)
@@ -193,26 +206,94 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
     for side in ("left", "right"):
         for key in ("counts_a", "deg_a", "counts_b", "deg_b"):
             rows.append((f"adc.{side}.{key}", getattr(getattr(cfg.adc, side), key), getattr(getattr(new.adc, side), key)))
+    # rounded to what the hardware resolves (a hundredth of a count, a thousandth of a degree)
+    rows = [(k, b, round(float(a), 3)) for k, b, a in rows]
+    changes = {k: a for k, b, a in rows if a != b}
     target = Path(write_to) if write_to else (cfg.path if cfg.path is not None else Path("haptic.toml"))
-    written = False
-    if not dry_run:
-        if target.exists():
-            target.with_name(target.name + ".bak").write_bytes(target.read_bytes())
-        try:
-            target.write_text(dump_toml(new), encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"cannot write {target}: {exc.strerror or exc}") from None
-        written = True
+    old_text, new_text = _calibrated_text(target, cfg, changes)
+    diff = "".join(difflib.unified_diff((old_text or "").splitlines(keepends=True), new_text.splitlines(keepends=True),
+                                        fromfile=str(target) if old_text is not None else "/dev/null",
+                                        tofile=str(target)))
+    if not as_json:
+        table = Table(title="calibration" + (" (virtual rig)" if virtual else ""), title_justify="left")
+        for col in ("key", "before", "after"):
+            table.add_column(col)
+        for k, b, a in rows:
+            style = "" if b == a else "bold"
+            table.add_row(k, f"{b:g}", f"[{style}]{a:g}[/]" if style else f"{a:g}")
+        console.print(table)
+    written, why_not = False, ""
+    if dry_run:
+        why_not = "dry run: nothing written"
+    elif old_text == new_text:
+        why_not = f"no value changed: {target} left as it is"
+    else:
+        if not as_json:
+            _print_diff(console, diff)
+        if virtual and write_to is None:
+            # a rehearsal's values must never land in the real rig's file unasked
+            question = f"Write the virtual rig's calibration into {target}? [y/N] "
+            ok = False if yes else _ask_yes_no(console, question, default=False)
+            why_not = "virtual rig: nothing written (pass --write PATH to keep these values)"
+        else:
+            ok = True if yes else _ask_yes_no(console, f"Write these changes into {target}? [Y/n] ", default=True)
+            why_not = "nothing written"
+        if ok:
+            _write_config(target, old_text, new_text)
+            written = True
     if as_json:
-        print_json({"virtual": virtual, "written": str(target) if written else None,
+        print_json({"virtual": virtual, "written": str(target) if written else None, "diff": diff,
                     "changes": [{"key": k, "before": b, "after": a} for k, b, a in rows]})
         return
-    table = Table(title="calibration" + (" (virtual rig)" if virtual else ""), title_justify="left")
-    for col in ("key", "before", "after"):
-        table.add_column(col)
-    for k, b, a in rows:
-        style = "" if b == a else "bold"
-        table.add_row(k, f"{b:g}", f"[{style}]{a:g}[/]" if style else f"{a:g}")
-    console.print(table)
-    console.print(f"written to {target} (previous file kept as {target.name}.bak)" if written
-                  else "dry run: nothing written")
+    if written:
+        console.print(escape(f"written to {target}" + (f" (previous file kept as {target.name}.bak)"
+                                                       if old_text is not None else "")))
+    else:
+        console.print(escape(why_not))
+
+
+def _calibrated_text(target: Path, cfg, changes: dict) -> tuple[str | None, str]:
+    """The file's text now (None when absent) and with the calibration: edited in place, so
+    its comments and layout survive; a new file is the commented template of ``cfg``, edited."""
+    from ..config import dump_toml, edit_toml
+    from ..errors import ConfigError
+
+    if not target.exists():
+        template = "# haptic rig description; see 'haptic config show'\n\n" + dump_toml(cfg)
+        return None, edit_toml(template, changes, str(target))
+    try:
+        old_text = target.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read {target}: {exc}") from None
+    return old_text, edit_toml(old_text, changes, str(target))
+
+
+def _write_config(target: Path, old_text: str | None, new_text: str) -> None:
+    from ..dataset.store import durable_write_bytes
+    from ..errors import ConfigError
+
+    try:
+        if old_text is not None:
+            target.with_name(target.name + ".bak").write_text(old_text, encoding="utf-8")
+        durable_write_bytes(target, new_text.encode("utf-8"), overwrite=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {target}: {exc.strerror or exc}") from None
+
+
+def _print_diff(console, diff: str) -> None:
+    from rich.markup import escape
+
+    for line in diff.splitlines():
+        style = "green" if line.startswith("+") else "red" if line.startswith("-") else "dim" if line.startswith("@") else ""
+        console.print(f"[{style}]{escape(line)}[/]" if style else escape(line), highlight=False, soft_wrap=True)
+
+
+def _ask_yes_no(console, question: str, *, default: bool) -> bool:
+    """y or n at the prompt; Enter takes ``default``; no one there (stdin closed) means no."""
+    try:
+        answer = console.input(question).strip().lower()
+    except EOFError:
+        return False
+    if not answer:
+        return default
+    return answer in ("y", "yes")

@@ -22,7 +22,37 @@ from ..grasp import Grasp
 from . import schema as S
 from .hdf5io import encode_grasp, read_grasp, write_grasp_file
 
-__all__ = ["DatasetStore", "read_grasp", "write_grasp_file", "fsync_dir", "durable_write_bytes"]
+__all__ = ["DatasetStore", "read_grasp", "write_grasp_file", "fsync_dir", "durable_write_bytes",
+           "MAX_NAME_CHARS", "name_problem", "check_names"]
+
+#: Longest label, operator and session id, in characters. A grasp's file is named
+#: ``<label>--<uuid>.h5`` (41 characters beside the label) and most file systems refuse a
+#: name over 255 bytes, so a long label fails only when the grasp is written, after its EP.
+#: 100 leaves room for that and for the copies tools make (``.bak``, an archive's prefix);
+#: operators and session ids get the same limit, as the attributes beside the label.
+MAX_NAME_CHARS = 100
+
+
+def name_problem(what: str, text: str) -> str | None:
+    """Why ``text`` cannot be a grasp's ``what`` (label, operator, session id); None when it can."""
+    import unicodedata
+
+    if len(text) > MAX_NAME_CHARS:
+        return (f"the {what} is {len(text)} characters long; at most {MAX_NAME_CHARS} "
+                f"(the label names each grasp's file)")
+    bad = next((c for c in text if unicodedata.category(c) in ("Cc", "Cs")), None)
+    if bad is not None:
+        return f"the {what} contains control character {bad!r}; use printable text"
+    return None
+
+
+def check_names(label: str, operator: str = "", session_id: str = "") -> None:
+    """Refuse, before an EP, a label, operator or session id that no grasp could be stored with."""
+    for what, text in (("label", label), ("operator", operator), ("session id", session_id)):
+        problem = name_problem(what, text)
+        if problem:
+            raise DatasetError(f"{problem}: {text[:40]!r}{'...' if len(text) > 40 else ''}",
+                               hint="shorten it; nothing was recorded")
 
 
 def fsync_dir(path: Path) -> None:
@@ -112,6 +142,7 @@ class DatasetStore:
 
     def write(self, grasp: Grasp) -> Path:
         """Store one grasp durably; returns its final path. Refuses to overwrite a grasp."""
+        check_names(grasp.label, grasp.operator, grasp.session_id)
         data = encode_grasp(grasp)
         final = self.path_for(grasp)
         if final.exists():

@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from ..errors import UsageError
+from ..errors import UsageError, did_you_mean
 
 _SPEC = re.compile(r"^(?P<device>[a-z]+)\.(?P<name>[a-z_]+)(?:=(?P<value>[^@]+))?(?:@(?P<after>[0-9.]+))?$")
 
@@ -52,7 +52,8 @@ def faults_for(device: str, specs: list[FaultSpec], known: dict[str, str]) -> li
     for f in mine:
         if f.name not in known:
             listing = "; ".join(f"{device}.{k}: {v}" for k, v in known.items())
-            raise UsageError(f"unknown fault {f} for the virtual {device}", hint=f"known: {listing}")
+            raise UsageError(f"unknown fault {f} for the virtual {device}{did_you_mean(f.name, known)}",
+                             hint=f"known: {listing}")
     return mine
 
 

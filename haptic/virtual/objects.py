@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..errors import UsageError
+from ..errors import UsageError, did_you_mean
 
 
 @dataclass(frozen=True)
@@ -141,5 +141,5 @@ def get_object(name: str) -> ObjectSpec:
     try:
         return CATALOG[name]
     except KeyError:
-        raise UsageError(f"unknown virtual object {name!r}",
+        raise UsageError(f"unknown virtual object {name!r}{did_you_mean(name, CATALOG)}",
                          hint="the catalog: " + ", ".join(sorted(CATALOG))) from None
