@@ -290,8 +290,10 @@ def _print_diff(console, diff: str) -> None:
 
 def _ask_yes_no(console, question: str, *, default: bool) -> bool:
     """y or n at the prompt; Enter takes ``default``; no one there (stdin closed) means no."""
+    from rich.markup import escape
+
     try:
-        answer = console.input(question).strip().lower()
+        answer = console.input(escape(question)).strip().lower()
     except EOFError:
         return False
     if not answer:
