@@ -9,6 +9,7 @@ import io
 import json
 import os
 import pty
+import select
 import subprocess
 import sys
 import termios
@@ -80,6 +81,8 @@ def test_keys_pressed_before_the_prompt_do_not_count_and_ctrl_c_restores_the_ter
     master, slave, stream = _pty()
     try:
         os.write(master, b"\n")  # pressed during the EP: must not start the next grasp
+        # a pty hands bytes to the terminal's input queue asynchronously: wait until it is there
+        assert select.select([slave], [], [], 30)[0] == [slave]
         assert read_key(Console(file=_KeysAfterPrompt(master, b"q")), "q stops: ", stream=stream) == "q"
         with pytest.raises(KeyboardInterrupt):
             read_key(Console(file=_KeysAfterPrompt(master, b"r", then=KeyboardInterrupt())), "q stops: ",
@@ -138,7 +141,7 @@ def test_collect_on_a_terminal_takes_single_keys(tmp_path):
                                 stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         err = _Stderr(proc.stderr)
         err.start()
-        prompt = "q stops: "
+        prompt = "stops: "  # one word: rich may wrap the prompt line anywhere between words
         err.wait_for(prompt, 1, proc)
         os.write(master, b"\n\n")  # Enter records grasp 1; the second Enter is typed ahead
         err.wait_for(prompt, 2, proc)
