@@ -46,11 +46,13 @@ class _KeysAfterPrompt(io.StringIO):
 
     def write(self, s: str) -> int:
         n = super().write(s)
-        if "q stops" in s and self.keys:
-            os.write(self.master, self.keys)
-            self.keys = b""
-            if self.then is not None:
-                raise self.then
+        if "q stops" in s:
+            if self.then is not None:  # e.g. Ctrl-C while the prompt waits
+                then, self.then = self.then, None
+                raise then
+            if self.keys:
+                os.write(self.master, self.keys)
+                self.keys = b""
         return n
 
 
@@ -85,7 +87,7 @@ def test_keys_pressed_before_the_prompt_do_not_count_and_ctrl_c_restores_the_ter
         assert select.select([slave], [], [], 30)[0] == [slave]
         assert read_key(Console(file=_KeysAfterPrompt(master, b"q")), "q stops: ", stream=stream) == "q"
         with pytest.raises(KeyboardInterrupt):
-            read_key(Console(file=_KeysAfterPrompt(master, b"r", then=KeyboardInterrupt())), "q stops: ",
+            read_key(Console(file=_KeysAfterPrompt(master, b"", then=KeyboardInterrupt())), "q stops: ",
                      stream=stream)
         assert _canonical(slave)
         with pytest.raises(EOFError):  # Ctrl-D: nobody there, like a closed pipe
