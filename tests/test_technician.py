@@ -271,7 +271,7 @@ def test_calibrate_virtual_writes_nothing_unless_told(tmp_path):
     r = _run(["calibrate", "--virtual"], cwd=tmp_path, input="\n\n\n")
     assert r.returncode == 0, r.stderr
     assert "virtual rig: nothing written" in r.stdout and real.read_text() == COMMENTED
-    assert f"Write the virtual rig's calibration into {real}? [y/N]" in r.stdout
+    assert "Write the virtual rig's calibration into" in r.stdout and "? [y/N]" in r.stdout  # (may wrap)
     r = _run(["calibrate", "--virtual"], cwd=tmp_path, input="\n\ny\n")  # y: write it there
     assert r.returncode == 0, r.stderr
     assert "written to" in r.stdout and "deg_b = 45.0   # the old 90 deg gauge" in real.read_text()
