@@ -85,8 +85,8 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         raise UsageError("--object must name the object")
     from ..dataset.store import name_problem
 
-    for option, text in (("--object", object_name), ("--operator", operator)):
-        problem = name_problem(option.lstrip("-").replace("object", "object label"), text)
+    for option, what, text in (("--object", "object label", object_name), ("--operator", "operator", operator)):
+        problem = name_problem(what, text)
         if problem:  # checked before the EP: the grasp would be lost when its file is named
             raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
     if virtual:
@@ -206,7 +206,7 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
     for side in ("left", "right"):
         for key in ("counts_a", "deg_a", "counts_b", "deg_b"):
             rows.append((f"adc.{side}.{key}", getattr(getattr(cfg.adc, side), key), getattr(getattr(new.adc, side), key)))
-    # rounded to what the hardware resolves (a hundredth of a count, a thousandth of a degree)
+    # rounded to 0.001 (counts and degrees): finer is noise, and the file stays readable
     rows = [(k, b, round(float(a), 3)) for k, b, a in rows]
     changes = {k: a for k, b, a in rows if a != b}
     target = Path(write_to) if write_to else (cfg.path if cfg.path is not None else Path("haptic.toml"))
