@@ -267,14 +267,27 @@ def test_calibrate_virtual_writes_nothing_unless_told(tmp_path):
     out = json.loads(r.stdout)
     assert out["written"] is None and "deg_b = 45.0" in out["diff"]
     assert real.read_text() == COMMENTED and not (tmp_path / "haptic.toml.bak").exists()
-    # asked at the prompt: Enter, Enter for the two steps, then the default (no)
-    r = _run(["calibrate", "--virtual"], cwd=tmp_path, input="\n\n\n")
+    # asked at the prompt (Enter, Enter for the two steps): y writes it there
+    r = _run(["calibrate", "--virtual"], cwd=tmp_path, input="\n\ny\n")
     assert r.returncode == 0, r.stderr
-    assert "virtual rig: nothing written" in r.stdout and real.read_text() == COMMENTED
-    assert "Write the virtual rig's calibration into" in r.stdout and "? [y/N]" in r.stdout  # (may wrap)
-    r = _run(["calibrate", "--virtual"], cwd=tmp_path, input="\n\ny\n")  # y: write it there
-    assert r.returncode == 0, r.stderr
+    shown = " ".join(r.stdout.split())  # rich wraps long lines
+    assert "Write the virtual rig's calibration into" in shown and "? [y/N]" in shown
     assert "written to" in r.stdout and "deg_b = 45.0   # the old 90 deg gauge" in real.read_text()
+
+
+def test_the_write_prompt_defaults_and_a_closed_stdin_means_no(monkeypatch):
+    from haptic.commands.collect import _ask_yes_no
+
+    console = Console(file=io.StringIO())
+    for typed, default, want in (("", False, False), ("", True, True), ("y", False, True), ("no", True, False)):
+        monkeypatch.setattr(console, "input", lambda prompt, typed=typed: typed)
+        assert _ask_yes_no(console, "Write? [y/N] ", default=default) is want
+
+    def closed(prompt):
+        raise EOFError
+
+    monkeypatch.setattr(console, "input", closed)
+    assert _ask_yes_no(console, "Write? [Y/n] ", default=True) is False
 
 
 def test_calibrate_edits_the_file_in_place_keeping_comments(tmp_path):
