@@ -26,3 +26,20 @@ def lhf_dir() -> Path:
 @pytest.fixture
 def iscan_fixture() -> Path:
     return shared_path("fixtures", "tekscan", "iscan_test.csv")
+
+
+#: dynamixel-sdk's LATENCY_TIMER (ms) for the tests' bare-SDK calls to the virtual rig. The
+#: SDK waits 2 x LATENCY_TIMER + 2 ms for a reply (34 ms by default, tuned for a USB adapter);
+#: behind the virtual rig's pty answers a process that shares a busy machine's CPUs and may
+#: be scheduled later than that. The SDK's own knob, as a user sets it for a slow adapter;
+#: the driver does the same by itself on a pty (dynamixel.VIRTUAL_PACKET_TIMEOUT_MS).
+SDK_LATENCY_TIMER_MS = 250
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sdk_timeouts_for_a_shared_machine():
+    from dynamixel_sdk import port_handler
+
+    old, port_handler.LATENCY_TIMER = port_handler.LATENCY_TIMER, SDK_LATENCY_TIMER_MS
+    yield
+    port_handler.LATENCY_TIMER = old

@@ -21,12 +21,15 @@ from haptic.config import dump_toml
 from haptic.dataset.store import DatasetStore
 from haptic.drivers import dxl_registers as reg
 from haptic.drivers.dynamixel import ServoBus
+from haptic.drivers.tekscan_bridge import TekscanBridgeClient
 from haptic.virtual.rig import VirtualRig
 
 HAPTIC = [sys.executable, "-m", "haptic"]
+#: a hang detector, not a speed check: the machine running the tests may be very busy
+HANG_S = 180.0
 
 
-def _run(args, timeout=90, **kw):
+def _run(args, timeout=HANG_S, **kw):
     return subprocess.run(HAPTIC + args, capture_output=True, text=True, timeout=timeout, **kw)
 
 
@@ -49,7 +52,29 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _wait_for_grasps(d: Path, n: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+#: the virtual Tekscan sensor's resting noise peaks at ~41 raw; a squeeze of the sponge at ~70
+REST_PEAK, SQUEEZE_PEAK = 45, 55
+
+
+def _wait_for_squeeze(witness: TekscanBridgeClient, proc: subprocess.Popen) -> None:
+    """Until the fingers open (tactile peak at rest) and then squeeze again: then the next EP
+    is running. Read from the rig's own sensor by a second bridge client, so that what the
+    test waits for is the EP's state, not a guess of how long the steps before it take."""
+    deadline = time.monotonic() + HANG_S
+    rested = False
+    while time.monotonic() < deadline:
+        for f in witness.read_available():
+            peak = int(f.raw.max())
+            rested = rested or peak <= REST_PEAK
+            if rested and peak >= SQUEEZE_PEAK:
+                return
+        if proc.poll() is not None:
+            raise AssertionError(f"collect ended early: {proc.communicate()}")
+        time.sleep(0.01)
+    raise AssertionError(f"no squeeze seen within {HANG_S:g} s")
+
+
+def _wait_for_grasps(d: Path, n: int, proc: subprocess.Popen, timeout: float = HANG_S) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if d.exists() and len(DatasetStore(d, create=False).grasp_paths()) >= n:
@@ -116,8 +141,9 @@ def test_sigkill_leaves_every_finished_grasp_valid(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    # the virtual rig notices its parent is gone and stops by itself
-    deadline = time.monotonic() + 10
+    # the virtual rig notices its parent is gone and stops by itself (polled every 0.2 s; the
+    # bound only catches a rig that never stops)
+    deadline = time.monotonic() + 60
     alive = list(kids)
     while alive and time.monotonic() < deadline:
         alive = [pid for pid in alive if _alive(pid)]
@@ -142,13 +168,14 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
         cfg_file = tmp_path / "haptic.toml"
         cfg_file.write_text(dump_toml(cfg))
         proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file),
-                                          "--grasps", "5", "--ep-seconds", "2", "--yes", "--out", str(d)],
+                                          "--grasps", "5", "--ep-seconds", "3", "--yes", "--out", str(d)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            _wait_for_grasps(d, 1, proc)
-            time.sleep(1.6)  # the fingers open (~0.8 s), then inside the second EP (2 s)
+            with TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port, timeout_s=HANG_S) as witness:
+                _wait_for_grasps(d, 1, proc)
+                _wait_for_squeeze(witness, proc)  # inside the second EP, whatever the load
             proc.send_signal(sig)
-            _, err = proc.communicate(timeout=30)
+            _, err = proc.communicate(timeout=HANG_S)
         finally:
             if proc.poll() is None:
                 proc.kill()

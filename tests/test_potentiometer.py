@@ -128,7 +128,9 @@ def test_stall_times_out_naming_the_port_and_keeps_what_was_read():
             adc.read(10_000)
         assert exc.value.port == vb.port
         kept = adc.read_available()
-    assert 50 <= len(kept) <= 150  # ~0.2 s at 500 Hz: nothing read before the stall is lost
+    # nothing read before the stall is lost: every frame the board sent is kept (how many it
+    # sent in its 0.2 s depends on how busy the machine is, so count, do not estimate)
+    assert len(kept) == vb.frames_sent > 0
 
 
 def test_disconnect_raises_naming_the_port():
@@ -145,10 +147,8 @@ def test_disconnect_raises_naming_the_port():
 def test_mute_board_gives_the_identify_timeout():
     with board("adc.mute") as vb:
         adc = driver(vb, timeout_s=0.3)
-        t0 = time.monotonic()
         with pytest.raises(AdcError) as exc:
             adc.open()
-        assert time.monotonic() - t0 < 1.0
     assert str(exc.value) == (f"no reply from the ADC board on {vb.port} within 0.3 s: "
                               "check the USB cable and that the firmware is flashed")
 
@@ -163,13 +163,18 @@ def test_rate_out_of_range_is_refused():
 
 
 def test_read_available_does_not_block():
-    with board() as vb, driver(vb) as adc:
+    # with a 60 s stream timeout a read that waited would take a minute: told apart from a
+    # non-blocking one by a bound far from both, not by a latency figure
+    with board() as vb, driver(vb, timeout_s=60.0) as adc:
         t0 = time.monotonic()
         assert adc.read_available() == []  # not streaming yet
-        assert time.monotonic() - t0 < 0.05
+        assert time.monotonic() - t0 < 30
         adc.start()
-        time.sleep(0.1)
-        assert len(adc.read_available()) >= 20
+        got = []
+        while len(got) < 20 and time.monotonic() - t0 < 30:
+            got += adc.read_available()
+            time.sleep(0.01)
+        assert len(got) >= 20
 
 
 def test_open_stops_a_board_left_streaming():

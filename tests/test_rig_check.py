@@ -153,7 +153,7 @@ def test_virtual_rig_passes(no_config):
 
 @pytest.mark.parametrize("fault,device,check,words", [
     ("adc.stuck=1", "adc", "theta_2r (A1)", "stuck at the rail"),
-    ("servos.stall", "servo 1", "ping", "no reply from servo 1"),
+    ("servos.stall", "servo 1", "ping", "no reply in time from virtual servo 1"),
 ])
 def test_virtual_rig_with_a_fault_fails_naming_it(no_config, fault, device, check, words):
     res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", fault, "--seconds", "0.5"])

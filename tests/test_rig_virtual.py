@@ -35,6 +35,8 @@ def _start(*args: str) -> tuple[subprocess.Popen, dict]:
 SDK_ONLY = textwrap.dedent("""
     import json, sys, time
     from dynamixel_sdk import PortHandler, PacketHandler, GroupSyncRead, GroupSyncWrite, COMM_SUCCESS
+    from dynamixel_sdk import port_handler
+    port_handler.LATENCY_TIMER = 250  # the emulator shares a busy machine: wait 0.5 s, not 34 ms
     ep = json.loads(sys.argv[1])["servos"]
     port, ph = PortHandler(ep["port"]), PacketHandler(2.0)
     assert port.openPort() and port.setBaudRate(ep["baudrate"])

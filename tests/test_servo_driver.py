@@ -92,12 +92,27 @@ def test_open_error_mapping_of_pyserial_exceptions():
 
 def test_unknown_id_is_no_reply_naming_port_id_and_baud(rig):
     port = rig.endpoints["servos"]["port"]
-    bus = ServoBus(port, ids=(1, 5), retries=1)
+    # virtual=False: the advice a real bus gets (the pty would be recognised as virtual)
+    bus = ServoBus(port, ids=(1, 5), retries=1, virtual=False)
     with pytest.raises(ServoCommunicationError) as exc:
         bus.open()
     assert str(exc.value).startswith(f"no reply from servo 5 on {port}: check power, baud rate (1000000) and id")
     assert exc.value.servo_id == 5
     assert bus.stats.rx_timeouts == 2 and bus.stats.retries == 1
+
+
+def test_a_virtual_bus_is_recognised_and_its_failure_says_so(rig):
+    port = rig.endpoints["servos"]["port"]
+    assert dynamixel.is_pseudo_terminal(port) and not dynamixel.is_pseudo_terminal("/dev/null")
+    bus = ServoBus(port, ids=(1, 5), retries=1)
+    with pytest.raises(ServoCommunicationError) as exc:
+        bus.open()
+    msg = str(exc.value)
+    assert bus.virtual and msg.startswith(f"no reply in time from virtual servo 5 on {port} (the virtual rig")
+    assert "overloaded" in msg and "servos.retries" in msg and "check power" not in msg
+    # each try waited the virtual floor, not the SDK's 34 ms
+    assert f"2 tries of {dynamixel.VIRTUAL_PACKET_TIMEOUT_MS:g} ms at least" in msg
+    assert bus.stats.rx_timeouts == 2 and exc.value.servo_id == 5
 
 
 def test_ep_session_sets_up_pwm_mode_and_turns_torque_off(rig):
@@ -230,7 +245,7 @@ def test_dropped_replies_are_retried_and_counted():
 def test_every_reply_dropped_is_a_communication_error():
     with VirtualRig(faults=["servos.drop_reply=1"], plant="simple") as rig:
         bus = _bus(rig, retries=2)
-        with pytest.raises(ServoCommunicationError, match="no reply from servo 1"):
+        with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo 1"):
             bus.open()
         assert bus.stats.rx_timeouts == 3 and bus.stats.retries == 2
 
@@ -247,7 +262,7 @@ def test_corrupt_replies_are_retried_and_counted():
 def test_always_corrupt_is_a_communication_error():
     with VirtualRig(faults=["servos.corrupt_crc=1"], plant="simple") as rig:
         bus = _bus(rig, retries=1)
-        with pytest.raises(ServoCommunicationError, match="corrupt replies from servo 1"):
+        with pytest.raises(ServoCommunicationError, match="corrupt replies from virtual servo 1"):
             bus.open()
         assert bus.stats.corrupt_packets == 2
 
@@ -281,7 +296,7 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
     with VirtualRig(faults=["servos.stall@0.2"], plant="simple") as rig:
         bus = _bus(rig, retries=1)
         bus.open()
-        with pytest.raises(ServoCommunicationError, match="no reply from servo"):
+        with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo"):
             with bus.ep_session():
                 deadline = time.monotonic() + 5
                 while time.monotonic() < deadline:
@@ -294,7 +309,7 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
 def test_one_stalled_servo_is_named():
     with VirtualRig(faults=["servos.stall=2@0.2"], plant="simple") as rig:
         with _bus(rig, retries=1) as bus:
-            with pytest.raises(ServoCommunicationError, match="no reply from servo 2") as exc:
+            with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo 2") as exc:
                 with bus.ep_session():
                     deadline = time.monotonic() + 5
                     while time.monotonic() < deadline:

@@ -30,6 +30,15 @@ def rig():
         yield r
 
 
+def _wait_booted(port, ph, servo_id: int) -> None:
+    """Ping until the servo answers again after REBOOT (it is deaf while it boots), as the
+    driver does: a fixed sleep races the emulator's own clock on a loaded machine."""
+    for _ in range(50):
+        if ph.ping(port, servo_id)[1] == COMM_SUCCESS:
+            return
+    raise AssertionError(f"servo {servo_id} did not answer after REBOOT")
+
+
 @pytest.fixture
 def sdk(rig):
     """(port, packet handler) on the rig's bus, both servos rebooted to factory RAM values."""
@@ -38,7 +47,8 @@ def sdk(rig):
     ph = PacketHandler(2.0)
     for i in (1, 2):
         assert ph.reboot(port, i)[0] == COMM_SUCCESS
-    time.sleep(0.1)
+    for i in (1, 2):
+        _wait_booted(port, ph, i)
     for i in (1, 2):
         # EEPROM survives REBOOT: put back what other tests changed
         assert ph.write1ByteTxRx(port, i, reg.OPERATING_MODE.address, reg.OPERATING_MODE_POSITION) == (0, 0)
@@ -145,7 +155,7 @@ def test_reboot_resets_ram_keeps_eeprom(sdk):
     assert ph.write2ByteTxRx(port, 1, reg.PWM_LIMIT.address, 500) == (0, 0)
     assert ph.write1ByteTxRx(port, 1, reg.TORQUE_ENABLE.address, 1) == (0, 0)
     assert ph.reboot(port, 1) == (COMM_SUCCESS, 0)
-    time.sleep(0.1)
+    _wait_booted(port, ph, 1)
     assert ph.read1ByteTxRx(port, 1, reg.TORQUE_ENABLE.address)[0] == 0
     assert ph.read2ByteTxRx(port, 1, reg.PWM_LIMIT.address)[0] == 500
     assert ph.read2ByteTxRx(port, 1, reg.GOAL_PWM.address)[0] == 500

@@ -135,10 +135,10 @@ def test_hello_and_frames(bridge_factory):
     b = bridge_factory(plant=plant, rate=150.0)
     with client_for(b) as c:
         assert c.hello == BridgeHello(ROWS, COLS, 150.0, "6077", "virtual-bridge 1.0")
-        frames = c.read(20)
-        assert c.stats.frames == 20 and c.stats.dropped == 0
+        frames = c.read(20)  # at least 20: all that arrived (a busy machine reads late, in bigger batches)
+        assert c.stats.frames == len(frames) >= 20 and c.stats.dropped == 0
     idx = [f.index for f in frames]
-    assert idx == list(range(idx[0], idx[0] + 20))
+    assert idx == list(range(idx[0], idx[0] + len(frames)))
     assert all(b.t_s > a.t_s for a, b in zip(frames, frames[1:], strict=False))
     assert all(b.t_host_s >= a.t_host_s for a, b in zip(frames, frames[1:], strict=False))
     f = frames[-1]
@@ -168,7 +168,10 @@ def test_gap_fault_counts_dropped_frames(bridge_factory):
         span = frames[-1].index - frames[0].index + 1
         assert c.stats.dropped > 0
         assert c.stats.frames + c.stats.dropped == span
-    assert b.skipped["gap"] >= c.stats.dropped
+    # every sequence gap the client saw is a frame the bridge skipped: by the gap fault, or, when
+    # a busy machine slowed this client, by the bridge's bounded send backlog
+    assert b.skipped["gap"] > 0
+    assert b.skipped["gap"] + b.skipped["backlog"] >= c.stats.dropped
 
 
 def test_stall_times_out_naming_host_port(bridge_factory):

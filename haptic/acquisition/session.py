@@ -184,6 +184,9 @@ def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) ->
     """Make the rig usable after a failed grasp; a reason to stop when it cannot be."""
     try:
         if exc.cause == "servos.bus":
+            if getattr(devices.servos, "virtual", False):
+                return ("the virtual rig's servo bus stopped answering (an overloaded machine, or the rig "
+                        "has stopped); start again when the machine is less busy, or raise servos.retries")
             return "the servo bus stopped answering; check its power and cable, then start again"
         if exc.cause == "adc":
             devices.reopen_adc(cfg)

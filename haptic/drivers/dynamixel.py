@@ -23,7 +23,9 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import select
 import signal
+import stat
 import struct
 import threading
 import time
@@ -58,6 +60,53 @@ _DPS, _DEG = reg.RPM_PER_VELOCITY_UNIT * 6.0, reg.DEG_PER_PULSE
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
 #: how long a servo may take to answer again after REBOOT
 REBOOT_WAIT_S = 2.0
+#: the least reply timeout on a pseudo-terminal. Behind a pty answers a program (the virtual
+#: rig), not a servo's firmware, and it shares the CPUs with everything else: on the 2-core
+#: VM at load 5 its replies took up to 39 ms, past the SDK's own ~34 ms. Costs nothing while
+#: it answers; only a dropped reply (an injected fault) waits this long per try.
+VIRTUAL_PACKET_TIMEOUT_MS = 500.0
+#: Linux's Unix98 pty slave majors (136..143): /dev/pts/N
+_PTY_SLAVE_MAJORS = range(136, 144)
+
+
+def is_pseudo_terminal(port: str) -> bool:
+    """True when ``port`` is a pty slave, i.e. an emulated device such as the virtual rig."""
+    try:
+        st = os.stat(port)
+    except OSError:
+        return False
+    return stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in _PTY_SLAVE_MAJORS
+
+
+def _port_handler_class():
+    """dynamixel-sdk's PortHandler with a floor under every reply timeout, and a reply wait
+    that sleeps in select() instead of spinning: the SDK polls a non-blocking read in a busy
+    loop, which on a small machine takes a whole core from the device (or emulator) that
+    must answer. Same bytes, same timeouts otherwise."""
+    import dynamixel_sdk as sdk
+
+    class PortHandler(sdk.PortHandler):
+        min_packet_timeout_ms = 0.0
+
+        def setPacketTimeout(self, packet_length):
+            super().setPacketTimeout(packet_length)
+            self.packet_timeout = max(self.packet_timeout, self.min_packet_timeout_ms)
+
+        def setPacketTimeoutMillis(self, msec):
+            super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
+
+        def readPort(self, length):
+            data = self.ser.read(length)
+            if not data and self.packet_timeout:
+                # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
+                # timeout check still runs often
+                try:
+                    select.select([self.ser.fileno()], [], [], 0.001)
+                except (OSError, ValueError):
+                    pass
+            return data
+
+    return PortHandler
 
 
 class LatencyTimerWarning(UserWarning):
@@ -154,10 +203,16 @@ class ServoBus:
         retries: int = 3,
         zero_deg: tuple[float, float] = (0.0, 0.0),
         packet_timeout_ms: float | None = None,
+        min_packet_timeout_ms: float | None = None,
+        virtual: bool | None = None,
     ) -> None:
         """``packet_timeout_ms``: the sync-read reply timeout; None keeps the SDK's own
         (2 x its LATENCY_TIMER of 16 ms + 2 ms + the bytes' time), which is safe on any
-        adapter. A lower value makes each retry after a lost reply cheaper."""
+        adapter. A lower value makes each retry after a lost reply cheaper.
+        ``min_packet_timeout_ms``: a floor under every reply timeout; None: 0 on a serial
+        adapter, :data:`VIRTUAL_PACKET_TIMEOUT_MS` on a virtual bus. ``virtual``: the bus is
+        emulated, which changes that floor and the advice of a failure; None: when the port
+        is a pseudo-terminal."""
         if len(ids) != 2 or ids[0] == ids[1]:
             raise ConfigError(f"servo ids {ids!r}: need two different ids (left, right)")
         if not 0 <= pwm_limit <= reg.PWM_FULL_SCALE:
@@ -170,6 +225,10 @@ class ServoBus:
         self.zero_deg = np.asarray(zero_deg, dtype=float)
         self._zero = (float(zero_deg[0]), float(zero_deg[1]))
         self.packet_timeout_ms = packet_timeout_ms
+        self.min_packet_timeout_ms = min_packet_timeout_ms
+        #: an emulated bus (the virtual rig); None: decided by open() (is the port a pty?)
+        self._virtual_arg = virtual
+        self.virtual = bool(virtual)
         self.stats = BusStats()
         self.infos: list[ServoInfo] = []
         #: warnings found at open (e.g. the latency timer), for callers that print them
@@ -197,7 +256,11 @@ class ServoBus:
 
         if self._port is not None:
             return self.infos
-        port = sdk.PortHandler(self.port_name)
+        self.virtual = self._virtual_arg if self._virtual_arg is not None else is_pseudo_terminal(self.port_name)
+        port = _port_handler_class()(self.port_name)
+        floor = self.min_packet_timeout_ms
+        port.min_packet_timeout_ms = float(floor if floor is not None else
+                                           VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0)
         if port.getCFlagBaud(self.baudrate) <= 0:
             raise ConfigError(f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
                               hint="use 57600, 115200, 1000000, 2000000, 3000000 or 4000000")
@@ -317,6 +380,15 @@ class ServoBus:
 
     def _comm_error(self, servo_id: int | None, what: str, result: int) -> ServoCommunicationError:
         who = f"servo {servo_id}" if servo_id is not None else "the servos"
+        if self.virtual and result not in (COMM_TX_FAIL, COMM_PORT_BUSY):
+            # no servo, cable or supply to check: a program answers, and it did not in time
+            floor = self._port.min_packet_timeout_ms if self._port is not None else VIRTUAL_PACKET_TIMEOUT_MS
+            what_went = "corrupt replies from" if result == COMM_RX_CORRUPT else "no reply in time from"
+            msg = (f"{what_went} virtual {who} on {self.port_name} (the virtual rig's pseudo-terminal; "
+                   f"{self.retries + 1} tries of {floor:g} ms at least, {what})")
+            hint = ("the machine is probably overloaded, or the virtual rig has stopped: retry when it is "
+                    "less busy, raise servos.retries, or check that 'haptic rig virtual' still runs")
+            return ServoCommunicationError(msg, port=self.port_name, servo_id=servo_id, hint=hint)
         if result == COMM_RX_CORRUPT:
             msg = f"corrupt replies from {who} on {self.port_name} ({what}, {self.retries + 1} tries)"
             hint = f"check the wiring and the baud rate ({self.baudrate})"

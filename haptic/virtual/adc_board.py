@@ -41,7 +41,7 @@ KNOWN_FAULTS = {
 ACK_FLOOD_BURST = 512
 #: after the thread was descheduled this long, older ticks are lost (a seq gap) rather than
 #: sent in one burst; generous, so that a loaded test machine does not look like a lossy board
-MAX_CATCH_UP_S = 0.25
+MAX_CATCH_UP_S = 1.0
 _IDLE_POLL_S = 0.05
 
 
@@ -189,6 +189,10 @@ class VirtualAdcBoard:
             ep.write(proto.encode_ack(msg.type))
             if self._started_at is None:
                 self._started_at = time.monotonic()
+                # the clock reads clock_start_us at the first START, not at construction: what
+                # a test sets (a counter about to wrap) must not depend on how long the host
+                # took to open and identify the board
+                self._t0 = self._started_at
             if not self._streaming:
                 self._streaming = True
                 self._next_tick = time.monotonic()
