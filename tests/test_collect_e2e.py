@@ -56,6 +56,14 @@ def _children(pid: int) -> list[int]:
 REST_PEAK, SQUEEZE_PEAK = 45, 55
 
 
+def _default_signals() -> None:
+    """In the child before exec: the default action for the signals the test sends. A shell
+    starts a background job (``pytest &``, nohup, some CI runners) with SIGINT ignored, which
+    its children inherit, and Python then never raises KeyboardInterrupt at all."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def _wait_for_squeeze(witness: TekscanBridgeClient, proc: subprocess.Popen) -> None:
     """Until the fingers open (tactile peak at rest) and then squeeze again: then the next EP
     is running. Read from the rig's own sensor by a second bridge client, so that what the
@@ -169,7 +177,8 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
         cfg_file.write_text(dump_toml(cfg))
         proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file),
                                           "--grasps", "5", "--ep-seconds", "3", "--yes", "--out", str(d)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_default_signals)
         try:
             with TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port, timeout_s=HANG_S) as witness:
                 _wait_for_grasps(d, 1, proc)

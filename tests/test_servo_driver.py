@@ -272,7 +272,7 @@ def test_overload_gives_torque_off_reboot_and_a_hardware_error():
         with _bus(rig) as bus:
             with pytest.raises(ServoHardwareError) as exc:
                 with bus.ep_session():
-                    deadline = time.monotonic() + 5
+                    deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                     while time.monotonic() < deadline:
                         bus.write_pwm((0.2, 0.2))
                         bus.read_sample()
@@ -298,7 +298,7 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
         bus.open()
         with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo"):
             with bus.ep_session():
-                deadline = time.monotonic() + 5
+                deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                 while time.monotonic() < deadline:
                     bus.write_pwm((0.1, 0.1))
                     bus.read_sample()
@@ -311,7 +311,7 @@ def test_one_stalled_servo_is_named():
         with _bus(rig, retries=1) as bus:
             with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo 2") as exc:
                 with bus.ep_session():
-                    deadline = time.monotonic() + 5
+                    deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                     while time.monotonic() < deadline:
                         bus.write_pwm((0.1, 0.1))
                         bus.read_sample()

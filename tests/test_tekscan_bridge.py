@@ -135,7 +135,9 @@ def test_hello_and_frames(bridge_factory):
     b = bridge_factory(plant=plant, rate=150.0)
     with client_for(b) as c:
         assert c.hello == BridgeHello(ROWS, COLS, 150.0, "6077", "virtual-bridge 1.0")
-        frames = c.read(20)  # at least 20: all that arrived (a busy machine reads late, in bigger batches)
+        # at least 20; a busy machine reads late, in bigger batches: take what is buffered too
+        frames = c.read(20)
+        frames += c.read_available()
         assert c.stats.frames == len(frames) >= 20 and c.stats.dropped == 0
     idx = [f.index for f in frames]
     assert idx == list(range(idx[0], idx[0] + len(frames)))
@@ -165,6 +167,7 @@ def test_gap_fault_counts_dropped_frames(bridge_factory):
     b = bridge_factory("tekscan.gap=0.3")
     with client_for(b) as c:
         frames = c.read(60)
+        frames += c.read_available()  # what read() took in beyond the 60 is counted too
         span = frames[-1].index - frames[0].index + 1
         assert c.stats.dropped > 0
         assert c.stats.frames + c.stats.dropped == span
