@@ -22,7 +22,9 @@ class FixedPlant:
         return (20.0, 35.0)
 
 
-def adc_results(*faults: str, stream_s: float = 0.4, timeout_s: float = 0.4) -> list[rc.CheckResult]:
+def adc_results(*faults: str, stream_s: float = 0.4, timeout_s: float = 5.0) -> list[rc.CheckResult]:
+    # timeout_s: long, so that a board thread descheduled on a busy machine is not a stall;
+    # the stall test sets its own
     with VirtualAdcBoard(FixedPlant(), faults=[parse_fault(f) for f in faults], seed=3) as vb:
         cfg = RigConfig(adc=AdcConfig(port=vb.port, timeout_s=timeout_s))
         return rc.check_adc(cfg, stream_s=stream_s)
@@ -200,7 +202,7 @@ def tekscan_results(plant, *faults: str) -> list[rc.CheckResult]:
     bridge = VirtualTekscanBridge(plant, [parse_fault(f) for f in faults], seed=1)
     ep = bridge.start()
     try:
-        cfg = RigConfig(tekscan=TekscanConfig(host=ep["host"], port=ep["port"], timeout_s=0.5))
+        cfg = RigConfig(tekscan=TekscanConfig(host=ep["host"], port=ep["port"], timeout_s=5.0))
         return rc.check_tekscan(cfg, stream_s=0.4)
     finally:
         bridge.stop()

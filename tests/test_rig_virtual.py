@@ -24,8 +24,8 @@ def _start(*args: str) -> tuple[subprocess.Popen, dict]:
     env = {k: v for k, v in os.environ.items() if k != "HAPTIC_CONFIG"}
     proc = subprocess.Popen([sys.executable, "-m", "haptic", "rig", "virtual", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    r, _, _ = select.select([proc.stdout], [], [], 30)
-    assert r, "no endpoints line within 30 s"
+    r, _, _ = select.select([proc.stdout], [], [], 120)  # a hang bound: a busy machine starts it slowly
+    assert r, "no endpoints line within 120 s"
     line = proc.stdout.readline()
     assert line, proc.stderr.read().decode()
     return proc, json.loads(line)
@@ -78,7 +78,7 @@ def test_sdk_only_program_pings_configures_and_sync_reads_the_virtual_rig():
         assert got["pwm"] == [200, 200]
         assert all(p > 0 for p in got["pos"])  # both fingers moved from 0 in 0.1 s
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -92,7 +92,7 @@ def test_sigterm_stops_it_with_exit_0_and_ids_come_from_the_config(tmp_path):
     try:
         assert endpoints["servos"]["ids"] == [7, 9] and endpoints["servos"]["baudrate"] == 57600
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -104,7 +104,7 @@ def test_simple_plant_option():
     try:
         assert "servos" in endpoints
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()

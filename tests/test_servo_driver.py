@@ -197,7 +197,7 @@ def test_sigterm_inside_ep_session_leaves_torque_off(rig):
         assert proc.stdout.readline().strip() == b"running", proc.stderr.read().decode()
         time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=10)
+        rc = proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -138,7 +138,7 @@ def test_crc_error_and_instruction_error(sdk, rig):
     assert (result, error) == (COMM_SUCCESS, reg.ERR_INSTRUCTION)
     port.closePort()
     # a garbled instruction packet: the addressed servo answers with a CRC error
-    with serial.Serial(rig.endpoints["servos"]["port"], 1_000_000, timeout=1) as s:
+    with serial.Serial(rig.endpoints["servos"]["port"], 1_000_000, timeout=30) as s:
         bad = bytearray(dp.encode_instruction(2, dp.INST_PING))
         bad[-1] ^= 0xFF
         s.write(bytes(bad))

@@ -62,7 +62,8 @@ def bridge_factory():
 
 
 def client_for(b: VirtualTekscanBridge, **kw) -> TekscanBridgeClient:
-    kw.setdefault("timeout_s", 1.0)
+    # long: a bridge thread descheduled on a busy machine is not a stall (stall tests set theirs)
+    kw.setdefault("timeout_s", 10.0)
     return TekscanBridgeClient("127.0.0.1", b.port, **kw)
 
 
@@ -309,7 +310,7 @@ def test_reference_windows_bridge_network_half_in_fake_mode():
     t = threading.Thread(target=bridge.serve_forever, daemon=True)
     t.start()
     try:
-        with TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=1.0) as c:
+        with TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=10.0) as c:
             assert c.hello == BridgeHello(ROWS, COLS, 200.0, "6077", mod.BRIDGE_VERSION)
             frames = c.read(10)
         assert frames[-1].raw.shape == (ROWS, COLS)

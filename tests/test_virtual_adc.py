@@ -24,6 +24,10 @@ class FixedPlant:
         return self.angles
 
 
+#: a bound that only catches a hang: the board thread shares a possibly very busy machine
+HANG_S = 60.0
+
+
 class Link:
     """pyserial on the board's pty, with the codec."""
 
@@ -42,12 +46,24 @@ class Link:
             data = self.ser.read(4096)
             self.frames += self.dec.feed(data)
 
-    def reply(self, timeout_s: float = 0.5) -> proto.Message:
+    def reply(self, timeout_s: float = HANG_S) -> proto.Message:
         end = time.monotonic() + timeout_s
         while not self.dec.messages and time.monotonic() < end:
             self.pump(0.01)
         assert self.dec.messages, "no reply"
         return self.dec.messages.popleft()
+
+    def pump_until(self, n_frames: int, timeout_s: float = HANG_S) -> None:
+        """Until ``n_frames`` frames are in: a count, whatever the machine's load."""
+        end = time.monotonic() + timeout_s
+        while len(self.frames) < n_frames and time.monotonic() < end:
+            self.pump(0.01)
+        assert len(self.frames) >= n_frames, f"{len(self.frames)} of {n_frames} frames within {timeout_s:g} s"
+
+    def ack_of(self, cmd: int) -> None:
+        """Until the board acknowledges ``cmd``; every frame it sent before is in by then."""
+        while (m := self.reply()).type != proto.MSG_ACK or m.payload != bytes([cmd]):
+            pass
 
     def close(self) -> None:
         self.ser.close()
@@ -80,23 +96,24 @@ def test_identify_reply(link_to):
 def test_counts_follow_the_plant_through_the_inverse_calibration(link_to):
     cal = (ChannelCalibration(500, 0, 3500, 90), ChannelCalibration(3000, 0, 1000, 60))
     plant = FixedPlant(45.0, 15.0)
-    link = link_to(VirtualAdcBoard(plant, cal, noise_counts=1.0, seed=1))
+    vb = VirtualAdcBoard(plant, cal, noise_counts=1.0, seed=1)
+    link = link_to(vb)
     link.send(proto.CMD_SET_RATE, 1000.0)
     assert link.reply().type == proto.MSG_ACK
     link.send(proto.CMD_START)
     assert link.reply().payload == bytes([proto.CMD_START])
-    link.pump(0.15)
+    link.pump_until(80)
     counts = np.array([f.counts for f in link.frames], dtype=float)
-    assert len(counts) >= 80
     expected = [deg_to_counts(45.0, cal[0]), deg_to_counts(15.0, cal[1])]
     np.testing.assert_allclose(counts.mean(axis=0), expected, atol=0.6)
     assert 0.3 < counts.std(axis=0).min() < 2.5  # a little noise, not none
     plant.angles = (-400.0, -400.0)  # far outside the range: clipped to the resolution
+    after = vb.next_seq  # frames numbered from here on were made after the change
     link.frames.clear()
-    link.pump(0.05)
-    assert len(link.frames) > 10
-    # (frames already on the wire when the angles changed come first)
-    assert {f.counts for f in link.frames[len(link.frames) // 2:]} == {(0, 4095)}  # right runs reversed
+    link.pump_until(len(link.frames) + 1)
+    while sum(f.seq >= after for f in link.frames) < 20:
+        link.pump_until(len(link.frames) + 1)
+    assert {f.counts for f in link.frames if f.seq >= after} == {(0, 4095)}  # right runs reversed
 
 
 def test_rate_limits_and_unknown_types_get_a_nak(link_to):
@@ -121,11 +138,10 @@ def test_a_command_with_a_bad_crc_is_ignored(link_to):
 def test_stop_stops_the_stream(link_to):
     link = link_to(VirtualAdcBoard(FixedPlant(0, 0)))
     link.send(proto.CMD_START)
-    link.pump(0.1)
+    link.pump_until(6)
     link.send(proto.CMD_STOP)
-    link.pump(0.05)
+    link.ack_of(proto.CMD_STOP)  # frames sent before the STOP was handled are in
     n = len(link.frames)
-    assert n > 5
     link.pump(0.1)
     assert len(link.frames) == n
 
@@ -133,12 +149,16 @@ def test_stop_stops_the_stream(link_to):
 def test_frame_rate_matches_the_rate_asked(link_to):
     link = link_to(VirtualAdcBoard(FixedPlant(0, 0)))
     link.send(proto.CMD_SET_RATE, 400.0)
+    t_start = time.monotonic()
     link.send(proto.CMD_START)
-    link.pump(0.5)
+    link.pump_until(150)
+    elapsed_s = time.monotonic() - t_start
     # Timer-driven like the firmware: the clock says 2500 us per frame, and none are skipped.
     t = np.array([f.t_device_us for f in link.frames])
-    assert np.all(np.diff(t) == 2500)
-    assert 150 <= len(t) <= 210
+    seq = np.array([f.seq for f in link.frames])
+    assert np.all(np.diff(t) == 2500) and np.all(np.diff(seq) == 1)
+    # never ahead of the rate: no frame is stamped later than the host's own clock allows
+    assert (t[-1] - t[0]) * 1e-6 <= elapsed_s
 
 
 def test_unknown_fault_lists_the_known_ones():

@@ -162,6 +162,11 @@ class VirtualAdcBoard:
             if self._streaming:
                 self._send_due_frames(time.monotonic())
 
+    @property
+    def next_seq(self) -> int:
+        """The sequence number of the next frame the board makes (tests tell frames apart by it)."""
+        return self._seq % proto.SEQ_MODULO
+
     def _due(self, name: str, now: float) -> bool:
         f = self._fault.get(name)
         if f is None or self._started_at is None:

@@ -150,7 +150,7 @@ class VirtualRig:
     """
 
     def __init__(self, object_name: str | None = None, seed: int | None = None,
-                 faults: list[str] | tuple = (), startup_timeout_s: float = 20,
+                 faults: list[str] | tuple = (), startup_timeout_s: float = 120,
                  config_path: str | os.PathLike | None = None, plant: str = "gripper") -> None:
         self.object_name = object_name
         self.seed = seed

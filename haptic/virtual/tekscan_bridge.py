@@ -250,10 +250,12 @@ class VirtualTekscanBridge:
                 self._flush(c)
             if not streaming:
                 continue
-            self._tick(streaming)
+            self._tick(streaming, next_t)
 
-    def _tick(self, conns: list[_Conn]) -> None:
-        since = time.monotonic() - (self._stream_t0 or time.monotonic())
+    def _tick(self, conns: list[_Conn], tick_t: float) -> None:
+        # the faults' clock is the frame's scheduled time, not this thread's wake-up: frames
+        # made late on a busy machine fall in the fault window they were due in
+        since = tick_t - (self._stream_t0 if self._stream_t0 is not None else tick_t)
         if "error" in self._f and since >= _after(self._f["error"]):
             for c in conns:
                 self._offer(c, encode_error("TekCaptureDataFrame failed (virtual fault tekscan.error)",
