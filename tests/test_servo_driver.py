@@ -138,6 +138,11 @@ def test_ep_session_sets_up_pwm_mode_and_turns_torque_off(rig):
 
 def test_read_sample_units_signs_and_zero_offsets(rig):
     with _bus(rig, zero_deg=(10.0, -5.0)) as bus, bus.ep_session():
+        # the fingers keep where earlier tests drove them (perhaps an end stop): open them first
+        bus.write_pwm((-1.0, -1.0))
+        for _ in range(1000):
+            if np.all(bus.read_sample().position_deg <= (-10.0 + 0.5, 5.0 + 0.5)):
+                break
         s0 = bus.read_sample()
         bus.write_pwm((0.4, -0.3))
         until = time.monotonic() + 0.2

@@ -89,7 +89,9 @@ def test_pwm_set_up_and_sync_write_read_move_the_fingers(sdk):
     gsw = GroupSyncWrite(port, ph, reg.GOAL_PWM.address, 2)
     gsr = GroupSyncRead(port, ph, reg.SAMPLE_START, reg.SAMPLE_LENGTH)
     neg = (-200) & 0xFFFF
-    gsw.addParam(1, [300 & 0xFF, 300 >> 8])
+    # slow (40/885: ~15 deg/s): the plant runs on the wall clock, and a fast finger reaches its
+    # end stop (velocity 0) within the reads when a busy machine stretches them to a second
+    gsw.addParam(1, [40, 0])
     gsw.addParam(2, [neg & 0xFF, neg >> 8])
     for i in (1, 2):
         gsr.addParam(i)
@@ -99,7 +101,7 @@ def test_pwm_set_up_and_sync_write_read_move_the_fingers(sdk):
         assert gsr.txRxPacket() == COMM_SUCCESS
         positions.append(reg.PRESENT_POSITION.decode(gsr.getData(1, reg.PRESENT_POSITION.address, 4)))
         time.sleep(0.01)
-    assert reg.PRESENT_PWM.decode(gsr.getData(1, reg.PRESENT_PWM.address, 2)) == 300
+    assert reg.PRESENT_PWM.decode(gsr.getData(1, reg.PRESENT_PWM.address, 2)) == 40
     assert reg.PRESENT_PWM.decode(gsr.getData(2, reg.PRESENT_PWM.address, 2)) == -200  # signed
     assert positions[-1] > positions[0] > -1  # left closes; right is pushed against its open stop
     assert reg.PRESENT_VELOCITY.decode(gsr.getData(1, reg.PRESENT_VELOCITY.address, 4)) > 0
