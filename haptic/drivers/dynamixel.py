@@ -102,7 +102,7 @@ def _port_handler_class():
                 # timeout check still runs often
                 try:
                     select.select([self.ser.fileno()], [], [], 0.001)
-                except (OSError, ValueError):
+                except (OSError, ValueError, AttributeError):  # closed, or no fileno (Windows)
                     pass
             return data
 
@@ -384,7 +384,8 @@ class ServoBus:
             # no servo, cable or supply to check: a program answers, and it did not in time
             floor = self._port.min_packet_timeout_ms if self._port is not None else VIRTUAL_PACKET_TIMEOUT_MS
             what_went = "corrupt replies from" if result == COMM_RX_CORRUPT else "no reply in time from"
-            msg = (f"{what_went} virtual {who} on {self.port_name} (the virtual rig's pseudo-terminal; "
+            vwho = f"virtual servo {servo_id}" if servo_id is not None else "the virtual servos"
+            msg = (f"{what_went} {vwho} on {self.port_name} (the virtual rig's pseudo-terminal; "
                    f"{self.retries + 1} tries of {floor:g} ms at least, {what})")
             hint = ("the machine is probably overloaded, or the virtual rig has stopped: retry when it is "
                     "less busy, raise servos.retries, or check that 'haptic rig virtual' still runs")
