@@ -62,8 +62,9 @@ SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
 REBOOT_WAIT_S = 2.0
 #: the least reply timeout on a pseudo-terminal. Behind a pty answers a program (the virtual
 #: rig), not a servo's firmware, and it shares the CPUs with everything else: on the 2-core
-#: VM at load 5 its replies took up to 39 ms, past the SDK's own ~34 ms. Costs nothing while
-#: it answers; only a dropped reply (an injected fault) waits this long per try.
+#: VM its replies took up to 39 ms at load 5 and 61 ms at load 23, past the SDK's own ~34 ms
+#: (benchmarks/virtual_reply_latency.py). Costs nothing while it answers; only a dropped reply
+#: (an injected fault) waits this long per try.
 VIRTUAL_PACKET_TIMEOUT_MS = 500.0
 #: Linux's Unix98 pty slave majors (136..143): /dev/pts/N
 _PTY_SLAVE_MAJORS = range(136, 144)
