@@ -54,6 +54,8 @@ def _children(pid: int) -> list[int]:
 
 #: the virtual Tekscan sensor's resting noise peaks at ~41 raw; a squeeze of the sponge at ~70
 REST_PEAK, SQUEEZE_PEAK = 45, 55
+#: at most this many frames (0.2 s of the bridge's 100 Hz) in one read: the newest is recent
+FRESH_FRAMES = 20
 
 
 def _default_signals() -> None:
@@ -71,11 +73,13 @@ def _wait_for_squeeze(witness: TekscanBridgeClient, proc: subprocess.Popen) -> N
     deadline = time.monotonic() + HANG_S
     rested = False
     while time.monotonic() < deadline:
-        for f in witness.read_available():
-            peak = int(f.raw.max())
-            rested = rested or peak <= REST_PEAK
-            if rested and peak >= SQUEEZE_PEAK:
-                return
+        frames = witness.read_available()
+        for f in frames:
+            rested = rested or int(f.raw.max()) <= REST_PEAK
+        # judge the squeeze on fresh frames only: a big batch means this test was descheduled
+        # and the frames are old news (that EP may be over), so wait for the next batch
+        if rested and 0 < len(frames) <= FRESH_FRAMES and int(frames[-1].raw.max()) >= SQUEEZE_PEAK:
+            return
         if proc.poll() is not None:
             raise AssertionError(f"collect ended early: {proc.communicate()}")
         time.sleep(0.01)
@@ -176,7 +180,7 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
         cfg_file = tmp_path / "haptic.toml"
         cfg_file.write_text(dump_toml(cfg))
         proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file),
-                                          "--grasps", "5", "--ep-seconds", "3", "--yes", "--out", str(d)],
+                                          "--grasps", "5", "--ep-seconds", "5", "--yes", "--out", str(d)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 preexec_fn=_default_signals)
         try:
