@@ -41,8 +41,10 @@ def test_healthy_adc_passes_every_check():
     assert set(checks) == {"identify", "rate", "link", "theta_2l (A0)", "theta_2r (A1)"}
     assert all(r.status == rc.PASS and r.hint == "" for r in results)
     assert checks["identify"].value == "firmware 1.0.0, 2 channels, 12 bit"
-    assert checks["theta_2l (A0)"].value.startswith("20.0 deg")
-    assert checks["theta_2r (A1)"].value.startswith("35.0 deg")
+    # the last sample's angle, with the board's noise of 1 count (~0.03 deg): which sample is
+    # last depends on how many the machine's speed let in, so allow a few counts
+    assert float(checks["theta_2l (A0)"].value.split(" deg")[0]) == pytest.approx(20.0, abs=0.2)
+    assert float(checks["theta_2r (A1)"].value.split(" deg")[0]) == pytest.approx(35.0, abs=0.2)
 
 
 def test_stuck_channel_fails_naming_the_joint():
