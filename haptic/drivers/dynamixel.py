@@ -63,9 +63,9 @@ REBOOT_WAIT_S = 2.0
 #: the least reply timeout on a pseudo-terminal. Behind a pty answers a program (the virtual
 #: rig), not a servo's firmware, and it shares the CPUs with everything else: on the 2-core
 #: VM its replies took up to 39 ms at load 5 and 61 ms at load 23, past the SDK's own ~34 ms
-#: (benchmarks/virtual_reply_latency.py). Costs nothing while it answers; only a dropped reply
-#: (an injected fault) waits this long per try.
-VIRTUAL_PACKET_TIMEOUT_MS = 500.0
+#: (benchmarks/virtual_reply_latency.py). Kept well below the EP's Bus Watchdog (100 ms), so
+#: that a reply lost (an injected fault) or later still is retried before the servos stop.
+VIRTUAL_PACKET_TIMEOUT_MS = 50.0
 #: Linux's Unix98 pty slave majors (136..143): /dev/pts/N
 _PTY_SLAVE_MAJORS = range(136, 144)
 
@@ -90,8 +90,11 @@ def _port_handler_class():
         min_packet_timeout_ms = 0.0
 
         def setPacketTimeout(self, packet_length):
-            super().setPacketTimeout(packet_length)
-            self.packet_timeout = max(self.packet_timeout, self.min_packet_timeout_ms)
+            # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
+            # the module set that global to (the tests do, for their bare-SDK calls)
+            self.packet_start_time = self.getCurrentTime()
+            self.packet_timeout = max((self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0,
+                                      self.min_packet_timeout_ms)
 
         def setPacketTimeoutMillis(self, msec):
             super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
