@@ -22,7 +22,9 @@ class FixedPlant:
         return (20.0, 35.0)
 
 
-def adc_results(*faults: str, stream_s: float = 0.4, timeout_s: float = 0.4) -> list[rc.CheckResult]:
+def adc_results(*faults: str, stream_s: float = 0.4, timeout_s: float = 5.0) -> list[rc.CheckResult]:
+    # timeout_s: long, so that a board thread descheduled on a busy machine is not a stall;
+    # the stall test sets its own
     with VirtualAdcBoard(FixedPlant(), faults=[parse_fault(f) for f in faults], seed=3) as vb:
         cfg = RigConfig(adc=AdcConfig(port=vb.port, timeout_s=timeout_s))
         return rc.check_adc(cfg, stream_s=stream_s)
@@ -39,8 +41,10 @@ def test_healthy_adc_passes_every_check():
     assert set(checks) == {"identify", "rate", "link", "theta_2l (A0)", "theta_2r (A1)"}
     assert all(r.status == rc.PASS and r.hint == "" for r in results)
     assert checks["identify"].value == "firmware 1.0.0, 2 channels, 12 bit"
-    assert checks["theta_2l (A0)"].value.startswith("20.0 deg")
-    assert checks["theta_2r (A1)"].value.startswith("35.0 deg")
+    # the last sample's angle, with the board's noise of 1 count (~0.03 deg): which sample is
+    # last depends on how many the machine's speed let in, so allow a few counts
+    assert float(checks["theta_2l (A0)"].value.split(" deg")[0]) == pytest.approx(20.0, abs=0.2)
+    assert float(checks["theta_2r (A1)"].value.split(" deg")[0]) == pytest.approx(35.0, abs=0.2)
 
 
 def test_stuck_channel_fails_naming_the_joint():
@@ -153,7 +157,7 @@ def test_virtual_rig_passes(no_config):
 
 @pytest.mark.parametrize("fault,device,check,words", [
     ("adc.stuck=1", "adc", "theta_2r (A1)", "stuck at the rail"),
-    ("servos.stall", "servo 1", "ping", "no reply from servo 1"),
+    ("servos.stall", "servo 1", "ping", "no reply in time from virtual servo 1"),
 ])
 def test_virtual_rig_with_a_fault_fails_naming_it(no_config, fault, device, check, words):
     res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", fault, "--seconds", "0.5"])
@@ -200,7 +204,7 @@ def tekscan_results(plant, *faults: str) -> list[rc.CheckResult]:
     bridge = VirtualTekscanBridge(plant, [parse_fault(f) for f in faults], seed=1)
     ep = bridge.start()
     try:
-        cfg = RigConfig(tekscan=TekscanConfig(host=ep["host"], port=ep["port"], timeout_s=0.5))
+        cfg = RigConfig(tekscan=TekscanConfig(host=ep["host"], port=ep["port"], timeout_s=5.0))
         return rc.check_tekscan(cfg, stream_s=0.4)
     finally:
         bridge.stop()

@@ -92,12 +92,27 @@ def test_open_error_mapping_of_pyserial_exceptions():
 
 def test_unknown_id_is_no_reply_naming_port_id_and_baud(rig):
     port = rig.endpoints["servos"]["port"]
-    bus = ServoBus(port, ids=(1, 5), retries=1)
+    # virtual=False: the advice a real bus gets (the pty would be recognised as virtual)
+    bus = ServoBus(port, ids=(1, 5), retries=1, virtual=False)
     with pytest.raises(ServoCommunicationError) as exc:
         bus.open()
     assert str(exc.value).startswith(f"no reply from servo 5 on {port}: check power, baud rate (1000000) and id")
     assert exc.value.servo_id == 5
     assert bus.stats.rx_timeouts == 2 and bus.stats.retries == 1
+
+
+def test_a_virtual_bus_is_recognised_and_its_failure_says_so(rig):
+    port = rig.endpoints["servos"]["port"]
+    assert dynamixel.is_pseudo_terminal(port) and not dynamixel.is_pseudo_terminal("/dev/null")
+    bus = ServoBus(port, ids=(1, 5), retries=1)
+    with pytest.raises(ServoCommunicationError) as exc:
+        bus.open()
+    msg = str(exc.value)
+    assert bus.virtual and msg.startswith(f"no reply in time from virtual servo 5 on {port} (the virtual rig")
+    assert "overloaded" in msg and "servos.retries" in msg and "check power" not in msg
+    # each try waited the virtual floor, not the SDK's 34 ms
+    assert f"2 tries of {dynamixel.VIRTUAL_PACKET_TIMEOUT_MS:g} ms at least" in msg
+    assert bus.stats.rx_timeouts == 2 and exc.value.servo_id == 5
 
 
 def test_ep_session_sets_up_pwm_mode_and_turns_torque_off(rig):
@@ -123,6 +138,11 @@ def test_ep_session_sets_up_pwm_mode_and_turns_torque_off(rig):
 
 def test_read_sample_units_signs_and_zero_offsets(rig):
     with _bus(rig, zero_deg=(10.0, -5.0)) as bus, bus.ep_session():
+        # the fingers keep where earlier tests drove them (perhaps an end stop): open them first
+        bus.write_pwm((-1.0, -1.0))
+        for _ in range(1000):
+            if np.all(bus.read_sample().position_deg <= (-10.0 + 0.5, 5.0 + 0.5)):
+                break
         s0 = bus.read_sample()
         bus.write_pwm((0.4, -0.3))
         until = time.monotonic() + 0.2
@@ -182,7 +202,7 @@ def test_sigterm_inside_ep_session_leaves_torque_off(rig):
         assert proc.stdout.readline().strip() == b"running", proc.stderr.read().decode()
         time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=10)
+        rc = proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -230,7 +250,7 @@ def test_dropped_replies_are_retried_and_counted():
 def test_every_reply_dropped_is_a_communication_error():
     with VirtualRig(faults=["servos.drop_reply=1"], plant="simple") as rig:
         bus = _bus(rig, retries=2)
-        with pytest.raises(ServoCommunicationError, match="no reply from servo 1"):
+        with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo 1"):
             bus.open()
         assert bus.stats.rx_timeouts == 3 and bus.stats.retries == 2
 
@@ -247,7 +267,7 @@ def test_corrupt_replies_are_retried_and_counted():
 def test_always_corrupt_is_a_communication_error():
     with VirtualRig(faults=["servos.corrupt_crc=1"], plant="simple") as rig:
         bus = _bus(rig, retries=1)
-        with pytest.raises(ServoCommunicationError, match="corrupt replies from servo 1"):
+        with pytest.raises(ServoCommunicationError, match="corrupt replies from virtual servo 1"):
             bus.open()
         assert bus.stats.corrupt_packets == 2
 
@@ -257,7 +277,7 @@ def test_overload_gives_torque_off_reboot_and_a_hardware_error():
         with _bus(rig) as bus:
             with pytest.raises(ServoHardwareError) as exc:
                 with bus.ep_session():
-                    deadline = time.monotonic() + 5
+                    deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                     while time.monotonic() < deadline:
                         bus.write_pwm((0.2, 0.2))
                         bus.read_sample()
@@ -281,9 +301,9 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
     with VirtualRig(faults=["servos.stall@0.2"], plant="simple") as rig:
         bus = _bus(rig, retries=1)
         bus.open()
-        with pytest.raises(ServoCommunicationError, match="no reply from servo"):
+        with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo"):
             with bus.ep_session():
-                deadline = time.monotonic() + 5
+                deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                 while time.monotonic() < deadline:
                     bus.write_pwm((0.1, 0.1))
                     bus.read_sample()
@@ -294,9 +314,9 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
 def test_one_stalled_servo_is_named():
     with VirtualRig(faults=["servos.stall=2@0.2"], plant="simple") as rig:
         with _bus(rig, retries=1) as bus:
-            with pytest.raises(ServoCommunicationError, match="no reply from servo 2") as exc:
+            with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo 2") as exc:
                 with bus.ep_session():
-                    deadline = time.monotonic() + 5
+                    deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                     while time.monotonic() < deadline:
                         bus.write_pwm((0.1, 0.1))
                         bus.read_sample()

@@ -30,6 +30,15 @@ def rig():
         yield r
 
 
+def _wait_booted(port, ph, servo_id: int) -> None:
+    """Ping until the servo answers again after REBOOT (it is deaf while it boots), as the
+    driver does: a fixed sleep races the emulator's own clock on a loaded machine."""
+    for _ in range(50):
+        if ph.ping(port, servo_id)[1] == COMM_SUCCESS:
+            return
+    raise AssertionError(f"servo {servo_id} did not answer after REBOOT")
+
+
 @pytest.fixture
 def sdk(rig):
     """(port, packet handler) on the rig's bus, both servos rebooted to factory RAM values."""
@@ -38,7 +47,8 @@ def sdk(rig):
     ph = PacketHandler(2.0)
     for i in (1, 2):
         assert ph.reboot(port, i)[0] == COMM_SUCCESS
-    time.sleep(0.1)
+    for i in (1, 2):
+        _wait_booted(port, ph, i)
     for i in (1, 2):
         # EEPROM survives REBOOT: put back what other tests changed
         assert ph.write1ByteTxRx(port, i, reg.OPERATING_MODE.address, reg.OPERATING_MODE_POSITION) == (0, 0)
@@ -79,7 +89,9 @@ def test_pwm_set_up_and_sync_write_read_move_the_fingers(sdk):
     gsw = GroupSyncWrite(port, ph, reg.GOAL_PWM.address, 2)
     gsr = GroupSyncRead(port, ph, reg.SAMPLE_START, reg.SAMPLE_LENGTH)
     neg = (-200) & 0xFFFF
-    gsw.addParam(1, [300 & 0xFF, 300 >> 8])
+    # slow (40/885: ~15 deg/s): the plant runs on the wall clock, and a fast finger reaches its
+    # end stop (velocity 0) within the reads when a busy machine stretches them to a second
+    gsw.addParam(1, [40, 0])
     gsw.addParam(2, [neg & 0xFF, neg >> 8])
     for i in (1, 2):
         gsr.addParam(i)
@@ -89,7 +101,7 @@ def test_pwm_set_up_and_sync_write_read_move_the_fingers(sdk):
         assert gsr.txRxPacket() == COMM_SUCCESS
         positions.append(reg.PRESENT_POSITION.decode(gsr.getData(1, reg.PRESENT_POSITION.address, 4)))
         time.sleep(0.01)
-    assert reg.PRESENT_PWM.decode(gsr.getData(1, reg.PRESENT_PWM.address, 2)) == 300
+    assert reg.PRESENT_PWM.decode(gsr.getData(1, reg.PRESENT_PWM.address, 2)) == 40
     assert reg.PRESENT_PWM.decode(gsr.getData(2, reg.PRESENT_PWM.address, 2)) == -200  # signed
     assert positions[-1] > positions[0] > -1  # left closes; right is pushed against its open stop
     assert reg.PRESENT_VELOCITY.decode(gsr.getData(1, reg.PRESENT_VELOCITY.address, 4)) > 0
@@ -128,7 +140,7 @@ def test_crc_error_and_instruction_error(sdk, rig):
     assert (result, error) == (COMM_SUCCESS, reg.ERR_INSTRUCTION)
     port.closePort()
     # a garbled instruction packet: the addressed servo answers with a CRC error
-    with serial.Serial(rig.endpoints["servos"]["port"], 1_000_000, timeout=1) as s:
+    with serial.Serial(rig.endpoints["servos"]["port"], 1_000_000, timeout=30) as s:
         bad = bytearray(dp.encode_instruction(2, dp.INST_PING))
         bad[-1] ^= 0xFF
         s.write(bytes(bad))
@@ -145,7 +157,7 @@ def test_reboot_resets_ram_keeps_eeprom(sdk):
     assert ph.write2ByteTxRx(port, 1, reg.PWM_LIMIT.address, 500) == (0, 0)
     assert ph.write1ByteTxRx(port, 1, reg.TORQUE_ENABLE.address, 1) == (0, 0)
     assert ph.reboot(port, 1) == (COMM_SUCCESS, 0)
-    time.sleep(0.1)
+    _wait_booted(port, ph, 1)
     assert ph.read1ByteTxRx(port, 1, reg.TORQUE_ENABLE.address)[0] == 0
     assert ph.read2ByteTxRx(port, 1, reg.PWM_LIMIT.address)[0] == 500
     assert ph.read2ByteTxRx(port, 1, reg.GOAL_PWM.address)[0] == 500

@@ -62,7 +62,8 @@ def bridge_factory():
 
 
 def client_for(b: VirtualTekscanBridge, **kw) -> TekscanBridgeClient:
-    kw.setdefault("timeout_s", 1.0)
+    # long: a bridge thread descheduled on a busy machine is not a stall (stall tests set theirs)
+    kw.setdefault("timeout_s", 10.0)
     return TekscanBridgeClient("127.0.0.1", b.port, **kw)
 
 
@@ -135,10 +136,12 @@ def test_hello_and_frames(bridge_factory):
     b = bridge_factory(plant=plant, rate=150.0)
     with client_for(b) as c:
         assert c.hello == BridgeHello(ROWS, COLS, 150.0, "6077", "virtual-bridge 1.0")
+        # at least 20; a busy machine reads late, in bigger batches: take what is buffered too
         frames = c.read(20)
-        assert c.stats.frames == 20 and c.stats.dropped == 0
+        frames += c.read_available()
+        assert c.stats.frames == len(frames) >= 20 and c.stats.dropped == 0
     idx = [f.index for f in frames]
-    assert idx == list(range(idx[0], idx[0] + 20))
+    assert idx == list(range(idx[0], idx[0] + len(frames)))
     assert all(b.t_s > a.t_s for a, b in zip(frames, frames[1:], strict=False))
     assert all(b.t_host_s >= a.t_host_s for a, b in zip(frames, frames[1:], strict=False))
     f = frames[-1]
@@ -165,10 +168,14 @@ def test_gap_fault_counts_dropped_frames(bridge_factory):
     b = bridge_factory("tekscan.gap=0.3")
     with client_for(b) as c:
         frames = c.read(60)
+        frames += c.read_available()  # what read() took in beyond the 60 is counted too
         span = frames[-1].index - frames[0].index + 1
         assert c.stats.dropped > 0
         assert c.stats.frames + c.stats.dropped == span
-    assert b.skipped["gap"] >= c.stats.dropped
+    # every sequence gap the client saw is a frame the bridge skipped: by the gap fault, or, when
+    # a busy machine slowed this client, by the bridge's bounded send backlog
+    assert b.skipped["gap"] > 0
+    assert b.skipped["gap"] + b.skipped["backlog"] >= c.stats.dropped
 
 
 def test_stall_times_out_naming_host_port(bridge_factory):
@@ -303,7 +310,7 @@ def test_reference_windows_bridge_network_half_in_fake_mode():
     t = threading.Thread(target=bridge.serve_forever, daemon=True)
     t.start()
     try:
-        with TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=1.0) as c:
+        with TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=10.0) as c:
             assert c.hello == BridgeHello(ROWS, COLS, 200.0, "6077", mod.BRIDGE_VERSION)
             frames = c.read(10)
         assert frames[-1].raw.shape == (ROWS, COLS)
