@@ -18,18 +18,22 @@ def register(cli: click.Group) -> None:
     cli.add_command(calibrate)
 
 
-def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: int | None, what: str):
+def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: int | None, what: str,
+                     adc_board: str = "twin"):
     """A context giving the RigConfig to use: a VirtualRig's, or the described rig's."""
     from ..errors import ConfigError, UsageError
 
     if faults and not virtual:
         raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
+    if adc_board != "twin" and not virtual:
+        raise UsageError("--adc only applies to a virtual rig", hint="add --virtual")
     if virtual:
         from ..virtual.rig import VirtualRig
 
         @contextlib.contextmanager
         def ctx():
-            with VirtualRig(object_name=object_name, seed=seed, faults=list(faults), config_path=cfg.path) as rig:
+            with VirtualRig(object_name=object_name, seed=seed, faults=list(faults), config_path=cfg.path,
+                            adc=adc_board) as rig:
                 yield rig.config(cfg), set(rig.endpoints)
         return ctx()
     if not cfg.is_configured:
@@ -60,10 +64,13 @@ def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: 
               help="Recognise each grasp once it is written: a model file from 'haptic train' or "
                    "a bundled model (lhf). Top 3 of the Bayesian fusion and of each modality are "
                    "shown and kept in <out>/predictions/<grasp>.json.")
+@click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
+              help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
+                   "(built with make -C firmware_notes/adc_firmware).")
 @json_option
 def collect(object_name: str, grasps: int, out: str, config_path: str | None, virtual: bool, operator: str,
             ep_seconds: float | None, yes: bool, seed: int | None, faults: tuple[str, ...],
-            model: str | None, as_json: bool) -> None:
+            model: str | None, adc_board: str, as_json: bool) -> None:
     """Record grasps of one object with the squeeze-and-release EP.
 
     Checks the rig first (as 'haptic rig check'), then for each grasp: asks you to place the
@@ -101,7 +108,7 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
     on_written = _recognition_hook(model, Path(out), console) if model else None
     store = DatasetStore(out)
     source = "virtual" if virtual else "real"
-    with _virtual_or_real(cfg, virtual, faults, object_name, seed, "haptic collect") as (rig_cfg, served):
+    with _virtual_or_real(cfg, virtual, faults, object_name, seed, "haptic collect", adc_board) as (rig_cfg, served):
         console.print("checking the rig ...")
         results = check_rig(rig_cfg, stream_s=0.5, not_served={"servos", "adc", "tekscan"} - served)
         if not passed(results):
@@ -114,7 +121,8 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
             import dataclasses
 
             rig_cfg = dataclasses.replace(rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False))
-        notes = {"virtual_object": object_name, "virtual_seed": seed, "faults": list(faults)} if virtual else {}
+        notes = ({"virtual_object": object_name, "virtual_seed": seed, "faults": list(faults), "virtual_adc": adc_board}
+                 if virtual else {})
         summary = new_summary(object_name, grasps)
         # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
         # too, so the virtual rig and the devices close (inside an EP the servo bus's own

@@ -24,21 +24,30 @@ def rig() -> None:
                    "'haptic rig faults' lists them).")
 @click.option("--plant", type=click.Choice(["gripper", "simple"]), default="gripper", show_default=True,
               help="Physics: the gripper with the object, or free fingers with nothing to grasp.")
+@click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
+              help="The ADC board is the Python twin, or the real firmware run in simavr "
+                   "(built with make -C firmware_notes/adc_firmware).")
 @config_option
 def virtual(object_name: str | None, seed: int | None, faults: tuple[str, ...], plant: str,
-            config_path: str | None) -> None:
+            adc_board: str, config_path: str | None) -> None:
     """Serve the virtual rig in the foreground until Ctrl-C or SIGTERM.
 
     The first line on stdout is one JSON object naming the endpoints, e.g.
     {"servos": {"port": "/dev/pts/5", "baudrate": 1000000, "ids": [1, 2]}}; connect to
     them as to the hardware (the dynamixel-sdk, pyserial, or another haptic process).
-    Servo ids and baud rate come from the config when one is given.
+    Servo ids and baud rate come from the config when one is given. With --adc firmware the
+    ADC board is the sketch firmware_notes/adc_firmware/adc_firmware.ino itself, run in
+    simavr (10 bits: its endpoint carries the calibration rescaled for it).
     """
     from ..config import load_config
     from ..virtual.rig import serve
 
     cfg = load_config(config_path)
-    raise SystemExit(serve(object_name, seed, list(faults), cfg, plant=plant))
+    if adc_board == "firmware":
+        from ..virtual.adc_firmware import build
+
+        build()
+    raise SystemExit(serve(object_name, seed, list(faults), cfg, plant=plant, adc=adc_board))
 
 
 @rig.command("faults")

@@ -23,9 +23,12 @@ def register(cli: click.Group) -> None:
               help="With --virtual: seed of the virtual rig (its object pose and sensor pattern), to repeat a check.")
 @click.option("--seconds", "stream_s", type=click.FloatRange(0.2, 30.0), default=1.0, show_default=True,
               help="How long each stream (ADC, Tekscan) is watched.")
+@click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
+              help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
+                   "(built with make -C firmware_notes/adc_firmware).")
 @json_option
 def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed: int | None, stream_s: float,
-          as_json: bool) -> None:
+          adc_board: str, as_json: bool) -> None:
     """Check every device: servos, the ADC board, the Tekscan source.
 
     Servos: ping, model, firmware, input voltage, temperature, hardware error, latency
@@ -43,15 +46,18 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed:
     progress = None if as_json else _progress
     if (faults or seed is not None) and not virtual:
         raise UsageError(f"{'--fault' if faults else '--seed'} only applies to a virtual rig", hint="add --virtual")
+    if adc_board != "twin" and not virtual:
+        raise UsageError("--adc only applies to a virtual rig", hint="add --virtual")
     extra: dict = {}
     if virtual:
         from ..virtual.rig import VirtualRig
 
-        with VirtualRig(faults=list(faults), seed=seed, config_path=cfg.path) as rig:
+        with VirtualRig(faults=list(faults), seed=seed, config_path=cfg.path, adc=adc_board) as rig:
             missing = {"tekscan"} - set(rig.endpoints)
             results = check_rig(rig.config(cfg), stream_s=stream_s, not_served=missing, progress=progress)
-        extra = {"virtual": True, "faults": list(faults), "seed": seed}
-        title = "virtual rig" + (f" with faults {', '.join(faults)}" if faults else "")
+        extra = {"virtual": True, "faults": list(faults), "seed": seed, "adc": adc_board}
+        title = "virtual rig" + (" (ADC firmware in simavr)" if adc_board == "firmware" else "")
+        title += (f" with faults {', '.join(faults)}" if faults else "")
     else:
         if not cfg.is_configured:
             raise ConfigError("no rig is described (servos.port is not set in any haptic.toml)",

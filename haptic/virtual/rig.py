@@ -58,6 +58,18 @@ DEVICE_FACTORIES: dict[str, DeviceFactory] = {
 }
 # ---- end of registered devices ------------------------------------------------------------
 
+#: which board serves "adc": the Python twin, or the real firmware in simavr (adc_firmware.py)
+ADC_BOARDS: dict[str, DeviceFactory] = {
+    "twin": DEVICE_FACTORIES["adc"],
+    "firmware": lambda *args: __import__("haptic.virtual.adc_firmware", fromlist=["firmware_adc"]).firmware_adc(*args),
+}
+
+
+def _factories(adc: str) -> dict[str, DeviceFactory]:
+    if adc not in ADC_BOARDS:
+        raise UsageError(f"unknown ADC board {adc!r}", hint="choose one of: " + ", ".join(ADC_BOARDS))
+    return {**DEVICE_FACTORIES, "adc": ADC_BOARDS[adc]}
+
 
 def known_faults() -> dict[str, dict[str, str]]:
     """Every injectable fault: device -> fault name -> what it does (for ``haptic rig faults``)."""
@@ -99,6 +111,10 @@ def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
     if "adc" in endpoints:
         e = endpoints["adc"]
         out["adc"] = {"port": e["port"], **({"baudrate": e["baudrate"]} if "baudrate" in e else {})}
+        if "calibration" in e:  # a board with another resolution publishes the calibration it needs
+            from ..config import ChannelCalibration
+
+            out["adc"].update({side: ChannelCalibration(**e["calibration"][side]) for side in ("left", "right")})
     if "tekscan" in endpoints:
         e = endpoints["tekscan"]
         out["tekscan"] = {"host": e.get("host", "127.0.0.1"), "port": e["port"]}
@@ -106,22 +122,25 @@ def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
 
 
 def serve(object_name: str | None = None, seed: int | None = None, faults: list[str] | tuple = (),
-          config: RigConfig | None = None, plant: str = "gripper", parent_pid: int | None = None) -> int:
+          config: RigConfig | None = None, plant: str = "gripper", parent_pid: int | None = None,
+          adc: str = "twin") -> int:
     """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop.
 
     With ``parent_pid``, also stop when that process is gone (re-parented away from it), so a
     ``haptic collect --virtual`` killed with SIGKILL leaves no virtual rig behind.
+    ``adc="firmware"`` serves the ADC board's real firmware in simavr instead of the twin.
     """
     cfg = config if config is not None else RigConfig()
     specs = [parse_fault(f) if isinstance(f, str) else f for f in faults]
-    check_devices(specs, set(DEVICE_FACTORIES))
+    factories = _factories(adc)
+    check_devices(specs, set(factories))
     plant_obj = _build_plant(plant, object_name, seed)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     devices: list[VirtualDevice] = []
     try:
         # build every device first, so a bad fault spec fails before anything is served
-        built = [factory(plant_obj, specs, cfg) for factory in DEVICE_FACTORIES.values()]
+        built = [factory(plant_obj, specs, cfg) for factory in factories.values()]
         endpoints = {}
         for dev in built:
             endpoints[dev.name] = dev.start()
@@ -151,7 +170,8 @@ class VirtualRig:
 
     def __init__(self, object_name: str | None = None, seed: int | None = None,
                  faults: list[str] | tuple = (), startup_timeout_s: float = 120,
-                 config_path: str | os.PathLike | None = None, plant: str = "gripper") -> None:
+                 config_path: str | os.PathLike | None = None, plant: str = "gripper",
+                 adc: str = "twin") -> None:
         self.object_name = object_name
         self.seed = seed
         self.faults = [str(f) for f in faults]
@@ -160,6 +180,8 @@ class VirtualRig:
         self.startup_timeout_s = startup_timeout_s
         self.config_path = config_path
         self.plant = plant
+        _factories(adc)  # an unknown board is the caller's error, raised here and now
+        self.adc = adc
         self.endpoints: dict = {}
         self.proc: subprocess.Popen | None = None
 
@@ -175,9 +197,15 @@ class VirtualRig:
             cmd += ["--plant", self.plant]
         if self.config_path is not None:
             cmd += ["--config", str(self.config_path)]
+        if self.adc != "twin":
+            cmd += ["--adc", self.adc]
         return cmd
 
     def __enter__(self) -> VirtualRig:
+        if self.adc == "firmware":  # built here, not in the rig, so the build is not timed as start-up
+            from .adc_firmware import build
+
+            build()
         self.proc = subprocess.Popen(self.command(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      start_new_session=True)
         # drain stderr all along (a full pipe would block the rig), keeping the last lines
@@ -261,10 +289,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None)
     ap.add_argument("--plant", default="gripper", choices=PLANT_KINDS)
     ap.add_argument("--parent-pid", type=int, default=None, help="stop when this process is gone")
+    ap.add_argument("--adc", default="twin", choices=sorted(ADC_BOARDS), help="which board serves the ADC")
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config) if args.config else RigConfig()
-        return serve(args.object_name, args.seed, args.fault, cfg, plant=args.plant, parent_pid=args.parent_pid)
+        return serve(args.object_name, args.seed, args.fault, cfg, plant=args.plant, parent_pid=args.parent_pid,
+                     adc=args.adc)
     except HapticError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return exc.exit_code

@@ -50,6 +50,7 @@
 #define TX_CAP 512             /* about the bridge's buffering; beyond it bytes are dropped */
 #define MAX_EVENTS 4096
 #define MAX_AHEAD_LAG_S 0.25   /* running behind by more than this: stop trying to catch up */
+#define FAULT_MIN_AFTER_S 0.005 /* a fault "at START" strikes once START's ACK is out, as on the twin */
 
 static volatile sig_atomic_t g_stop = 0;
 static void on_signal(int sig) { (void)sig; g_stop = 1; }
@@ -446,10 +447,12 @@ int main(int argc, char **argv) {
       frozen_since = mono_s();
     }
     double t = sim_s();
-    if (first_start_s >= 0 && !stalled && stall_after >= 0 && t - first_start_s >= stall_after) {
+    if (first_start_s >= 0 && !stalled && stall_after >= 0 &&
+        t - first_start_s >= (stall_after > FAULT_MIN_AFTER_S ? stall_after : FAULT_MIN_AFTER_S)) {
       stalled = 1; stall_after = -1; rx_len = 0;
     }
-    if (first_start_s >= 0 && !disconnected && disconnect_after >= 0 && t - first_start_s >= disconnect_after) {
+    if (first_start_s >= 0 && !disconnected && disconnect_after >= 0 &&
+        t - first_start_s >= (disconnect_after > FAULT_MIN_AFTER_S ? disconnect_after : FAULT_MIN_AFTER_S)) {
       disconnected = 1; tx_len = 0; close_pty();
     }
     run_due_events();
