@@ -170,8 +170,12 @@ class FrameDecoder:
     stream is split into ``feed`` calls.
     """
 
-    def __init__(self, max_payload: int = MAX_PAYLOAD, max_messages: int = MAX_QUEUED_MESSAGES) -> None:
+    def __init__(self, max_payload: int = MAX_PAYLOAD, max_messages: int = MAX_QUEUED_MESSAGES, *,
+                 any_type: bool = False) -> None:
         self.max_payload = max_payload
+        #: board side: a packet of a type this codec does not know is still a packet, so the
+        #: board can refuse it (NAK "unknown command") as the firmware does
+        self.any_type = any_type
         #: bounded: when full the oldest message goes (counted in :attr:`messages_dropped`)
         self.messages: deque[Message] = deque(maxlen=max_messages)
         self.messages_dropped = 0
@@ -209,7 +213,7 @@ class FrameDecoder:
                 break
             type_ = buf[i + 2]
             length = buf[i + 3]
-            if type_ not in _TYPES or length > self.max_payload or (
+            if (type_ not in _TYPES and not self.any_type) or length > self.max_payload or (
                 type_ == MSG_DATA and (length < DATA_HEAD.size or length % 2)
             ):
                 self._skip(1)  # a false sync: the real one, if any, comes later

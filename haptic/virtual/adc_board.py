@@ -84,7 +84,7 @@ class VirtualAdcBoard:
         self._clock_start_us = clock_start_us
         self._rng = np.random.default_rng(seed)
         self._endpoint = PtyEndpoint()
-        self._decoder = proto.FrameDecoder()
+        self._decoder = proto.FrameDecoder(any_type=True)
         self._streaming = False
         self._started_at: float | None = None  #: monotonic time of the first START
         self._t0 = time.monotonic()
@@ -175,6 +175,9 @@ class VirtualAdcBoard:
 
     def _handle(self, msg: proto.Message) -> None:
         ep = self._endpoint
+        if msg.type in (proto.CMD_IDENTIFY, proto.CMD_START, proto.CMD_STOP) and msg.payload:
+            ep.write(proto.encode_nak(msg.type, proto.ERR_BAD_LENGTH))  # as the firmware: LEN must be 0
+            return
         if msg.type == proto.CMD_IDENTIFY:
             ep.write(proto.encode_info(self.firmware_version, self.channels, self.resolution_bits,
                                        self.rate_hz, self._streaming))
@@ -204,9 +207,7 @@ class VirtualAdcBoard:
         elif msg.type == proto.CMD_STOP:
             self._streaming = False
             ep.write(proto.encode_ack(msg.type))
-        elif msg.type in proto.COMMANDS:
-            ep.write(proto.encode_nak(msg.type, proto.ERR_BAD_LENGTH))
-        else:  # a board -> host type sent to the board
+        else:  # an unknown command, or a board -> host type sent to the board
             ep.write(proto.encode_nak(msg.type, proto.ERR_UNKNOWN_COMMAND))
 
     def _send_due_frames(self, now: float) -> None:

@@ -121,7 +121,8 @@ class FirmwareAdcBoard:
                  calibration: Sequence[ChannelCalibration] = (ChannelCalibration(), ChannelCalibration()),
                  faults: Iterable[FaultSpec] = (), *, baudrate: int = 115200, seed: int | None = None,
                  elf: str | os.PathLike | None = None, harness: str | os.PathLike | None = None,
-                 trace: str | os.PathLike | None = None, throttle: bool = True) -> None:
+                 trace: str | os.PathLike | None = None, throttle: bool = True,
+                 initial_counts: Sequence[float] | None = None) -> None:
         self.plant = plant
         self.calibration = tuple(board_calibration(c) for c in calibration)
         self.faults = faults_for(DEVICE, list(faults), KNOWN_FAULTS)
@@ -131,6 +132,7 @@ class FirmwareAdcBoard:
         self.harness = Path(harness) if harness is not None else None
         self.trace = trace
         self.throttle = throttle
+        self.initial_counts = tuple(initial_counts) if initial_counts is not None else None
         self.port: str | None = None
         self.proc: subprocess.Popen | None = None
         self.sim_stats: dict | None = None  #: the harness's last stderr line, after stop()
@@ -155,6 +157,8 @@ class FirmwareAdcBoard:
             cmd += ["--seed", str(self.seed)]
         if self.trace is not None:
             cmd += ["--trace", str(self.trace)]
+        for ch, c in enumerate(self.initial_counts or ()):  # on the pins before the CPU starts
+            cmd += ["--set", f"{ch}={counts_to_mv(c):.1f}"]
         flags = {"garbage": "--garbage", "crc": "--crc", "stall": "--stall-after", "disconnect": "--disconnect-after"}
         for f in self.faults:
             if f.name in ("garbage", "crc"):
