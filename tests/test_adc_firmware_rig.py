@@ -1,0 +1,87 @@
+"""The virtual rig with the ADC board's real firmware (``--adc firmware``): rig check, collect.
+
+Skips, naming the Debian packages, where the AVR toolchain or simavr is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from haptic.cli import cli
+from haptic.dataset.store import DatasetStore
+from haptic.virtual import adc_firmware
+
+HAPTIC = [sys.executable, "-m", "haptic"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def firmware_built():
+    missing = adc_firmware.missing_packages()
+    if missing:
+        pytest.skip("the simulated ADC firmware needs the Debian packages " + " ".join(missing))
+    adc_firmware.build()
+
+
+@pytest.fixture
+def no_config(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("HAPTIC_CONFIG", raising=False)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+
+
+def test_rig_check_passes_against_the_firmware(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--adc", "firmware", "--json", "--seconds", "0.5"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert out["ok"] is True and out["adc"] == "firmware"
+    adc = {c["check"]: c["value"] for c in out["checks"] if c["device"] == "adc"}
+    assert "10 bit" in adc["identify"]  # the Uno's ADC, not the twin's 12 bits
+
+
+def test_a_wire_off_fails_the_joint_on_the_firmware(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--adc", "firmware", "--fault", "adc.stuck=0",
+                                   "--json", "--seconds", "0.5"])
+    out = json.loads(res.output)
+    failed = [(c["device"], c["check"]) for c in out["checks"] if c["status"] == "fail"]
+    assert res.exit_code == 1 and failed == [("adc", "theta_2l (A0)")]
+
+
+def test_a_twin_only_fault_is_a_usage_error(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--adc", "firmware", "--fault", "adc.gap=0.1"])
+    assert res.exit_code == 2 and "unknown fault adc.gap" in res.output
+
+
+def test_adc_needs_virtual(no_config):
+    res = CliRunner().invoke(cli, ["rig", "check", "--adc", "firmware"])
+    assert res.exit_code == 2 and "--virtual" in res.output
+
+
+def _collect(d, adc: str) -> np.ndarray:
+    r = subprocess.run(HAPTIC + ["collect", "--object", "sponge", "--virtual", "--adc", adc, "--grasps", "1",
+                                 "--ep-seconds", "2", "--yes", "--out", str(d), "--seed", "3", "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    store = DatasetStore(d, create=False)
+    (path,) = store.grasp_paths()
+    g = store.read(path)
+    assert g.notes["virtual_adc"] == adc
+    return g.kinesthetic
+
+
+def test_collect_records_the_plant_through_the_firmware(tmp_path):
+    fw = _collect(tmp_path / "fw", "firmware")
+    twin = _collect(tmp_path / "twin", "twin")
+    distal = fw[:, :2]
+    # the fingers close on the sponge: the distal joints move, inside the pots' range
+    assert np.all(distal.max(axis=0) - distal.min(axis=0) > 2.0)
+    assert np.all((distal > -5) & (distal < 95))
+    # the same plant through 10 bits instead of 12: what the twin records, but where the
+    # contact's onset falls a sample earlier or later (wall-clock timing of the EP)
+    diff = np.abs(distal - twin[:, :2])
+    assert np.mean(diff < 3.0) >= 0.9 and np.all(diff[-1] < 3.0)
