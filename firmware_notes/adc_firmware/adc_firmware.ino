@@ -4,9 +4,8 @@
 //
 // Boards: SAMD21 (Arduino Zero, MKR family, Nano 33 IoT: 12-bit ADC, 3.3 V) and AVR
 // (Uno, Nano: 10-bit ADC, 5 V). The resolution is reported in INFO, so the host adapts.
-// This sketch is documentation-grade reference code: it is not compiled by the project's CI
-// (no toolchain there); the virtual board in haptic/virtual/adc_board.py implements the
-// same behaviour and is what the tests exercise.
+// CI builds it for the Uno (Makefile beside it) and runs it in simavr (sim/adc_sim.c) against
+// the host driver; the Python twin haptic/virtual/adc_board.py must give the same replies.
 
 #include <Arduino.h>
 
