@@ -81,7 +81,7 @@ def run(rate_hz: float, seconds: float, starts: int = 1, pause_s: float = 0.0) -
     frames = dec.feed(bytes(b for _, b in tx))
     seqs = [f.seq for f in frames]
     t_us = [f.t_device_us for f in frames]
-    gaps = sum((b - a) % 65536 - 1 for a, b in zip(seqs, seqs[1:]))
+    gaps = sum((b - a) % 65536 - 1 for a, b in zip(seqs, seqs[1:], strict=False))
     span_s = (t_us[-1] - t_us[0]) / 1e6 if len(t_us) > 1 else 0.0
     out = {
         "requested_hz": rate_hz,
