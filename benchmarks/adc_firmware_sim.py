@@ -107,6 +107,8 @@ def main() -> int:
         "starts_200hz": run(200.0, 0.2, starts=10),
         "starts_1hz": run(1.0, 1.2, starts=4),
         "host_stops_reading": run(200.0, 0.5, pause_s=4.0),
+        # long enough at the line's full rate to overflow the pty, as a full USB bridge would
+        "host_stops_reading_long": run(1000.0, 0.5, pause_s=12.0),
         "load": os.getloadavg(),
     }
     for key in ("starts_200hz", "starts_1hz"):

@@ -139,40 +139,49 @@ static int parse_channel(const char *s, int *out) {
   return 0;
 }
 
-/* Applies one command (without a time); returns 0, or -1 for a malformed line. */
-static int apply(const char *line) {
+/* Checks one command (without a time) and, unless dry, applies it; -1 for a malformed line. */
+static int apply_cmd(const char *line, int dry) {
   char cmd[16] = "", a[32] = "", b[32] = "", c[32] = "", d[32] = "";
   int n = sscanf(line, "%15s %31s %31s %31s %31s", cmd, a, b, c, d);
   if (n <= 0 || cmd[0] == '#') return 0;
-  int k;
-  if (!strcmp(cmd, "set") || !strcmp(cmd, "hold")) {
+  int k = 0;
+  int is_set = !strcmp(cmd, "set") || !strcmp(cmd, "hold");
+  if (is_set) {
     if (n != 3 || parse_channel(a, &k)) return -1;
+  } else if (!strcmp(cmd, "rail")) {
+    if (n != 3 || parse_channel(a, &k) || (strcmp(b, "low") && strcmp(b, "high"))) return -1;
+  } else if (!strcmp(cmd, "ramp")) {
+    if (n != 5 || parse_channel(a, &k)) return -1;
+  } else if (!((!strcmp(cmd, "stall") && n == 1) || (!strcmp(cmd, "resume") && n == 1) ||
+               (!strcmp(cmd, "garbage") && n == 2) || (!strcmp(cmd, "quit") && n == 1))) {
+    return -1;
+  }
+  if (dry) return 0;
+  if (is_set) {
     if (ch[k].held) return 0;
     ch[k].mode = 0; ch[k].mv = atof(b);
     ch[k].held = !strcmp(cmd, "hold");
   } else if (!strcmp(cmd, "rail")) {
-    if (n != 3 || parse_channel(a, &k) || (strcmp(b, "low") && strcmp(b, "high"))) return -1;
     if (ch[k].held) return 0;
     ch[k].mode = 0; ch[k].mv = !strcmp(b, "high") ? VREF_MV : 0;
   } else if (!strcmp(cmd, "ramp")) {
-    if (n != 5 || parse_channel(a, &k)) return -1;
     if (ch[k].held) return 0;
     ch[k].mode = 1; ch[k].from = atof(b); ch[k].to = atof(c); ch[k].dur = atof(d); ch[k].t0 = sim_s();
     ch[k].mv = ch[k].from;
-  } else if (!strcmp(cmd, "stall") && n == 1) {
+  } else if (!strcmp(cmd, "stall")) {
     stalled = 1;
-  } else if (!strcmp(cmd, "resume") && n == 1) {
+  } else if (!strcmp(cmd, "resume")) {
     stalled = 0;
-  } else if (!strcmp(cmd, "garbage") && n == 2) {
+  } else if (!strcmp(cmd, "garbage")) {
     send_garbage(atoi(a));
-  } else if (!strcmp(cmd, "quit") && n == 1) {
+  } else if (!strcmp(cmd, "quit")) {
     g_stop = 1;
-  } else {
-    return -1;
   }
   push_voltages();
   return 0;
 }
+
+static int apply(const char *line) { return apply_cmd(line, 0); }
 
 /* A line with a leading number is scheduled at that simulated time, others apply now. */
 static int control_line(char *line, int from_script) {
@@ -183,7 +192,7 @@ static int control_line(char *line, int from_script) {
   char *end;
   double t = strtod(p, &end);
   if (end != p && (*end == ' ' || *end == '\t')) {
-    if (n_events >= MAX_EVENTS) return -1;
+    if (n_events >= MAX_EVENTS || apply_cmd(end + 1, 1)) return -1;
     event_t *e = &events[n_events];
     e->t = t; e->order = n_events;
     snprintf(e->line, sizeof e->line, "%s", end + 1);
