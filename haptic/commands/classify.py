@@ -169,267 +169,275 @@ def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.2f}"
 
 
-def register(cli: click.Group) -> None:
-    @cli.command("evaluate")
-    @click.argument("dataset", type=click.Path())
-    @click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
-    @click.option("--repeats", type=click.IntRange(1), default=20, show_default=True,
-                  help="Random stratified splits.")
-    @click.option("--train-per-class", type=click.IntRange(1), default=15, show_default=True,
-                  help="--split paper: training grasps per object; the rest are test grasps.")
-    @split_options
-    @click.option("--seed", type=int, default=0, show_default=True,
-                  help="Repetition r uses seed S+r.")
-    @click.option("-o", "--report", "report_dir", type=click.Path(file_okay=False), default=None,
-                  help="Write confusion.png, rates.png and evaluation.json here.")
-    @click.option("--threads", type=click.IntRange(1), default=None,
-                  help="torch CPU threads per repetition  [default: 1]. The results depend on it "
-                       "(the last digits of a sum), not on --jobs.")
-    @click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
-                  help="Repetitions run at once, each in its own process (or Ray task). "
-                       "The results do not depend on it.")
-    @click.option("--backend", type=click.Choice(("local", "ray")), default="local",
-                  show_default=True,
-                  help="local: a process pool on this machine; ray: Ray tasks "
-                       "(pip install 'haptic[ray]').")
-    @click.option("--address", default=None, metavar="ADDR",
-                  help="The Ray cluster to use (e.g. ray://head:10001 or auto); default: start "
-                       "a local one with --jobs CPUs.")
-    @device_option
-    @skip_invalid_option
-    @json_option
-    def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by, test_share,
-                     seed, report_dir, threads, jobs, backend, address, device, skip_invalid, as_json):
-        """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
+@click.command("evaluate")
+@click.argument("dataset", type=click.Path())
+@click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
+@click.option("--repeats", type=click.IntRange(1), default=20, show_default=True,
+              help="Random stratified splits.")
+@click.option("--train-per-class", type=click.IntRange(1), default=15, show_default=True,
+              help="--split paper: training grasps per object; the rest are test grasps.")
+@split_options
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Repetition r uses seed S+r.")
+@click.option("-o", "--report", "report_dir", type=click.Path(file_okay=False), default=None,
+              help="Write confusion.png, rates.png and evaluation.json here.")
+@click.option("--threads", type=click.IntRange(1), default=None,
+              help="torch CPU threads per repetition  [default: 1]. The results depend on it "
+                   "(the last digits of a sum), not on --jobs.")
+@click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
+              help="Repetitions run at once, each in its own process (or Ray task). "
+                   "The results do not depend on it.")
+@click.option("--backend", type=click.Choice(("local", "ray")), default="local",
+              show_default=True,
+              help="local: a process pool on this machine; ray: Ray tasks "
+                   "(pip install 'haptic[ray]').")
+@click.option("--address", default=None, metavar="ADDR",
+              help="The Ray cluster to use (e.g. ray://head:10001 or auto); default: start "
+                   "a local one with --jobs CPUs.")
+@device_option
+@skip_invalid_option
+@json_option
+def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by, test_share,
+                 seed, report_dir, threads, jobs, backend, address, device, skip_invalid, as_json):
+    """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
 
-        Prints mean, standard deviation and 95 % interval of the recognition rate per
-        classifier over the repetitions, and per modality how many test grasps had a
-        bit-identical array in training ("leaked").
+    Prints mean, standard deviation and 95 % interval of the recognition rate per
+    classifier over the repetitions, and per modality how many test grasps had a
+    bit-identical array in training ("leaked").
 
-        The default, --split grouped, keeps grasps that share an array (or a recording session)
-        on one side of every split: a model is tested on arrays it has never seen, which is
-        what recognising a new grasp at the rig asks of it. Objects with a single group are
-        trained on and never tested (listed). --split paper is the published protocol
-        (15 random training grasps per object), kept for comparison with the paper.
-        """
-        import time
+    The default, --split grouped, keeps grasps that share an array (or a recording session)
+    on one side of every split: a model is tested on arrays it has never seen, which is
+    what recognising a new grasp at the rig asks of it. Objects with a single group are
+    trained on and never tested (listed). --split paper is the published protocol
+    (15 random training grasps per object), kept for comparison with the paper.
+    """
+    import time
 
-        from ..classify.evaluate import evaluate
-        from ..classify.parallel import DEFAULT_THREADS, oversubscribed
-        from ..classify.presets import get_preset
-        from ..classify.protocol import SplitSpec
+    from ..classify.evaluate import evaluate
+    from ..classify.parallel import DEFAULT_THREADS, oversubscribed
+    from ..classify.presets import get_preset
+    from ..classify.protocol import SplitSpec
 
-        if address and backend != "ray":
-            raise click.UsageError("--address needs --backend ray")
-        threads = threads or DEFAULT_THREADS
-        note = oversubscribed(jobs, threads)
-        if note:
-            click.echo(note, err=True)
-        _threads(threads)
-        spec = SplitSpec(split_kind, group_by, test_share, train_per_class)
-        _device(device)
-        arrays = _load(dataset, skip_invalid)
-        t0 = time.perf_counter()
-        with _progress(True) as prog:
-            bars = _Bars(prog, repeats)
-            ev = evaluate(arrays, get_preset(preset), repeats=repeats, train_per_class=train_per_class,
-                          seed=seed, progress=bars.epoch, on_repetition=bars.repetition, split=spec,
-                          jobs=jobs, backend=backend, address=address, threads=threads,
-                          device=device)
-        seconds = time.perf_counter() - t0
-        summary = ev.summary()
-        paths = {}
-        if report_dir:
-            from ..classify.report import write_report
+    if address and backend != "ray":
+        raise click.UsageError("--address needs --backend ray")
+    threads = threads or DEFAULT_THREADS
+    note = oversubscribed(jobs, threads)
+    if note:
+        click.echo(note, err=True)
+    _threads(threads)
+    spec = SplitSpec(split_kind, group_by, test_share, train_per_class)
+    _device(device)
+    arrays = _load(dataset, skip_invalid)
+    t0 = time.perf_counter()
+    with _progress(True) as prog:
+        bars = _Bars(prog, repeats)
+        ev = evaluate(arrays, get_preset(preset), repeats=repeats, train_per_class=train_per_class,
+                      seed=seed, progress=bars.epoch, on_repetition=bars.repetition, split=spec,
+                      jobs=jobs, backend=backend, address=address, threads=threads,
+                      device=device)
+    seconds = time.perf_counter() - t0
+    summary = ev.summary()
+    paths = {}
+    if report_dir:
+        from ..classify.report import write_report
 
-            paths = write_report(ev, report_dir, extra={"seconds": seconds})
-        if as_json:
-            print_json({"preset": preset, "repeats": repeats, "train_per_class": train_per_class,
-                        "seed": seed, "seconds": seconds, "jobs": jobs, "backend": backend,
-                        "threads_per_job": threads, "device": device,
-                        "dataset_fingerprint": arrays.fingerprint,
-                        "split": ev.split, "leaked": ev.leaked(), "train_only": ev.train_only(),
-                        "summary": summary, "report": paths,
-                        "repetitions": [{"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
-                                         "train_only": list(r.train_only),
-                                         "accuracy": {n: v.accuracy for n, v in r.results.items()}}
-                                        for r in ev.repetitions]})
-            return
-        from rich.console import Console
-        from rich.table import Table
+        paths = write_report(ev, report_dir, extra={"seconds": seconds})
+    if as_json:
+        print_json({"preset": preset, "repeats": repeats, "train_per_class": train_per_class,
+                    "seed": seed, "seconds": seconds, "jobs": jobs, "backend": backend,
+                    "threads_per_job": threads, "device": device,
+                    "dataset_fingerprint": arrays.fingerprint,
+                    "split": ev.split, "leaked": ev.leaked(), "train_only": ev.train_only(),
+                    "summary": summary, "report": paths,
+                    "repetitions": [{"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
+                                     "train_only": list(r.train_only),
+                                     "accuracy": {n: v.accuracy for n, v in r.results.items()}}
+                                    for r in ev.repetitions]})
+        return
+    from rich.console import Console
+    from rich.table import Table
 
-        how = (f"{train_per_class} training grasps per object" if split_kind == "paper" else
-               f"grouped by {group_by}, test share {test_share:g}")
-        table = Table(title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
-                            f"({seconds:.0f} s, {jobs} job(s))")
-        for col in ("classifier", "objects", "test grasps", "mean %", "std %", "95 % interval"):
-            table.add_column(col, justify="left" if col == "classifier" else "right")
-        for name, s in summary.items():
-            lo, hi = s["ci95"]
-            table.add_row(name, str(s["n_classes"]), str(s["n_test_per_repetition"]), _pct(s["mean"]),
-                          _pct(s["std"]), f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-")
-        console = Console()
-        console.print(table)
-        leaked = ev.leaked()
-        console.print("leaked (most test grasps of a repetition with an identical array in "
-                      "training): " + ", ".join(f"{k} {v}" for k, v in leaked.items()), highlight=False)
-        if ev.train_only():
-            console.print(f"train only (one group, never tested): {', '.join(ev.train_only())}",
-                          highlight=False)
-        for name, s in summary.items():
-            worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
-            console.print(f"{name}: lowest recall " + ", ".join(f"{c} {_pct(r)} %" for c, r in worst))
-        for k, p in paths.items():
-            click.echo(f"{k}: {p}")
-
-    @cli.command("train")
-    @click.argument("dataset", type=click.Path())
-    @click.option("-o", "--output", "model_path", type=click.Path(dir_okay=False), required=True,
-                  help="The model bundle to write.")
-    @click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
-    @click.option("--train-per-class", type=click.IntRange(1), default=None,
-                  help="Train on N grasps per object, drawn with --seed (default: all grasps).")
-    @click.option("--seed", type=int, default=0, show_default=True)
-    @click.option("--threads", type=click.IntRange(1), default=None, help="torch CPU threads.")
-    @device_option
-    @skip_invalid_option
-    @json_option
-    def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, device, skip_invalid,
-                  as_json):
-        """Train both networks and the fusers; save them as one model bundle."""
-        from ..classify.bundle import save_bundle
-        from ..classify.deploy import train_bundle
-        from ..classify.presets import get_preset
-
-        _threads(threads)
-        _device(device)
-        _check_writable(model_path)
-        arrays = _load(dataset, skip_invalid)
-        with _progress(True) as prog:
-            bars = _Bars(prog, None)
-            state = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
-                                 seed=seed, progress=bars.epoch)
-        save_bundle(model_path, state)
-        leaked = None
-        if train_per_class is not None:
-            # the grasps left out are what a user will test on: say how many are copies
-            import numpy as np
-
-            from ..classify.protocol import MODALITIES, content_hashes, leak_counts
-
-            trained = np.isin(arrays.grasp_ids, state["train_grasp_ids"])
-            leaked = leak_counts({m: content_hashes(arrays, m) for m in MODALITIES},
-                                 np.flatnonzero(trained), np.flatnonzero(~trained))
-        info = {"model": model_path, "preset": preset, "n_train": len(state["train_grasp_ids"]),
-                **({"leaked": leaked} if leaked is not None else {}),
-                "classes": {m: len(c["classes"]) for m, c in state["base"].items()},
-                "fusers": sorted(state["fusion"]), "train_fingerprint": state["train_fingerprint"]}
-        if as_json:
-            print_json(info)
-        else:
-            click.echo(f"wrote {model_path}: preset {preset}, {info['n_train']} training grasps, "
-                       + ", ".join(f"{m} {n} objects" for m, n in info["classes"].items())
-                       + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else ""))
-            if leaked is not None:
-                click.echo("leaked (grasps not trained on with an identical array in training): "
-                           + ", ".join(f"{k} {v}" for k, v in leaked.items()))
-
-    @cli.command("predict")
-    @click.argument("model_path", metavar="MODEL", type=click.Path())
-    @click.argument("dataset", type=click.Path())
-    @click.option("--top", type=click.IntRange(1), default=3, show_default=True,
-                  help="Classes listed per grasp and classifier.")
-    @click.option("--only-unseen", is_flag=True,
-                  help="Skip the grasps the model was trained on.")
-    @click.option("--jsonl", is_flag=True,
-                  help="One JSON object per grasp and line, then one summary line.")
-    @device_option
-    @json_option
-    def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
-        """Recognise the objects of grasps with a trained model.
-
-        MODEL is a bundle from 'haptic train' or a bundled model's name (lhf: trained on the
-        published grasps, see 'haptic model info lhf'). DATASET is a dataset directory, a
-        packed file or a single grasp file. Grasps of objects the model does not know are
-        predicted and listed as unknown; accuracies are over the grasps of known objects.
-        """
-        import json
-
-        from ..classify.bundle import load_bundle, resolve_model
-
-        _device(device)
-        from ..classify.deploy import predict_dataset
-
-        state = load_bundle(resolve_model(model_path))
-        arrays = _load_any(dataset)
-        out = predict_dataset(state, arrays, top=top, only_unseen=only_unseen)
-        if jsonl:
-            for g in out["grasps"]:
-                click.echo(json.dumps(g, separators=(",", ":")))
-            click.echo(json.dumps({k: v for k, v in out.items() if k != "grasps"},
-                                  separators=(",", ":")))
-            return
-        if as_json:
-            print_json(out)
-            return
-        from rich.console import Console
-        from rich.table import Table
-
-        names = [n for n in ("bayesian", "tactile", "kinesthetic", "neural", "loglinear")
-                 if any(n in g for g in out["grasps"])]
-        console = Console()
-        if console.width < 120:  # the fusion and the two modalities are what a reader needs
-            names = [n for n in names if n in ("bayesian", "tactile", "kinesthetic")]
-        table = Table(title=f"{out['n']} grasps ({out['n_trained_on']} seen in training, "
-                            f"{out['n_unknown']} of objects the model does not know)")
-        # labels fold onto a second line rather than being cut
-        table.add_column("grasp", overflow="fold")
-        table.add_column("object", overflow="fold")
-        for n in names:
-            table.add_column(n, overflow="fold")
-        for g in out["grasps"]:
-            obj = g["label"] if g["known"] else f"{g['label']} (unknown)"
-            table.add_row(g["grasp_id"][:8], obj,
-                          *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names])
-        console.print(table)
-        for n in names:
-            if out["accuracy"][n] is not None:
-                console.print(f"{n}: {_pct(out['accuracy'][n])} % of {out['n_scored'][n]} grasps "
-                              "of known objects", highlight=False)
-        if out["unknown_objects"]:
-            console.print(f"unknown to the model (not scored): {', '.join(out['unknown_objects'])}",
-                          highlight=False)
-
-    @cli.group("model")
-    def model_group():
-        """Trained model bundles: what they know and how they were made."""
-
-    @model_group.command("info")
-    @click.argument("model_path", metavar="MODEL", type=click.Path())
-    @json_option
-    def model_info_cmd(model_path, as_json):
-        """Classes, preset, training data and evaluated rates of MODEL (a file or lhf)."""
-        from ..classify.bundle import load_bundle, model_card, resolve_model
-
-        path = resolve_model(model_path)
-        card = model_card(path, load_bundle(path))
-        if as_json:
-            print_json(card)
-            return
-        from rich.console import Console
-
-        console = Console()
-        console.print(f"[bold]{card['model']}[/] ({card['file']}, {card['size_bytes'] / 1e6:.1f} MB)",
+    how = (f"{train_per_class} training grasps per object" if split_kind == "paper" else
+           f"grouped by {group_by}, test share {test_share:g}")
+    table = Table(title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
+                        f"({seconds:.0f} s, {jobs} job(s))")
+    for col in ("classifier", "objects", "test grasps", "mean %", "std %", "95 % interval"):
+        table.add_column(col, justify="left" if col == "classifier" else "right")
+    for name, s in summary.items():
+        lo, hi = s["ci95"]
+        table.add_row(name, str(s["n_classes"]), str(s["n_test_per_repetition"]), _pct(s["mean"]),
+                      _pct(s["std"]), f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-")
+    console = Console()
+    console.print(table)
+    leaked = ev.leaked()
+    console.print("leaked (most test grasps of a repetition with an identical array in "
+                  "training): " + ", ".join(f"{k} {v}" for k, v in leaked.items()), highlight=False)
+    if ev.train_only():
+        console.print(f"train only (one group, never tested): {', '.join(ev.train_only())}",
                       highlight=False)
-        console.print(f"preset {card['preset']}, seed {card['seed']}, {card['n_train']} training "
-                      f"grasps, made by haptic {card['haptic_version']}", highlight=False)
-        console.print(f"training data: dataset fingerprint {card['dataset_fingerprint'][:12]}..., "
-                      f"training fingerprint {card['train_fingerprint'][:12]}...", highlight=False)
-        if card.get("recipe"):
-            console.print("made with: " + " && ".join(card["recipe"]["commands"]), highlight=False)
-        for m, cl in card["classes"].items():
-            console.print(f"{m} ({len(cl)} objects): {', '.join(cl)}", highlight=False)
-        for split, rates in (card.get("evaluated") or {}).items():
-            console.print(f"evaluated, {split}: " + ", ".join(
-                f"{k} {v:.2f} %" for k, v in rates.items() if isinstance(v, (int, float))),
-                highlight=False)
+    for name, s in summary.items():
+        worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
+        console.print(f"{name}: lowest recall " + ", ".join(f"{c} {_pct(r)} %" for c, r in worst))
+    for k, p in paths.items():
+        click.echo(f"{k}: {p}")
+
+
+@click.command("train")
+@click.argument("dataset", type=click.Path())
+@click.option("-o", "--output", "model_path", type=click.Path(dir_okay=False), required=True,
+              help="The model bundle to write.")
+@click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
+@click.option("--train-per-class", type=click.IntRange(1), default=None,
+              help="Train on N grasps per object, drawn with --seed (default: all grasps).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--threads", type=click.IntRange(1), default=None, help="torch CPU threads.")
+@device_option
+@skip_invalid_option
+@json_option
+def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, device, skip_invalid,
+              as_json):
+    """Train both networks and the fusers; save them as one model bundle."""
+    from ..classify.bundle import save_bundle
+    from ..classify.deploy import train_bundle
+    from ..classify.presets import get_preset
+
+    _threads(threads)
+    _device(device)
+    _check_writable(model_path)
+    arrays = _load(dataset, skip_invalid)
+    with _progress(True) as prog:
+        bars = _Bars(prog, None)
+        state = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
+                             seed=seed, progress=bars.epoch)
+    save_bundle(model_path, state)
+    leaked = None
+    if train_per_class is not None:
+        # the grasps left out are what a user will test on: say how many are copies
+        import numpy as np
+
+        from ..classify.protocol import MODALITIES, content_hashes, leak_counts
+
+        trained = np.isin(arrays.grasp_ids, state["train_grasp_ids"])
+        leaked = leak_counts({m: content_hashes(arrays, m) for m in MODALITIES},
+                             np.flatnonzero(trained), np.flatnonzero(~trained))
+    info = {"model": model_path, "preset": preset, "n_train": len(state["train_grasp_ids"]),
+            **({"leaked": leaked} if leaked is not None else {}),
+            "classes": {m: len(c["classes"]) for m, c in state["base"].items()},
+            "fusers": sorted(state["fusion"]), "train_fingerprint": state["train_fingerprint"]}
+    if as_json:
+        print_json(info)
+    else:
+        click.echo(f"wrote {model_path}: preset {preset}, {info['n_train']} training grasps, "
+                   + ", ".join(f"{m} {n} objects" for m, n in info["classes"].items())
+                   + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else ""))
+        if leaked is not None:
+            click.echo("leaked (grasps not trained on with an identical array in training): "
+                       + ", ".join(f"{k} {v}" for k, v in leaked.items()))
+
+
+@click.command("predict")
+@click.argument("model_path", metavar="MODEL", type=click.Path())
+@click.argument("dataset", type=click.Path())
+@click.option("--top", type=click.IntRange(1), default=3, show_default=True,
+              help="Classes listed per grasp and classifier.")
+@click.option("--only-unseen", is_flag=True,
+              help="Skip the grasps the model was trained on.")
+@click.option("--jsonl", is_flag=True,
+              help="One JSON object per grasp and line, then one summary line.")
+@device_option
+@json_option
+def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
+    """Recognise the objects of grasps with a trained model.
+
+    MODEL is a bundle from 'haptic train' or a bundled model's name (lhf: trained on the
+    published grasps, see 'haptic model info lhf'). DATASET is a dataset directory, a
+    packed file or a single grasp file. Grasps of objects the model does not know are
+    predicted and listed as unknown; accuracies are over the grasps of known objects.
+    """
+    import json
+
+    from ..classify.bundle import load_bundle, resolve_model
+
+    _device(device)
+    from ..classify.deploy import predict_dataset
+
+    state = load_bundle(resolve_model(model_path))
+    arrays = _load_any(dataset)
+    out = predict_dataset(state, arrays, top=top, only_unseen=only_unseen)
+    if jsonl:
+        for g in out["grasps"]:
+            click.echo(json.dumps(g, separators=(",", ":")))
+        click.echo(json.dumps({k: v for k, v in out.items() if k != "grasps"},
+                              separators=(",", ":")))
+        return
+    if as_json:
+        print_json(out)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    names = [n for n in ("bayesian", "tactile", "kinesthetic", "neural", "loglinear")
+             if any(n in g for g in out["grasps"])]
+    console = Console()
+    if console.width < 120:  # the fusion and the two modalities are what a reader needs
+        names = [n for n in names if n in ("bayesian", "tactile", "kinesthetic")]
+    table = Table(title=f"{out['n']} grasps ({out['n_trained_on']} seen in training, "
+                        f"{out['n_unknown']} of objects the model does not know)")
+    # labels fold onto a second line rather than being cut
+    table.add_column("grasp", overflow="fold")
+    table.add_column("object", overflow="fold")
+    for n in names:
+        table.add_column(n, overflow="fold")
+    for g in out["grasps"]:
+        obj = g["label"] if g["known"] else f"{g['label']} (unknown)"
+        table.add_row(g["grasp_id"][:8], obj,
+                      *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names])
+    console.print(table)
+    for n in names:
+        if out["accuracy"][n] is not None:
+            console.print(f"{n}: {_pct(out['accuracy'][n])} % of {out['n_scored'][n]} grasps "
+                          "of known objects", highlight=False)
+    if out["unknown_objects"]:
+        console.print(f"unknown to the model (not scored): {', '.join(out['unknown_objects'])}",
+                      highlight=False)
+
+
+@click.group("model")
+def model_group():
+    """Trained model bundles: what they know and how they were made."""
+
+
+@model_group.command("info")
+@click.argument("model_path", metavar="MODEL", type=click.Path())
+@json_option
+def model_info_cmd(model_path, as_json):
+    """Classes, preset, training data and evaluated rates of MODEL (a file or lhf)."""
+    from ..classify.bundle import load_bundle, model_card, resolve_model
+
+    path = resolve_model(model_path)
+    card = model_card(path, load_bundle(path))
+    if as_json:
+        print_json(card)
+        return
+    from rich.console import Console
+
+    console = Console()
+    console.print(f"[bold]{card['model']}[/] ({card['file']}, {card['size_bytes'] / 1e6:.1f} MB)",
+                  highlight=False)
+    console.print(f"preset {card['preset']}, seed {card['seed']}, {card['n_train']} training "
+                  f"grasps, made by haptic {card['haptic_version']}", highlight=False)
+    console.print(f"training data: dataset fingerprint {card['dataset_fingerprint'][:12]}..., "
+                  f"training fingerprint {card['train_fingerprint'][:12]}...", highlight=False)
+    if card.get("recipe"):
+        console.print("made with: " + " && ".join(card["recipe"]["commands"]), highlight=False)
+    for m, cl in card["classes"].items():
+        console.print(f"{m} ({len(cl)} objects): {', '.join(cl)}", highlight=False)
+    for split, rates in (card.get("evaluated") or {}).items():
+        console.print(f"evaluated, {split}: " + ", ".join(
+            f"{k} {v:.2f} %" for k, v in rates.items() if isinstance(v, (int, float))),
+            highlight=False)
+
+
+def register(cli: click.Group) -> None:
+    for cmd in (evaluate_cmd, train_cmd, predict_cmd, model_group):
+        cli.add_command(cmd)
