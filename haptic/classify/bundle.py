@@ -10,6 +10,10 @@ stranger cannot run code. Layout (all keys plain):
 ``train_grasp_ids``, ``base`` and ``neural_base`` (modality -> classifier state: arch,
 hyperparameters, input-transform statistics, class names, network tensors), ``fusion``
 (fuser name -> class lists and tensors).
+
+In memory a bundle is a :class:`ModelBundle`; the dict above exists only at the
+save/load boundary (:meth:`ModelBundle.to_dict`, :meth:`ModelBundle.from_dict`), so the
+files, the shipped ``lhf.pt`` included, keep their layout.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import io
 import os
 import pickle
 import zipfile
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +38,54 @@ from .train import ModalityClassifier
 
 BUNDLE_FORMAT = "haptic-model-bundle"
 BUNDLE_VERSION = 1
+
+
+@dataclass
+class ModelBundle:
+    """A trained set as saved: the state of every classifier and fuser, and how it was made.
+
+    Classifier and fuser states stay plain dicts of tensors and values (their owners,
+    :meth:`ModalityClassifier.state` and :func:`_fuser_state`, define them); everything
+    else is a typed field. :func:`trained_set_from_state` turns it into a predictor.
+    """
+
+    preset: str  #: the preset's name
+    preset_config: dict  #: the preset as :meth:`Preset.to_dict` gives it
+    seed: int  #: the seed training (and the --train-per-class draw) used
+    train_per_class: int  #: training grasps per object, -1 for every grasp
+    dataset_fingerprint: str  #: SHA-256 of the whole dataset trained from
+    train_fingerprint: str  #: SHA-256 of the training grasps only
+    train_grasp_ids: list[str]  #: the grasps it was trained on (``predict --only-unseen``)
+    base: dict[str, dict]  #: modality -> classifier state (the classifiers that are fused)
+    neural_base: dict[str, dict]  #: modality -> classifier state feeding the neural fuser
+    fusion: dict[str, dict]  #: fuser name (bayesian, neural, loglinear) -> fuser state
+    haptic_version: str = __version__  #: the haptic that trained it
+    torch_version: str = field(default_factory=lambda: str(torch.__version__))
+
+    @property
+    def classes(self) -> dict[str, list[str]]:
+        """Modality -> the objects its classifier knows."""
+        return {m: list(c["classes"]) for m, c in self.base.items()}
+
+    def to_dict(self) -> dict:
+        """The on-disk layout (module docstring), keys in the order bundles have always had."""
+        return {"format": BUNDLE_FORMAT, "bundle_version": BUNDLE_VERSION,
+                "haptic_version": self.haptic_version, "torch_version": self.torch_version,
+                **{f.name: getattr(self, f.name) for f in fields(self)
+                   if f.name not in ("haptic_version", "torch_version")}}
+
+    @classmethod
+    def from_dict(cls, st: dict) -> ModelBundle:
+        """From a loaded dict whose types :func:`load_bundle` has checked."""
+        return cls(**{f.name: st[f.name] for f in fields(cls)})
+
+    def __getitem__(self, key: str):
+        """Read access by the on-disk key names, for scripts written against the dict."""
+        if key in self.__dataclass_fields__:
+            return getattr(self, key)
+        if key in ("format", "bundle_version"):
+            return self.to_dict()[key]
+        raise KeyError(key)
 
 
 def training_fingerprint(arrays, rows: np.ndarray) -> str:
@@ -59,31 +112,29 @@ def _fuser_state(f) -> dict:
 
 
 def bundle_state(ts: TrainedSet, *, preset_config: dict, seed: int, train_per_class: int | None,
-                 dataset_fingerprint: str, train_fingerprint: str, train_grasp_ids) -> dict:
+                 dataset_fingerprint: str, train_fingerprint: str, train_grasp_ids) -> ModelBundle:
     fusion = {}
     for name in ("bayesian", "neural", "loglinear"):
         f = getattr(ts, name)
         if f is not None:
             fusion[name] = _fuser_state(f)
-    return {
-        "format": BUNDLE_FORMAT, "bundle_version": BUNDLE_VERSION,
-        "haptic_version": __version__, "torch_version": str(torch.__version__),
-        "preset": ts.preset, "preset_config": preset_config, "seed": int(seed),
-        "train_per_class": -1 if train_per_class is None else int(train_per_class),
-        "dataset_fingerprint": str(dataset_fingerprint), "train_fingerprint": str(train_fingerprint),
-        "train_grasp_ids": [str(g) for g in train_grasp_ids],
-        "base": {m: c.state() for m, c in ts.base.items()},
-        "neural_base": {m: c.state() for m, c in ts.neural_base.items()},
-        "fusion": fusion,
-    }
+    return ModelBundle(
+        preset=ts.preset, preset_config=preset_config, seed=int(seed),
+        train_per_class=-1 if train_per_class is None else int(train_per_class),
+        dataset_fingerprint=str(dataset_fingerprint), train_fingerprint=str(train_fingerprint),
+        train_grasp_ids=[str(g) for g in train_grasp_ids],
+        base={m: c.state() for m, c in ts.base.items()},
+        neural_base={m: c.state() for m, c in ts.neural_base.items()},
+        fusion=fusion,
+    )
 
 
-def save_bundle(path: str | os.PathLike, state: dict) -> None:
+def save_bundle(path: str | os.PathLike, bundle: ModelBundle) -> None:
     p = Path(path)
     # torch.save writes through its own C++ writer, which reports a full disk as a
     # RuntimeError; the bytes are made in memory and written with plain writes instead
     buf = io.BytesIO()
-    torch.save(state, buf)
+    torch.save(bundle.to_dict(), buf)
     with output_path(p, ModelError, "the model bundle") as tmp:
         with open(tmp, "xb") as fh:
             fh.write(buf.getbuffer())
@@ -136,8 +187,8 @@ def _load_error(p: Path, exc: BaseException) -> ModelError:
                       hint="bundles hold only tensors and plain values; make one with 'haptic train'")
 
 
-def load_bundle(path: str | os.PathLike) -> dict:
-    """The bundle's plain state, checked before and after loading (no code runs while
+def load_bundle(path: str | os.PathLike) -> ModelBundle:
+    """The bundle, checked before and after loading (no code runs while
     loading): the archive (:func:`check_archive`), then format, version, the types of the
     state, and a dry run of every classifier and fuser on one all-zero grasp."""
     p = Path(path)
@@ -157,7 +208,7 @@ def load_bundle(path: str | os.PathLike) -> dict:
                          hint=f"retrain with this version (the bundle was made by haptic "
                               f"{str(st.get('haptic_version', '?'))[:20]})")
     _check_state(p, st)
-    return st
+    return ModelBundle.from_dict(st)
 
 
 def _check_state(p: Path, st: dict) -> None:
@@ -170,13 +221,21 @@ def _check_state(p: Path, st: dict) -> None:
         raise bad("train_grasp_ids is not a list of grasp ids")
     if not isinstance(st.get("preset"), str):
         raise bad("preset is not a name")
+    for key in ("haptic_version", "torch_version", "dataset_fingerprint", "train_fingerprint"):
+        if not isinstance(st.get(key), str):
+            raise bad(f"{key} is not a string")
+    for key in ("seed", "train_per_class"):
+        if type(st.get(key)) is not int:
+            raise bad(f"{key} is not an integer")
+    if not isinstance(st.get("preset_config"), dict):
+        raise bad("preset_config is not a table")
     for key in ("base", "neural_base", "fusion"):
         if not isinstance(st.get(key), dict):
             raise bad(f"{key} is not a table")
     if not st["base"] or not set(st["base"]) <= {"tactile", "kinesthetic"}:
         raise bad(f"base holds {', '.join(map(str, st['base'])) or 'no'} classifiers")
     try:
-        ts = trained_set_from_state(st)
+        ts = _trained_set(st)
         _dry_run(ts)
     except ModelError as exc:
         raise bad(exc.message.removeprefix("model bundle is damaged ").strip("()")) from None
@@ -202,7 +261,14 @@ def _dry_run(ts: TrainedSet) -> None:
                              f"{len(post.classes)} classes")
 
 
-def trained_set_from_state(st: dict) -> TrainedSet:
+def trained_set_from_state(bundle: ModelBundle) -> TrainedSet:
+    """The bundle's classifiers and fusers, ready to predict."""
+    return _trained_set({"preset": bundle.preset, "base": bundle.base,
+                         "neural_base": bundle.neural_base, "fusion": bundle.fusion})
+
+
+def _trained_set(st: dict) -> TrainedSet:
+    # on the raw dict: load_bundle's dry run comes before the bundle is built
     try:
         ts = TrainedSet(str(st["preset"]))
         for key in ("base", "neural_base"):
@@ -271,20 +337,20 @@ def recipe_of(path: str | os.PathLike) -> dict | None:
         raise ModelError(f"{q}: unreadable model recipe ({exc})") from None
 
 
-def model_card(path: str | os.PathLike, st: dict) -> dict:
+def model_card(path: str | os.PathLike, bundle: ModelBundle) -> dict:
     """What ``haptic model info`` prints: the bundle's own facts, plus its recipe's rates."""
     recipe = recipe_of(path) or {}
     return {
         "model": next((n for n, p in BUNDLED_MODELS.items() if p.resolve() == Path(path).resolve()),
                       Path(path).name),
         "file": str(path), "size_bytes": Path(path).stat().st_size,
-        "preset": st.get("preset"), "seed": st.get("seed"),
-        "haptic_version": st.get("haptic_version"), "torch_version": st.get("torch_version"),
-        "train_per_class": st.get("train_per_class"),
-        "n_train": len(st.get("train_grasp_ids", [])),
-        "dataset_fingerprint": st.get("dataset_fingerprint", ""),
-        "train_fingerprint": st.get("train_fingerprint", ""),
-        "classes": {m: list(c["classes"]) for m, c in st.get("base", {}).items()},
-        "fusers": sorted(st.get("fusion", {})),
+        "preset": bundle.preset, "seed": bundle.seed,
+        "haptic_version": bundle.haptic_version, "torch_version": bundle.torch_version,
+        "train_per_class": bundle.train_per_class,
+        "n_train": len(bundle.train_grasp_ids),
+        "dataset_fingerprint": bundle.dataset_fingerprint,
+        "train_fingerprint": bundle.train_fingerprint,
+        "classes": bundle.classes,
+        "fusers": sorted(bundle.fusion),
         "recipe": recipe.get("recipe"), "evaluated": recipe.get("evaluated"),
     }

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..dataset.arrays import GraspArrays
 from ..errors import DatasetError, ModelError
-from .bundle import bundle_state, trained_set_from_state, training_fingerprint
+from .bundle import ModelBundle, bundle_state, trained_set_from_state, training_fingerprint
 from .pipeline import FUSERS, MODALITIES, check_modalities, fit_set, present_modalities
 from .presets import Preset
 from .protocol import stratified_split
@@ -17,7 +17,7 @@ REPORTED = ("tactile", "kinesthetic", "bayesian", "neural", "loglinear")
 
 
 def train_bundle(arrays: GraspArrays, preset: Preset, *, train_per_class: int | None, seed: int,
-                 progress: Progress | None = None) -> dict:
+                 progress: Progress | None = None) -> ModelBundle:
     """Train on the dataset (or ``train_per_class`` grasps per object, drawn with ``seed``)."""
     if len(arrays) == 0:
         raise DatasetError("the dataset holds no grasp")
@@ -32,13 +32,13 @@ def train_bundle(arrays: GraspArrays, preset: Preset, *, train_per_class: int | 
                         train_grasp_ids=arrays.grasp_ids[rows])
 
 
-def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
+def predict_dataset(bundle: ModelBundle, arrays: GraspArrays, *, top: int = 3,
                     only_unseen: bool = False) -> dict:
     """Per grasp the top classes of every classifier; accuracies where the grasps are labelled."""
-    ts = trained_set_from_state(state)
+    ts = trained_set_from_state(bundle)
     check_modalities(ts, arrays)
     known_objects = set().union(*(clf.classes for clf in ts.base.values()))
-    trained_ids = set(state.get("train_grasp_ids", []))
+    trained_ids = set(bundle.train_grasp_ids)
     seen = np.array([g in trained_ids for g in arrays.grasp_ids.tolist()], dtype=bool)
     rows = np.flatnonzero(~seen) if only_unseen else np.arange(len(arrays))
     if len(rows) == 0:
@@ -72,8 +72,8 @@ def predict_dataset(state: dict, arrays: GraspArrays, *, top: int = 3,
         "unknown_objects": sorted({str(arrays.labels[r]) for r in rows} - known_objects),
         "n_unknown": int(sum(1 for r in rows if not per_grasp[int(r)]["known"])),
         "modalities": present_modalities(arrays, rows),
-        "model": {"preset": state["preset"], "haptic_version": state.get("haptic_version"),
-                  "train_fingerprint": state.get("train_fingerprint"),
+        "model": {"preset": bundle.preset, "haptic_version": bundle.haptic_version,
+                  "train_fingerprint": bundle.train_fingerprint,
                   "classes": {m: c.classes for m, c in ts.base.items()}},
         "grasps": [per_grasp[int(r)] for r in rows],
     }

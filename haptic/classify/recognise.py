@@ -25,8 +25,8 @@ SHOWN = ("bayesian", "tactile", "kinesthetic")
 class Recogniser:
     def __init__(self, model: str | os.PathLike, top: int = 3) -> None:
         self.path = resolve_model(model)
-        self.state = load_bundle(self.path)
-        self.ts = trained_set_from_state(self.state)
+        self.bundle = load_bundle(self.path)
+        self.ts = trained_set_from_state(self.bundle)
         self.top = int(top)
         self.known = sorted({c for clf in self.ts.base.values() for c in clf.classes})
 
@@ -40,7 +40,7 @@ class Recogniser:
         a = arrays_from_grasps([grasp])
         posts = self.ts.predict(a, np.arange(1))
         out = {"grasp_id": grasp.uuid, "label": grasp.label, "known": grasp.label in self.known,
-               "model": self.name, "model_fingerprint": self.state.get("train_fingerprint", "")}
+               "model": self.name, "model_fingerprint": self.bundle.train_fingerprint}
         for name, post in posts.items():
             if len(post.rows):
                 order = np.argsort(-post.proba[0], kind="stable")[: self.top]

@@ -307,9 +307,9 @@ def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, devic
     arrays = _load(dataset, skip_invalid)
     with _progress(True) as prog:
         bars = _Bars(prog, None)
-        state = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
-                             seed=seed, progress=bars.epoch)
-    save_bundle(model_path, state)
+        bundle = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
+                              seed=seed, progress=bars.epoch)
+    save_bundle(model_path, bundle)
     leaked = None
     if train_per_class is not None:
         # the grasps left out are what a user will test on: say how many are copies
@@ -317,13 +317,13 @@ def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, devic
 
         from ..classify.protocol import MODALITIES, content_hashes, leak_counts
 
-        trained = np.isin(arrays.grasp_ids, state["train_grasp_ids"])
+        trained = np.isin(arrays.grasp_ids, bundle.train_grasp_ids)
         leaked = leak_counts({m: content_hashes(arrays, m) for m in MODALITIES},
                              np.flatnonzero(trained), np.flatnonzero(~trained))
-    info = {"model": model_path, "preset": preset, "n_train": len(state["train_grasp_ids"]),
+    info = {"model": model_path, "preset": preset, "n_train": len(bundle.train_grasp_ids),
             **({"leaked": leaked} if leaked is not None else {}),
-            "classes": {m: len(c["classes"]) for m, c in state["base"].items()},
-            "fusers": sorted(state["fusion"]), "train_fingerprint": state["train_fingerprint"]}
+            "classes": {m: len(c) for m, c in bundle.classes.items()},
+            "fusers": sorted(bundle.fusion), "train_fingerprint": bundle.train_fingerprint}
     if as_json:
         print_json(info)
     else:
@@ -361,9 +361,9 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
     _device(device)
     from ..classify.deploy import predict_dataset
 
-    state = load_bundle(resolve_model(model_path))
+    bundle = load_bundle(resolve_model(model_path))
     arrays = _load_any(dataset)
-    out = predict_dataset(state, arrays, top=top, only_unseen=only_unseen)
+    out = predict_dataset(bundle, arrays, top=top, only_unseen=only_unseen)
     if jsonl:
         for g in out["grasps"]:
             click.echo(json.dumps(g, separators=(",", ":")))
