@@ -91,12 +91,11 @@ def calibrate(cfg: RigConfig, *, gauge_deg: float, open_deg: float = 0.0,
               confirm=lambda step: None) -> CalibrationResult:
     """Run both steps on the rig of ``cfg``; ``confirm(step)`` waits for the operator
     ("open", then "gauge")."""
-    from ..drivers.dynamixel import ServoBus
-    from ..drivers.potentiometer import PotentiometerBoard
+    from .. import devices
 
-    raw_servos = dataclasses.replace(cfg.servos, left_zero_deg=0.0, right_zero_deg=0.0)
-    bus = ServoBus.from_config(raw_servos)
-    board = PotentiometerBoard.from_config(cfg.adc)
+    raw = dataclasses.replace(cfg, servos=dataclasses.replace(cfg.servos, left_zero_deg=0.0, right_zero_deg=0.0))
+    bus = devices.make("servos", raw)
+    board = devices.make("adc", cfg)
     try:
         bus.open()
         board.open()

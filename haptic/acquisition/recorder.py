@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, devices
 from ..config import RigConfig, to_dict
 from ..errors import (
     AcquisitionError,
@@ -38,6 +38,8 @@ from ..errors import (
     ServoWatchdogError,
     TekscanError,
 )
+from ..drivers.interfaces import JointAngleSensor, TactileSource
+from ..drivers.interfaces import ServoBus as ServoBusDevice
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
 from .profile import EpProfile
 from .resample import resample_streams
@@ -88,52 +90,49 @@ class Live:
 
 @dataclass
 class RigDevices:
-    """The open drivers of one rig. ``tekscan`` is None for a kinesthetic-only rig."""
+    """The open drivers of one rig. ``tekscan`` is None for a kinesthetic-only rig.
 
-    servos: Any  #: haptic.drivers.dynamixel.ServoBus
-    adc: Any  #: haptic.drivers.potentiometer.PotentiometerBoard
-    tekscan: Any | None  #: haptic.drivers.tekscan_bridge.TekscanBridgeClient
+    Each is whatever ``haptic.devices.make`` built from its URL: a real driver, its virtual
+    twin, or a plugin's device; the recorder knows them only by their interfaces.
+    """
+
+    servos: ServoBusDevice
+    adc: JointAngleSensor
+    tekscan: TactileSource | None
 
     @classmethod
     def open(cls, cfg: RigConfig) -> RigDevices:
-        from ..drivers.dynamixel import ServoBus
-        from ..drivers.potentiometer import PotentiometerBoard
-
-        servos = ServoBus.from_config(cfg.servos)
+        servos = devices.make("servos", cfg)
         adc = tek = None
         try:
             servos.open()
-            adc = PotentiometerBoard.from_config(cfg.adc)
+            adc = devices.make("adc", cfg)
             adc.open()
             if cfg.tekscan.enabled and cfg.tekscan.host:
-                from ..drivers.tekscan_bridge import TekscanBridgeClient
-
-                # no silent reconnects inside an EP: a dropped link aborts the grasp
-                tek = TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port,
-                                          timeout_s=cfg.tekscan.timeout_s, reconnect=False)
+                tek = cls._tekscan(cfg)
                 tek.open()
         except BaseException:
             cls(servos, adc, tek).close()
             raise
         return cls(servos, adc, tek)
 
+    @staticmethod
+    def _tekscan(cfg: RigConfig) -> TactileSource:
+        # no silent reconnects inside an EP: a dropped link aborts the grasp
+        return devices.make("tekscan", cfg, reconnect=False)
+
     def reopen_tekscan(self, cfg: RigConfig) -> None:
         """After a Tekscan fault: a fresh connection for the next grasp."""
-        from ..drivers.tekscan_bridge import TekscanBridgeClient
-
         if self.tekscan is not None:
             self.tekscan.close()
-        tek = TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port, timeout_s=cfg.tekscan.timeout_s,
-                                  reconnect=False)
+        tek = self._tekscan(cfg)
         tek.open()
         self.tekscan = tek
 
     def reopen_adc(self, cfg: RigConfig) -> None:
-        from ..drivers.potentiometer import PotentiometerBoard
-
         if self.adc is not None:
             self.adc.close()
-        adc = PotentiometerBoard.from_config(cfg.adc)
+        adc = devices.make("adc", cfg)
         adc.open()
         self.adc = adc
 

@@ -19,6 +19,7 @@ from typing import Literal
 
 import numpy as np
 
+from .. import devices
 from ..config import RigConfig
 from ..errors import HapticError
 
@@ -127,13 +128,15 @@ def _lost_status(lost: int, total: int) -> Status:
 
 def check_servos(cfg: RigConfig) -> list[CheckResult]:
     from ..drivers import dxl_registers as reg
-    from ..drivers.dynamixel import ServoBus
 
     sc = cfg.servos
     if sc.port is None:
         return [CheckResult("servos", "configured", FAIL, "servos.port is not set",
                             'set port = "/dev/ttyUSB0" under [servos] in haptic.toml ("haptic config init")')]
-    bus = ServoBus.from_config(sc)
+    try:
+        bus = devices.make("servos", cfg)
+    except HapticError as exc:
+        return [_error_result("servos", "configured", exc, "check servos.port in haptic.toml")]
     out: list[CheckResult] = []
     try:
         with warnings.catch_warnings():
@@ -200,14 +203,12 @@ def _servo_results(info, reg) -> list[CheckResult]:
 
 
 def check_adc(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]:
-    from ..drivers.potentiometer import PotentiometerBoard
-
     ac = cfg.adc
     if ac.port is None:
         return [CheckResult("adc", "configured", FAIL, "adc.port is not set",
                             'set port = "/dev/ttyACM0" under [adc] in haptic.toml ("haptic config init")')]
-    board = PotentiometerBoard.from_config(ac)
     try:
+        board = devices.make("adc", cfg)
         info = board.open()
     except HapticError as exc:
         return [_error_result("adc", "identify", exc,
@@ -291,10 +292,9 @@ def check_tekscan(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]
                             'set host = "192.168.1.20" under [tekscan] in haptic.toml, '
                             "or enabled = false for a kinesthetic-only rig")]
     from ..drivers.tekscan import RAW_SATURATED, stuck_sensels
-    from ..drivers.tekscan_bridge import TekscanBridgeClient
 
-    client = TekscanBridgeClient(tc.host, tc.port, timeout_s=tc.timeout_s)
     try:
+        client = devices.make("tekscan", cfg)
         hello = client.open()
     except HapticError as exc:
         return [_error_result("tekscan", "connect", exc, "is the bridge running on the Tekscan PC?")]

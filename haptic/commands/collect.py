@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
 import difflib
 from pathlib import Path
 
 import click
 
+from .. import devices
 from ._common import config_option, json_option, print_json
 
 DEFAULT_OUT = "recordings"
@@ -16,31 +16,6 @@ DEFAULT_OUT = "recordings"
 def register(cli: click.Group) -> None:
     cli.add_command(collect)
     cli.add_command(calibrate)
-
-
-def _virtual_or_real(cfg, virtual: bool, faults, object_name: str | None, seed: int | None, what: str,
-                     adc_board: str = "twin"):
-    """A context giving the RigConfig to use: a VirtualRig's, or the described rig's."""
-    from ..errors import ConfigError, UsageError
-
-    if faults and not virtual:
-        raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
-    if adc_board != "twin" and not virtual:
-        raise UsageError("--adc only applies to a virtual rig", hint="add --virtual")
-    if virtual:
-        from ..virtual.rig import VirtualRig
-
-        @contextlib.contextmanager
-        def ctx():
-            with VirtualRig(object_name=object_name, seed=seed, faults=list(faults), config_path=cfg.path,
-                            adc=adc_board) as rig:
-                yield rig.config(cfg), set(rig.endpoints)
-        return ctx()
-    if not cfg.is_configured:
-        raise ConfigError("no rig is described (servos.port is not set in any haptic.toml)",
-                          hint=f"describe the rig with 'haptic config init', or rehearse on the virtual one "
-                               f"with '{what} --virtual'")
-    return contextlib.nullcontext((cfg, {"servos", "adc", "tekscan"}))
 
 
 @click.command("collect")
@@ -96,33 +71,29 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         problem = name_problem(what, text)
         if problem:  # checked before the EP: the grasp would be lost when its file is named
             raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
-    if virtual:
-        from ..virtual.objects import get_object
-
-        get_object(object_name)  # an unknown name lists the catalog, before anything starts
-    cfg = load_config(config_path)
+    cfg = devices.select(load_config(config_path), virtual=virtual, object_name=object_name, seed=seed,
+                         faults=faults)
     profile = EpProfile.from_config(cfg.ep)
     if ep_seconds is not None:
         profile = profile.scaled_to(ep_seconds)
     console = Console(stderr=as_json)
     on_written = _recognition_hook(model, Path(out), console) if model else None
     store = DatasetStore(out)
-    source = "virtual" if virtual else "real"
-    with _virtual_or_real(cfg, virtual, faults, object_name, seed, "haptic collect", adc_board) as (rig_cfg, served):
+    with devices.served(cfg, what="haptic collect") as rig:
+        rig_cfg = rig.config
         console.print("checking the rig ...")
-        results = check_rig(rig_cfg, stream_s=0.5, not_served={"servos", "adc", "tekscan"} - served)
+        results = check_rig(rig_cfg, stream_s=0.5, not_served=set(devices.KINDS) - rig.available)
         if not passed(results):
-            from .rig_check import _print_table
+            from ._render import print_check_table
 
-            _print_table("before recording", results, False)
+            print_check_table("before recording", results, False)
             raise AcquisitionError("the rig check failed; nothing was recorded",
                                    hint="fix what the table says, then run 'haptic collect' again")
-        if "tekscan" not in served:
+        if "tekscan" not in rig.available:
             import dataclasses
 
             rig_cfg = dataclasses.replace(rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False))
-        notes = ({"virtual_object": object_name, "virtual_seed": seed, "faults": list(faults), "virtual_adc": adc_board}
-                 if virtual else {})
+        notes = rig.notes
         summary = new_summary(object_name, grasps)
         # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
         # too, so the virtual rig and the devices close (inside an EP the servo bus's own
@@ -131,7 +102,7 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
 
         previous = install_stop_handlers(raise_terminated)
         try:
-            run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile, source=source,
+            run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile, source=rig.source,
                         operator=operator, yes=yes, console=console, notes=notes, summary=summary,
                         on_written=on_written)
         finally:
@@ -206,8 +177,10 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
         else:
             console.input(text)
 
-    with _virtual_or_real(cfg, virtual, (), "gauge", 0, "haptic calibrate") as (rig_cfg, _served):
-        result = run_calibration(rig_cfg, gauge_deg=gauge_deg, open_deg=open_deg, confirm=confirm)
+    gauge = devices.VirtualParams(object_name="gauge", seed=0)
+    with devices.served(devices.select(cfg, virtual=virtual, rehearsal=gauge),
+                        what="haptic calibrate") as rig:
+        result = run_calibration(rig.config, gauge_deg=gauge_deg, open_deg=open_deg, confirm=confirm)
     new = result.apply(cfg)
     rows = [("servos.left_zero_deg", cfg.servos.left_zero_deg, new.servos.left_zero_deg),
             ("servos.right_zero_deg", cfg.servos.right_zero_deg, new.servos.right_zero_deg)]
@@ -223,7 +196,7 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
                                         fromfile=str(target) if old_text is not None else "/dev/null",
                                         tofile=str(target)))
     if not as_json:
-        table = Table(title="calibration" + (" (virtual rig)" if virtual else ""), title_justify="left")
+        table = Table(title=f"calibration ({rig.title})", title_justify="left")
         for col in ("key", "before", "after"):
             table.add_column(col)
         for k, b, a in rows:
@@ -238,7 +211,7 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
     else:
         if not as_json:
             _print_diff(console, diff)
-        if virtual and write_to is None:
+        if rig.rehearsal and write_to is None:
             # a rehearsal's values must never land in the real rig's file unasked
             question = f"Write the virtual rig's calibration into {target}? [y/N] "
             ok = False if yes else _ask_yes_no(console, question, default=False)
@@ -250,7 +223,7 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
             _write_config(target, old_text, new_text)
             written = True
     if as_json:
-        print_json({"virtual": virtual, "written": str(target) if written else None, "diff": diff,
+        print_json({"virtual": rig.rehearsal, "written": str(target) if written else None, "diff": diff,
                     "changes": [{"key": k, "before": b, "after": a} for k, b, a in rows]})
         return
     if written:

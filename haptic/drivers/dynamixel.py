@@ -253,6 +253,11 @@ class ServoBus:
         return cls(cfg.port, baudrate=cfg.baudrate, ids=cfg.ids, pwm_limit=cfg.pwm_limit,
                    retries=cfg.retries, zero_deg=(cfg.left_zero_deg, cfg.right_zero_deg))
 
+    @property
+    def where(self) -> str:
+        """The port, for messages (``haptic.drivers.interfaces.Device``)."""
+        return self.port_name
+
     # -- connection ----------------------------------------------------------------------
     def open(self) -> list[ServoInfo]:
         """Open the port, ping both servos, check they are XL430-W250; their identities."""

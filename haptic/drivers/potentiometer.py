@@ -111,6 +111,11 @@ class PotentiometerBoard:
         return cls(cfg.port, baudrate=cfg.baudrate, calibration=(cfg.left, cfg.right),
                    rate_hz=cfg.rate_hz, timeout_s=cfg.timeout_s)
 
+    @property
+    def where(self) -> str:
+        """The port or pyserial URL, for messages (``haptic.drivers.interfaces.Device``)."""
+        return self.port
+
     # -- life cycle -----------------------------------------------------------------
 
     def open(self) -> BoardInfo:
@@ -118,7 +123,9 @@ class PotentiometerBoard:
         if self._ser is not None and self.info is not None:
             return self.info
         try:
-            self._ser = serial.Serial(self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s)
+            # a path or any pyserial URL: spy:// hexdumps the traffic, socket:// and rfc2217://
+            # reach a board on another host, loop:// talks to itself
+            self._ser = serial.serial_for_url(self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s)
         except serial.SerialException as exc:
             raise self._open_error(exc) from None
         except (OSError, ValueError) as exc:

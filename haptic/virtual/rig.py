@@ -103,7 +103,8 @@ def _build_plant(kind: str, object_name: str | None, seed: int | None) -> Plant:
     return make_plant(object_name, seed)
 
 
-def _endpoints_overrides(endpoints: dict) -> dict[str, dict]:
+def endpoint_overrides(endpoints: dict) -> dict[str, dict]:
+    """Config values (section -> key -> value) that point each device at the rig's endpoint."""
     out: dict[str, dict] = {}
     if "servos" in endpoints:
         e = endpoints["servos"]
@@ -255,7 +256,7 @@ class VirtualRig:
     def config(self, base: RigConfig | None = None) -> RigConfig:
         """``base`` (default: all defaults) with the device endpoints replaced by the rig's."""
         cfg = base if base is not None else RigConfig()
-        return with_overrides(cfg, "virtual rig", **_endpoints_overrides(self.endpoints))
+        return with_overrides(cfg, "virtual rig", **endpoint_overrides(self.endpoints))
 
     def _kill(self) -> None:
         if self.proc is None:
@@ -302,3 +303,6 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+_endpoints_overrides = endpoint_overrides  # the old private name, used by tests
