@@ -43,3 +43,13 @@ def _sdk_timeouts_for_a_shared_machine():
     old, port_handler.LATENCY_TIMER = port_handler.LATENCY_TIMER, SDK_LATENCY_TIMER_MS
     yield
     port_handler.LATENCY_TIMER = old
+
+
+@pytest.fixture
+def no_config(tmp_path, monkeypatch):
+    """Run in an empty directory with no haptic.toml to be found (not $HAPTIC_CONFIG, not the
+    user's config dir): the defaults, or an explicit --config, decide."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("HAPTIC_CONFIG", raising=False)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+    return tmp_path

@@ -126,13 +126,6 @@ def test_result_json_shape():
 # -- the command -----------------------------------------------------------------------------
 
 
-@pytest.fixture
-def no_config(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.delenv("HAPTIC_CONFIG", raising=False)
-    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
-
-
 def test_no_rig_described_says_how(no_config):
     res = CliRunner().invoke(cli, ["rig", "check"])
     assert res.exit_code == 1
