@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from haptic import devices
 from haptic.cli import cli
-from haptic.config import AdcConfig, RigConfig, ServoConfig, TekscanConfig, parse_config
+from haptic.config import AdcConfig, RigConfig, ServoConfig, TekscanConfig
 from haptic.drivers.potentiometer import PotentiometerBoard
 from haptic.errors import ConfigError, UsageError
 from haptic.virtual.adc_board import VirtualAdcBoard

@@ -64,8 +64,11 @@ class LiveView:
         t.add_row("load", f"L {s.load_frac[0] * 100:5.1f}  R {s.load_frac[1] * 100:5.1f} %")
         t.add_row("contact", f"sum {s.tactile_sum:8.0f} raw   peak {s.tactile_peak:3d}")
         r = self.rates_hz
+        streams = s.stream_hz or {"ADC": s.adc_hz, "Tekscan": s.tekscan_hz}
+        asked = {"ADC": r.get("adc", 0)}
+        parts = [f"{label} {hz:5.1f}" + (f"/{asked[label]:g}" if label in asked else "")
+                 for label, hz in streams.items()]
         t.add_row("rates", f"control {s.control_hz:5.1f}/{r.get('control', 0):g} Hz   servo {s.servo_hz:5.1f}   "
-                           f"ADC {s.adc_hz:5.1f}/{r.get('adc', 0):g}   Tekscan {s.tekscan_hz:5.1f} Hz   "
-                           f"late steps {s.late_steps}")
+                           + "   ".join(parts) + f" Hz   late steps {s.late_steps}")
         frac = s.t_rel_s / s.duration_s if s.duration_s else 0.0
         return Group(f"[bold]{self.title}[/]", t, ProgressBar(total=1.0, completed=min(1.0, frac), width=60))

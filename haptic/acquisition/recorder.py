@@ -19,6 +19,7 @@ increasing host time; the arrival time of the newest sample of each batch is exa
 from __future__ import annotations
 
 import datetime as _dt
+import logging
 import time
 import uuid as _uuid
 from collections.abc import Callable
@@ -29,25 +30,23 @@ import numpy as np
 
 from .. import __version__, devices
 from ..config import RigConfig, to_dict
+from ..drivers.interfaces import JointAngleSensor, TactileSource
+from ..drivers.interfaces import ServoBus as ServoBusDevice
 from ..errors import (
     AcquisitionError,
-    AdcError,
-    HapticError,
     ServoError,
     ServoHardwareError,
     ServoWatchdogError,
-    TekscanError,
 )
-from ..drivers.interfaces import JointAngleSensor, TactileSource
-from ..drivers.interfaces import ServoBus as ServoBusDevice
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
 from .profile import EpProfile
 from .resample import resample_streams
+from .streams import ADC, DEFAULT_STREAM_TIMEOUT_S, TEKSCAN, StreamAdapter
+
+log = logging.getLogger(__name__)
 
 #: how often Hardware Error Status is polled during the EP (two register reads)
 HW_POLL_S = 0.1
-#: a stream silent this long in the EP counts as stopped (when its config gives no timeout)
-DEFAULT_STREAM_TIMEOUT_S = 1.0
 #: before an EP the limp fingers must have opened: within this of their zero, or still
 OPEN_WITHIN_DEG = 3.0
 OPEN_WAIT_S = 3.0
@@ -86,6 +85,8 @@ class Live:
     adc_hz: float = 0.0
     tekscan_hz: float = 0.0
     late_steps: int = 0
+    #: every stream's rate by its label ("ADC", "Tekscan", and any extra stream)
+    stream_hz: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -99,6 +100,22 @@ class RigDevices:
     servos: ServoBusDevice
     adc: JointAngleSensor
     tekscan: TactileSource | None
+    #: further streaming sensors, each an adapter (a force sensor, a second pad): drained,
+    #: stall-checked and counted by the EP loop like the two above (docs/adding_a_device.md)
+    extra: list[StreamAdapter] = field(default_factory=list)
+
+    def streams(self, cfg: RigConfig, buffers: _Buffers | None = None) -> list[StreamAdapter]:
+        """One adapter per streaming device, in drain order; the two built-in ones feed
+        ``buffers`` (the grasp's streams)."""
+        out = [StreamAdapter(ADC, self.adc, timeout_s=cfg.adc.timeout_s or DEFAULT_STREAM_TIMEOUT_S,
+                             rate_hz=cfg.adc.rate_hz, sink=buffers.add_pots if buffers else None)]
+        if self.tekscan is not None:
+            out.append(StreamAdapter(TEKSCAN, self.tekscan,
+                                     timeout_s=cfg.tekscan.timeout_s or DEFAULT_STREAM_TIMEOUT_S,
+                                     sink=buffers.add_frames if buffers else None))
+        for st in self.extra:
+            st.count, st.samples = 0, []
+        return out + list(self.extra)
 
     @classmethod
     def open(cls, cfg: RigConfig) -> RigDevices:
@@ -138,7 +155,7 @@ class RigDevices:
 
     def close(self) -> None:
         """Close everything, servos last-but-surely (their close turns torque off again)."""
-        for dev in (self.tekscan, self.adc, self.servos):
+        for dev in (*(st.device for st in self.extra), self.tekscan, self.adc, self.servos):
             if dev is None:
                 continue
             try:
@@ -276,39 +293,34 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
            on_live: Callable[[Live], None] | None = None) -> tuple[tuple, dict]:
     """Run the EP once; the raw streams and the loop's statistics. Raises GraspAborted."""
     period = 1.0 / profile.control_hz
-    bus, adc, tek = devices.servos, devices.adc, devices.tekscan
-    adc_timeout = cfg.adc.timeout_s or DEFAULT_STREAM_TIMEOUT_S
-    tek_timeout = cfg.tekscan.timeout_s or DEFAULT_STREAM_TIMEOUT_S
+    bus = devices.servos
     b = _Buffers()
+    streams = devices.streams(cfg, b)
     late = 0
     hw_every = max(1, int(round(HW_POLL_S * profile.control_hz)))
-    rates = {k: _Rate() for k in ("control", "servo", "adc", "tekscan")}
+    rates = {k: _Rate() for k in ("control", "servo", *(st.name for st in streams))}
     stats: dict[str, Any] = {}
-    # driver counters run since open: this grasp's share is the difference
-    before = {"adc_dropped": int(getattr(adc.stats, "dropped", 0)),
-              "tekscan_dropped": int(getattr(tek.stats, "dropped", 0)) if tek is not None else 0,
-              "servo_retries": int(getattr(bus.stats, "retries", 0))}
+    retries_before = int(getattr(bus.stats, "retries", 0))  # counters run since open
     try:
         wait_open(bus)
     except ServoError as exc:
         raise GraspAborted(f"servo bus failed before the EP: {exc.message}", cause="servos.bus",
                            hint=exc.hint) from None
+    started: list[StreamAdapter] = []
     try:
-        adc.start(cfg.adc.rate_hz)
-        adc.read_available()  # anything left from before belongs to no grasp
-        if tek is not None:
-            tek.read_available()
-    except AdcError as exc:
-        raise GraspAborted(f"the ADC board did not start streaming: {exc.message}", cause="adc",
-                           hint=exc.hint) from None
-    except TekscanError as exc:
-        raise GraspAborted(f"the Tekscan bridge failed before the EP: {exc.message}", cause="tekscan",
-                           hint=exc.hint) from None
+        for st in streams:
+            st.start()
+            started.append(st)
+    except BaseException:
+        for st in started:  # a stream left running would flood the next grasp's start
+            st.stop()
+        raise
     try:
         with bus.ep_session():
             t0 = time.monotonic()
             hard_end = t0 + profile.duration_s + EP_END_MARGIN_S
-            last_pot = last_tac = t0
+            for st in streams:
+                st.last_s = t0
             k = 0
             live_every = max(1, int(round(profile.control_hz / 20)))
             while True:
@@ -334,26 +346,10 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
                 if time.monotonic() > hard_end:
                     stats["hard_end_hit"] = True
                     break
-                # silence is "no VALID frame": a stream of bytes that are not frames gives no
-                # samples here, so it cannot hide that the device stopped
-                got = adc.read_available()
-                if got:
-                    b.add_pots(got)
-                    last_pot = now
-                elif now - last_pot > adc_timeout:
-                    raise AdcError(f"the ADC board on {adc.port} stopped streaming: no frame for "
-                                   f"{now - last_pot:.2f} s in the EP", port=adc.port,
-                                   hint="check the USB cable and the board's power")
-                if tek is not None:
-                    frames = tek.read_available()
-                    if frames:
-                        b.add_frames(frames)
-                        last_tac = now
-                    elif now - last_tac > tek_timeout:
-                        raise TekscanError(f"no frame from the Tekscan bridge at {tek.where} for "
-                                           f"{now - last_tac:.2f} s in the EP", port=tek.where,
-                                           hint="check the sensor handle and the bridge PC")
+                for st in streams:
+                    st.drain(now)  # bounded by the driver; a stall raises GraspAborted
                 if on_live is not None and k % live_every == 0:
+                    hz = {st.name: rates[st.name].update(now, st.count) for st in streams}
                     on_live(Live(
                         t_rel_s=t_rel, duration_s=profile.duration_s, phase=profile.phase_at(t_rel),
                         pwm_frac=pwm, position_deg=tuple(map(float, s.position_deg)),
@@ -363,14 +359,15 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
                         tactile_peak=int(b.tac_frames[-1].max()) if b.tac_frames else 0,
                         control_hz=rates["control"].update(now, len(b.cmd_t)),
                         servo_hz=rates["servo"].update(now, len(b.srv_t)),
-                        adc_hz=rates["adc"].update(now, len(b.pot_t)),
-                        tekscan_hz=rates["tekscan"].update(now, len(b.tac_t)),
+                        adc_hz=hz.get("adc", 0.0), tekscan_hz=hz.get("tekscan", 0.0),
+                        stream_hz={st.kind.label: hz[st.name] for st in streams},
                         late_steps=late))
                 k += 1
                 after = time.monotonic()
                 if after > t0 + k * period + period:
                     # overran by more than a whole period: take the next deadline after now
                     late += 1
+                    log.debug("control step %d late by %.1f ms", k, (after - (t0 + k * period)) * 1e3)
                     k = int((after - t0) / period) + 1
             # the streams run on for a moment after the release, so they cover its end
             stats["ep_end_s"] = time.monotonic()
@@ -384,30 +381,19 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
     except ServoError as exc:
         raise GraspAborted(f"servo bus failed during the EP: {exc.message}", cause="servos.bus",
                            hint=exc.hint) from None
-    except AdcError as exc:
-        raise GraspAborted(f"potentiometer stream failed during the EP: {exc.message}", cause="adc",
-                           hint=exc.hint) from None
-    except TekscanError as exc:
-        raise GraspAborted(f"tactile stream failed during the EP: {exc.message}", cause="tekscan",
-                           hint=exc.hint) from None
     finally:
-        try:
-            if adc.is_open and adc.streaming:
-                b.add_pots(adc.read_available())
-                adc.stop()
-        except HapticError:
-            pass
-    if tek is not None:
-        try:
-            b.add_frames(tek.read_available())
-        except TekscanError:
-            pass
+        for st in streams:
+            st.stop()  # the last samples, then stop; never raises
+    if late:
+        log.info("%d late control step(s) in the EP", late)
     stats.update(t0_s=t0, control_steps=len(b.cmd_t), late_steps=late,
                  servo_samples=len(b.srv_t), potentiometer_samples=len(b.pot_t), tactile_frames=len(b.tac_t),
-                 adc_dropped=int(getattr(adc.stats, "dropped", 0)) - before["adc_dropped"],
-                 tekscan_dropped=(int(getattr(tek.stats, "dropped", 0)) - before["tekscan_dropped"]
-                                  if tek is not None else 0),
-                 servo_retries=int(getattr(bus.stats, "retries", 0)) - before["servo_retries"])
+                 adc_dropped=0, tekscan_dropped=0,
+                 servo_retries=int(getattr(bus.stats, "retries", 0)) - retries_before)
+    for st in streams:
+        stats[f"{st.name}_dropped"] = st.dropped()
+        if st.name not in ("adc", "tekscan"):  # an extra stream: its samples counted here
+            stats[f"{st.name}_samples"] = st.count
     stats["control"] = _jitter_ms(b.cmd_t, period)
     stats["servo"] = _jitter_ms(b.srv_t, period)
     return b.streams((cfg.tekscan.rows, cfg.tekscan.cols)), stats

@@ -11,7 +11,6 @@ Every threshold is in :data:`LIMITS`, with the reason for it.
 
 from __future__ import annotations
 
-import time
 import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -22,6 +21,7 @@ import numpy as np
 from .. import devices
 from ..config import RigConfig
 from ..errors import HapticError
+from .streams import ADC, TEKSCAN, StreamAdapter
 
 Status = Literal["pass", "warn", "fail"]
 PASS: Status = "pass"
@@ -215,28 +215,17 @@ def check_adc(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]:
                               "flash firmware_notes/adc_firmware/adc_firmware.ino; check adc.port and adc.baudrate")]
     out = [CheckResult("adc", "identify", PASS,
                        f"firmware {info.firmware_version}, {info.channels} channels, {info.resolution_bits} bit")]
-    samples = []
-    stream_error: HapticError | None = None
+    stream = StreamAdapter(ADC, board, timeout_s=ac.timeout_s)
     try:
-        board.start()
-        end = time.monotonic() + stream_s
-        while time.monotonic() < end:
-            samples += board.read(1, timeout_s=ac.timeout_s)
-    except HapticError as exc:
-        stream_error = exc
+        samples, stream_error = stream.watch(stream_s)
     finally:
-        if board.is_open:  # after a disconnect there is nothing more to drain
-            samples += board.read_available()
         board.close()
 
     if stream_error is not None:
         out.append(_error_result("adc", "stream", stream_error, "check the USB cable and the board's power"))
     n = len(samples)
-    if n >= 2:
-        # The board's clock, not the host's arrival times: over a second, USB and scheduler
-        # jitter at the host would blur the figure; lost frames still lower it.
-        span = (samples[-1].t_device_us - samples[0].t_device_us) * 1e-6
-        achieved = (n - 1) / span if span > 0 else float("inf")
+    achieved = stream.achieved_hz(samples)
+    if achieved is not None:
         status = _rate_status(achieved, ac.rate_hz)
         out.append(CheckResult(
             "adc", "rate", status, f"{achieved:.0f} Hz of {ac.rate_hz:g} Hz asked ({n} frames)",
@@ -305,24 +294,17 @@ def check_tekscan(cfg: RigConfig, *, stream_s: float = 1.0) -> list[CheckResult]
         out.append(CheckResult("tekscan", "sensor size", FAIL,
                                f"{hello.rows}x{hello.cols}, config says {tc.rows}x{tc.cols}",
                                "another sensor is plugged in, or fix tekscan.rows / tekscan.cols"))
-    frames = []
-    stream_error = None
+    stream = StreamAdapter(TEKSCAN, client, timeout_s=tc.timeout_s)
     try:
-        end = time.monotonic() + stream_s
-        while time.monotonic() < end:
-            frames += client.read(1, timeout_s=tc.timeout_s)
-        frames += client.read_available()
-    except HapticError as exc:
-        stream_error = exc
+        frames, stream_error = stream.watch(stream_s)
     finally:
         client.close()
     if stream_error is not None:
         out.append(_error_result("tekscan", "frames", stream_error,
                                  "is the sensor handle plugged in and the bridge streaming?"))
     n = len(frames)
-    if n >= 2:
-        span = frames[-1].t_s - frames[0].t_s  # the bridge's clock, as for the ADC
-        achieved = (n - 1) / span if span > 0 else float("inf")
+    achieved = stream.achieved_hz(frames)  # the bridge's clock, as for the ADC
+    if achieved is not None:
         status = _rate_status(achieved, hello.frame_rate_hz) if hello.frame_rate_hz > 0 else PASS
         out.append(CheckResult("tekscan", "rate", status,
                                f"{achieved:.0f} Hz of {hello.frame_rate_hz:g} Hz announced ({n} frames)",

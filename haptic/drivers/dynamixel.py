@@ -37,7 +37,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import ConfigError, ServoCommunicationError, ServoError, ServoHardwareError, ServoWatchdogError
+from ..errors import (
+    ConfigError,
+    ServoCommunicationError,
+    ServoError,
+    ServoHardwareError,
+    ServoWatchdogError,
+)
 from . import dxl_registers as reg
 
 if TYPE_CHECKING:
