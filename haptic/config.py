@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from .drivers.dxl_registers import PWM_FULL_SCALE
 from .errors import ConfigError, did_you_mean
 
 ENV_VAR = "HAPTIC_CONFIG"
@@ -46,7 +47,8 @@ class ServoConfig:
                          choices=(9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000))
     left_id: int = _opt(1, "Dynamixel id of the left actuated finger", min=0, max=252)
     right_id: int = _opt(2, "Dynamixel id of the right actuated finger", min=0, max=252)
-    pwm_limit: int = _opt(885, "PWM Limit register (36) written at set-up, 885 = 100 %", min=0, max=885)
+    pwm_limit: int = _opt(PWM_FULL_SCALE, f"PWM Limit register (36) written at set-up, {PWM_FULL_SCALE} = 100 %",
+                          min=0, max=PWM_FULL_SCALE)
     retries: int = _opt(3, "retries of one transaction after an RX timeout or corrupt packet", min=0, max=20)
     left_zero_deg: float = _opt(0.0, "left servo reading (deg) with the finger fully open", min=-1e6, max=1e6)
     right_zero_deg: float = _opt(0.0, "right servo reading (deg) with the finger fully open", min=-1e6, max=1e6)
@@ -96,8 +98,8 @@ class TekscanConfig:
 class EpConfig:
     """The squeeze-and-release exploratory procedure."""
 
-    pwm_min: float = _opt(0.05, "lowest PWM of the triangle, as a fraction of 885", min=0.0, max=1.0)
-    pwm_max: float = _opt(0.90, "highest PWM of the triangle, as a fraction of 885", min=0.0, max=1.0)
+    pwm_min: float = _opt(0.05, f"lowest PWM of the triangle, as a fraction of {PWM_FULL_SCALE}", min=0.0, max=1.0)
+    pwm_max: float = _opt(0.90, f"highest PWM of the triangle, as a fraction of {PWM_FULL_SCALE}", min=0.0, max=1.0)
     ramp_s: float = _opt(20.0, "seconds of each ramp (up, then down); the squeeze lasts about 2 x ramp_s", min=0.1, max=600)
     hold_s: float = _opt(0.0, "seconds held at pwm_max between the ramps", min=0.0, max=600)
     approach_s: float = _opt(6.0, "seconds at pwm_min before the up ramp, for the fingers to close onto the object", min=0.0, max=600)
@@ -291,9 +293,9 @@ def _check_consistency(cfg: RigConfig, origin: str) -> None:
                           hint="each finger needs its own Dynamixel id")
     if cfg.ep.pwm_min >= cfg.ep.pwm_max:
         raise ConfigError(f"{origin}: ep.pwm_min ({cfg.ep.pwm_min}) must be below ep.pwm_max ({cfg.ep.pwm_max})")
-    if cfg.ep.pwm_max * 885 > cfg.servos.pwm_limit:
+    if cfg.ep.pwm_max * PWM_FULL_SCALE > cfg.servos.pwm_limit:
         raise ConfigError(
-            f"{origin}: ep.pwm_max ({cfg.ep.pwm_max}) exceeds servos.pwm_limit ({cfg.servos.pwm_limit} of 885)",
+            f"{origin}: ep.pwm_max ({cfg.ep.pwm_max}) exceeds servos.pwm_limit ({cfg.servos.pwm_limit} of {PWM_FULL_SCALE})",
             hint="lower ep.pwm_max or raise servos.pwm_limit",
         )
     for side in ("left", "right"):

@@ -39,8 +39,8 @@ from ..errors import (
     ServoWatchdogError,
 )
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
+from ..signal import resample_streams
 from .profile import EpProfile
-from .resample import resample_streams
 from .streams import ADC, DEFAULT_STREAM_TIMEOUT_S, TEKSCAN, StreamAdapter
 
 log = logging.getLogger(__name__)

@@ -12,9 +12,8 @@ import torch
 from torch.nn import functional as F
 
 from ..errors import ModelError
+from ..grasp import KINESTHETIC_SHAPE, TACTILE_SHAPE  # noqa: F401 (part of this module's API)
 
-KINESTHETIC_SHAPE = (41, 4)
-TACTILE_SHAPE = (21, 28, 50)
 TACTILE_FULL_SCALE = 255.0
 
 #: channel permutation that mirrors the gripper left <-> right (theta_2l <-> theta_2r,

@@ -56,7 +56,7 @@ def synthetic_grasp(label: str = "sponge_tube", *, seed: int = 0, ep_s: float = 
                          0, 255).astype(np.uint8)
         tac = TactileStream(t_s=tt + 0.003, t_device_s=tt - t0, seq=np.arange(m, dtype=np.int64),
                             frames=frames)
-    from ..acquisition.resample import resample_streams
+    from ..signal import resample_streams
 
     res = resample_streams(servos=servos, potentiometers=pots, tactile=tac, commands=commands)
     g = Grasp(

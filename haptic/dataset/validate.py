@@ -246,11 +246,8 @@ def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
     has_tac_raw = g.tactile_raw is not None and len(g.tactile_raw.t_s) > 0
     if not (has_kin_raw or has_tac_raw):
         return
-    try:
-        from ..acquisition.resample import resample_grasp
-    except ImportError:
-        c.add("info", "resample.unchecked", "the acquisition resampler is not available", file)
-        return
+    from ..signal import resample_grasp
+
     try:
         res = resample_grasp(g)
     except Exception as exc:  # noqa: BLE001 -- any failure of re-derivation is a finding

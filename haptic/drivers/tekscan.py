@@ -13,8 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..grasp import TACTILE_FRAME_SHAPE
+
 #: the Tekscan 6077 on the fixed finger (the paper's sensor)
-SENSOR_6077_ROWS, SENSOR_6077_COLS = 28, 50
+SENSOR_6077_ROWS, SENSOR_6077_COLS = TACTILE_FRAME_SHAPE
 #: raw sensel values are 8-bit; 255 is the electronics' ceiling (a saturated sensel)
 RAW_SATURATED = 255
 

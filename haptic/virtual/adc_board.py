@@ -20,7 +20,6 @@ import numpy as np
 
 from ..config import AdcConfig, ChannelCalibration, RigConfig
 from ..drivers import adc_protocol as proto
-from ..drivers.potentiometer import deg_to_counts
 from .faults import FaultSpec, faults_for
 from .plant import Plant
 from .pty import PtyEndpoint
@@ -43,6 +42,15 @@ ACK_FLOOD_BURST = 512
 #: sent in one burst; generous, so that a loaded test machine does not look like a lossy board
 MAX_CATCH_UP_S = 1.0
 _IDLE_POLL_S = 0.05
+
+
+
+def _pot_counts(angle_deg: float, cal) -> float:
+    """What the potentiometer's wiper gives at ``angle_deg``: linear between the two
+    calibration points. Written out here, not the driver's ``deg_to_counts``, so that a
+    bug in the driver's conversion shows in the tests instead of cancelling out."""
+    slope = (cal.counts_b - cal.counts_a) / (cal.deg_b - cal.deg_a)
+    return float(cal.counts_a + (angle_deg - cal.deg_a) * slope)
 
 
 class VirtualAdcBoard:
@@ -256,7 +264,7 @@ class VirtualAdcBoard:
             if ch == self._stuck_channel:
                 out.append(self.full_scale - int(self._rng.integers(0, 2)))
                 continue
-            c = float(deg_to_counts(angle, cal)) + self._rng.normal(0.0, self.noise_counts)
+            c = _pot_counts(angle, cal) + self._rng.normal(0.0, self.noise_counts)
             out.append(int(min(max(round(c), 0), self.full_scale)))
         return out
 

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..grasp import TACTILE_FRAME_SHAPE
 from .objects import ObjectSpec, get_object
 from .plant import ServoPlantState
 
@@ -74,7 +75,7 @@ OVERLOAD_S = 3.0
 GAP0_MM = 100.0
 LINK_MM = 80.0
 #: tactile sensor
-ROWS, COLS = 28, 50
+ROWS, COLS = TACTILE_FRAME_SHAPE
 F_SAT_N = 0.55  #: load on one sensel that saturates it
 GAMMA = 1.25
 NOISE_RAW = 1.2

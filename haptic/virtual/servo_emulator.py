@@ -62,6 +62,19 @@ INTER_BYTE_TIMEOUT_S = 0.05
 BOOT_S = 0.05
 
 
+
+# The servo's own conversions, written from the XL430 e-manual rather than taken from the
+# driver (haptic.drivers.dxl_registers), so that a conversion bug in the driver fails the
+# tests instead of being mirrored here: Present Position in pulses of 0.088 deg, Present
+# Velocity in units of 0.229 rpm (= 1.374 deg/s).
+def _position_pulses(angle_deg: float) -> int:
+    return int(round(angle_deg / 0.088))
+
+
+def _velocity_units(velocity_dps: float) -> int:
+    return int(round(velocity_dps / (0.229 * 360.0 / 60.0)))
+
+
 class Xl430:
     """One servo: its control table and the firmware's rules for reading and writing it."""
 
@@ -130,8 +143,8 @@ class Xl430:
 
     def _refresh_present(self) -> None:
         st = self.plant.servo_state(self.finger)
-        self.set(reg.PRESENT_POSITION, reg.pulses_from_deg(st.position_deg))
-        self.set(reg.PRESENT_VELOCITY, reg.velocity_units_from_dps(st.velocity_dps))
+        self.set(reg.PRESENT_POSITION, _position_pulses(st.position_deg))
+        self.set(reg.PRESENT_VELOCITY, _velocity_units(st.velocity_dps))
         self.set(reg.PRESENT_PWM, int(round(st.pwm_frac * reg.PWM_FULL_SCALE)))
         self.set(reg.PRESENT_LOAD, int(round(st.load_frac * reg.LOAD_FULL_SCALE)))
         self.set(reg.PRESENT_INPUT_VOLTAGE, int(round(st.input_voltage_v / reg.VOLT_PER_UNIT)))

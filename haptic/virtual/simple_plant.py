@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from ..grasp import TACTILE_FRAME_SHAPE
 from .plant import ServoPlantState
 
 #: XL430-W250 no-load speed at 11.1 V, about 57 rpm
@@ -29,7 +30,7 @@ class SimpleMotorPlant:
         travel_deg: tuple[float, float] = (0.0, 150.0),
         start_deg: tuple[float, float] = (0.0, 0.0),
         distal_deg: tuple[float, float] = (5.0, 5.0),
-        tactile_shape: tuple[int, int] = (28, 50),
+        tactile_shape: tuple[int, int] = TACTILE_FRAME_SHAPE,
         clock=time.monotonic,
     ) -> None:
         self._rng = np.random.default_rng(seed)
