@@ -46,8 +46,11 @@ class HapticGroup(click.Group):
 @click.group(cls=HapticGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "-V", "--version", prog_name="haptic")
 @click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
+@click.option("--verbose", "-v", count=True,
+              help="Log what the devices do to stderr: -v retries, reconnects, skipped files; -vv everything "
+                   "(or set HAPTIC_LOG=debug).")
 @click.pass_context
-def cli(ctx: click.Context, debug: bool) -> None:
+def cli(ctx: click.Context, debug: bool, verbose: int) -> None:
     """Haptic object recognition with a three-finger underactuated gripper.
 
     Record grasps with the squeeze-and-release exploratory procedure, manage the
@@ -63,10 +66,15 @@ def cli(ctx: click.Context, debug: bool) -> None:
       haptic import lhf SRC -o D         import the paper's published grasps
       haptic evaluate D --report out     the paper's evaluation protocol
 
-    The rig is described in haptic.toml (see 'haptic config show').
+    The rig is described in haptic.toml (see 'haptic config show'); each device's
+    port or host there is a path or URL (virtual:// for its virtual twin, spy:// to
+    hexdump the ADC board's traffic; docs/devices.md).
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
+    from .log import setup
+
+    setup(verbose)
 
 
 def _register_all() -> None:

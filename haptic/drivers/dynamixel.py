@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import logging
 import os
 import select
 import signal
@@ -45,6 +46,8 @@ from ..errors import (
     ServoWatchdogError,
 )
 from . import dxl_registers as reg
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from ..config import ServoConfig
@@ -422,6 +425,8 @@ class ServoBus:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
+                log.info("%s: %s to servo %d failed (result %d), retry %d of %d", self.port_name, what,
+                         servo_id, result, attempt, self.retries)
             self.stats.transactions += 1
             value, result, error = do()
             if result == COMM_SUCCESS:
@@ -593,6 +598,8 @@ class ServoBus:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
+                log.info("%s: SYNC WRITE Goal PWM failed (result %d), retry %d of %d", self.port_name, result,
+                         attempt, self.retries)
             self.stats.transactions += 1
             result = gsw.txPacket()
             if result == COMM_SUCCESS:
@@ -611,6 +618,8 @@ class ServoBus:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
+                log.info("%s: SYNC READ failed (result %d), retry %d of %d", self.port_name, result, attempt,
+                         self.retries)
             self.stats.transactions += 1
             t0 = time.monotonic()
             result = gsr.txPacket()

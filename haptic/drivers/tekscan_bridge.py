@@ -18,6 +18,7 @@ gaps and times out with an error naming host:port.
 
 from __future__ import annotations
 
+import logging
 import select
 import socket
 import struct
@@ -29,6 +30,8 @@ import numpy as np
 
 from ..errors import TekscanError
 from .tekscan import Frame
+
+log = logging.getLogger(__name__)
 
 MAGIC = b"TK"
 PROTOCOL_VERSION = 1
@@ -505,6 +508,7 @@ class TekscanBridgeClient:
         now = time.monotonic()
         if self._lost_at is None:
             self._lost_at = now
+            log.info("lost the Tekscan bridge at %s; reconnecting (back-off %.2f s)", self.where, self._backoff_s)
         # never straight back: a bridge that accepts and hangs up would be hammered
         self._next_attempt_s = max(self._next_attempt_s, now + self._backoff_s)
         self._try_reconnect(0.0)
@@ -527,6 +531,7 @@ class TekscanBridgeClient:
             time.sleep(min(max(wait_s, 0.0), self._next_attempt_s - now))
             return
         self.stats.reconnect_attempts += 1
+        log.debug("reconnect attempt %d to %s", self.stats.reconnect_attempts, self.where)
         self._next_attempt_s = now + self._backoff_s
         self._backoff_s = min(self._backoff_s * 2, RECONNECT_BACKOFF_MAX_S)
         try:
@@ -535,3 +540,4 @@ class TekscanBridgeClient:
             self._give_up_if_lost_too_long(exc.message)
             return
         self.stats.reconnects += 1
+        log.info("reconnected to the Tekscan bridge at %s (reconnect %d)", self.where, self.stats.reconnects)

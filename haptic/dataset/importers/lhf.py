@@ -13,6 +13,7 @@ Conversions: kinesthetic ``datos2.T`` as float32 degrees (unchanged values); tac
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import shutil
@@ -41,6 +42,8 @@ TACTILE_MAT_SHAPE = (50, 28, 21)
 _NAMESPACE = uuidlib.uuid5(uuidlib.NAMESPACE_URL, "https://github.com/fpastorm/LSTM-Haptic-Fusion")
 _NUMBERED = re.compile(r"^(?P<stem>.+?)_?(?P<n>\d+)\.mat$", re.IGNORECASE)
 
+
+log = logging.getLogger(__name__)
 
 @dataclass
 class Skipped:
@@ -264,4 +267,6 @@ def _import_into(root: Path, store: DatasetStore, existing: DatasetStore | None,
             report.tactile_only += 1
     if progress:
         progress(len(todo), len(todo), "")
+    for s in report.skipped:
+        log.info("skipped %s: %s", s.path, s.reason)
     return report
