@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,3 +54,24 @@ def no_config(tmp_path, monkeypatch):
     monkeypatch.delenv("HAPTIC_CONFIG", raising=False)
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
     return tmp_path
+
+
+class StillPlant:
+    """Fingers that hold still and a pad pressed in one patch: enough of the Plant protocol
+    for the ADC board and the Tekscan bridge emulators in the test process."""
+
+    def __init__(self, distal_deg: tuple[float, float] = (15.0, 40.0)) -> None:
+        self.angles = distal_deg
+
+    def distal_deg(self) -> tuple[float, float]:
+        return self.angles
+
+    def tactile(self) -> np.ndarray:
+        img = np.zeros((28, 50), dtype=np.uint8)
+        img[3:6, 4:9] = 90
+        return img
+
+
+@pytest.fixture
+def still_plant() -> StillPlant:
+    return StillPlant()

@@ -17,11 +17,6 @@ from haptic.errors import ConfigError, UsageError
 from haptic.virtual.adc_board import VirtualAdcBoard
 
 
-class StillPlant:
-    def distal_deg(self) -> tuple[float, float]:
-        return (15.0, 40.0)
-
-
 def test_virtual_url_round_trips():
     p = devices.VirtualParams(object_name="sponge", seed=3, faults=("servos.drop_reply=0.2", "adc.stall@3"))
     assert devices.parse_virtual(p.url()) == p
@@ -104,7 +99,7 @@ def make(kind, value, section, **options):
 '''
 
 
-def test_a_plugin_adds_a_scheme_through_its_entry_point(tmp_path, monkeypatch):
+def test_a_plugin_adds_a_scheme_through_its_entry_point(still_plant, tmp_path, monkeypatch):
     (tmp_path / "labboard_plugin.py").write_text(PLUGIN)
     dist = tmp_path / "labboard_plugin-1.0.dist-info"
     dist.mkdir()
@@ -114,7 +109,7 @@ def test_a_plugin_adds_a_scheme_through_its_entry_point(tmp_path, monkeypatch):
     monkeypatch.setattr(devices, "_registry", None)
     try:
         assert "labboard" in devices.registry()
-        with VirtualAdcBoard(StillPlant(), seed=1) as vb:
+        with VirtualAdcBoard(still_plant, seed=1) as vb:
             board = devices.make("adc", RigConfig(adc=AdcConfig(port=f"labboard://{vb.port}")))
             assert type(board) is PotentiometerBoard
             with board:
@@ -155,9 +150,9 @@ def test_rig_check_fault_in_a_virtual_url_fails_that_check(no_config):
     assert failed == [("adc", "theta_2r (A1)")]
 
 
-def test_rig_check_over_spy_shows_the_adc_traffic(no_config):
+def test_rig_check_over_spy_shows_the_adc_traffic(still_plant, no_config):
     dump = no_config / "adc-traffic.txt"
-    with VirtualAdcBoard(StillPlant(), seed=2) as vb:
+    with VirtualAdcBoard(still_plant, seed=2) as vb:
         cfg = _write(no_config, f'[servos]\nport = "virtual://"\n[adc]\nport = "spy://{vb.port}?file={dump}"\n'
                                 '[tekscan]\nenabled = false\n')
         res = CliRunner().invoke(cli, ["rig", "check", "--config", str(cfg), "--seconds", "0.5"])
@@ -169,10 +164,10 @@ def test_rig_check_over_spy_shows_the_adc_traffic(no_config):
     assert text.count("RX") > 10
 
 
-def test_rig_check_over_spy_dumps_to_stderr_without_a_file(no_config, capfd):
+def test_rig_check_over_spy_dumps_to_stderr_without_a_file(still_plant, no_config, capfd):
     from haptic.acquisition.rig_check import check_adc
 
-    with VirtualAdcBoard(StillPlant(), seed=2) as vb:
+    with VirtualAdcBoard(still_plant, seed=2) as vb:
         results = check_adc(RigConfig(adc=AdcConfig(port=f"spy://{vb.port}")), stream_s=0.3)
     assert all(r.status != "fail" for r in results)
     err = capfd.readouterr().err

@@ -21,18 +21,6 @@ from haptic.virtual.tekscan_bridge import VirtualTekscanBridge
 from haptic.virtual.twin import VirtualPotentiometerBoard, VirtualServoBus, VirtualTekscanClient
 
 
-class StillPlant:
-    def distal_deg(self) -> tuple[float, float]:
-        return (10.0, 30.0)
-
-    def tactile(self):
-        import numpy as np
-
-        img = np.zeros((28, 50), dtype=np.uint8)
-        img[3:6, 4:9] = 90
-        return img
-
-
 def _servo_round_trip(bus) -> None:
     assert isinstance(bus, itf.ServoBus) and isinstance(bus, itf.Device)
     assert not isinstance(bus, itf.JointAngleSensor)
@@ -82,8 +70,8 @@ def test_servo_bus_virtual_twin():
     assert twin._rig is None  # its rig went with it
 
 
-def test_joint_angle_sensor_real_driver():
-    with VirtualAdcBoard(StillPlant(), seed=1) as vb:
+def test_joint_angle_sensor_real_driver(still_plant):
+    with VirtualAdcBoard(still_plant, seed=1) as vb:
         _adc_round_trip(PotentiometerBoard.from_config(AdcConfig(port=vb.port)))
 
 
@@ -93,8 +81,8 @@ def test_joint_angle_sensor_virtual_twin():
     _adc_round_trip(twin)
 
 
-def test_tactile_source_real_driver():
-    bridge = VirtualTekscanBridge(StillPlant(), [], seed=1)
+def test_tactile_source_real_driver(still_plant):
+    bridge = VirtualTekscanBridge(still_plant, [], seed=1)
     ep = bridge.start()
     try:
         cfg = RigConfig(tekscan=TekscanConfig(host=f"tcp://{ep['host']}:{ep['port']}"))
