@@ -42,7 +42,8 @@ def _opt(default: Any, help: str, *, min: float | None = None, max: float | None
 class ServoConfig:
     """The Dynamixel XL430-W250 bus of the two actuated fingers."""
 
-    port: str | None = _opt(None, "serial port of the U2D2 / USB-RS485 adapter, e.g. /dev/ttyUSB0")
+    port: str | None = _opt(None, "serial port of the U2D2 / USB-RS485 adapter, e.g. /dev/ttyUSB0, "
+                                     "or virtual:// for the virtual twin (docs/devices.md)")
     baudrate: int = _opt(1_000_000, "bus baud rate (the servos' Baud Rate register must match)",
                          choices=(9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000))
     left_id: int = _opt(1, "Dynamixel id of the left actuated finger", min=0, max=252)
@@ -72,7 +73,8 @@ class ChannelCalibration:
 class AdcConfig:
     """The microcontroller board that reads the two distal-joint potentiometers."""
 
-    port: str | None = _opt(None, "serial port of the ADC board, e.g. /dev/ttyACM0")
+    port: str | None = _opt(None, "serial port or pyserial URL of the ADC board, e.g. /dev/ttyACM0, "
+                                     "spy:///dev/ttyACM0 (hexdump the traffic), virtual://")
     baudrate: int = _opt(115_200, "serial baud rate of the ADC board", min=9600, max=4_000_000)
     rate_hz: float = _opt(200.0, "sampling rate asked of the board", min=1, max=5000)
     timeout_s: float = _opt(1.0, "seconds without a valid frame before the stream counts as stopped", min=0.01, max=60)
@@ -87,7 +89,8 @@ class TekscanConfig:
     """The Tekscan 6077 sensor on the fixed finger, served by the bridge on its Windows PC."""
 
     enabled: bool = _opt(True, "record tactile frames (false: a kinesthetic-only rig)")
-    host: str | None = _opt(None, "host of the Tekscan bridge, e.g. 192.168.1.20")
+    host: str | None = _opt(None, "host of the Tekscan bridge, e.g. 192.168.1.20, or tcp://HOST:PORT, "
+                                     "or virtual://")
     port: int = _opt(47001, "TCP port of the Tekscan bridge", min=1, max=65535)
     timeout_s: float = _opt(2.0, "seconds without a frame before the stream counts as stopped", min=0.01, max=60)
     rows: int = _opt(28, "sensel rows of the sensor", min=1, max=1024)

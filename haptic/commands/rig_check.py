@@ -16,7 +16,8 @@ def register(cli: click.Group) -> None:
 @click.option("--virtual", is_flag=True,
               help="Start a virtual rig for the check and stop it afterwards (a rehearsal without hardware).")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC",
-              help="With --virtual: inject a fault, e.g. adc.stuck=1, servos.stall (repeatable).")
+              help="With --virtual (or virtual:// devices in the config): inject a fault, e.g. adc.stuck=1, "
+                   "servos.stall (repeatable).")
 @click.option("--seed", type=int, default=None,
               help="With --virtual: seed of the virtual rig (its object pose and sensor pattern), to repeat a check.")
 @click.option("--seconds", "stream_s", type=click.FloatRange(0.2, 30.0), default=1.0, show_default=True,
