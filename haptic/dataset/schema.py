@@ -25,11 +25,13 @@ import re
 
 import numpy as np
 
-from ..grasp import (
+from ..grasp import (  # noqa: F401 (the shapes are part of this module's names)
     KINESTHETIC_CHANNELS,
+    KINESTHETIC_SHAPE,
     KINESTHETIC_STEPS,
     TACTILE_COLS,
     TACTILE_ROWS,
+    TACTILE_SHAPE,
     TACTILE_STEPS,
 )
 
@@ -73,8 +75,6 @@ REQUIRED_ATTRS = (ATTR_FORMAT, ATTR_SCHEMA_VERSION, ATTR_LABEL, ATTR_UUID, ATTR_
 GROUP_RESAMPLED = "resampled"
 DS_KINESTHETIC = "kinesthetic"
 DS_TACTILE = "tactile"
-KINESTHETIC_SHAPE = (KINESTHETIC_STEPS, len(KINESTHETIC_CHANNELS))
-TACTILE_SHAPE = (TACTILE_STEPS, TACTILE_ROWS, TACTILE_COLS)
 RESAMPLED_DTYPE = np.dtype("float32")
 ATTR_CHANNELS = "channels"
 ATTR_UNITS = "units"
