@@ -1,4 +1,4 @@
-"""Resampling of raw streams onto the EP window (haptic.acquisition.resample)."""
+"""Resampling of raw streams onto the EP window (haptic.signal, re-exported by haptic.acquisition.resample)."""
 
 from __future__ import annotations
 
