@@ -36,7 +36,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 from urllib.parse import parse_qs, quote, urlsplit
 
@@ -246,16 +246,35 @@ def all_virtual(cfg: RigConfig, *, object_name: str | None = None, seed: int | N
     return with_overrides(cfg, "--virtual", **{k: {URL_KEY[k]: url} for k in KINDS})
 
 
+def with_urls(cfg: RigConfig, specs: Sequence[str]) -> RigConfig:
+    """``--device KIND=URL`` (repeatable): those devices' URLs replaced, the rest as they were."""
+    values: dict[str, dict[str, str]] = {}
+    for spec in specs:
+        kind, sep, url = spec.partition("=")
+        kind = kind.strip().lower()
+        if not sep or kind not in KINDS or not url.strip():
+            raise UsageError(f"--device {spec!r}: expected KIND=URL with KIND one of {', '.join(KINDS)}",
+                             hint="e.g. --device adc=spy:///dev/ttyACM0 or --device tekscan=tcp://10.0.0.5:47001")
+        values[kind] = {URL_KEY[kind]: url.strip()}
+    return with_overrides(cfg, "--device", **values) if values else cfg
+
+
 def select(cfg: RigConfig, *, virtual: bool, object_name: str | None = None, seed: int | None = None,
-           faults: tuple[str, ...] | list[str] = (), rehearsal: VirtualParams | None = None) -> RigConfig:
+           faults: tuple[str, ...] | list[str] = (), rehearsal: VirtualParams | None = None,
+           urls: Sequence[str] = ()) -> RigConfig:
     """The command-line flags applied to the rig description, for every command alike.
 
-    ``rehearsal``: what ``--virtual`` means for this command when it is more than the flags
-    (calibration rehearses on the gauge, whatever the user's seed)."""
+    ``urls``: ``--device KIND=URL`` overrides, applied after ``--virtual`` (so one device can
+    be named while the others are virtual). ``rehearsal``: what ``--virtual`` means for this
+    command when it is more than the flags (calibration rehearses on the gauge, whatever the
+    user's seed)."""
     if virtual:
         if rehearsal is not None:
-            return with_overrides(cfg, "--virtual", **{k: {URL_KEY[k]: rehearsal.url()} for k in KINDS})
-        return all_virtual(cfg, object_name=object_name, seed=seed, faults=faults)
+            cfg = with_overrides(cfg, "--virtual", **{k: {URL_KEY[k]: rehearsal.url()} for k in KINDS})
+        else:
+            cfg = all_virtual(cfg, object_name=object_name, seed=seed, faults=faults)
+        return with_urls(cfg, urls)
+    cfg = with_urls(cfg, urls)
     if seed is not None and not is_virtual(cfg):
         raise UsageError("--seed only applies to a virtual rig", hint="add --virtual")
     if faults:

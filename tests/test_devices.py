@@ -172,3 +172,28 @@ def test_rig_check_over_spy_dumps_to_stderr_without_a_file(still_plant, no_confi
     assert all(r.status != "fail" for r in results)
     err = capfd.readouterr().err
     assert "TX" in err and "RX" in err
+
+
+def test_device_option_overrides_one_device_of_the_config():
+    base = RigConfig(servos=ServoConfig(port="/dev/ttyUSB0"), adc=AdcConfig(port="/dev/ttyACM0"))
+    cfg = devices.select(base, virtual=False, urls=("adc=spy:///dev/ttyACM0", "tekscan=tcp://10.0.0.5:47001"))
+    assert (cfg.servos.port, cfg.adc.port, cfg.tekscan.host) == ("/dev/ttyUSB0", "spy:///dev/ttyACM0",
+                                                                 "tcp://10.0.0.5:47001")
+    assert cfg.origins["adc.port"] == "--device"
+    # after --virtual: the named device leaves the virtual rig, the others stay in it
+    cfg = devices.select(base, virtual=True, urls=("servos=/dev/ttyUSB1",))
+    assert cfg.servos.port == "/dev/ttyUSB1" and devices.scheme_of(cfg.adc.port) == "virtual"
+    for bad in ("adc", "gps=/dev/x", "adc="):
+        with pytest.raises(UsageError, match="expected KIND=URL"):
+            devices.select(base, virtual=False, urls=(bad,))
+
+
+def test_rig_check_device_option_over_spy(still_plant, no_config):
+    dump = no_config / "traffic.txt"
+    with VirtualAdcBoard(still_plant, seed=2) as vb:
+        res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--device", f"adc=spy://{vb.port}?file={dump}",
+                                       "--json", "--seconds", "0.4"])
+    out = json.loads(res.output)
+    assert res.exit_code == 0, res.output
+    assert [c for c in out["checks"] if c["device"] == "adc" and c["status"] == "fail"] == []
+    assert "TX" in dump.read_text() and "RX" in dump.read_text()

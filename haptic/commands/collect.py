@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from .. import devices
-from ._common import config_option, json_option, print_json
+from ._common import config_option, device_option, json_option, print_json
 
 DEFAULT_OUT = "recordings"
 
@@ -42,10 +42,11 @@ def register(cli: click.Group) -> None:
 @click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
               help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
                    "(built with make -C firmware_notes/adc_firmware).")
+@device_option
 @json_option
 def collect(object_name: str, grasps: int, out: str, config_path: str | None, virtual: bool, operator: str,
             ep_seconds: float | None, yes: bool, seed: int | None, faults: tuple[str, ...],
-            model: str | None, adc_board: str, as_json: bool) -> None:
+            model: str | None, adc_board: str, device_urls: tuple[str, ...], as_json: bool) -> None:
     """Record grasps of one object with the squeeze-and-release EP.
 
     Checks the rig first (as 'haptic rig check'), then for each grasp: asks you to place the
@@ -72,7 +73,7 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         if problem:  # checked before the EP: the grasp would be lost when its file is named
             raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
     cfg = devices.select(load_config(config_path), virtual=virtual, object_name=object_name, seed=seed,
-                         faults=faults)
+                         faults=faults, urls=device_urls)
     profile = EpProfile.from_config(cfg.ep)
     if ep_seconds is not None:
         profile = profile.scaled_to(ep_seconds)
@@ -146,9 +147,10 @@ def _recognition_hook(model: str, out: Path, console):
 @click.option("--yes", "-y", is_flag=True,
               help="No prompts (the fingers must be open, then on the gauge); writes without asking, "
                    "except a virtual rig's values, which go only where --write says.")
+@device_option
 @json_option
 def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg: float,
-              write_to: str | None, dry_run: bool, yes: bool, as_json: bool) -> None:
+              write_to: str | None, dry_run: bool, yes: bool, device_urls: tuple[str, ...], as_json: bool) -> None:
     """Two-point calibration of each potentiometer and the servo zero.
 
     Step 1: fingers open, torque off (the servo zero and the first potentiometer point).
@@ -178,7 +180,7 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
             console.input(text)
 
     gauge = devices.VirtualParams(object_name="gauge", seed=0)
-    with devices.served(devices.select(cfg, virtual=virtual, rehearsal=gauge),
+    with devices.served(devices.select(cfg, virtual=virtual, rehearsal=gauge, urls=device_urls),
                         what="haptic calibrate") as rig:
         result = run_calibration(rig.config, gauge_deg=gauge_deg, open_deg=open_deg, confirm=confirm)
     new = result.apply(cfg)

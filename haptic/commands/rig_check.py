@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from ._common import config_option, json_option, print_json
+from ._common import config_option, device_option, json_option, print_json
 
 
 def register(cli: click.Group) -> None:
@@ -25,9 +25,10 @@ def register(cli: click.Group) -> None:
 @click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
               help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
                    "(built with make -C firmware_notes/adc_firmware).")
+@device_option
 @json_option
 def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed: int | None, stream_s: float,
-          adc_board: str, as_json: bool) -> None:
+          adc_board: str, device_urls: tuple[str, ...], as_json: bool) -> None:
     """Check every device: servos, the ADC board, the Tekscan source.
 
     Servos: ping, model, firmware, input voltage, temperature, hardware error, latency
@@ -42,7 +43,7 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed:
     from ..config import load_config
     from ._render import print_check_table
 
-    cfg = devices.select(load_config(config_path), virtual=virtual, seed=seed, faults=faults)
+    cfg = devices.select(load_config(config_path), virtual=virtual, seed=seed, faults=faults, urls=device_urls)
     progress = None if as_json else _progress
     with devices.served(cfg) as rig:
         results = check_rig(rig.config, stream_s=stream_s, not_served=set(devices.KINDS) - rig.available,
