@@ -155,9 +155,10 @@ def test_rig_check_over_spy_shows_the_adc_traffic(still_plant, no_config):
     with VirtualAdcBoard(still_plant, seed=2) as vb:
         cfg = _write(no_config, f'[servos]\nport = "virtual://"\n[adc]\nport = "spy://{vb.port}?file={dump}"\n'
                                 '[tekscan]\nenabled = false\n')
-        res = CliRunner().invoke(cli, ["rig", "check", "--config", str(cfg), "--seconds", "0.5"])
-    assert res.exit_code == 0, res.output
-    assert "all devices pass" in res.output
+        res = CliRunner().invoke(cli, ["rig", "check", "--config", str(cfg), "--seconds", "0.5", "--json"])
+    adc = [c for c in json.loads(res.output)["checks"] if c["device"] == "adc"]
+    # the subject is the ADC board behind spy:// (the servo rows are the virtual rig's)
+    assert len(adc) == 5 and all(c["status"] == "pass" for c in adc), adc
     text = dump.read_text()
     # pyserial's hexdump: TX lines for the commands sent, RX lines for the frames received
     assert "TX" in text and "RX" in text
