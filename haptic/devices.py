@@ -261,7 +261,7 @@ def with_urls(cfg: RigConfig, specs: Sequence[str]) -> RigConfig:
 
 def select(cfg: RigConfig, *, virtual: bool, object_name: str | None = None, seed: int | None = None,
            faults: tuple[str, ...] | list[str] = (), rehearsal: VirtualParams | None = None,
-           urls: Sequence[str] = ()) -> RigConfig:
+           urls: Sequence[str] = (), adc_board: str = "twin") -> RigConfig:
     """The command-line flags applied to the rig description, for every command alike.
 
     ``urls``: ``--device KIND=URL`` overrides, applied after ``--virtual`` (so one device can
@@ -272,9 +272,11 @@ def select(cfg: RigConfig, *, virtual: bool, object_name: str | None = None, see
         if rehearsal is not None:
             cfg = with_overrides(cfg, "--virtual", **{k: {URL_KEY[k]: rehearsal.url()} for k in KINDS})
         else:
-            cfg = all_virtual(cfg, object_name=object_name, seed=seed, faults=faults)
+            cfg = all_virtual(cfg, object_name=object_name, seed=seed, faults=faults, adc_board=adc_board)
         return with_urls(cfg, urls)
     cfg = with_urls(cfg, urls)
+    if adc_board != "twin" and not is_virtual(cfg):
+        raise UsageError("--adc only applies to a virtual rig", hint="add --virtual")
     if seed is not None and not is_virtual(cfg):
         raise UsageError("--seed only applies to a virtual rig", hint="add --virtual")
     if faults:
@@ -318,7 +320,8 @@ class ServedRig:
         """What a table's title calls this rig."""
         if self.source == "virtual":
             faults = self.notes.get("faults") or ()
-            return "virtual rig" + (f" with faults {', '.join(faults)}" if faults else "")
+            firmware = " (ADC firmware in simavr)" if self.notes.get("virtual_adc") == "firmware" else ""
+            return "virtual rig" + firmware + (f" with faults {', '.join(faults)}" if faults else "")
         return f"rig of {self.config.path}" if self.config.path else "rig"
 
     @property
@@ -326,7 +329,7 @@ class ServedRig:
         """What a command's --json adds about the rig: ``virtual`` and ``faults`` for a virtual one."""
         if self.source == "virtual":
             return {"virtual": True, "faults": list(self.notes.get("faults") or ()),
-                    "seed": self.notes.get("virtual_seed")}
+                    "seed": self.notes.get("virtual_seed"), "adc": self.notes.get("virtual_adc", "twin")}
         return {}
 
 
@@ -355,9 +358,10 @@ def served(cfg: RigConfig, *, what: str = "haptic rig check") -> Iterator[Served
         get_object(params.object_name)  # an unknown name lists the catalog before anything starts
     log.info("starting a virtual rig for %s (%s)", ", ".join(kinds), params.url())
     with VirtualRig(object_name=params.object_name, seed=params.seed, faults=list(params.faults),
-                    config_path=cfg.path, plant=params.plant) as rig:
+                    config_path=cfg.path, plant=params.plant, adc=params.adc) as rig:
         overrides = {k: v for k, v in endpoint_overrides(rig.endpoints).items() if k in kinds}
         log.info("virtual rig endpoints: %s", rig.endpoints)
         available = (set(KINDS) - set(kinds)) | set(overrides)
-        notes = {"virtual_object": params.object_name, "virtual_seed": params.seed, "faults": list(params.faults)}
+        notes = {"virtual_object": params.object_name, "virtual_seed": params.seed, "faults": list(params.faults),
+                 "virtual_adc": params.adc}
         yield ServedRig(with_overrides(cfg, "virtual rig", **overrides), frozenset(available), "virtual", notes)

@@ -22,6 +22,8 @@ def test_virtual_url_round_trips():
     assert devices.parse_virtual(p.url()) == p
     assert devices.parse_virtual("virtual://") == devices.VirtualParams()
     assert devices.parse_virtual("virtual://?object=cube&plant=simple") == devices.VirtualParams("cube", plant="simple")
+    assert devices.parse_virtual("virtual://?adc=firmware").adc == "firmware"
+    assert devices.parse_virtual(devices.VirtualParams(adc="firmware").url()).adc == "firmware"
 
 
 @pytest.mark.parametrize("url, words", [("virtual://?colour=red", "unknown parameter 'colour'"),

@@ -73,7 +73,7 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         if problem:  # checked before the EP: the grasp would be lost when its file is named
             raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
     cfg = devices.select(load_config(config_path), virtual=virtual, object_name=object_name, seed=seed,
-                         faults=faults, urls=device_urls)
+                         faults=faults, urls=device_urls, adc_board=adc_board)
     profile = EpProfile.from_config(cfg.ep)
     if ep_seconds is not None:
         profile = profile.scaled_to(ep_seconds)

@@ -43,7 +43,8 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed:
     from ..config import load_config
     from ._render import print_check_table
 
-    cfg = devices.select(load_config(config_path), virtual=virtual, seed=seed, faults=faults, urls=device_urls)
+    cfg = devices.select(load_config(config_path), virtual=virtual, seed=seed, faults=faults, urls=device_urls,
+                         adc_board=adc_board)
     progress = None if as_json else _progress
     with devices.served(cfg) as rig:
         results = check_rig(rig.config, stream_s=stream_s, not_served=set(devices.KINDS) - rig.available,
