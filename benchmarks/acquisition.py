@@ -33,10 +33,12 @@ GOAL_P99_JITTER_MS = 2.0
 def jitter(t: np.ndarray, period_s: float) -> dict:
     dt = np.diff(np.asarray(t, dtype=np.float64))
     dev = np.abs(dt - period_s) * 1e3
-    return {"interval_p50_ms": round(float(np.median(dt)) * 1e3, 3),
-            "jitter_p50_ms": round(float(np.percentile(dev, 50)), 3),
-            "jitter_p99_ms": round(float(np.percentile(dev, 99)), 3),
-            "interval_max_ms": round(float(dt.max()) * 1e3, 3)}
+    return {
+        "interval_p50_ms": round(float(np.median(dt)) * 1e3, 3),
+        "jitter_p50_ms": round(float(np.percentile(dev, 50)), 3),
+        "jitter_p99_ms": round(float(np.percentile(dev, 99)), 3),
+        "interval_max_ms": round(float(dt.max()) * 1e3, 3),
+    }
 
 
 def baseline(period_s: float, seconds: float) -> dict:
@@ -79,32 +81,57 @@ def main() -> int:
     adc_period = 1.0 / rcfg.adc.rate_hz
     out = {
         "benchmark": "acquisition",
-        "machine": {"cpus": os.cpu_count(), "load_avg": [round(x, 2) for x in os.getloadavg()],
-                    "python": platform.python_version(), "platform": platform.platform()},
-        "ep_seconds": round(dur, 3), "object": args.object,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "load_avg": [round(x, 2) for x in os.getloadavg()],
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
+        "ep_seconds": round(dur, 3),
+        "object": args.object,
         "baseline_scheduler_no_io": {"configured_hz": profile.control_hz, **base},
-        "control": {"configured_hz": profile.control_hz,
-                    "achieved_hz": round((ctl.size - 1) / (ctl[-1] - ctl[0]), 2),
-                    "late_steps": stats["late_steps"], **jitter(ctl, period)},
-        "servo_samples": {"configured_hz": profile.control_hz,
-                          "achieved_hz": round((servos.t_s.size - 1) / (servos.t_s[-1] - servos.t_s[0]), 2),
-                          **jitter(servos.t_s, period)},
-        "adc": {"configured_hz": rcfg.adc.rate_hz,
-                "achieved_hz": round((pot_dev_s.size - 1) / (pot_dev_s[-1] - pot_dev_s[0]), 2),
-                "dropped": stats["adc_dropped"],
-                "device_clock": jitter(pot_dev_s, adc_period),
-                "host_time_stamps": jitter(pots.t_s, adc_period)},
-        "tekscan": ({"achieved_hz": round((tac.t_s.size - 1) / (tac.t_s[-1] - tac.t_s[0]), 2),
-                     "frames": int(tac.t_s.size), "dropped": stats["tekscan_dropped"],
-                     "device_clock": jitter(tac.t_device_s, float(np.median(np.diff(tac.t_device_s))))}
-                    if tac.t_s.size > 2 else None),
+        "control": {
+            "configured_hz": profile.control_hz,
+            "achieved_hz": round((ctl.size - 1) / (ctl[-1] - ctl[0]), 2),
+            "late_steps": stats["late_steps"],
+            **jitter(ctl, period),
+        },
+        "servo_samples": {
+            "configured_hz": profile.control_hz,
+            "achieved_hz": round((servos.t_s.size - 1) / (servos.t_s[-1] - servos.t_s[0]), 2),
+            **jitter(servos.t_s, period),
+        },
+        "adc": {
+            "configured_hz": rcfg.adc.rate_hz,
+            "achieved_hz": round((pot_dev_s.size - 1) / (pot_dev_s[-1] - pot_dev_s[0]), 2),
+            "dropped": stats["adc_dropped"],
+            "device_clock": jitter(pot_dev_s, adc_period),
+            "host_time_stamps": jitter(pots.t_s, adc_period),
+        },
+        "tekscan": (
+            {
+                "achieved_hz": round((tac.t_s.size - 1) / (tac.t_s[-1] - tac.t_s[0]), 2),
+                "frames": int(tac.t_s.size),
+                "dropped": stats["tekscan_dropped"],
+                "device_clock": jitter(tac.t_device_s, float(np.median(np.diff(tac.t_device_s)))),
+            }
+            if tac.t_s.size > 2
+            else None
+        ),
     }
-    ok_rate = out["control"]["achieved_hz"] >= 0.99 * profile.control_hz and out["adc"]["achieved_hz"] >= 0.99 * rcfg.adc.rate_hz
-    out["goal"] = {"rate_hz_at_least": GOAL_RATE_HZ, "p99_jitter_ms_below": GOAL_P99_JITTER_MS,
-                   "rates_held": bool(ok_rate),
-                   "control_p99_jitter_met": out["control"]["jitter_p99_ms"] < GOAL_P99_JITTER_MS,
-                   "servo_p99_jitter_met": out["servo_samples"]["jitter_p99_ms"] < GOAL_P99_JITTER_MS,
-                   "adc_device_p99_jitter_met": out["adc"]["device_clock"]["jitter_p99_ms"] < GOAL_P99_JITTER_MS}
+    ok_rate = (
+        out["control"]["achieved_hz"] >= 0.99 * profile.control_hz
+        and out["adc"]["achieved_hz"] >= 0.99 * rcfg.adc.rate_hz
+    )
+    out["goal"] = {
+        "rate_hz_at_least": GOAL_RATE_HZ,
+        "p99_jitter_ms_below": GOAL_P99_JITTER_MS,
+        "rates_held": bool(ok_rate),
+        "control_p99_jitter_met": out["control"]["jitter_p99_ms"] < GOAL_P99_JITTER_MS,
+        "servo_p99_jitter_met": out["servo_samples"]["jitter_p99_ms"] < GOAL_P99_JITTER_MS,
+        "adc_device_p99_jitter_met": out["adc"]["device_clock"]["jitter_p99_ms"]
+        < GOAL_P99_JITTER_MS,
+    }
     sys.stdout.write(json.dumps(out) + "\n")
     return 0
 

@@ -46,8 +46,11 @@ def _start_latencies(rx, tx) -> list[float]:
         window = (window + bytes((b,)))[-6:]
         if window == START:
             ends.append(cyc)
-    data_starts = [tx[i][0] for i in range(len(tx) - 2)
-                   if tx[i][1] == 0xA5 and tx[i + 1][1] == 0x5A and tx[i + 2][1] == proto.MSG_DATA]
+    data_starts = [
+        tx[i][0]
+        for i in range(len(tx) - 2)
+        if tx[i][1] == 0xA5 and tx[i + 1][1] == 0x5A and tx[i + 2][1] == proto.MSG_DATA
+    ]
     out = []
     for e in ends:
         nxt = next((c for c in data_starts if c > e), None)
@@ -62,7 +65,9 @@ def run(rate_hz: float, seconds: float, starts: int = 1, pause_s: float = 0.0) -
         board = adc_firmware.FirmwareAdcBoard(None, trace=trace, initial_counts=(300, 700))
         board.start()
         try:
-            with PotentiometerBoard(board.port, rate_hz=rate_hz, timeout_s=max(2.5, 2.5 / rate_hz)) as adc:
+            with PotentiometerBoard(
+                board.port, rate_hz=rate_hz, timeout_s=max(2.5, 2.5 / rate_hz)
+            ) as adc:
                 samples = []
                 for _ in range(starts):
                     adc.start(rate_hz)
@@ -90,7 +95,9 @@ def run(rate_hz: float, seconds: float, starts: int = 1, pause_s: float = 0.0) -
         "sent_hz": round((len(frames) - 1) / span_s, 3) if span_s and starts == 1 else None,
         "ticks_hz": round((seqs[-1] - seqs[0]) / span_s, 3) if span_s and starts == 1 else None,
         "start_to_first_data_s": [round(x, 6) for x in _start_latencies(rx, tx)],
-        "host_frames": len(samples), "host_dropped": stats.dropped, "host_crc_errors": stats.crc_errors,
+        "host_frames": len(samples),
+        "host_dropped": stats.dropped,
+        "host_crc_errors": stats.crc_errors,
         "host_garbage_bytes": stats.garbage_bytes,
         "sim": board.sim_stats,
     }
@@ -103,7 +110,9 @@ def main() -> int:
     args = ap.parse_args()
     adc_firmware.build()
     result = {
-        "rates": [run(r, args.seconds if r > 1 else max(args.seconds, 5.0)) for r in (1.0, 200.0, 1000.0)],
+        "rates": [
+            run(r, args.seconds if r > 1 else max(args.seconds, 5.0)) for r in (1.0, 200.0, 1000.0)
+        ],
         "starts_200hz": run(200.0, 0.2, starts=10),
         "starts_1hz": run(1.0, 1.2, starts=4),
         "host_stops_reading": run(200.0, 0.5, pause_s=4.0),

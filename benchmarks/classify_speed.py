@@ -23,13 +23,16 @@ def latency_ms(ts, arrays, rows, trials: int) -> dict:
     for k in range(trials):
         i = int(rows[k % len(rows)])
         t0 = time.perf_counter()
-        pt = t_clf.predict_proba(arrays.tactile[i:i + 1])
-        pk = k_clf.predict_proba(arrays.kinesthetic[i:i + 1])
+        pt = t_clf.predict_proba(arrays.tactile[i : i + 1])
+        pk = k_clf.predict_proba(arrays.kinesthetic[i : i + 1])
         fuse.predict_proba(pt, pk)
         times.append((time.perf_counter() - t0) * 1e3)
     times = times[5:]  # first calls warm the allocator
-    return {"median_ms": statistics.median(times), "p90_ms": sorted(times)[int(0.9 * len(times))],
-            "trials": len(times)}
+    return {
+        "median_ms": statistics.median(times),
+        "p90_ms": sorted(times)[int(0.9 * len(times))],
+        "trials": len(times),
+    }
 
 
 def paper_estimate(arrays, args, scale: float) -> tuple[list[float], dict]:
@@ -47,19 +50,29 @@ def paper_estimate(arrays, args, scale: float) -> tuple[list[float], dict]:
         return dataclasses.replace(cfg, epochs=max(2, round(cfg.epochs * scale)))
 
     small = dataclasses.replace(
-        full, tactile=dataclasses.replace(full.tactile, config=scaled(full.tactile.config)),
+        full,
+        tactile=dataclasses.replace(full.tactile, config=scaled(full.tactile.config)),
         kinesthetic=dataclasses.replace(full.kinesthetic, config=scaled(full.kinesthetic.config)),
-        fusion=scaled(full.fusion))
+        fusion=scaled(full.fusion),
+    )
     stamps: dict[str, list[float]] = {}
-    epochs_full = {"tactile network": full.tactile.config.epochs,
-                   "kinesthetic network": full.kinesthetic.config.epochs,
-                   "fusion network": full.fusion.epochs}
+    epochs_full = {
+        "tactile network": full.tactile.config.epochs,
+        "kinesthetic network": full.kinesthetic.config.epochs,
+        "fusion network": full.fusion.epochs,
+    }
 
     def progress(stage, done, total):
         stamps.setdefault(stage, []).append(time.perf_counter())
 
-    ev = evaluate(arrays, small, repeats=1, train_per_class=args.train_per_class, seed=args.seed,
-                  progress=progress)
+    ev = evaluate(
+        arrays,
+        small,
+        repeats=1,
+        train_per_class=args.train_per_class,
+        seed=args.seed,
+        progress=progress,
+    )
     measured = ev.repetitions[0].seconds
     estimate = measured
     detail = {}
@@ -69,7 +82,11 @@ def paper_estimate(arrays, args, scale: float) -> tuple[list[float], dict]:
         n_full = epochs_full[stage.split(" · ")[-1].split(",")[0]]
         extra = per_epoch * (n_full - len(ts))
         estimate += extra
-        detail[stage] = {"epochs_run": len(ts), "epochs_preset": n_full, "seconds_per_epoch": per_epoch}
+        detail[stage] = {
+            "epochs_run": len(ts),
+            "epochs_preset": n_full,
+            "seconds_per_epoch": per_epoch,
+        }
     detail["scaled_repetition_seconds"] = measured
     return [estimate], detail
 
@@ -79,8 +96,12 @@ def main() -> None:
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--repeats", type=int, default=20, help="default-preset repetitions")
     ap.add_argument("--paper-repeats", type=int, default=1)
-    ap.add_argument("--paper-scale", type=float, default=1.0,
-                    help="< 1: estimate the paper repetition from epochs scaled by this")
+    ap.add_argument(
+        "--paper-scale",
+        type=float,
+        default=1.0,
+        help="< 1: estimate the paper repetition from epochs scaled by this",
+    )
     ap.add_argument("--train-per-class", type=int, default=15)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--latency-trials", type=int, default=205)
@@ -100,37 +121,61 @@ def main() -> None:
 
     arrays = load_arrays(args.dataset)
     both = np.flatnonzero(arrays.has_tactile & arrays.has_kinesthetic)
-    out: dict = {"benchmark": "classify_speed", "machine": "2-core shared VM, CPU, torch "
-                 + torch.__version__.split("+")[0] + ", 1 thread", "dataset": args.dataset,
-                 "dataset_fingerprint": arrays.fingerprint, "train_per_class": args.train_per_class}
+    out: dict = {
+        "benchmark": "classify_speed",
+        "machine": "2-core shared VM, CPU, torch " + torch.__version__.split("+")[0] + ", 1 thread",
+        "dataset": args.dataset,
+        "dataset_fingerprint": arrays.fingerprint,
+        "train_per_class": args.train_per_class,
+    }
 
     # baseline first: the paper preset, same protocol and data
     if args.paper_scale < 1:
         paper_rep, detail = paper_estimate(arrays, args, args.paper_scale)
-        out["paper"] = {"repetitions": 1, "seconds_per_repetition": paper_rep,
-                        "method": f"measured in this run with every network's epochs scaled by "
-                                  f"{args.paper_scale}, per-epoch time x the preset's epochs",
-                        "stages": detail}
+        out["paper"] = {
+            "repetitions": 1,
+            "seconds_per_repetition": paper_rep,
+            "method": f"measured in this run with every network's epochs scaled by "
+            f"{args.paper_scale}, per-epoch time x the preset's epochs",
+            "stages": detail,
+        }
     else:
-        paper = evaluate(arrays, get_preset("paper"), repeats=args.paper_repeats,
-                         train_per_class=args.train_per_class, seed=args.seed)
+        paper = evaluate(
+            arrays,
+            get_preset("paper"),
+            repeats=args.paper_repeats,
+            train_per_class=args.train_per_class,
+            seed=args.seed,
+        )
         paper_rep = [r.seconds for r in paper.repetitions]
-        out["paper"] = {"repetitions": len(paper_rep), "seconds_per_repetition": paper_rep,
-                        "method": "measured in this run",
-                        "accuracy": {n: float(paper.rates(n).mean()) for n in paper.names()}}
+        out["paper"] = {
+            "repetitions": len(paper_rep),
+            "seconds_per_repetition": paper_rep,
+            "method": "measured in this run",
+            "accuracy": {n: float(paper.rates(n).mean()) for n in paper.names()},
+        }
     print(f"paper: {paper_rep} s", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    ev = evaluate(arrays, get_preset("default"), repeats=args.repeats,
-                  train_per_class=args.train_per_class, seed=args.seed)
+    ev = evaluate(
+        arrays,
+        get_preset("default"),
+        repeats=args.repeats,
+        train_per_class=args.train_per_class,
+        seed=args.seed,
+    )
     total = time.perf_counter() - t0
     reps = [r.seconds for r in ev.repetitions]
     summ = ev.summary()
-    out["default"] = {"repetitions": len(reps), "evaluate_seconds": total,
-                      "seconds_per_repetition_mean": float(np.mean(reps)),
-                      "seconds_per_repetition": reps,
-                      "accuracy": {n: {"mean": s["mean"], "std": s["std"], "ci95": s["ci95"]}
-                                   for n, s in summ.items()}}
+    out["default"] = {
+        "repetitions": len(reps),
+        "evaluate_seconds": total,
+        "seconds_per_repetition_mean": float(np.mean(reps)),
+        "seconds_per_repetition": reps,
+        "accuracy": {
+            n: {"mean": s["mean"], "std": s["std"], "ci95": s["ci95"]} for n, s in summ.items()
+        },
+    }
     if args.report:
         from haptic.classify.report import write_report
 

@@ -41,17 +41,25 @@ def _timed(fn):
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--lhf", default=str(REPO.parent / "shared" / "datasets" / "lstm-haptic-fusion"))
+    ap.add_argument(
+        "--lhf", default=str(REPO.parent / "shared" / "datasets" / "lstm-haptic-fusion")
+    )
     ap.add_argument("--writes", type=int, default=20, help="grasps for the write timing")
-    ap.add_argument("--ep-seconds", type=float, default=40.0, help="EP length of the synthetic grasps")
+    ap.add_argument(
+        "--ep-seconds", type=float, default=40.0, help="EP length of the synthetic grasps"
+    )
     args = ap.parse_args()
-    out: dict = {"machine": f"{platform.machine()} {os.cpu_count()} cpu(s), {platform.system()}",
-                 "python": platform.python_version()}
+    out: dict = {
+        "machine": f"{platform.machine()} {os.cpu_count()} cpu(s), {platform.system()}",
+        "python": platform.python_version(),
+    }
     with tempfile.TemporaryDirectory(prefix="haptic-bench-") as tmp:
         tmp_path = Path(tmp)
         # durable writes of full-size grasps (raw streams of a whole EP), and the baseline
-        grasps = [synthetic_grasp("bench", seed=i, ep_s=args.ep_seconds, tactile_hz=100.0)
-                  for i in range(args.writes)]
+        grasps = [
+            synthetic_grasp("bench", seed=i, ep_s=args.ep_seconds, tactile_hz=100.0)
+            for i in range(args.writes)
+        ]
         encoded = [encode_grasp(g) for g in grasps]
         store = DatasetStore(tmp_path / "writes")
         durable = [(_timed(lambda g=g: store.write(g)))[1] for g in grasps]
@@ -59,12 +67,15 @@ def main() -> None:
         plain_dir.mkdir()
         plain = []
         for i, data in enumerate(encoded):
+
             def write_plain(i=i, data=data):
                 with open(plain_dir / f"{i}.h5", "wb") as f:
                     f.write(data)
+
             plain.append(_timed(write_plain)[1])
         out["write"] = {
-            "grasps": args.writes, "ep_seconds": args.ep_seconds,
+            "grasps": args.writes,
+            "ep_seconds": args.ep_seconds,
             "file_mb": round(statistics.mean(len(b) for b in encoded) / 1e6, 3),
             "durable_write_s_median": round(statistics.median(durable), 4),
             "durable_write_s_max": round(max(durable), 4),
@@ -85,11 +96,14 @@ def main() -> None:
             arr_pack, t_packed = _timed(lambda: load_arrays(packed))
             assert arr_dir.fingerprint == arr_pack.fingerprint
             out["lhf"] = {
-                "grasps": report.imported, "objects": len(report.objects),
+                "grasps": report.imported,
+                "objects": len(report.objects),
                 "import_s": round(t_import, 2),
                 "validate_s": round(t_validate, 2),
-                "validate_errors": vrep.count("error"), "validate_warnings": vrep.count("warn"),
-                "pack_s": round(t_pack, 2), "packed_mb": round(packed.stat().st_size / 1e6, 1),
+                "validate_errors": vrep.count("error"),
+                "validate_warnings": vrep.count("warn"),
+                "pack_s": round(t_pack, 2),
+                "packed_mb": round(packed.stat().st_size / 1e6, 1),
                 "dataset_dir_mb": round(sum(p.stat().st_size for p in dest.iterdir()) / 1e6, 1),
                 "load_arrays_packed_s": round(t_packed, 3),
                 "baseline_load_arrays_directory_s": round(t_dir, 3),

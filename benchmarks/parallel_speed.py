@@ -32,19 +32,35 @@ def load() -> list[float]:
 
 
 def run_evaluate(dataset: str, repeats: int, jobs: int, report: Path, extra: list[str]) -> dict:
-    cmd = [sys.executable, "-m", "haptic", "evaluate", dataset, "--repeats", str(repeats),
-           "--jobs", str(jobs), "--report", str(report), "--json", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "haptic",
+        "evaluate",
+        dataset,
+        "--repeats",
+        str(repeats),
+        "--jobs",
+        str(jobs),
+        "--report",
+        str(report),
+        "--json",
+        *extra,
+    ]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
     doc = json.loads(proc.stdout)
-    return {"command": " ".join(["haptic", *cmd[3:]]), "wall_s": wall,
-            "evaluate_seconds": doc["seconds"],
-            "seconds_per_repetition": [r["seconds"] for r in doc["repetitions"]],
-            "accuracy": {n: s["mean"] for n, s in doc["summary"].items()},
-            "_report": json.loads((report / "evaluation.json").read_text())}
+    return {
+        "command": " ".join(["haptic", *cmd[3:]]),
+        "wall_s": wall,
+        "evaluate_seconds": doc["seconds"],
+        "seconds_per_repetition": [r["seconds"] for r in doc["repetitions"]],
+        "accuracy": {n: s["mean"] for n, s in doc["summary"].items()},
+        "_report": json.loads((report / "evaluation.json").read_text()),
+    }
 
 
 def same_results(a: dict, b: dict) -> tuple[bool, str]:
@@ -64,23 +80,39 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--preset", default="default")
     ap.add_argument("--train-per-class", type=int, default=15)
-    ap.add_argument("--split", default="paper",
-                    help="evaluate --split (runs 1 and 2 in docs/benchmarks.md: paper)")
+    ap.add_argument(
+        "--split",
+        default="paper",
+        help="evaluate --split (runs 1 and 2 in docs/benchmarks.md: paper)",
+    )
     ap.add_argument("--profile-paper", type=float, default=0.0, metavar="SCALE")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
 
-    extra = ["--preset", args.preset, "--split", args.split,
-             "--train-per-class", str(args.train_per_class)]
-    out: dict = {"benchmark": "parallel_speed", "cores": os.cpu_count(), "dataset": args.dataset,
-                 "repeats": args.repeats, "preset": args.preset, "goal_ratio": GOAL_RATIO,
-                 "load_before": load()}
+    extra = [
+        "--preset",
+        args.preset,
+        "--split",
+        args.split,
+        "--train-per-class",
+        str(args.train_per_class),
+    ]
+    out: dict = {
+        "benchmark": "parallel_speed",
+        "cores": os.cpu_count(),
+        "dataset": args.dataset,
+        "repeats": args.repeats,
+        "preset": args.preset,
+        "goal_ratio": GOAL_RATIO,
+        "load_before": load(),
+    }
     if args.repeats:
         with tempfile.TemporaryDirectory() as tmp:
             serial = run_evaluate(args.dataset, args.repeats, 1, Path(tmp) / "j1", extra)
             out["load_between"] = load()
-            par = run_evaluate(args.dataset, args.repeats, args.jobs, Path(tmp) / f"j{args.jobs}",
-                               extra)
+            par = run_evaluate(
+                args.dataset, args.repeats, args.jobs, Path(tmp) / f"j{args.jobs}", extra
+            )
             out["load_after"] = load()
         ok, why = same_results(serial.pop("_report"), par.pop("_report"))
         out["serial"], out["parallel"] = serial, par
@@ -101,14 +133,20 @@ def main() -> None:
         ns = argparse.Namespace(train_per_class=args.train_per_class, seed=0)
         est, detail = paper_estimate(load_arrays(args.dataset), ns, args.profile_paper)
         scaled = detail.pop("scaled_repetition_seconds")
-        stages = {k: dict(v, full_seconds=v["seconds_per_epoch"] * v["epochs_preset"])
-                  for k, v in detail.items()}
+        stages = {
+            k: dict(v, full_seconds=v["seconds_per_epoch"] * v["epochs_preset"])
+            for k, v in detail.items()
+        }
         total = sum(v["full_seconds"] for v in stages.values())
         for v in stages.values():
             v["share"] = v["full_seconds"] / total
-        out["paper_profile"] = {"epoch_scale": args.profile_paper, "scaled_run_seconds": scaled,
-                                "estimated_repetition_seconds": est[0], "stages": stages,
-                                "load_after": load()}
+        out["paper_profile"] = {
+            "epoch_scale": args.profile_paper,
+            "scaled_run_seconds": scaled,
+            "estimated_repetition_seconds": est[0],
+            "stages": stages,
+            "load_after": load(),
+        }
     text = json.dumps(out, indent=1)
     print(text)
     if args.out:

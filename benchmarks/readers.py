@@ -39,7 +39,13 @@ import numpy as np
 from haptic.drivers import tekscan_bridge as tb
 from haptic.drivers.tekscan_ascii import iter_frames
 
-FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "tekscan" / "iscan_test.csv"
+FIXTURE = (
+    Path(__file__).resolve().parents[1].parent
+    / "shared"
+    / "fixtures"
+    / "tekscan"
+    / "iscan_test.csv"
+)
 
 
 def _paired(fn, baseline, repeats: int) -> tuple[float, float, float, int]:
@@ -62,12 +68,25 @@ def _paired(fn, baseline, repeats: int) -> tuple[float, float, float, int]:
 
 def _generated_export(path: Path, frames: int, rows: int = 28, cols: int = 50) -> None:
     rng = np.random.default_rng(0)
-    lines = ["DATA_TYPE MOVIE", "SENSOR_TYPE 6077", f"ROWS {rows}", f"COLS {cols}",
-             "ROW_SPACING 0.1 centimeters", "COL_SPACING 0.1 centimeters", "SECONDS_PER_FRAME 0.01",
-             "START_FRAME 1", f"END_FRAME {frames}", "UNITS raw", "ASCII_DATA @@", ""]
+    lines = [
+        "DATA_TYPE MOVIE",
+        "SENSOR_TYPE 6077",
+        f"ROWS {rows}",
+        f"COLS {cols}",
+        "ROW_SPACING 0.1 centimeters",
+        "COL_SPACING 0.1 centimeters",
+        "SECONDS_PER_FRAME 0.01",
+        "START_FRAME 1",
+        f"END_FRAME {frames}",
+        "UNITS raw",
+        "ASCII_DATA @@",
+        "",
+    ]
     for n in range(1, frames + 1):
         cells = rng.integers(0, 256, size=(rows, cols))
-        lines.append(f"Frame {n}, {(n - 1) * 0.01:.2f},, 12/2/2019 6:21:52.34PM,,,Raw Sum=,,{int(cells.sum())}")
+        lines.append(
+            f"Frame {n}, {(n - 1) * 0.01:.2f},, 12/2/2019 6:21:52.34PM,,,Raw Sum=,,{int(cells.sum())}"
+        )
         lines += [",".join(map(str, r)) for r in cells]
         lines.append("")
     lines.append("@@")
@@ -100,13 +119,19 @@ def bench_ascii(repeats: int, frames: int, path: Path | None) -> dict:
         _generated_export(path, frames)
         source = f"generated raw export, 28x50, {frames} frames"
     try:
-        rate, naive, ratio, n = _paired(lambda: sum(1 for _ in iter_frames(path)), lambda: _naive_ascii(path),
-                                        repeats)
+        rate, naive, ratio, n = _paired(
+            lambda: sum(1 for _ in iter_frames(path)), lambda: _naive_ascii(path), repeats
+        )
     finally:
         if tmp is not None:
             tmp.cleanup()
-    return {"source": source, "frames": n, "frames_per_s": round(rate), "naive_python_frames_per_s": round(naive),
-            "ratio_vs_naive": round(ratio, 2)}
+    return {
+        "source": source,
+        "frames": n,
+        "frames_per_s": round(rate),
+        "naive_python_frames_per_s": round(naive),
+        "ratio_vs_naive": round(ratio, 2),
+    }
 
 
 def bench_adc(repeats: int, frames: int) -> dict:
@@ -117,7 +142,7 @@ def bench_adc(repeats: int, frames: int) -> dict:
     n = frames * 10
     packets = [encode_frame(i, i * 1000, (512 + i % 100, 3000 - i % 50)) for i in range(n)]
     stream = b"".join(packets)
-    chunks = [stream[i:i + 4096] for i in range(0, len(stream), 4096)]
+    chunks = [stream[i : i + 4096] for i in range(0, len(stream), 4096)]
 
     def decode() -> int:
         d = FrameDecoder()
@@ -134,15 +159,24 @@ def bench_adc(repeats: int, frames: int) -> dict:
         return count
 
     rate, base, ratio, _ = _paired(decode, aligned, repeats)
-    return {"frames": n, "channels": 2, "packet_bytes": size, "frames_per_s": round(rate),
-            "aligned_unpack_frames_per_s": round(base), "ratio_vs_aligned": round(ratio, 2)}
+    return {
+        "frames": n,
+        "channels": 2,
+        "packet_bytes": size,
+        "frames_per_s": round(rate),
+        "aligned_unpack_frames_per_s": round(base),
+        "ratio_vs_aligned": round(ratio, 2),
+    }
 
 
 def bench_bridge(repeats: int, frames: int) -> dict:
     rng = np.random.default_rng(1)
-    msgs = [tb.encode_frame(i, i * 10_000, rng.integers(0, 256, (28, 50), dtype=np.uint8)) for i in range(frames)]
+    msgs = [
+        tb.encode_frame(i, i * 10_000, rng.integers(0, 256, (28, 50), dtype=np.uint8))
+        for i in range(frames)
+    ]
     stream = b"".join(msgs)
-    chunks = [stream[i:i + 65536] for i in range(0, len(stream), 65536)]
+    chunks = [stream[i : i + 65536] for i in range(0, len(stream), 65536)]
 
     def decode() -> int:
         d = tb.BridgeDecoder()
@@ -159,13 +193,20 @@ def bench_bridge(repeats: int, frames: int) -> dict:
     def aligned() -> int:
         count = 0
         for off in range(0, len(stream), size):
-            np.frombuffer(stream, dtype=np.uint8, count=28 * 50, offset=off + tb.HEADER_SIZE + 4).reshape(28, 50)
+            np.frombuffer(
+                stream, dtype=np.uint8, count=28 * 50, offset=off + tb.HEADER_SIZE + 4
+            ).reshape(28, 50)
             count += 1
         return count
 
     rate, base, ratio, _ = _paired(decode, aligned, repeats)
-    return {"frames": frames, "message_bytes": size, "frames_per_s": round(rate),
-            "aligned_frombuffer_frames_per_s": round(base), "ratio_vs_aligned": round(ratio, 2)}
+    return {
+        "frames": frames,
+        "message_bytes": size,
+        "frames_per_s": round(rate),
+        "aligned_frombuffer_frames_per_s": round(base),
+        "ratio_vs_aligned": round(ratio, 2),
+    }
 
 
 def main() -> int:
@@ -175,8 +216,12 @@ def main() -> int:
     args = ap.parse_args()
     out = {
         "benchmark": "readers",
-        "machine": {"platform": platform.platform(), "python": sys.version.split()[0], "numpy": np.__version__,
-                    "cpus": os.cpu_count()},
+        "machine": {
+            "platform": platform.platform(),
+            "python": sys.version.split()[0],
+            "numpy": np.__version__,
+            "cpus": os.cpu_count(),
+        },
         "repeats": args.repeats,
         "ascii": bench_ascii(args.repeats, args.frames, FIXTURE if FIXTURE.is_file() else None),
         "ascii_generated_28x50": bench_ascii(args.repeats, args.frames, None),

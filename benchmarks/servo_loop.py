@@ -68,8 +68,12 @@ class BareLoop:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=4000, help="cycles of each kind")
-    ap.add_argument("--plant", default="simple", choices=["simple", "gripper"],
-                    help="physics behind the emulator (simple: the bus alone)")
+    ap.add_argument(
+        "--plant",
+        default="simple",
+        choices=["simple", "gripper"],
+        help="physics behind the emulator (simple: the bus alone)",
+    )
     args = ap.parse_args()
     bare_dt: list[float] = []
     ours_dt: list[float] = []
@@ -113,14 +117,20 @@ def main() -> int:
         "meets_goal": ours_rate / bare_rate >= 0.9,
         # robust to the long tail of a shared machine's scheduling hiccups
         "ratio_of_median_cycles": round(statistics.median(bare_dt) / statistics.median(ours_dt), 3),
-        "median_cycle_us": {"bare_sdk": round(statistics.median(bare_dt) * 1e6, 1),
-                            "servobus": round(statistics.median(ours_dt) * 1e6, 1)},
+        "median_cycle_us": {
+            "bare_sdk": round(statistics.median(bare_dt) * 1e6, 1),
+            "servobus": round(statistics.median(ours_dt) * 1e6, 1),
+        },
         "cycles": args.cycles,
         "plant": args.plant,
         "servobus_retries": stats.retries,
         "bare_sdk_failed_cycles": bare.failures,
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                    "python": sys.version.split()[0], "dynamixel_sdk": version("dynamixel-sdk")},
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": sys.version.split()[0],
+            "dynamixel_sdk": version("dynamixel-sdk"),
+        },
     }
     print(json.dumps(out))
     return 0

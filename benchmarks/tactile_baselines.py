@@ -68,16 +68,24 @@ def main() -> None:
     hits = {"1nn": 0, "ridge": 0}
     for i in range(len(y)):
         keep = np.arange(len(y)) != i
-        hits["1nn"] += int(one_nn(x[keep], y[keep], x[i:i + 1])[0] == y[i])
-        hits["ridge"] += int(ridge(x[keep], y[keep], x[i:i + 1], args.alpha)[0] == y[i])
-    print(json.dumps({
-        "protocol": "leave-one-distinct-array-out, objects with >= 2 distinct tactile arrays",
-        "features": "temporal max and mean of the frames / 255",
-        "n_objects": int(len(np.unique(y))), "n_arrays": int(len(y)),
-        "accuracy": {k: v / len(y) for k, v in hits.items()},
-        "chance": 1 / len(np.unique(y)), "ridge_alpha": args.alpha,
-        "seconds": round(time.perf_counter() - t0, 2), "load_average": list(os.getloadavg()),
-    }, indent=1))
+        hits["1nn"] += int(one_nn(x[keep], y[keep], x[i : i + 1])[0] == y[i])
+        hits["ridge"] += int(ridge(x[keep], y[keep], x[i : i + 1], args.alpha)[0] == y[i])
+    print(
+        json.dumps(
+            {
+                "protocol": "leave-one-distinct-array-out, objects with >= 2 distinct tactile arrays",
+                "features": "temporal max and mean of the frames / 255",
+                "n_objects": int(len(np.unique(y))),
+                "n_arrays": int(len(y)),
+                "accuracy": {k: v / len(y) for k, v in hits.items()},
+                "chance": 1 / len(np.unique(y)),
+                "ridge_alpha": args.alpha,
+                "seconds": round(time.perf_counter() - t0, 2),
+                "load_average": list(os.getloadavg()),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -41,15 +41,26 @@ def main() -> None:
     for s in args.seeds:
         sp = plan.split(s)
         assert sp.leaked["tactile"] == 0
-        clf = _fit_modality(preset.tactile, "tactile", a, sp.train, preset, s * 100, None, "tactile")
+        clf = _fit_modality(
+            preset.tactile, "tactile", a, sp.train, preset, s * 100, None, "tactile"
+        )
         te = sp.test[a.has_tactile[sp.test]]
         te = te[np.isin(a.labels[te], clf.classes)]
         pred = np.array(clf.classes)[clf.predict_proba(a.tactile[te]).argmax(1)]
         rates.append(float((pred == a.labels[te]).mean()))
-    print(json.dumps({"preset": args.preset, "tactile": replace(preset.tactile).arch,
-                      "seeds": args.seeds, "rates": rates, "mean": float(np.mean(rates)),
-                      "seconds": round(time.perf_counter() - t0, 1),
-                      "load_average": list(os.getloadavg())}))
+    print(
+        json.dumps(
+            {
+                "preset": args.preset,
+                "tactile": replace(preset.tactile).arch,
+                "seeds": args.seeds,
+                "rates": rates,
+                "mean": float(np.mean(rates)),
+                "seconds": round(time.perf_counter() - t0, 1),
+                "load_average": list(os.getloadavg()),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -44,10 +44,19 @@ def main() -> None:
                 row[f"{name}_predicted"] = sorted(set(got))
         r = real.kinesthetic[real.labels == obj]
         v = virt.kinesthetic[virt.labels == obj]
-        row["mean_abs_diff_deg"] = dict(zip(KINESTHETIC_CHANNELS,
-                                            np.abs(r.mean(0) - v.mean(0)).mean(0).round(2).tolist(), strict=True))
-        row["real_final_deg"] = dict(zip(KINESTHETIC_CHANNELS, r.mean(0)[-1].round(1).tolist(), strict=True))
-        row["virtual_final_deg"] = dict(zip(KINESTHETIC_CHANNELS, v.mean(0)[-1].round(1).tolist(), strict=True))
+        row["mean_abs_diff_deg"] = dict(
+            zip(
+                KINESTHETIC_CHANNELS,
+                np.abs(r.mean(0) - v.mean(0)).mean(0).round(2).tolist(),
+                strict=True,
+            )
+        )
+        row["real_final_deg"] = dict(
+            zip(KINESTHETIC_CHANNELS, r.mean(0)[-1].round(1).tolist(), strict=True)
+        )
+        row["virtual_final_deg"] = dict(
+            zip(KINESTHETIC_CHANNELS, v.mean(0)[-1].round(1).tolist(), strict=True)
+        )
         per_object[obj] = row
     if args.png:
         import matplotlib
@@ -64,28 +73,50 @@ def main() -> None:
             for data, ls, tag in ((real, "-", "real"), (virt, "--", "virtual")):
                 k = data.kinesthetic[data.labels == obj]
                 for c in range(4):
-                    ax.plot(t, k[:, :, c].mean(0), ls, color=colours[c],
-                            label=f"{KINESTHETIC_CHANNELS[c]} {tag}")
+                    ax.plot(
+                        t,
+                        k[:, :, c].mean(0),
+                        ls,
+                        color=colours[c],
+                        label=f"{KINESTHETIC_CHANNELS[c]} {tag}",
+                    )
                     lo, hi = np.percentile(k[:, :, c], [10, 90], axis=0)
                     ax.fill_between(t, lo, hi, color=colours[c], alpha=0.12)
             b = per_object[obj].get("bayesian")
-            ax.set_title(f"{obj} (virtual top-1 Bayesian {100 * b:.0f} %)" if b is not None else obj,
-                         fontsize=9)
+            ax.set_title(
+                f"{obj} (virtual top-1 Bayesian {100 * b:.0f} %)" if b is not None else obj,
+                fontsize=9,
+            )
             ax.set_xlabel("squeeze sample")
             ax.set_ylabel("angle (deg)")
-        for ax in axes.ravel()[len(objects):]:
+        for ax in axes.ravel()[len(objects) :]:
             ax.axis("off")
         axes[0, 0].legend(fontsize=6, ncol=2)
-        fig.suptitle("joint angles over the squeeze: real (solid, published grasps) vs virtual "
-                     "(dashed, haptic collect --virtual); band 10-90 %")
+        fig.suptitle(
+            "joint angles over the squeeze: real (solid, published grasps) vs virtual "
+            "(dashed, haptic collect --virtual); band 10-90 %"
+        )
         fig.tight_layout()
         fig.savefig(args.png, dpi=80)
-    total = {n: float(np.mean([per_object[o][n] for o in objects if n in per_object[o]]))
-             for n in ("bayesian", "tactile", "kinesthetic")}
-    print(json.dumps({"model": args.model, "objects": len(objects), "virtual_grasps": len(virt),
-                      "top1_mean_over_objects": total, "accuracy_over_grasps": out["accuracy"],
-                      "per_object": per_object, "png": args.png,
-                      "load_average": list(os.getloadavg())}, indent=1))
+    total = {
+        n: float(np.mean([per_object[o][n] for o in objects if n in per_object[o]]))
+        for n in ("bayesian", "tactile", "kinesthetic")
+    }
+    print(
+        json.dumps(
+            {
+                "model": args.model,
+                "objects": len(objects),
+                "virtual_grasps": len(virt),
+                "top1_mean_over_objects": total,
+                "accuracy_over_grasps": out["accuracy"],
+                "per_object": per_object,
+                "png": args.png,
+                "load_average": list(os.getloadavg()),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

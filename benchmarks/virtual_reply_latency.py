@@ -36,7 +36,10 @@ def main() -> None:
     cycles_ms = []
     with VirtualRig(plant=args.plant) as rig:
         cfg = rig.config().servos
-        with ServoBus(cfg.port, ids=cfg.ids, retries=0, min_packet_timeout_ms=3000) as bus, bus.ep_session():
+        with (
+            ServoBus(cfg.port, ids=cfg.ids, retries=0, min_packet_timeout_ms=3000) as bus,
+            bus.ep_session(),
+        ):
             end = time.monotonic() + args.seconds
             while time.monotonic() < end:
                 t0 = time.perf_counter()
@@ -45,16 +48,26 @@ def main() -> None:
                 cycles_ms.append((time.perf_counter() - t0) * 1e3)
                 time.sleep(0.01)
     c = np.array(cycles_ms)
-    print(json.dumps({
-        "benchmark": "virtual_reply_latency", "plant": args.plant, "cycles": int(c.size),
-        "p50_ms": round(float(np.percentile(c, 50)), 2), "p99_ms": round(float(np.percentile(c, 99)), 2),
-        "p99_9_ms": round(float(np.percentile(c, 99.9)), 2), "max_ms": round(float(c.max()), 1),
-        "over_sdk_timeout": int((c > SDK_TIMEOUT_MS).sum()), "sdk_timeout_ms": SDK_TIMEOUT_MS,
-        "virtual_floor_ms": VIRTUAL_PACKET_TIMEOUT_MS,
-        "load_avg_before": [round(x, 2) for x in load_before],
-        "load_avg_after": [round(x, 2) for x in os.getloadavg()],
-        "cpus": os.cpu_count(), "python": platform.python_version(),
-    }))
+    print(
+        json.dumps(
+            {
+                "benchmark": "virtual_reply_latency",
+                "plant": args.plant,
+                "cycles": int(c.size),
+                "p50_ms": round(float(np.percentile(c, 50)), 2),
+                "p99_ms": round(float(np.percentile(c, 99)), 2),
+                "p99_9_ms": round(float(np.percentile(c, 99.9)), 2),
+                "max_ms": round(float(c.max()), 1),
+                "over_sdk_timeout": int((c > SDK_TIMEOUT_MS).sum()),
+                "sdk_timeout_ms": SDK_TIMEOUT_MS,
+                "virtual_floor_ms": VIRTUAL_PACKET_TIMEOUT_MS,
+                "load_avg_before": [round(x, 2) for x in load_before],
+                "load_avg_after": [round(x, 2) for x in os.getloadavg()],
+                "cpus": os.cpu_count(),
+                "python": platform.python_version(),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -46,9 +46,13 @@ class HapticGroup(click.Group):
 @click.group(cls=HapticGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "-V", "--version", prog_name="haptic")
 @click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
-@click.option("--verbose", "-v", count=True,
-              help="Log what the devices do to stderr: -v retries, reconnects, skipped files; -vv everything "
-                   "(or set HAPTIC_LOG=debug).")
+@click.option(
+    "--verbose",
+    "-v",
+    count=True,
+    help="Log what the devices do to stderr: -v retries, reconnects, skipped files; -vv everything "
+    "(or set HAPTIC_LOG=debug).",
+)
 @click.pass_context
 def cli(ctx: click.Context, debug: bool, verbose: int) -> None:
     """Haptic object recognition with a three-finger underactuated gripper.

@@ -33,26 +33,50 @@ _SHOW.maxstring, _SHOW.maxother, _SHOW.maxlevel, _SHOW.maxlist, _SHOW.maxdict = 
 MAX_STRING_CHARS = 1024
 
 
-def _opt(default: Any, help: str, *, min: float | None = None, max: float | None = None,
-         choices: tuple | None = None) -> Any:
-    return field(default=default, metadata={"help": help, "min": min, "max": max, "choices": choices})
+def _opt(
+    default: Any,
+    help: str,
+    *,
+    min: float | None = None,
+    max: float | None = None,
+    choices: tuple | None = None,
+) -> Any:
+    return field(
+        default=default, metadata={"help": help, "min": min, "max": max, "choices": choices}
+    )
 
 
 @dataclass(frozen=True)
 class ServoConfig:
     """The Dynamixel XL430-W250 bus of the two actuated fingers."""
 
-    port: str | None = _opt(None, "serial port of the U2D2 / USB-RS485 adapter, e.g. /dev/ttyUSB0, "
-                                     "or virtual:// for the virtual twin (docs/devices.md)")
-    baudrate: int = _opt(1_000_000, "bus baud rate (the servos' Baud Rate register must match)",
-                         choices=(9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000))
+    port: str | None = _opt(
+        None,
+        "serial port of the U2D2 / USB-RS485 adapter, e.g. /dev/ttyUSB0, "
+        "or virtual:// for the virtual twin (docs/devices.md)",
+    )
+    baudrate: int = _opt(
+        1_000_000,
+        "bus baud rate (the servos' Baud Rate register must match)",
+        choices=(9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000),
+    )
     left_id: int = _opt(1, "Dynamixel id of the left actuated finger", min=0, max=252)
     right_id: int = _opt(2, "Dynamixel id of the right actuated finger", min=0, max=252)
-    pwm_limit: int = _opt(PWM_FULL_SCALE, f"PWM Limit register (36) written at set-up, {PWM_FULL_SCALE} = 100 %",
-                          min=0, max=PWM_FULL_SCALE)
-    retries: int = _opt(3, "retries of one transaction after an RX timeout or corrupt packet", min=0, max=20)
-    left_zero_deg: float = _opt(0.0, "left servo reading (deg) with the finger fully open", min=-1e6, max=1e6)
-    right_zero_deg: float = _opt(0.0, "right servo reading (deg) with the finger fully open", min=-1e6, max=1e6)
+    pwm_limit: int = _opt(
+        PWM_FULL_SCALE,
+        f"PWM Limit register (36) written at set-up, {PWM_FULL_SCALE} = 100 %",
+        min=0,
+        max=PWM_FULL_SCALE,
+    )
+    retries: int = _opt(
+        3, "retries of one transaction after an RX timeout or corrupt packet", min=0, max=20
+    )
+    left_zero_deg: float = _opt(
+        0.0, "left servo reading (deg) with the finger fully open", min=-1e6, max=1e6
+    )
+    right_zero_deg: float = _opt(
+        0.0, "right servo reading (deg) with the finger fully open", min=-1e6, max=1e6
+    )
 
     @property
     def ids(self) -> tuple[int, int]:
@@ -64,24 +88,35 @@ class ChannelCalibration:
     """Two-point calibration of one potentiometer: counts at two known angles."""
 
     counts_a: float = _opt(512.0, "ADC counts at the first calibration angle", min=0, max=65535)
-    deg_a: float = _opt(0.0, "first calibration angle (deg), usually the finger open", min=-360, max=360)
+    deg_a: float = _opt(
+        0.0, "first calibration angle (deg), usually the finger open", min=-360, max=360
+    )
     counts_b: float = _opt(3584.0, "ADC counts at the second calibration angle", min=0, max=65535)
-    deg_b: float = _opt(90.0, "second calibration angle (deg), the finger closed on a gauge", min=-360, max=360)
+    deg_b: float = _opt(
+        90.0, "second calibration angle (deg), the finger closed on a gauge", min=-360, max=360
+    )
 
 
 @dataclass(frozen=True)
 class AdcConfig:
     """The microcontroller board that reads the two distal-joint potentiometers."""
 
-    port: str | None = _opt(None, "serial port or pyserial URL of the ADC board, e.g. /dev/ttyACM0, "
-                                     "spy:///dev/ttyACM0 (hexdump the traffic), virtual://")
+    port: str | None = _opt(
+        None,
+        "serial port or pyserial URL of the ADC board, e.g. /dev/ttyACM0, "
+        "spy:///dev/ttyACM0 (hexdump the traffic), virtual://",
+    )
     baudrate: int = _opt(115_200, "serial baud rate of the ADC board", min=9600, max=4_000_000)
     rate_hz: float = _opt(200.0, "sampling rate asked of the board", min=1, max=5000)
-    timeout_s: float = _opt(1.0, "seconds without a valid frame before the stream counts as stopped", min=0.01, max=60)
-    left: ChannelCalibration = field(default_factory=ChannelCalibration,
-                                     metadata={"help": "calibration of theta_2l (channel 0)"})
-    right: ChannelCalibration = field(default_factory=ChannelCalibration,
-                                      metadata={"help": "calibration of theta_2r (channel 1)"})
+    timeout_s: float = _opt(
+        1.0, "seconds without a valid frame before the stream counts as stopped", min=0.01, max=60
+    )
+    left: ChannelCalibration = field(
+        default_factory=ChannelCalibration, metadata={"help": "calibration of theta_2l (channel 0)"}
+    )
+    right: ChannelCalibration = field(
+        default_factory=ChannelCalibration, metadata={"help": "calibration of theta_2r (channel 1)"}
+    )
 
 
 @dataclass(frozen=True)
@@ -89,10 +124,13 @@ class TekscanConfig:
     """The Tekscan 6077 sensor on the fixed finger, served by the bridge on its Windows PC."""
 
     enabled: bool = _opt(True, "record tactile frames (false: a kinesthetic-only rig)")
-    host: str | None = _opt(None, "host of the Tekscan bridge, e.g. 192.168.1.20, or tcp://HOST:PORT, "
-                                     "or virtual://")
+    host: str | None = _opt(
+        None, "host of the Tekscan bridge, e.g. 192.168.1.20, or tcp://HOST:PORT, or virtual://"
+    )
     port: int = _opt(47001, "TCP port of the Tekscan bridge", min=1, max=65535)
-    timeout_s: float = _opt(2.0, "seconds without a frame before the stream counts as stopped", min=0.01, max=60)
+    timeout_s: float = _opt(
+        2.0, "seconds without a frame before the stream counts as stopped", min=0.01, max=60
+    )
     rows: int = _opt(28, "sensel rows of the sensor", min=1, max=1024)
     cols: int = _opt(50, "sensel columns of the sensor", min=1, max=1024)
 
@@ -101,11 +139,25 @@ class TekscanConfig:
 class EpConfig:
     """The squeeze-and-release exploratory procedure."""
 
-    pwm_min: float = _opt(0.05, f"lowest PWM of the triangle, as a fraction of {PWM_FULL_SCALE}", min=0.0, max=1.0)
-    pwm_max: float = _opt(0.90, f"highest PWM of the triangle, as a fraction of {PWM_FULL_SCALE}", min=0.0, max=1.0)
-    ramp_s: float = _opt(20.0, "seconds of each ramp (up, then down); the squeeze lasts about 2 x ramp_s", min=0.1, max=600)
+    pwm_min: float = _opt(
+        0.05, f"lowest PWM of the triangle, as a fraction of {PWM_FULL_SCALE}", min=0.0, max=1.0
+    )
+    pwm_max: float = _opt(
+        0.90, f"highest PWM of the triangle, as a fraction of {PWM_FULL_SCALE}", min=0.0, max=1.0
+    )
+    ramp_s: float = _opt(
+        20.0,
+        "seconds of each ramp (up, then down); the squeeze lasts about 2 x ramp_s",
+        min=0.1,
+        max=600,
+    )
     hold_s: float = _opt(0.0, "seconds held at pwm_max between the ramps", min=0.0, max=600)
-    approach_s: float = _opt(6.0, "seconds at pwm_min before the up ramp, for the fingers to close onto the object", min=0.0, max=600)
+    approach_s: float = _opt(
+        6.0,
+        "seconds at pwm_min before the up ramp, for the fingers to close onto the object",
+        min=0.0,
+        max=600,
+    )
     control_hz: float = _opt(100.0, "control and servo sampling rate", min=1.0, max=1000.0)
     kinesthetic_steps: int = _opt(41, "kinesthetic samples per resampled grasp", min=2, max=10000)
     tactile_steps: int = _opt(21, "tactile frames per resampled grasp", min=2, max=10000)
@@ -141,15 +193,19 @@ def find_config(explicit: str | os.PathLike | None = None) -> Path | None:
     if explicit is not None:
         p = Path(explicit)
         if not p.is_file():
-            raise ConfigError(f"config file {p} does not exist",
-                              hint="check the --config path, or run 'haptic config init' to write one")
+            raise ConfigError(
+                f"config file {p} does not exist",
+                hint="check the --config path, or run 'haptic config init' to write one",
+            )
         return p
     env = os.environ.get(ENV_VAR)
     if env:
         p = Path(env)
         if not p.is_file():
-            raise ConfigError(f"${ENV_VAR} names {p}, which does not exist",
-                              hint=f"unset {ENV_VAR} or point it at a haptic.toml")
+            raise ConfigError(
+                f"${ENV_VAR} names {p}, which does not exist",
+                hint=f"unset {ENV_VAR} or point it at a haptic.toml",
+            )
         return p
     for p in (Path.cwd() / FILE_NAME, user_config_path()):
         if p.is_file():
@@ -186,8 +242,10 @@ def _decode(text: str, origin: str) -> dict:
     except RecursionError:
         # tomllib parses nested arrays and inline tables recursively; no rig description
         # nests deeper than [adc.left], so this is a broken or hostile file
-        raise ConfigError(f"{origin}: not valid TOML: arrays or inline tables nested too deeply",
-                          hint="a haptic.toml holds tables of plain values; see 'haptic config init'") from None
+        raise ConfigError(
+            f"{origin}: not valid TOML: arrays or inline tables nested too deeply",
+            hint="a haptic.toml holds tables of plain values; see 'haptic config init'",
+        ) from None
 
 
 def _one_line(text: str) -> str:
@@ -225,8 +283,10 @@ def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
         if dataclasses.is_dataclass(typ):
             sub = data.get(name, {})
             if not isinstance(sub, dict):
-                raise ConfigError(f"{origin}: {key} must be a table [{key}], not {type(sub).__name__}",
-                                  hint=f"write [{key}] on a line of its own, then its keys")
+                raise ConfigError(
+                    f"{origin}: {key} must be a table [{key}], not {type(sub).__name__}",
+                    hint=f"write [{key}] on a line of its own, then its keys",
+                )
             obj, sub_origins = _build(typ, sub, origin, path, key + ".")
             kwargs[name] = obj
             origins.update(sub_origins)
@@ -244,7 +304,9 @@ def _build(cls: type, data: dict, origin: str, path: Path | None, prefix: str):
 
 
 def _type_name(typ) -> str:
-    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(typ, str(typ))
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(
+        typ, str(typ)
+    )
 
 
 def _check_value(key: str, value: Any, typ, meta, origin: str):
@@ -269,33 +331,49 @@ def _check_value(key: str, value: Any, typ, meta, origin: str):
         # NaN passes every comparison below (nan < lo and nan > hi are both false), so a
         # NaN ramp_s would make an EP that never ends: refuse anything not finite first
         if isinstance(value, int) and not -1e300 < value < 1e300:
-            raise ConfigError(f"{origin}: {key} = {_shown(value)} is out of range", hint=f"allowed: {lo} to {hi}")
+            raise ConfigError(
+                f"{origin}: {key} = {_shown(value)} is out of range", hint=f"allowed: {lo} to {hi}"
+            )
         value = float(value)
         if not math.isfinite(value):
-            raise ConfigError(f"{origin}: {key} = {value!r} is not a finite number",
-                              hint=f"give a number from {lo} to {hi}: {meta.get('help', '')}")
+            raise ConfigError(
+                f"{origin}: {key} = {value!r} is not a finite number",
+                hint=f"give a number from {lo} to {hi}: {meta.get('help', '')}",
+            )
     if typ is str:
         if len(value) > MAX_STRING_CHARS:
-            raise ConfigError(f"{origin}: {key} is a string of {len(value)} characters",
-                              hint=f"at most {MAX_STRING_CHARS}: {meta.get('help', '')}")
+            raise ConfigError(
+                f"{origin}: {key} is a string of {len(value)} characters",
+                hint=f"at most {MAX_STRING_CHARS}: {meta.get('help', '')}",
+            )
         if not value.isprintable():
-            raise ConfigError(f"{origin}: {key} = {_shown(value)} contains a control character",
-                              hint=f"expected printable text: {meta.get('help', '')}")
+            raise ConfigError(
+                f"{origin}: {key} = {_shown(value)} contains a control character",
+                hint=f"expected printable text: {meta.get('help', '')}",
+            )
     choices = meta.get("choices")
     if choices is not None and value not in choices:
-        raise ConfigError(f"{origin}: {key} = {_shown(value)} is not allowed",
-                          hint="allowed: " + ", ".join(str(c) for c in choices))
+        raise ConfigError(
+            f"{origin}: {key} = {_shown(value)} is not allowed",
+            hint="allowed: " + ", ".join(str(c) for c in choices),
+        )
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{origin}: {key} = {_shown(value)} is out of range", hint=f"allowed: {lo} to {hi}")
+        raise ConfigError(
+            f"{origin}: {key} = {_shown(value)} is out of range", hint=f"allowed: {lo} to {hi}"
+        )
     return value
 
 
 def _check_consistency(cfg: RigConfig, origin: str) -> None:
     if cfg.servos.left_id == cfg.servos.right_id:
-        raise ConfigError(f"{origin}: servos.left_id and servos.right_id are both {cfg.servos.left_id}",
-                          hint="each finger needs its own Dynamixel id")
+        raise ConfigError(
+            f"{origin}: servos.left_id and servos.right_id are both {cfg.servos.left_id}",
+            hint="each finger needs its own Dynamixel id",
+        )
     if cfg.ep.pwm_min >= cfg.ep.pwm_max:
-        raise ConfigError(f"{origin}: ep.pwm_min ({cfg.ep.pwm_min}) must be below ep.pwm_max ({cfg.ep.pwm_max})")
+        raise ConfigError(
+            f"{origin}: ep.pwm_min ({cfg.ep.pwm_min}) must be below ep.pwm_max ({cfg.ep.pwm_max})"
+        )
     if cfg.ep.pwm_max * PWM_FULL_SCALE > cfg.servos.pwm_limit:
         raise ConfigError(
             f"{origin}: ep.pwm_max ({cfg.ep.pwm_max}) exceeds servos.pwm_limit ({cfg.servos.pwm_limit} of {PWM_FULL_SCALE})",
@@ -304,16 +382,22 @@ def _check_consistency(cfg: RigConfig, origin: str) -> None:
     for side in ("left", "right"):
         c: ChannelCalibration = getattr(cfg.adc, side)
         if c.counts_a == c.counts_b:
-            raise ConfigError(f"{origin}: adc.{side}.counts_a and counts_b are equal ({c.counts_a})",
-                              hint="the two calibration points need different readings; run 'haptic calibrate'")
+            raise ConfigError(
+                f"{origin}: adc.{side}.counts_a and counts_b are equal ({c.counts_a})",
+                hint="the two calibration points need different readings; run 'haptic calibrate'",
+            )
         # closer points than this make the slope (deg per count) noise: a reading off by one
         # count would move the angle by degrees
-        if abs(c.counts_b - c.counts_a) < MIN_CAL_COUNTS_APART or abs(c.deg_b - c.deg_a) < MIN_CAL_DEG_APART:
+        if (
+            abs(c.counts_b - c.counts_a) < MIN_CAL_COUNTS_APART
+            or abs(c.deg_b - c.deg_a) < MIN_CAL_DEG_APART
+        ):
             raise ConfigError(
                 f"{origin}: adc.{side} calibration points are too close "
                 f"({c.counts_a:g} counts at {c.deg_a:g} deg, {c.counts_b:g} counts at {c.deg_b:g} deg)",
                 hint=f"they must be at least {MIN_CAL_COUNTS_APART:g} ADC count and {MIN_CAL_DEG_APART:g} deg apart; "
-                     "run 'haptic calibrate'")
+                "run 'haptic calibrate'",
+            )
     _check_timing(cfg, origin)
 
 
@@ -361,34 +445,41 @@ def _check_timing(cfg: RigConfig, origin: str) -> None:
             f"step takes {step_s * 1e3:.1f} ms at servos.baudrate = {servos.baudrate} "
             f"(at most {math.floor(1.0 / step_s)} Hz)",
             hint="lower ep.control_hz, or raise the servos' Baud Rate register and servos.baudrate together "
-                 "(1000000 is usual)")
+            "(1000000 is usual)",
+        )
     frame_s = adc_frame_bytes() * BITS_PER_BYTE / adc.baudrate
     if adc.rate_hz * frame_s > 1.0:
         raise ConfigError(
             f"{origin}: adc.rate_hz = {adc.rate_hz:g} does not fit adc.baudrate = {adc.baudrate} "
             f"(at most {math.floor(1.0 / frame_s)} frames per second)",
-            hint="lower adc.rate_hz, or raise the board's baud rate and adc.baudrate together")
+            hint="lower adc.rate_hz, or raise the board's baud rate and adc.baudrate together",
+        )
     ep_s = ep.approach_s + 2.0 * ep.ramp_s + ep.hold_s
     window_s = ep.ramp_s + ep.hold_s
-    streams = [("adc.timeout_s", adc.timeout_s)] + ([("tekscan.timeout_s", tek.timeout_s)] if tek.enabled else [])
+    streams = [("adc.timeout_s", adc.timeout_s)] + (
+        [("tekscan.timeout_s", tek.timeout_s)] if tek.enabled else []
+    )
     for key, timeout_s in streams:
         if timeout_s >= ep_s:
             raise ConfigError(
                 f"{origin}: {key} = {timeout_s:g} s is not shorter than the EP ({ep_s:g} s from "
                 "ep.approach_s + 2 x ep.ramp_s + ep.hold_s): a stream that stops would go unnoticed "
                 "for the whole grasp",
-                hint=f"lower {key} or lengthen the EP")
+                hint=f"lower {key} or lengthen the EP",
+            )
     if adc.timeout_s < MIN_TIMEOUT_PERIODS / adc.rate_hz:
         raise ConfigError(
             f"{origin}: adc.timeout_s = {adc.timeout_s:g} s is under {MIN_TIMEOUT_PERIODS:g} sample periods "
             f"at adc.rate_hz = {adc.rate_hz:g}: one late frame would end the EP",
-            hint=f"raise adc.timeout_s to at least {MIN_TIMEOUT_PERIODS / adc.rate_hz:g} s or adc.rate_hz")
+            hint=f"raise adc.timeout_s to at least {MIN_TIMEOUT_PERIODS / adc.rate_hz:g} s or adc.rate_hz",
+        )
     for key, rate_hz in (("ep.control_hz", ep.control_hz), ("adc.rate_hz", adc.rate_hz)):
         if window_s * rate_hz < ep.kinesthetic_steps:
             raise ConfigError(
                 f"{origin}: the squeeze (ep.ramp_s + ep.hold_s = {window_s:g} s) at {key} = {rate_hz:g} "
                 f"gives {window_s * rate_hz:.0f} samples, fewer than ep.kinesthetic_steps = {ep.kinesthetic_steps}",
-                hint="lengthen ep.ramp_s, raise the rate, or lower ep.kinesthetic_steps")
+                hint="lengthen ep.ramp_s, raise the rate, or lower ep.kinesthetic_steps",
+            )
 
 
 def flatten(cfg: RigConfig) -> dict[str, Any]:
@@ -433,8 +524,16 @@ def dump_toml(cfg: RigConfig) -> str:
     lines: list[str] = []
 
     def section(obj, name):
-        scalars = [(f, getattr(obj, f.name)) for f in fields(obj) if not dataclasses.is_dataclass(getattr(obj, f.name))]
-        subs = [(f, getattr(obj, f.name)) for f in fields(obj) if dataclasses.is_dataclass(getattr(obj, f.name))]
+        scalars = [
+            (f, getattr(obj, f.name))
+            for f in fields(obj)
+            if not dataclasses.is_dataclass(getattr(obj, f.name))
+        ]
+        subs = [
+            (f, getattr(obj, f.name))
+            for f in fields(obj)
+            if dataclasses.is_dataclass(getattr(obj, f.name))
+        ]
         lines.append(f"[{name}]")
         for f, v in scalars:
             if v is None:
@@ -464,8 +563,10 @@ def with_overrides(cfg: RigConfig, origin: str, **sections: dict[str, Any]) -> R
 
 
 _HEADER_RE = re.compile(r"^\s*\[(?!\[)\s*([^\]\"']+?)\s*\]\s*(#.*)?$")
-_KEY_RE = re.compile(r"^(?P<lead>\s*)(?P<key>[A-Za-z0-9_-]+(?:\s*\.\s*[A-Za-z0-9_-]+)*)(?P<eq>\s*=\s*)"
-                     r"(?P<value>[^\s#]+)(?P<tail>\s*(?:#.*)?)$")
+_KEY_RE = re.compile(
+    r"^(?P<lead>\s*)(?P<key>[A-Za-z0-9_-]+(?:\s*\.\s*[A-Za-z0-9_-]+)*)(?P<eq>\s*=\s*)"
+    r"(?P<value>[^\s#]+)(?P<tail>\s*(?:#.*)?)$"
+)
 
 
 def _dotted(name: str) -> str:
@@ -509,8 +610,10 @@ def edit_toml(text: str, changes: dict[str, Any], origin: str = "<string>") -> s
         key = _dotted((table + "." if table else "") + m.group("key"))
         last_line_of[table] = i
         if key in todo:
-            end = line[len(line.rstrip("\r\n")):]
-            lines[i] = f"{m.group('lead')}{m.group('key')}{m.group('eq')}{_toml_value(todo.pop(key))}{m.group('tail')}{end}"
+            end = line[len(line.rstrip("\r\n")) :]
+            lines[i] = (
+                f"{m.group('lead')}{m.group('key')}{m.group('eq')}{_toml_value(todo.pop(key))}{m.group('tail')}{end}"
+            )
     by_table: dict[str, list[tuple[str, Any]]] = {}
     for key, value in todo.items():
         t, _, leaf = key.rpartition(".")
@@ -534,8 +637,10 @@ def edit_toml(text: str, changes: dict[str, Any], origin: str = "<string>") -> s
     except ConfigError:
         after = None
     if after != {**before, **changes}:
-        raise ConfigError(f"{origin}: cannot change {', '.join(sorted(changes))} in place "
-                          "(an inline table or an unusual layout)",
-                          hint="write the new values to another file with --write NEW.toml and copy them over")
+        raise ConfigError(
+            f"{origin}: cannot change {', '.join(sorted(changes))} in place "
+            "(an inline table or an unusual layout)",
+            hint="write the new values to another file with --write NEW.toml and copy them over",
+        )
     parse_config(result, origin)  # the edited file must still load (e.g. calibration points apart)
     return result

@@ -69,6 +69,7 @@ def scheme_of(value: str | None) -> str:
 
 # -- factories of the built-in schemes ---------------------------------------------------------
 
+
 def _plain(kind: str, value: str, section: Any, **options: Any) -> Any:
     if kind == "servos":
         from .drivers.dynamixel import ServoBus
@@ -85,22 +86,28 @@ def _plain(kind: str, value: str, section: Any, **options: Any) -> Any:
 
 def _pyserial(kind: str, value: str, section: Any, **options: Any) -> Any:
     if kind != "adc":
-        raise ConfigError(f"{kind}.{URL_KEY[kind]} = {value!r}: a pyserial URL serves the ADC board only",
-                          hint="the servo bus needs a device path (the dynamixel-sdk opens no URLs); "
-                               "the Tekscan bridge a tcp://host:port")
+        raise ConfigError(
+            f"{kind}.{URL_KEY[kind]} = {value!r}: a pyserial URL serves the ADC board only",
+            hint="the servo bus needs a device path (the dynamixel-sdk opens no URLs); "
+            "the Tekscan bridge a tcp://host:port",
+        )
     return _plain(kind, value, section)
 
 
 def _tcp(kind: str, value: str, section: Any, **options: Any) -> Any:
     if kind != "tekscan":
-        raise ConfigError(f"{kind}.{URL_KEY[kind]} = {value!r}: tcp:// is for the Tekscan bridge",
-                          hint="for a serial board over the network use socket://host:port (pyserial)")
+        raise ConfigError(
+            f"{kind}.{URL_KEY[kind]} = {value!r}: tcp:// is for the Tekscan bridge",
+            hint="for a serial board over the network use socket://host:port (pyserial)",
+        )
     parts = urlsplit(value)
     try:
         port = parts.port or section.port
     except ValueError:
-        raise ConfigError(f"tekscan.host = {value!r}: the port is not a number",
-                          hint="write tcp://HOST:PORT, e.g. tcp://192.168.1.20:47001") from None
+        raise ConfigError(
+            f"tekscan.host = {value!r}: the port is not a number",
+            hint="write tcp://HOST:PORT, e.g. tcp://192.168.1.20:47001",
+        ) from None
     if not parts.hostname:
         raise ConfigError(f"tekscan.host = {value!r} names no host", hint="write tcp://HOST:PORT")
     from .drivers.tekscan_bridge import TekscanBridgeClient
@@ -114,8 +121,12 @@ def _virtual(kind: str, value: str, section: Any, *, cfg: RigConfig, **options: 
     return make_twin(kind, parse_virtual(value), cfg, **options)
 
 
-_BUILTIN: dict[str, Factory] = {"": _plain, "tcp": _tcp, VIRTUAL: _virtual,
-                                **{s: _pyserial for s in PYSERIAL_SCHEMES}}
+_BUILTIN: dict[str, Factory] = {
+    "": _plain,
+    "tcp": _tcp,
+    VIRTUAL: _virtual,
+    **{s: _pyserial for s in PYSERIAL_SCHEMES},
+}
 _registry: dict[str, Factory] | None = None
 
 
@@ -128,7 +139,9 @@ def registry() -> dict[str, Factory]:
         reg = dict(_BUILTIN)
         for ep in entry_points(group=ENTRY_POINT_GROUP):
             if ep.name in reg:
-                log.warning("device plugin %s does not replace the built-in scheme %s://", ep.value, ep.name)
+                log.warning(
+                    "device plugin %s does not replace the built-in scheme %s://", ep.value, ep.name
+                )
                 continue
             reg[ep.name] = _LazyEntryPoint(ep)
         _registry = reg
@@ -150,8 +163,10 @@ class _LazyEntryPoint:
         try:
             factory = self.ep.load()
         except Exception as exc:  # a broken plugin is the user's to fix, in one line
-            raise ConfigError(f"the device plugin for {self.ep.name}:// ({self.ep.value}) fails to load: {exc}",
-                              hint="reinstall or uninstall the plugin") from None
+            raise ConfigError(
+                f"the device plugin for {self.ep.name}:// ({self.ep.value}) fails to load: {exc}",
+                hint="reinstall or uninstall the plugin",
+            ) from None
         return factory(*args, **kwargs)
 
 
@@ -162,15 +177,20 @@ def make(kind: str, cfg: RigConfig, **options: Any) -> Any:
     value = url_of(cfg, kind)
     if value is None:
         key = f"{kind}.{URL_KEY[kind]}"
-        raise ConfigError(f"{key} is not set: the rig description names no {kind} device",
-                          hint=f"set {URL_KEY[kind]} under [{kind}] in haptic.toml (a path, a URL, or "
-                               f"virtual://), or use --virtual")
+        raise ConfigError(
+            f"{key} is not set: the rig description names no {kind} device",
+            hint=f"set {URL_KEY[kind]} under [{kind}] in haptic.toml (a path, a URL, or "
+            f"virtual://), or use --virtual",
+        )
     scheme = scheme_of(value)
     factory = registry().get(scheme)
     if factory is None:
-        raise ConfigError(f"{kind}.{URL_KEY[kind]} = {value!r}: no device is registered for {scheme}://",
-                          hint="known: " + ", ".join(f"{s}://" for s in sorted(registry()) if s)
-                               + f"; plugins add schemes in the entry point group {ENTRY_POINT_GROUP}")
+        raise ConfigError(
+            f"{kind}.{URL_KEY[kind]} = {value!r}: no device is registered for {scheme}://",
+            hint="known: "
+            + ", ".join(f"{s}://" for s in sorted(registry()) if s)
+            + f"; plugins add schemes in the entry point group {ENTRY_POINT_GROUP}",
+        )
     log.debug("%s: %s via %s://", kind, value, scheme or "path")
     if scheme == VIRTUAL:
         options["cfg"] = cfg
@@ -178,6 +198,7 @@ def make(kind: str, cfg: RigConfig, **options: Any) -> Any:
 
 
 # -- virtual:// ----------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class VirtualParams:
@@ -191,11 +212,15 @@ class VirtualParams:
     adc: str = "twin"
 
     def url(self) -> str:
-        q = ([f"seed={self.seed}"] if self.seed is not None else []) + \
-            [f"fault={quote(f, safe='.=@')}" for f in self.faults] + \
-            ([f"plant={self.plant}"] if self.plant != "gripper" else []) + \
-            ([f"adc={self.adc}"] if self.adc != "twin" else [])
-        return f"virtual://{quote(self.object_name or '', safe='')}" + ("?" + "&".join(q) if q else "")
+        q = (
+            ([f"seed={self.seed}"] if self.seed is not None else [])
+            + [f"fault={quote(f, safe='.=@')}" for f in self.faults]
+            + ([f"plant={self.plant}"] if self.plant != "gripper" else [])
+            + ([f"adc={self.adc}"] if self.adc != "twin" else [])
+        )
+        return f"virtual://{quote(self.object_name or '', safe='')}" + (
+            "?" + "&".join(q) if q else ""
+        )
 
 
 def parse_virtual(value: str) -> VirtualParams:
@@ -203,12 +228,16 @@ def parse_virtual(value: str) -> VirtualParams:
     try:
         query = parse_qs(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
     except ValueError:
-        raise ConfigError(f"{value!r}: the query is not NAME=VALUE&...",
-                          hint="e.g. virtual://sponge?seed=3&fault=adc.stall@3") from None
+        raise ConfigError(
+            f"{value!r}: the query is not NAME=VALUE&...",
+            hint="e.g. virtual://sponge?seed=3&fault=adc.stall@3",
+        ) from None
     unknown = sorted(set(query) - {"object", "seed", "fault", "plant", "adc"})
     if unknown:
-        raise ConfigError(f"{value!r}: unknown parameter {unknown[0]!r}",
-                          hint="virtual:// takes object (or virtual://OBJECT), seed, fault (repeatable), plant, adc")
+        raise ConfigError(
+            f"{value!r}: unknown parameter {unknown[0]!r}",
+            hint="virtual:// takes object (or virtual://OBJECT), seed, fault (repeatable), plant, adc",
+        )
     obj = (parts.netloc + parts.path).strip("/") or (query.get("object") or [None])[-1] or None
     seed = None
     if "seed" in query:
@@ -219,8 +248,13 @@ def parse_virtual(value: str) -> VirtualParams:
     adc = (query.get("adc") or ["twin"])[-1]
     if adc not in ("twin", "firmware"):
         raise ConfigError(f"{value!r}: adc must be twin or firmware")
-    return VirtualParams(object_name=obj, seed=seed, faults=tuple(query.get("fault", ())),
-                         plant=(query.get("plant") or ["gripper"])[-1], adc=adc)
+    return VirtualParams(
+        object_name=obj,
+        seed=seed,
+        faults=tuple(query.get("fault", ())),
+        plant=(query.get("plant") or ["gripper"])[-1],
+        adc=adc,
+    )
 
 
 def _merge(params: list[VirtualParams]) -> VirtualParams:
@@ -230,19 +264,29 @@ def _merge(params: list[VirtualParams]) -> VirtualParams:
     for field in ("object_name", "seed", "plant", "adc"):
         given = {getattr(p, field) for p in params} - {None, defaults.get(field)}
         if len(given) > 1:
-            raise ConfigError(f"the virtual:// devices disagree on the {field.replace('_name', '')}: "
-                              + ", ".join(sorted(map(str, given))),
-                              hint="they share one virtual rig (one plant); give it once, or the same everywhere")
+            raise ConfigError(
+                f"the virtual:// devices disagree on the {field.replace('_name', '')}: "
+                + ", ".join(sorted(map(str, given))),
+                hint="they share one virtual rig (one plant); give it once, or the same everywhere",
+            )
         if given:
             out[field] = given.pop()
     faults = tuple(dict.fromkeys(f for p in params for f in p.faults))
     return VirtualParams(faults=faults, **out)
 
 
-def all_virtual(cfg: RigConfig, *, object_name: str | None = None, seed: int | None = None,
-                faults: tuple[str, ...] | list[str] = (), adc_board: str = "twin") -> RigConfig:
+def all_virtual(
+    cfg: RigConfig,
+    *,
+    object_name: str | None = None,
+    seed: int | None = None,
+    faults: tuple[str, ...] | list[str] = (),
+    adc_board: str = "twin",
+) -> RigConfig:
     """``--virtual``: every device of ``cfg`` replaced by its virtual twin."""
-    url = VirtualParams(object_name=object_name, seed=seed, faults=tuple(faults), adc=adc_board).url()
+    url = VirtualParams(
+        object_name=object_name, seed=seed, faults=tuple(faults), adc=adc_board
+    ).url()
     return with_overrides(cfg, "--virtual", **{k: {URL_KEY[k]: url} for k in KINDS})
 
 
@@ -253,15 +297,25 @@ def with_urls(cfg: RigConfig, specs: Sequence[str]) -> RigConfig:
         kind, sep, url = spec.partition("=")
         kind = kind.strip().lower()
         if not sep or kind not in KINDS or not url.strip():
-            raise UsageError(f"--device {spec!r}: expected KIND=URL with KIND one of {', '.join(KINDS)}",
-                             hint="e.g. --device adc=spy:///dev/ttyACM0 or --device tekscan=tcp://10.0.0.5:47001")
+            raise UsageError(
+                f"--device {spec!r}: expected KIND=URL with KIND one of {', '.join(KINDS)}",
+                hint="e.g. --device adc=spy:///dev/ttyACM0 or --device tekscan=tcp://10.0.0.5:47001",
+            )
         values[kind] = {URL_KEY[kind]: url.strip()}
     return with_overrides(cfg, "--device", **values) if values else cfg
 
 
-def select(cfg: RigConfig, *, virtual: bool, object_name: str | None = None, seed: int | None = None,
-           faults: tuple[str, ...] | list[str] = (), rehearsal: VirtualParams | None = None,
-           urls: Sequence[str] = (), adc_board: str = "twin") -> RigConfig:
+def select(
+    cfg: RigConfig,
+    *,
+    virtual: bool,
+    object_name: str | None = None,
+    seed: int | None = None,
+    faults: tuple[str, ...] | list[str] = (),
+    rehearsal: VirtualParams | None = None,
+    urls: Sequence[str] = (),
+    adc_board: str = "twin",
+) -> RigConfig:
     """The command-line flags applied to the rig description, for every command alike.
 
     ``urls``: ``--device KIND=URL`` overrides, applied after ``--virtual`` (so one device can
@@ -270,9 +324,13 @@ def select(cfg: RigConfig, *, virtual: bool, object_name: str | None = None, see
     user's seed)."""
     if virtual:
         if rehearsal is not None:
-            cfg = with_overrides(cfg, "--virtual", **{k: {URL_KEY[k]: rehearsal.url()} for k in KINDS})
+            cfg = with_overrides(
+                cfg, "--virtual", **{k: {URL_KEY[k]: rehearsal.url()} for k in KINDS}
+            )
         else:
-            cfg = all_virtual(cfg, object_name=object_name, seed=seed, faults=faults, adc_board=adc_board)
+            cfg = all_virtual(
+                cfg, object_name=object_name, seed=seed, faults=faults, adc_board=adc_board
+            )
         return with_urls(cfg, urls)
     cfg = with_urls(cfg, urls)
     if adc_board != "twin" and not is_virtual(cfg):
@@ -283,9 +341,15 @@ def select(cfg: RigConfig, *, virtual: bool, object_name: str | None = None, see
         if not is_virtual(cfg):
             raise UsageError("--fault only applies to a virtual rig", hint="add --virtual")
         # faults on the command line join those of the virtual:// URLs of the config
-        return with_overrides(cfg, "--fault", **{
-            k: {URL_KEY[k]: _add_faults(url_of(cfg, k), faults)}
-            for k in KINDS if scheme_of(url_of(cfg, k)) == VIRTUAL})
+        return with_overrides(
+            cfg,
+            "--fault",
+            **{
+                k: {URL_KEY[k]: _add_faults(url_of(cfg, k), faults)}
+                for k in KINDS
+                if scheme_of(url_of(cfg, k)) == VIRTUAL
+            },
+        )
     return cfg
 
 
@@ -320,16 +384,24 @@ class ServedRig:
         """What a table's title calls this rig."""
         if self.source == "virtual":
             faults = self.notes.get("faults") or ()
-            firmware = " (ADC firmware in simavr)" if self.notes.get("virtual_adc") == "firmware" else ""
-            return "virtual rig" + firmware + (f" with faults {', '.join(faults)}" if faults else "")
+            firmware = (
+                " (ADC firmware in simavr)" if self.notes.get("virtual_adc") == "firmware" else ""
+            )
+            return (
+                "virtual rig" + firmware + (f" with faults {', '.join(faults)}" if faults else "")
+            )
         return f"rig of {self.config.path}" if self.config.path else "rig"
 
     @property
     def json_fields(self) -> dict:
         """What a command's --json adds about the rig: ``virtual`` and ``faults`` for a virtual one."""
         if self.source == "virtual":
-            return {"virtual": True, "faults": list(self.notes.get("faults") or ()),
-                    "seed": self.notes.get("virtual_seed"), "adc": self.notes.get("virtual_adc", "twin")}
+            return {
+                "virtual": True,
+                "faults": list(self.notes.get("faults") or ()),
+                "seed": self.notes.get("virtual_seed"),
+                "adc": self.notes.get("virtual_adc", "twin"),
+            }
         return {}
 
 
@@ -344,9 +416,11 @@ def served(cfg: RigConfig, *, what: str = "haptic rig check") -> Iterator[Served
     kinds = [k for k in KINDS if scheme_of(url_of(cfg, k)) == VIRTUAL]
     if not kinds:
         if not cfg.is_configured:
-            raise ConfigError("no rig is described (servos.port is not set in any haptic.toml)",
-                              hint=f"describe the rig with 'haptic config init', or rehearse on the virtual "
-                                   f"one with '{what} --virtual'")
+            raise ConfigError(
+                "no rig is described (servos.port is not set in any haptic.toml)",
+                hint=f"describe the rig with 'haptic config init', or rehearse on the virtual "
+                f"one with '{what} --virtual'",
+            )
         yield ServedRig(cfg, frozenset(KINDS), "real", {})
         return
     params = _merge([parse_virtual(url_of(cfg, k)) for k in kinds])
@@ -357,11 +431,23 @@ def served(cfg: RigConfig, *, what: str = "haptic rig check") -> Iterator[Served
 
         get_object(params.object_name)  # an unknown name lists the catalog before anything starts
     log.info("starting a virtual rig for %s (%s)", ", ".join(kinds), params.url())
-    with VirtualRig(object_name=params.object_name, seed=params.seed, faults=list(params.faults),
-                    config_path=cfg.path, plant=params.plant, adc=params.adc) as rig:
+    with VirtualRig(
+        object_name=params.object_name,
+        seed=params.seed,
+        faults=list(params.faults),
+        config_path=cfg.path,
+        plant=params.plant,
+        adc=params.adc,
+    ) as rig:
         overrides = {k: v for k, v in endpoint_overrides(rig.endpoints).items() if k in kinds}
         log.info("virtual rig endpoints: %s", rig.endpoints)
         available = (set(KINDS) - set(kinds)) | set(overrides)
-        notes = {"virtual_object": params.object_name, "virtual_seed": params.seed, "faults": list(params.faults),
-                 "virtual_adc": params.adc}
-        yield ServedRig(with_overrides(cfg, "virtual rig", **overrides), frozenset(available), "virtual", notes)
+        notes = {
+            "virtual_object": params.object_name,
+            "virtual_seed": params.seed,
+            "faults": list(params.faults),
+            "virtual_adc": params.adc,
+        }
+        yield ServedRig(
+            with_overrides(cfg, "virtual rig", **overrides), frozenset(available), "virtual", notes
+        )

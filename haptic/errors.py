@@ -99,7 +99,12 @@ class FormatError(HapticError):
     """A file is not in the expected format; names the file and, where known, the line."""
 
     def __init__(
-        self, message: str, *, path: str | None = None, line: int | None = None, hint: str | None = None
+        self,
+        message: str,
+        *,
+        path: str | None = None,
+        line: int | None = None,
+        hint: str | None = None,
     ) -> None:
         where = ""
         if path is not None:

@@ -14,7 +14,12 @@ import os
 import sys
 
 ENV_VAR = "HAPTIC_LOG"
-_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
+_LEVELS = {
+    "debug": logging.DEBUG,
+    "info": logging.INFO,
+    "warning": logging.WARNING,
+    "error": logging.ERROR,
+}
 
 
 def level_from(verbose: int = 0, env: str | None = None) -> int | None:
@@ -27,7 +32,9 @@ def level_from(verbose: int = 0, env: str | None = None) -> int | None:
     if env not in _LEVELS:
         from .errors import UsageError
 
-        raise UsageError(f"${ENV_VAR}={env!r} is not a log level", hint="use one of: " + ", ".join(_LEVELS))
+        raise UsageError(
+            f"${ENV_VAR}={env!r} is not a log level", hint="use one of: " + ", ".join(_LEVELS)
+        )
     return _LEVELS[env]
 
 

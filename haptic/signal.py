@@ -49,7 +49,9 @@ _FIT_MAX_RESIDUAL_S = 0.05
 
 @dataclass
 class Resampled:
-    kinesthetic: np.ndarray | None  #: (steps, 4) float32 deg: theta_2l, theta_2r, theta_al, theta_ar
+    kinesthetic: (
+        np.ndarray | None
+    )  #: (steps, 4) float32 deg: theta_2l, theta_2r, theta_al, theta_ar
     tactile: np.ndarray | None  #: (steps, rows, cols) float32 raw units
     params: dict[str, Any]  #: JSON-able; stored in Grasp.resample
 
@@ -102,7 +104,9 @@ def _device_time_on_host(t_host: np.ndarray, t_dev: np.ndarray) -> tuple[np.ndar
 
 def _check_cover(name: str, t: np.ndarray, window: tuple[float, float]) -> None:
     if t.size < 2:
-        raise AcquisitionError(f"the {name} stream has {t.size} sample(s); cannot resample the grasp")
+        raise AcquisitionError(
+            f"the {name} stream has {t.size} sample(s); cannot resample the grasp"
+        )
     slack = max(_EDGE_MIN_S, _EDGE_INTERVALS * _median_dt(t))
     if t[0] > window[0] + slack or t[-1] < window[1] - slack:
         raise AcquisitionError(
@@ -149,8 +153,10 @@ def resample_streams(
     """
     if window is None:
         if commands is None:
-            raise AcquisitionError("no EP window: the grasp has no PWM command stream",
-                                   hint="pass window=(start_s, end_s)")
+            raise AcquisitionError(
+                "no EP window: the grasp has no PWM command stream",
+                hint="pass window=(start_s, end_s)",
+            )
         window = squeeze_window(commands)
         window_source = "commands"
     else:
@@ -173,14 +179,20 @@ def resample_streams(
     if servos is not None and potentiometers is not None:
         grid = np.linspace(ws, we, int(kinesthetic_steps))
         t_srv = np.asarray(servos.t_s, dtype=np.float64)
-        t_pot, pot_clock = _device_time_on_host(potentiometers.t_s, np.asarray(potentiometers.t_device_us) * 1e-6)
+        t_pot, pot_clock = _device_time_on_host(
+            potentiometers.t_s, np.asarray(potentiometers.t_device_us) * 1e-6
+        )
         _check_cover("servo", t_srv, (ws, we))
         _check_cover("potentiometer", t_pot, (ws, we))
         distal = _interp_columns(t_pot, potentiometers.angle_deg, grid)
         actuated = _interp_columns(t_srv, servos.position_deg, grid)
         kin = np.concatenate([distal, actuated], axis=1).astype(np.float32)
-        params.update(potentiometer_clock=pot_clock, servo_clock="host",
-                      servo_samples=int(t_srv.size), potentiometer_samples=int(t_pot.size))
+        params.update(
+            potentiometer_clock=pot_clock,
+            servo_clock="host",
+            servo_samples=int(t_srv.size),
+            potentiometer_samples=int(t_pot.size),
+        )
     tac = None
     if tactile is not None and len(tactile.t_s) > 0:
         grid = np.linspace(ws, we, int(tactile_steps))

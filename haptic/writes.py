@@ -44,7 +44,7 @@ def temp_writer(name: str) -> tuple[int | None, str | None]:
     """
     if not (name.startswith(TEMP_PREFIX) and name.endswith(TEMP_SUFFIX)):
         return None, None
-    parts = name[len(TEMP_PREFIX): -len(TEMP_SUFFIX)].split(".")
+    parts = name[len(TEMP_PREFIX) : -len(TEMP_SUFFIX)].split(".")
     if len(parts) >= 3 and parts[-2].isdigit() and len(parts[-2]) < 10:
         token = parts[-1]
         host = token[1:5] if token.startswith(_HOST_TOKEN) and len(token) == 9 else None
@@ -64,21 +64,25 @@ def describe_os_error(exc: OSError) -> str:
     return exc.strerror or str(exc).splitlines()[0][:120]
 
 
-def write_error(path: str | os.PathLike, exc: OSError, cls: type[HapticError] = HapticError,
-                what: str = "") -> HapticError:
+def write_error(
+    path: str | os.PathLike, exc: OSError, cls: type[HapticError] = HapticError, what: str = ""
+) -> HapticError:
     if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
         hint = "free some space or choose another folder"
     elif exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
         hint = "choose a folder you can write to"
     else:
         hint = "check the output path"
-    return cls(f"cannot write {what + ' ' if what else ''}{path}: {describe_os_error(exc)}; nothing was written",
-               hint=hint)
+    return cls(
+        f"cannot write {what + ' ' if what else ''}{path}: {describe_os_error(exc)}; nothing was written",
+        hint=hint,
+    )
 
 
 @contextlib.contextmanager
-def output_path(final: str | os.PathLike, cls: type[HapticError] = HapticError,
-                what: str = "") -> Iterator[Path]:
+def output_path(
+    final: str | os.PathLike, cls: type[HapticError] = HapticError, what: str = ""
+) -> Iterator[Path]:
     """A temporary path next to ``final`` for the caller to write; renamed over ``final``
     when the block ends normally, removed on any error (an OSError becomes ``cls``)."""
     final = Path(final)

@@ -9,8 +9,14 @@ import numpy as np
 from haptic.dataset.arrays import GraspArrays, fingerprint_of, row_hashes
 
 
-def toy_arrays(n_classes: int = 3, per_class: int = 8, *, seed: int = 0,
-               tactile_classes: int | None = None, prefix: str = "obj") -> GraspArrays:
+def toy_arrays(
+    n_classes: int = 3,
+    per_class: int = 8,
+    *,
+    seed: int = 0,
+    tactile_classes: int | None = None,
+    prefix: str = "obj",
+) -> GraspArrays:
     """Kinesthetic ramps with a class-specific slope and tactile blobs at a class-specific place;
     the first ``tactile_classes`` objects (default all) also have tactile data."""
     rng = np.random.default_rng(seed)
@@ -27,15 +33,23 @@ def toy_arrays(n_classes: int = 3, per_class: int = 8, *, seed: int = 0,
             kin[i] = 10 + (20 + 25 * c) * t + rng.normal(0, 1.0, (41, 4))
             if c < tactile_classes:
                 r, q = 4 + 7 * (c % 3), 5 + 12 * (c // 3)
-                tac[i, :, r:r + 5, q:q + 8] = rng.uniform(120, 200)
+                tac[i, :, r : r + 5, q : q + 8] = rng.uniform(120, 200)
                 tac[i] += rng.uniform(0, 10, (21, 28, 50))
                 has_t[i] = True
             labels.append(f"{prefix}{c}")
             groups.append(f"{prefix}{c}/{g + 1}")
     ids = np.array([str(_uuid.UUID(int=int(rng.integers(1 << 62)) + k)) for k in range(n)])
-    a = GraspArrays(grasp_ids=ids, labels=np.array(labels), kinesthetic=kin,
-                    has_kinesthetic=np.ones(n, bool), tactile=tac, has_tactile=has_t,
-                    sources=np.array(["virtual"] * n), groups=np.array(groups), fingerprint="")
+    a = GraspArrays(
+        grasp_ids=ids,
+        labels=np.array(labels),
+        kinesthetic=kin,
+        has_kinesthetic=np.ones(n, bool),
+        tactile=tac,
+        has_tactile=has_t,
+        sources=np.array(["virtual"] * n),
+        groups=np.array(groups),
+        fingerprint="",
+    )
     a.fingerprint = fingerprint_of(row_hashes(a))
     return a
 
@@ -47,9 +61,14 @@ def write_dataset(a: GraspArrays, path) -> None:
 
     store = DatasetStore(path)
     for i in range(len(a)):
-        store.write(Grasp(
-            label=str(a.labels[i]), uuid=str(a.grasp_ids[i]), source="virtual",
-            started_utc="2026-01-01T00:00:00Z",
-            kinesthetic=a.kinesthetic[i] if a.has_kinesthetic[i] else None,
-            tactile=a.tactile[i] if a.has_tactile[i] else None,
-            provenance={"group": str(a.groups[i])}))
+        store.write(
+            Grasp(
+                label=str(a.labels[i]),
+                uuid=str(a.grasp_ids[i]),
+                source="virtual",
+                started_utc="2026-01-01T00:00:00Z",
+                kinesthetic=a.kinesthetic[i] if a.has_kinesthetic[i] else None,
+                tactile=a.tactile[i] if a.has_tactile[i] else None,
+                provenance={"group": str(a.groups[i])},
+            )
+        )

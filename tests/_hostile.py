@@ -47,6 +47,7 @@ def _replace(path: str, make):
         parent, name = path.rsplit("/", 1)
         del f[parent][name]
         make(f[parent], name)
+
     return fn
 
 
@@ -56,13 +57,15 @@ def _ds(value, **kw):
 
 def _declared(shape, dtype="f4", chunks=None):
     # a dataset that declares its shape and stores nothing: a file of a few KB
-    return lambda g, name: g.create_dataset(name, shape=shape, dtype=dtype,
-                                            chunks=chunks or (1, *shape[1:]), compression="gzip")
+    return lambda g, name: g.create_dataset(
+        name, shape=shape, dtype=dtype, chunks=chunks or (1, *shape[1:]), compression="gzip"
+    )
 
 
 def _attr(name, value):
     def fn(f):
         f.attrs[name] = value
+
     return fn
 
 
@@ -101,15 +104,30 @@ GRASP_CASES = {
     "tac_uint8": lambda d: _edit(d, _replace(T, _ds(np.zeros((21, 28, 50), "u1")))),
     "tac_declared_1e6x28x50": lambda d: _edit(d, _replace(T, _declared((10**6, 28, 50)))),
     "tac_out_of_range": lambda d: _edit(d, _replace(T, _ds(np.full((21, 28, 50), 300, "f4")))),
-    "softlink_loop": lambda d: _edit(d, _replace(K, lambda g, n: g.__setitem__(n, h5py.SoftLink(f"/{K}")))),
-    "softlink_group_loop": lambda d: _edit(d, lambda f: (f.__delitem__("resampled"),
-                                                         f.__setitem__("resampled", h5py.SoftLink("/resampled")))),
-    "external_link": lambda d: _edit(d, _replace(T, lambda g, n: g.__setitem__(
-        n, h5py.ExternalLink("/etc/hostname", "/x")))),
-    "no_modality": lambda d: _edit(d, lambda f: (f["resampled"].__delitem__("kinesthetic"),
-                                                 f["resampled"].__delitem__("tactile"),
-                                                 f.attrs.__setitem__("modalities", ""))),
-    "raw_frames_declared_1e7": lambda d: _edit(d, _replace("raw/tactile/frames", _declared((10**7, 28, 50), "u1"))),
+    "softlink_loop": lambda d: _edit(
+        d, _replace(K, lambda g, n: g.__setitem__(n, h5py.SoftLink(f"/{K}")))
+    ),
+    "softlink_group_loop": lambda d: _edit(
+        d,
+        lambda f: (
+            f.__delitem__("resampled"),
+            f.__setitem__("resampled", h5py.SoftLink("/resampled")),
+        ),
+    ),
+    "external_link": lambda d: _edit(
+        d, _replace(T, lambda g, n: g.__setitem__(n, h5py.ExternalLink("/etc/hostname", "/x")))
+    ),
+    "no_modality": lambda d: _edit(
+        d,
+        lambda f: (
+            f["resampled"].__delitem__("kinesthetic"),
+            f["resampled"].__delitem__("tactile"),
+            f.attrs.__setitem__("modalities", ""),
+        ),
+    ),
+    "raw_frames_declared_1e7": lambda d: _edit(
+        d, _replace("raw/tactile/frames", _declared((10**7, 28, 50), "u1"))
+    ),
     "raw_t_s_string": lambda d: _edit(d, _replace("raw/servos/t_s", _ds("soon"))),
     "schema_version_abc": lambda d: _edit(d, _attr("schema_version", "abc")),
     "schema_version_huge": lambda d: _edit(d, _attr("schema_version", 10**15)),
@@ -128,8 +146,11 @@ INFO_READS = SHOW_READS
 
 def build_grasp_cases(root: Path) -> dict[str, tuple[Path, str]]:
     """case -> (dataset directory holding good grasps and the bad file, bad file name)."""
-    good = {f"{label}--good{i}-{label}.h5": _good_grasp_bytes(10 * i + k, label)
-            for k, label in enumerate(("sponge", "ball")) for i in range(GOOD_PER_CLASS)}
+    good = {
+        f"{label}--good{i}-{label}.h5": _good_grasp_bytes(10 * i + k, label)
+        for k, label in enumerate(("sponge", "ball"))
+        for i in range(GOOD_PER_CLASS)
+    }
     base = _good_grasp_bytes(99, "cube")
     out = {}
     for name, make in GRASP_CASES.items():
@@ -161,7 +182,10 @@ def _declare_rows(n: int):
             f.create_dataset(name, shape=(n, *shape[1:]), dtype=dtype, chunks=(1, *shape[1:]))
         for name in list(f["manifest"].keys()):
             del f["manifest"][name]
-            f["manifest"].create_dataset(name, shape=(n,), dtype=h5py.string_dtype(), chunks=(1024,))
+            f["manifest"].create_dataset(
+                name, shape=(n,), dtype=h5py.string_dtype(), chunks=(1024,)
+            )
+
     return fn
 
 
@@ -169,6 +193,7 @@ def _ids_only(n: int):
     def fn(f):
         del f["grasp_ids"]
         f.create_dataset("grasp_ids", shape=(n,), dtype=h5py.string_dtype(), chunks=(4096,))
+
     return fn
 
 
@@ -201,8 +226,11 @@ def _escape_manifest(big: Path):
         names[0] = b"../../../../etc/passwd"
         names[1] = big.name.encode()
         del f["manifest/file_name"]
-        f["manifest"].create_dataset("file_name", data=names.astype(object), dtype=h5py.string_dtype())
+        f["manifest"].create_dataset(
+            "file_name", data=names.astype(object), dtype=h5py.string_dtype()
+        )
         f.attrs["source_path"] = str(big.parent)
+
     return fn
 
 
@@ -284,19 +312,42 @@ BUNDLE_CASES = {
     "pickled_code": lambda p, st: _code_pickle(p),
     "not_a_bundle": lambda p, st: __import__("torch").save({"a": 1}, p),
     "transform_state_empty": lambda p, st: __import__("torch").save(
-        _retouch(st, lambda s: _first_classifier(s)["transform_state"].clear()), p),
+        _retouch(st, lambda s: _first_classifier(s)["transform_state"].clear()), p
+    ),
     "transform_state_shape": lambda p, st: __import__("torch").save(
-        _retouch(st, lambda s: _first_classifier(s)["transform_state"].update(
-            {k: __import__("torch").zeros(3, 5) for k in _first_classifier(s)["transform_state"]})), p),
+        _retouch(
+            st,
+            lambda s: _first_classifier(s)["transform_state"].update(
+                {
+                    k: __import__("torch").zeros(3, 5)
+                    for k in _first_classifier(s)["transform_state"]
+                }
+            ),
+        ),
+        p,
+    ),
     "train_grasp_ids_int": lambda p, st: __import__("torch").save(
-        _retouch(st, lambda s: s.__setitem__("train_grasp_ids", [1, 2, 3])), p),
+        _retouch(st, lambda s: s.__setitem__("train_grasp_ids", [1, 2, 3])), p
+    ),
     "loglinear_weights_3": lambda p, st: __import__("torch").save(
-        _retouch(st, lambda s: s["fusion"]["loglinear"].__setitem__("weights", __import__("torch").ones(3))), p),
+        _retouch(
+            st,
+            lambda s: s["fusion"]["loglinear"].__setitem__("weights", __import__("torch").ones(3)),
+        ),
+        p,
+    ),
     "net_tensor_shape": lambda p, st: __import__("torch").save(
-        _retouch(st, lambda s: _first_classifier(s, "tactile")["nets"][0].update(
-            {k: v[:1] for k, v in list(_first_classifier(s, "tactile")["nets"][0].items())[:1]})), p),
+        _retouch(
+            st,
+            lambda s: _first_classifier(s, "tactile")["nets"][0].update(
+                {k: v[:1] for k, v in list(_first_classifier(s, "tactile")["nets"][0].items())[:1]}
+            ),
+        ),
+        p,
+    ),
     "classes_not_list": lambda p, st: __import__("torch").save(
-        _retouch(st, lambda s: _first_classifier(s).__setitem__("classes", 7)), p),
+        _retouch(st, lambda s: _first_classifier(s).__setitem__("classes", 7)), p
+    ),
     "truncated": lambda p, st: p.write_bytes(p.with_name("good.pt").read_bytes()[:4000]),
 }
 
@@ -308,10 +359,16 @@ def _tiny_preset():
     from haptic.classify.presets import DEFAULT
 
     def cut(spec):
-        return replace(spec, config=replace(spec.config, epochs=1, ensemble=1, min_steps_per_class=0.0))
+        return replace(
+            spec, config=replace(spec.config, epochs=1, ensemble=1, min_steps_per_class=0.0)
+        )
 
-    return replace(DEFAULT, tactile=cut(DEFAULT.tactile), kinesthetic=cut(DEFAULT.kinesthetic),
-                   fusion=replace(DEFAULT.fusion, epochs=1))
+    return replace(
+        DEFAULT,
+        tactile=cut(DEFAULT.tactile),
+        kinesthetic=cut(DEFAULT.kinesthetic),
+        fusion=replace(DEFAULT.fusion, epochs=1),
+    )
 
 
 def build_bundle_cases(root: Path) -> tuple[Path, Path, dict[str, Path]]:
@@ -346,8 +403,13 @@ def _invoke(args: list[str]) -> dict:
 
     t0 = time.perf_counter()
     res = CliRunner().invoke(cli, [str(a) for a in args])
-    out = {"args": [str(a) for a in args], "code": res.exit_code, "stdout": res.stdout,
-           "stderr": res.stderr, "seconds": time.perf_counter() - t0}
+    out = {
+        "args": [str(a) for a in args],
+        "code": res.exit_code,
+        "stdout": res.stdout,
+        "stderr": res.stderr,
+        "seconds": time.perf_counter() - t0,
+    }
     if res.exception is not None and not isinstance(res.exception, SystemExit):
         import traceback
 
@@ -375,12 +437,17 @@ def run_all(work: Path) -> dict:
         r["info"] = _invoke(["info", d, "--json"])
         r["show"] = _invoke(["show", d, bad, "-o", out / f"{name}.png"])
         r["pack"] = _invoke(["pack", d, "-o", out / f"{name}.h5"])
-        r["pack_skip"] = _invoke(["pack", d, "-o", out / f"{name}-skip.h5", "--skip-invalid", "--json"])
+        r["pack_skip"] = _invoke(
+            ["pack", d, "-o", out / f"{name}-skip.h5", "--skip-invalid", "--json"]
+        )
         r["train"] = _invoke(["train", d, "-o", out / f"{name}.pt"])
         r["evaluate"] = _invoke(["evaluate", d, *quick])
         r["predict"] = _invoke(["predict", good_bundle, d])
-        r["left_behind"] = sorted(p.name for p in out.iterdir()
-                                  if p.name.startswith(name + ".") or p.name.startswith(".tmp-"))
+        r["left_behind"] = sorted(
+            p.name
+            for p in out.iterdir()
+            if p.name.startswith(name + ".") or p.name.startswith(".tmp-")
+        )
     with h5py.File(good_pack, "r") as f:
         some_id = f["grasp_ids"][0].decode()
     for name, p in pack_cases.items():
@@ -393,11 +460,17 @@ def run_all(work: Path) -> dict:
         r["train"] = _invoke(["train", p, "-o", out / f"pack-{name}.pt"])
         r["evaluate"] = _invoke(["evaluate", p, *quick])
         r["predict"] = _invoke(["predict", good_bundle, p])
-    results["pack"]["good"] = {"file": good_pack.name, "validate": _invoke(["validate", good_pack]),
-                               "info": _invoke(["info", good_pack, "--json"])}
+    results["pack"]["good"] = {
+        "file": good_pack.name,
+        "validate": _invoke(["validate", good_pack]),
+        "info": _invoke(["info", good_pack, "--json"]),
+    }
     for name, p in bundle_cases.items():
         results["bundle"][name] = {"file": p.name, "predict": _invoke(["predict", p, toy])}
-    results["bundle"]["good"] = {"file": good_bundle.name, "predict": _invoke(["predict", good_bundle, toy])}
+    results["bundle"]["good"] = {
+        "file": good_bundle.name,
+        "predict": _invoke(["predict", good_bundle, toy]),
+    }
     results["pwned"] = any(Path(x).exists() for x in ("pwned.txt", work / "pwned.txt"))
     return results
 

@@ -45,10 +45,19 @@ class Board:
         specs = [parse_fault(f) for f in faults]
         if kind == "twin":
             self._plant = CountsPlant(*counts)
-            self.dev = VirtualAdcBoard(self._plant, (IDENTITY, IDENTITY), specs, resolution_bits=10,
-                                       max_rate_hz=1000.0, noise_counts=0.0, seed=3)
+            self.dev = VirtualAdcBoard(
+                self._plant,
+                (IDENTITY, IDENTITY),
+                specs,
+                resolution_bits=10,
+                max_rate_hz=1000.0,
+                noise_counts=0.0,
+                seed=3,
+            )
         else:
-            self.dev = adc_firmware.FirmwareAdcBoard(None, faults=specs, seed=3, initial_counts=counts)
+            self.dev = adc_firmware.FirmwareAdcBoard(
+                None, faults=specs, seed=3, initial_counts=counts
+            )
         self.dev.start()
         self.port = self.dev.port
         for ch, c in enumerate(counts):
@@ -98,7 +107,12 @@ def test_identify(make_board):
     b = make_board()
     with driver(b) as adc:
         info = adc.info
-    assert (info.firmware_version, info.channels, info.resolution_bits, info.rate_hz) == ("1.0.0", 2, 10, 200.0)
+    assert (info.firmware_version, info.channels, info.resolution_bits, info.rate_hz) == (
+        "1.0.0",
+        2,
+        10,
+        200.0,
+    )
 
 
 def test_start_and_stop(make_board):
@@ -160,7 +174,9 @@ def test_counts_and_calibration(make_board):
         while time.monotonic() < deadline and not (later and list(later[-1].counts) == [900, 100]):
             later = adc.read(1)
     assert [list(s.counts) for s in first[-3:]] == [[300, 700]] * 3
-    np.testing.assert_allclose(first[-1].angle_deg, [counts_to_deg(300, CAL), counts_to_deg(700, CAL)])
+    np.testing.assert_allclose(
+        first[-1].angle_deg, [counts_to_deg(300, CAL), counts_to_deg(700, CAL)]
+    )
     np.testing.assert_allclose(first[-1].angle_deg, [20.0, 60.0])
     assert list(later[-1].counts) == [900, 100]
     np.testing.assert_allclose(later[-1].angle_deg, [80.0, 0.0])
@@ -247,6 +263,7 @@ def test_disconnect_raises_naming_the_port(make_board):
 
 # ---- the differential test: one command script, both boards, the same replies --------------
 
+
 def _pump(ser, dec, seconds: float) -> list[proto.AdcFrame]:
     frames = []
     end = time.monotonic() + seconds
@@ -256,8 +273,9 @@ def _pump(ser, dec, seconds: float) -> list[proto.AdcFrame]:
     return frames
 
 
-def _reply(ser, dec, timeout_s: float = 2.0, what: str = "",
-           frames: list[proto.AdcFrame] | None = None) -> proto.Message:
+def _reply(
+    ser, dec, timeout_s: float = 2.0, what: str = "", frames: list[proto.AdcFrame] | None = None
+) -> proto.Message:
     """The next message; frames decoded meanwhile go to ``frames``."""
     end = time.monotonic() + timeout_s
     while not dec.messages and time.monotonic() < end:
@@ -289,7 +307,11 @@ SCRIPT: list[tuple[str, bytes, bool]] = [  # (what, bytes sent, whether a reply 
     ("DATA sent to the board", proto.encode_frame(1, 2, [3, 4]), True),
     ("INFO sent to the board", proto.encode_info("1.0.0", 2, 10, 200.0, False), True),
     ("identify with a bad CRC", _bad_crc(proto.encode_command(proto.CMD_IDENTIFY)), False),
-    ("garbage then identify", b"\x00\xa5\x13\x37\x5a" + proto.encode_command(proto.CMD_IDENTIFY), True),
+    (
+        "garbage then identify",
+        b"\x00\xa5\x13\x37\x5a" + proto.encode_command(proto.CMD_IDENTIFY),
+        True,
+    ),
     ("start", proto.encode_command(proto.CMD_START), True),
     ("identify while streaming", proto.encode_command(proto.CMD_IDENTIFY), True),
     ("start while streaming", proto.encode_command(proto.CMD_START), True),

@@ -36,7 +36,9 @@ def no_config(tmp_path, monkeypatch):
 
 
 def test_rig_check_passes_against_the_firmware(no_config):
-    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--adc", "firmware", "--json", "--seconds", "0.5"])
+    res = CliRunner().invoke(
+        cli, ["rig", "check", "--virtual", "--adc", "firmware", "--json", "--seconds", "0.5"]
+    )
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
     assert out["ok"] is True and out["adc"] == "firmware"
@@ -45,15 +47,30 @@ def test_rig_check_passes_against_the_firmware(no_config):
 
 
 def test_a_wire_off_fails_the_joint_on_the_firmware(no_config):
-    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--adc", "firmware", "--fault", "adc.stuck=0",
-                                   "--json", "--seconds", "0.5"])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "rig",
+            "check",
+            "--virtual",
+            "--adc",
+            "firmware",
+            "--fault",
+            "adc.stuck=0",
+            "--json",
+            "--seconds",
+            "0.5",
+        ],
+    )
     out = json.loads(res.output)
     failed = [(c["device"], c["check"]) for c in out["checks"] if c["status"] == "fail"]
     assert res.exit_code == 1 and failed == [("adc", "theta_2l (A0)")]
 
 
 def test_a_twin_only_fault_is_a_usage_error(no_config):
-    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--adc", "firmware", "--fault", "adc.gap=0.1"])
+    res = CliRunner().invoke(
+        cli, ["rig", "check", "--virtual", "--adc", "firmware", "--fault", "adc.gap=0.1"]
+    )
     assert res.exit_code == 2 and "unknown fault adc.gap" in res.output
 
 
@@ -63,9 +80,30 @@ def test_adc_needs_virtual(no_config):
 
 
 def _collect(d, adc: str) -> np.ndarray:
-    r = subprocess.run(HAPTIC + ["collect", "--object", "sponge", "--virtual", "--adc", adc, "--grasps", "1",
-                                 "--ep-seconds", "2", "--yes", "--out", str(d), "--seed", "3", "--json"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        HAPTIC
+        + [
+            "collect",
+            "--object",
+            "sponge",
+            "--virtual",
+            "--adc",
+            adc,
+            "--grasps",
+            "1",
+            "--ep-seconds",
+            "2",
+            "--yes",
+            "--out",
+            str(d),
+            "--seed",
+            "3",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     store = DatasetStore(d, create=False)
     (path,) = store.grasp_paths()
@@ -83,4 +121,4 @@ def test_collect_records_the_plant_through_the_firmware(tmp_path):
     # where the contact falls, by wall-clock timing (up to 4 deg seen on a loaded machine).
     assert np.all(np.abs(distal[0]) < 2.0)
     assert np.all(distal[-1] > 10.0) and np.all(distal < 90.0)
-    assert np.all(np.diff(distal[len(distal) // 2:], axis=0) > -1.0)  # closing, not jumping about
+    assert np.all(np.diff(distal[len(distal) // 2 :], axis=0) > -1.0)  # closing, not jumping about

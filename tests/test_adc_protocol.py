@@ -58,8 +58,12 @@ def test_counters_wrap_on_the_wire():
 
 def test_replies_go_to_messages_not_frames():
     d = p.FrameDecoder()
-    stream = (p.encode_info("1.2.3", 2, 12, 250.5, True) + EXAMPLE_FRAME
-              + p.encode_ack(p.CMD_START) + p.encode_nak(p.CMD_SET_RATE, p.ERR_RATE_OUT_OF_RANGE))
+    stream = (
+        p.encode_info("1.2.3", 2, 12, 250.5, True)
+        + EXAMPLE_FRAME
+        + p.encode_ack(p.CMD_START)
+        + p.encode_nak(p.CMD_SET_RATE, p.ERR_RATE_OUT_OF_RANGE)
+    )
     assert len(d.feed(stream)) == 1
     info, ack, nak = d.messages
     parsed = p.parse_info(info.payload)
@@ -124,8 +128,11 @@ def test_random_bytes_never_raise(data):
 
 
 frames_st = st.lists(
-    st.tuples(st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF),
-              st.lists(st.integers(0, 0xFFFF), min_size=1, max_size=8)),
+    st.tuples(
+        st.integers(0, 0xFFFF),
+        st.integers(0, 0xFFFFFFFF),
+        st.lists(st.integers(0, 0xFFFF), min_size=1, max_size=8),
+    ),
     max_size=12,
 )
 chunk_st = st.one_of(st.binary(max_size=20), st.sampled_from([b"\xa5", b"\xa5\x5a", b"\x5a"]))
@@ -149,10 +156,13 @@ def test_any_split_decodes_the_same(frames, garbage, cuts):
         got += pieces.feed(stream[a:b])
     assert got == expected
     assert (pieces.crc_errors, pieces.garbage_bytes, pieces.resyncs) == (
-        whole.crc_errors, whole.garbage_bytes, whole.resyncs)
+        whole.crc_errors,
+        whole.garbage_bytes,
+        whole.resyncs,
+    )
     # Byte by byte too: the hardest split.
     single = p.FrameDecoder()
-    got1 = [f for i in range(len(stream)) for f in single.feed(stream[i:i + 1])]
+    got1 = [f for i in range(len(stream)) for f in single.feed(stream[i : i + 1])]
     assert got1 == expected
 
 

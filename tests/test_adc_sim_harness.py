@@ -28,8 +28,13 @@ def firmware_built():
 
 
 def _start(*args: str, **kw) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([str(adc_firmware.HARNESS), "--elf", str(adc_firmware.ELF), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    proc = subprocess.Popen(
+        [str(adc_firmware.HARNESS), "--elf", str(adc_firmware.ELF), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
     line = proc.stdout.readline()
     return proc, json.loads(line)["port"]
 
@@ -41,12 +46,14 @@ def _stats(proc: subprocess.Popen) -> dict:
 
 def test_a_script_drives_ramp_step_and_rail_on_simulated_time(tmp_path):
     script = tmp_path / "pots.txt"
-    script.write_text("# t_s  command\n"
-                      "0    set 0 1000\n"
-                      "0    set 1 4000\n"
-                      "0.5  ramp 0 1000 4000 1.0\n"
-                      "2.0  set 1 2000\n"
-                      "2.5  rail 1 high\n")
+    script.write_text(
+        "# t_s  command\n"
+        "0    set 0 1000\n"
+        "0    set 1 4000\n"
+        "0.5  ramp 0 1000 4000 1.0\n"
+        "2.0  set 1 2000\n"
+        "2.5  rail 1 high\n"
+    )
     proc, port = _start("--script", str(script))
     try:
         with PotentiometerBoard(port, rate_hz=100.0, timeout_s=2.0) as adc:
@@ -83,11 +90,13 @@ def test_sigterm_stops_it_cleanly_with_statistics():
 
 def test_it_stops_when_its_parent_dies():
     # a parent that starts the harness, says its pid, and is then killed with SIGKILL
-    code = ("import subprocess, sys\n"
-            f"p = subprocess.Popen([{str(adc_firmware.HARNESS)!r}, '--elf', {str(adc_firmware.ELF)!r}],"
-            " stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
-            "print(p.pid, flush=True)\n"
-            "import time; time.sleep(60)\n")
+    code = (
+        "import subprocess, sys\n"
+        f"p = subprocess.Popen([{str(adc_firmware.HARNESS)!r}, '--elf', {str(adc_firmware.ELF)!r}],"
+        " stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+        "print(p.pid, flush=True)\n"
+        "import time; time.sleep(60)\n"
+    )
     parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     child = int(parent.stdout.readline())
     time.sleep(0.3)
@@ -102,8 +111,12 @@ def test_it_stops_when_its_parent_dies():
 def test_a_malformed_script_names_the_line(tmp_path):
     script = tmp_path / "bad.txt"
     script.write_text("0 set 0 1000\n1 wobble 0\n")
-    proc = subprocess.run([str(adc_firmware.HARNESS), "--elf", str(adc_firmware.ELF), "--script", str(script)],
-                          capture_output=True, text=True, timeout=10)
+    proc = subprocess.run(
+        [str(adc_firmware.HARNESS), "--elf", str(adc_firmware.ELF), "--script", str(script)],
+        capture_output=True,
+        text=True,
+        timeout=10,
+    )
     assert proc.returncode == 2 and f"{script}:2: malformed line" in proc.stderr
 
 

@@ -23,6 +23,7 @@ from haptic.virtual.rig import VirtualRig
 
 # -- 1. the driver (it would live in haptic/drivers/force.py) ------------------------------------
 
+
 class ForceError(DeviceError):
     """The force sensor failed."""
 
@@ -61,7 +62,9 @@ class ForceSensor:
         try:
             self._ser = serial.serial_for_url(self.port, self.baudrate, timeout=0)
         except (serial.SerialException, OSError) as exc:
-            raise ForceError(f"cannot open the force sensor on {self.port}: {exc}", port=self.port) from None
+            raise ForceError(
+                f"cannot open the force sensor on {self.port}: {exc}", port=self.port
+            ) from None
 
     def close(self) -> None:
         ser, self._ser = self._ser, None
@@ -100,13 +103,16 @@ class ForceSensor:
         got: list[ForceSample] = []
         while len(got) < n:
             if time.monotonic() > end:
-                raise ForceError(f"no force sample from {self.port} within {timeout_s} s", port=self.port)
+                raise ForceError(
+                    f"no force sample from {self.port} within {timeout_s} s", port=self.port
+                )
             got += self.read_available()
             time.sleep(0.005)
         return got
 
 
 # -- 2. its virtual twin: the same wire protocol on a pty (haptic/virtual/force.py) ---------------
+
 
 class VirtualForceSensor:
     def __init__(self, rate_hz: float = 100.0, stall_after_s: float | None = None) -> None:
@@ -139,13 +145,19 @@ class VirtualForceSensor:
 # -- 3. its stream kind: what the adapter needs to know -------------------------------------------
 
 FORCE = StreamKind(
-    name="force", label="force", errors=(ForceError,), what="force stream",
+    name="force",
+    label="force",
+    errors=(ForceError,),
+    what="force stream",
     stalled=lambda where, s: f"no force sample from {where} for {s:.2f} s in the EP",
     stall_hint="check the load cell amplifier's cable and power",
-    start_failed="the force sensor did not start", device_time_s=lambda x: x.t_device_us * 1e-6)
+    start_failed="the force sensor did not start",
+    device_time_s=lambda x: x.t_device_us * 1e-6,
+)
 
 
 # -- 4. use it: nothing in haptic/acquisition changes --------------------------------------------
+
 
 def test_the_force_sensor_satisfies_the_stream_interface():
     with VirtualForceSensor() as twin:

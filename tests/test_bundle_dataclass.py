@@ -22,19 +22,24 @@ def test_load_gives_the_dataclass_and_saving_gives_the_same_dict_back(shipped, t
     save_bundle(tmp_path / "again.pt", b)
     again = torch.load(tmp_path / "again.pt", weights_only=True)
     assert list(again) == list(shipped)  # same keys, same order, format and version included
-    assert {k: v for k, v in again.items() if k not in ("base", "neural_base", "fusion")} == \
-        {k: v for k, v in shipped.items() if k not in ("base", "neural_base", "fusion")}
+    assert {k: v for k, v in again.items() if k not in ("base", "neural_base", "fusion")} == {
+        k: v for k, v in shipped.items() if k not in ("base", "neural_base", "fusion")
+    }
     # the tensors went through untouched
     for m, c in shipped["base"].items():
         for got, want in zip(again["base"][m]["nets"], c["nets"], strict=True):
             assert all(torch.equal(got[k], want[k]) for k in want)
-    assert b["train_fingerprint"] == shipped["train_fingerprint"] and b["format"] == shipped["format"]
+    assert (
+        b["train_fingerprint"] == shipped["train_fingerprint"] and b["format"] == shipped["format"]
+    )
     with pytest.raises(KeyError):
         b["no_such_key"]
 
 
-@pytest.mark.parametrize("key, value", [("seed", "0"), ("train_per_class", True),
-                                        ("dataset_fingerprint", 5), ("preset_config", [])])
+@pytest.mark.parametrize(
+    "key, value",
+    [("seed", "0"), ("train_per_class", True), ("dataset_fingerprint", 5), ("preset_config", [])],
+)
 def test_a_scalar_of_the_wrong_type_is_a_damaged_bundle(shipped, tmp_path, key, value):
     p = tmp_path / "bad.pt"
     torch.save({**shipped, key: value}, p)

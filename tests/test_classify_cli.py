@@ -174,5 +174,6 @@ def test_recognition_record_and_a_failing_hook(trained, tmp_path):
         raise RuntimeError("disk on fire")
 
     _after_write(boom, g, path, s, Console(file=open(os.devnull, "w")))
-    assert s.recognitions == [(path.name, "recognition failed (RuntimeError: disk on fire); "
-                                          "the grasp is written")]
+    assert s.recognitions == [
+        (path.name, "recognition failed (RuntimeError: disk on fire); the grasp is written")
+    ]

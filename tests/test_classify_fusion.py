@@ -116,7 +116,8 @@ def test_neural_fusion_learns_the_product_rule():
     from haptic.classify.train import TrainConfig
 
     nf = NeuralFusion(TrainConfig(lr=1e-2, epochs=40, batch_size=32), seed=0).fit(
-        pa, pb, np.array(ABC)[y], classes_a=ABC, classes_b=ABC)
+        pa, pb, np.array(ABC)[y], classes_a=ABC, classes_b=ABC
+    )
     p = nf.predict_proba(pa, pb)
     np.testing.assert_allclose(p.sum(1), 1.0)
     assert (p.argmax(1) == y).mean() > 0.95

@@ -24,9 +24,12 @@ def _small_preset():
         return dataclasses.replace(cfg, epochs=n, min_steps_per_class=0)
 
     return dataclasses.replace(
-        p, tactile=dataclasses.replace(p.tactile, config=short(p.tactile.config, 3)),
+        p,
+        tactile=dataclasses.replace(p.tactile, config=short(p.tactile.config, 3)),
         kinesthetic=dataclasses.replace(p.kinesthetic, config=short(p.kinesthetic.config, 4)),
-        fusion=short(p.fusion, 5), neural_arm_min_steps=None)
+        fusion=short(p.fusion, 5),
+        neural_arm_min_steps=None,
+    )
 
 
 def _same(a, b) -> None:
@@ -56,8 +59,15 @@ def serial(toy):
 
 def test_process_pool_matches_serial(toy, serial):
     stages = []
-    par = evaluate(toy, _small_preset(), repeats=2, train_per_class=4, seed=5, jobs=2,
-                   progress=lambda s, d, t: stages.append(s))
+    par = evaluate(
+        toy,
+        _small_preset(),
+        repeats=2,
+        train_per_class=4,
+        seed=5,
+        jobs=2,
+        progress=lambda s, d, t: stages.append(s),
+    )
     _same(serial, par)
     # epoch progress comes back from the workers, labelled with its repetition
     assert any(s.startswith("repetition 2/2 · ") for s in stages)
@@ -67,8 +77,9 @@ def test_process_pool_matches_serial(toy, serial):
 def test_ray_matches_serial(toy, serial):
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'haptic[ray]')")
     assert not ray.is_initialized()
-    par = evaluate(toy, _small_preset(), repeats=2, train_per_class=4, seed=5, jobs=2,
-                   backend="ray")
+    par = evaluate(
+        toy, _small_preset(), repeats=2, train_per_class=4, seed=5, jobs=2, backend="ray"
+    )
     _same(serial, par)
     assert not ray.is_initialized()  # the local cluster it started is shut down
 
@@ -78,16 +89,29 @@ def test_cli_jobs_gives_the_same_json(tmp_path):
     runner = CliRunner()
     out = {}
     for jobs in ("1", "2"):
-        res = runner.invoke(cli, ["evaluate", str(tmp_path / "d"), "--repeats", "2",
-                                  "--train-per-class", "3", "--jobs", jobs, "--json"])
+        res = runner.invoke(
+            cli,
+            [
+                "evaluate",
+                str(tmp_path / "d"),
+                "--repeats",
+                "2",
+                "--train-per-class",
+                "3",
+                "--jobs",
+                jobs,
+                "--json",
+            ],
+        )
         assert res.exit_code == 0, res.output
         out[jobs] = json.loads(res.stdout)
     assert out["1"]["jobs"] == 1 and out["2"]["jobs"] == 2
     assert out["1"]["threads_per_job"] == out["2"]["threads_per_job"] == 1
     for key in ("summary", "dataset_fingerprint"):
         assert out["1"][key] == out["2"][key]
-    assert ([r["accuracy"] for r in out["1"]["repetitions"]]
-            == [r["accuracy"] for r in out["2"]["repetitions"]])
+    assert [r["accuracy"] for r in out["1"]["repetitions"]] == [
+        r["accuracy"] for r in out["2"]["repetitions"]
+    ]
 
 
 def test_cli_errors(tmp_path):

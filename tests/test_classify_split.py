@@ -30,8 +30,13 @@ def copied(per_class=10):
 
 
 def test_union_find_is_transitive():
-    ids = _union_find_groups([np.array(list("abcdef")), np.array(["x", "", "x", "y", "", "y"]),
-                              np.array(["", "s", "", "s", "", ""])])
+    ids = _union_find_groups(
+        [
+            np.array(list("abcdef")),
+            np.array(["x", "", "x", "y", "", "y"]),
+            np.array(["", "s", "", "s", "", ""]),
+        ]
+    )
     assert ids[0] == ids[2] and ids[1] == ids[3] == ids[5] and ids[0] != ids[1]
     assert len(set(ids.tolist())) == 3
 
@@ -71,7 +76,10 @@ def test_session_grouping():
     assert len(sp.test) == 6 and len(set(a.sessions[sp.test]) & set(a.sessions[sp.train])) == 0
     # unknown sessions ("") group nothing
     a.sessions = np.array([""] * 12)
-    assert SplitPlan(a, SplitSpec("grouped", "session")).groups_per_object() == {"obj0": 6, "obj1": 6}
+    assert SplitPlan(a, SplitSpec("grouped", "session")).groups_per_object() == {
+        "obj0": 6,
+        "obj1": 6,
+    }
 
 
 def test_big_groups_take_turns_on_the_test_side():
@@ -98,14 +106,22 @@ def test_evaluate_grouped_reports_leaks_and_inner_split():
     from haptic.classify.train import TrainConfig
 
     fast = TrainConfig(lr=1e-2, epochs=4, batch_size=8, optimizer="adamw")
-    toy = Preset("toy", NetworkSpec("tactile_cnn", "tactile_summary", fast, {"width_mult": 2}),
-                 NetworkSpec("kinesthetic_conv1d", "kinesthetic_angles_velocity", fast, {"width": 4}),
-                 TrainConfig(lr=1e-2, epochs=4, batch_size=8), val_fraction=0.0)
+    toy = Preset(
+        "toy",
+        NetworkSpec("tactile_cnn", "tactile_summary", fast, {"width_mult": 2}),
+        NetworkSpec("kinesthetic_conv1d", "kinesthetic_angles_velocity", fast, {"width": 4}),
+        TrainConfig(lr=1e-2, epochs=4, batch_size=8),
+        val_fraction=0.0,
+    )
     a = copied()
     ev = evaluate(a, toy, repeats=1, seed=0, split=SplitSpec("grouped", "content", 0.3))
     d = ev.to_dict()
-    assert d["leaked"] == {"kinesthetic": 0, "neural_arm kinesthetic": 0,
-                           "neural_arm tactile": 0, "tactile": 0}
+    assert d["leaked"] == {
+        "kinesthetic": 0,
+        "neural_arm kinesthetic": 0,
+        "neural_arm tactile": 0,
+        "tactile": 0,
+    }
     assert d["train_only"] == ["obj1"] and d["split"]["split"] == "grouped"
     assert d["split"]["groups_per_object"]["obj1"] == 1
     ev = evaluate(a, toy, repeats=1, seed=0, train_per_class=5)  # the library default: paper
@@ -120,11 +136,18 @@ def test_nearest_network_keeps_its_memory_through_a_bundle_state():
     a = toy_arrays(3, 6, seed=5)
     rng = np.random.default_rng(0)
     a.tactile[:] = rng.uniform(0, 10, a.tactile.shape)
-    for i, label in enumerate(a.labels):  # the contact's size tells the objects apart, not its place
+    for i, label in enumerate(
+        a.labels
+    ):  # the contact's size tells the objects apart, not its place
         c, (r, q) = int(label[-1]), rng.integers(0, 10, 2)
-        a.tactile[i, :, r:r + 4 + 4 * c, q:q + 5 + 5 * c] += rng.uniform(100, 150)
-    clf = ModalityClassifier("tactile", "tactile_nearest", {"in_features": 117}, "tactile_profiles",
-                             TrainConfig(lr=0.05, epochs=3, batch_size=8))
+        a.tactile[i, :, r : r + 4 + 4 * c, q : q + 5 + 5 * c] += rng.uniform(100, 150)
+    clf = ModalityClassifier(
+        "tactile",
+        "tactile_nearest",
+        {"in_features": 117},
+        "tactile_profiles",
+        TrainConfig(lr=0.05, epochs=3, batch_size=8),
+    )
     clf.fit(a.tactile, a.labels, seed=0)
     assert clf.nets[0].memory.shape == (18, 117) and torch.isfinite(clf.nets[0].log_tau).all()
     again = ModalityClassifier.from_state(clf.state())
@@ -142,8 +165,18 @@ def test_train_per_class_reports_its_leaks(tmp_path):
 
     a = copied(per_class=6)
     write_dataset(a, tmp_path / "d")
-    res = CliRunner().invoke(cli, ["train", str(tmp_path / "d"), "-o", str(tmp_path / "m.pt"),
-                                   "--train-per-class", "3", "--json"])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "train",
+            str(tmp_path / "d"),
+            "-o",
+            str(tmp_path / "m.pt"),
+            "--train-per-class",
+            "3",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     info = json.loads(res.output.strip().splitlines()[-1])
     # obj1: one tactile array for all 6 grasps, obj0: two; so at least 3 + 3 left-out copies

@@ -21,10 +21,20 @@ FAST = TrainConfig(lr=1e-2, epochs=12, batch_size=8, optimizer="adamw", schedule
 TOY = Preset(
     name="toy",
     tactile=NetworkSpec("tactile_cnn", "tactile_summary", FAST, {"width_mult": 4}),
-    kinesthetic=NetworkSpec("kinesthetic_conv1d", "kinesthetic_angles_velocity",
-                            TrainConfig(lr=1e-2, epochs=40, batch_size=8, optimizer="adamw",
-                                        schedule="onecycle", mirror=True, time_shift=1),
-                            {"width": 8}),
+    kinesthetic=NetworkSpec(
+        "kinesthetic_conv1d",
+        "kinesthetic_angles_velocity",
+        TrainConfig(
+            lr=1e-2,
+            epochs=40,
+            batch_size=8,
+            optimizer="adamw",
+            schedule="onecycle",
+            mirror=True,
+            time_shift=1,
+        ),
+        {"width": 8},
+    ),
     fusion=TrainConfig(lr=1e-2, epochs=30, batch_size=8),
     val_fraction=0.0,
 )
@@ -40,13 +50,17 @@ def test_paper_networks_shapes_and_keras_initialisation():
     t = models.TactileConvLSTM(5)
     assert t(torch.rand(2, 21, 28, 50)).shape == (2, 5)
     f = t.convlstm.filters
-    assert torch.all(t.convlstm.conv_x.bias[f:2 * f] == 1) and torch.all(t.convlstm.conv_x.bias[:f] == 0)
+    assert torch.all(t.convlstm.conv_x.bias[f : 2 * f] == 1) and torch.all(
+        t.convlstm.conv_x.bias[:f] == 0
+    )
     w = t.convlstm.conv_h.weight.reshape(4 * f, -1)
     np.testing.assert_allclose((w @ w.T).detach(), np.eye(4 * f), atol=1e-5)  # orthogonal rows
     k = models.KinestheticLSTM(7, hidden1=30, hidden2=10)
     assert k(torch.rand(3, 4, 41)).shape == (3, 7)
     b = k.lstm1.bias_ih_l0
-    assert torch.all(b[30:60] == 1) and torch.all(b[:30] == 0) and torch.all(k.lstm1.bias_hh_l0 == 0)
+    assert (
+        torch.all(b[30:60] == 1) and torch.all(b[:30] == 0) and torch.all(k.lstm1.bias_hh_l0 == 0)
+    )
     assert models.FusionMLP(4)(torch.rand(2, 8)).shape == (2, 4)
     with pytest.raises(ModelError, match="unknown network"):
         models.build("nope", 3)
@@ -125,8 +139,12 @@ def test_one_modality_evaluates_that_modality():
 
 def test_default_preset_is_cheap_to_build():
     # the default networks are small: a guard against an accidental paper-sized default
-    n = sum(p.numel() for p in models.build(DEFAULT.kinesthetic.arch, 36,
-                                           **DEFAULT.kinesthetic.hparams).parameters())
+    n = sum(
+        p.numel()
+        for p in models.build(
+            DEFAULT.kinesthetic.arch, 36, **DEFAULT.kinesthetic.hparams
+        ).parameters()
+    )
     assert n < 100_000
 
 

@@ -17,8 +17,11 @@ def test_help_and_version():
 def test_error_is_one_line_exit_1(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[servos]\nleft_id = 999\n")
-    p = subprocess.run([sys.executable, "-m", "haptic", "config", "show", "--config", str(bad)],
-                       capture_output=True, text=True)
+    p = subprocess.run(
+        [sys.executable, "-m", "haptic", "config", "show", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 1
     assert "Traceback" not in p.stderr
     assert p.stderr.strip().count("\n") == 0 and "servos.left_id" in p.stderr
@@ -27,8 +30,11 @@ def test_error_is_one_line_exit_1(tmp_path):
 def test_debug_shows_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[servos]\nleft_id = 999\n")
-    p = subprocess.run([sys.executable, "-m", "haptic", "--debug", "config", "show", "--config", str(bad)],
-                       capture_output=True, text=True)
+    p = subprocess.run(
+        [sys.executable, "-m", "haptic", "--debug", "config", "show", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 1 and "Traceback" in p.stderr
 
 

@@ -99,14 +99,32 @@ def _wait_for_grasps(d: Path, n: int, proc: subprocess.Popen, timeout: float = H
 
 def test_done_when_two_virtual_grasps_validate(tmp_path):
     d = tmp_path / "D"
-    r = _run(["collect", "--object", "sponge", "--virtual", "--grasps", "2", "--ep-seconds", "2",
-              "--yes", "--out", str(d), "--seed", "3", "--json"])
+    r = _run(
+        [
+            "collect",
+            "--object",
+            "sponge",
+            "--virtual",
+            "--grasps",
+            "2",
+            "--ep-seconds",
+            "2",
+            "--yes",
+            "--out",
+            str(d),
+            "--seed",
+            "3",
+            "--json",
+        ]
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert len(summary["written"]) == 2 and not summary["rejected"] and summary["ok"]
     v = _run(["validate", str(d)])  # the command itself, as the "done when" says
     assert v.returncode == 0, v.stdout + v.stderr
-    assert "0 error(s)" in v.stdout  # (a loaded machine may stall a stream: a gap warning, not an error)
+    assert (
+        "0 error(s)" in v.stdout
+    )  # (a loaded machine may stall a stream: a gap warning, not an error)
     store = DatasetStore(d, create=False)
     for p in store.grasp_paths():
         g = store.read(p)
@@ -128,7 +146,11 @@ def test_unknown_object_and_no_rig_are_clear_errors(tmp_path):
             pass
     env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path)}
     env.pop("HAPTIC_CONFIG", None)
-    r = _run(["collect", "--object", "sponge", "--yes", "--out", str(tmp_path / "D")], cwd=tmp_path, env=env)
+    r = _run(
+        ["collect", "--object", "sponge", "--yes", "--out", str(tmp_path / "D")],
+        cwd=tmp_path,
+        env=env,
+    )
     assert r.returncode == 1 and "haptic config init" in r.stderr and "--virtual" in r.stderr
 
 
@@ -142,9 +164,24 @@ def _alive(pid: int) -> bool:
 
 def test_sigkill_leaves_every_finished_grasp_valid(tmp_path):
     d = tmp_path / "D"
-    proc = subprocess.Popen(HAPTIC + ["collect", "--object", "nut_m6", "--virtual", "--grasps", "20",
-                                      "--ep-seconds", "1", "--yes", "--out", str(d)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        HAPTIC
+        + [
+            "collect",
+            "--object",
+            "nut_m6",
+            "--virtual",
+            "--grasps",
+            "20",
+            "--ep-seconds",
+            "1",
+            "--yes",
+            "--out",
+            str(d),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         _wait_for_grasps(d, 2, proc)
         kids = _children(proc.pid)
@@ -179,12 +216,31 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
         cfg = rig.config()
         cfg_file = tmp_path / "haptic.toml"
         cfg_file.write_text(dump_toml(cfg))
-        proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file),
-                                          "--grasps", "5", "--ep-seconds", "5", "--yes", "--out", str(d)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=_default_signals)
+        proc = subprocess.Popen(
+            HAPTIC
+            + [
+                "collect",
+                "--object",
+                "sponge",
+                "--config",
+                str(cfg_file),
+                "--grasps",
+                "5",
+                "--ep-seconds",
+                "5",
+                "--yes",
+                "--out",
+                str(d),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_default_signals,
+        )
         try:
-            with TekscanBridgeClient(cfg.tekscan.host, cfg.tekscan.port, timeout_s=HANG_S) as witness:
+            with TekscanBridgeClient(
+                cfg.tekscan.host, cfg.tekscan.port, timeout_s=HANG_S
+            ) as witness:
                 _wait_for_grasps(d, 1, proc)
                 _wait_for_squeeze(witness, proc)  # inside the second EP, whatever the load
             proc.send_signal(sig)
@@ -204,18 +260,39 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
     paths = DatasetStore(d, create=False).grasp_paths()
     assert len(paths) == 1  # the first grasp; the one in flight was not written
     assert _validate(d).get("ok", True)
-    assert DatasetStore(d).read(paths[0]).source == "real"  # a described rig, as far as collect knows
+    assert (
+        DatasetStore(d).read(paths[0]).source == "real"
+    )  # a described rig, as far as collect knows
 
 
-@pytest.mark.parametrize("fault, cause", [
-    ("servos.overload@0.5", "servos.hardware"),
-    ("adc.stall@1.5", "adc"),
-    ("tekscan.disconnect@1.5", "tekscan"),
-])
+@pytest.mark.parametrize(
+    "fault, cause",
+    [
+        ("servos.overload@0.5", "servos.hardware"),
+        ("adc.stall@1.5", "adc"),
+        ("tekscan.disconnect@1.5", "tekscan"),
+    ],
+)
 def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
     d = tmp_path / "D"
-    r = _run(["collect", "--object", "tennis_ball", "--virtual", "--grasps", "2", "--ep-seconds", "1.2",
-              "--yes", "--out", str(d), "--fault", fault, "--json"])
+    r = _run(
+        [
+            "collect",
+            "--object",
+            "tennis_ball",
+            "--virtual",
+            "--grasps",
+            "2",
+            "--ep-seconds",
+            "1.2",
+            "--yes",
+            "--out",
+            str(d),
+            "--fault",
+            fault,
+            "--json",
+        ]
+    )
     assert "Traceback" not in r.stderr, r.stderr
     summary = json.loads(r.stdout)
     causes = [x["cause"] for x in summary["rejected"]]
@@ -231,8 +308,22 @@ def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
 def test_prompts_rerecord_and_quit(tmp_path):
     d = tmp_path / "D"
     # Enter: grasp 1; r: grasp 1 again (the first file moves to rerecorded/); q: stop
-    r = _run(["collect", "--object", "sponge", "--virtual", "--grasps", "3", "--ep-seconds", "1",
-              "--out", str(d), "--json"], input="\nr\nq\n")
+    r = _run(
+        [
+            "collect",
+            "--object",
+            "sponge",
+            "--virtual",
+            "--grasps",
+            "3",
+            "--ep-seconds",
+            "1",
+            "--out",
+            str(d),
+            "--json",
+        ],
+        input="\nr\nq\n",
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert len(summary["written"]) == 1 and len(summary["rerecorded"]) == 1
@@ -271,11 +362,29 @@ def test_live_view_renders():
     from haptic.config import EpConfig
 
     console = Console(file=io.StringIO(), width=110)
-    view = LiveView(console, EpProfile.from_config(EpConfig()), "sponge: grasp 1/2",
-                    rates_hz={"control": 100, "adc": 200})
-    view.update(Live(t_rel_s=15, duration_s=46, phase="up", pwm_frac=0.4, position_deg=(60.0, 61.0),
-                     distal_deg=(10.0, 12.0), load_frac=(0.3, 0.31), tactile_sum=5000, tactile_peak=80,
-                     control_hz=99.8, servo_hz=99.8, adc_hz=200.0, tekscan_hz=100.0))
+    view = LiveView(
+        console,
+        EpProfile.from_config(EpConfig()),
+        "sponge: grasp 1/2",
+        rates_hz={"control": 100, "adc": 200},
+    )
+    view.update(
+        Live(
+            t_rel_s=15,
+            duration_s=46,
+            phase="up",
+            pwm_frac=0.4,
+            position_deg=(60.0, 61.0),
+            distal_deg=(10.0, 12.0),
+            load_frac=(0.3, 0.31),
+            tactile_sum=5000,
+            tactile_peak=80,
+            control_hz=99.8,
+            servo_hz=99.8,
+            adc_hz=200.0,
+            tekscan_hz=100.0,
+        )
+    )
     console.print(view)
     text = console.file.getvalue()
     assert "PWM  40.0 %" in text and "L   60.0" in text and "peak  80" in text

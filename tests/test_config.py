@@ -1,4 +1,3 @@
-
 import pytest
 
 from haptic.config import RigConfig, dump_toml, find_config, load_config, parse_config

@@ -39,14 +39,21 @@ def test_info_json(ds):
     assert info["sessions"] == {"synthetic": 6} and info["sources"] == {"virtual": 6}
     assert info["shapes"]["tactile"] == {"21x28x50": 5}
     # the squeeze window (what the arrays cover) and the whole EP are two lengths, named apart
-    assert info["squeeze_window_s"]["count"] == 6 and info["squeeze_window_s"]["median"] == pytest.approx(1.0)
-    assert info["ep_duration_s"]["count"] == 6 and info["ep_duration_s"]["median"] == pytest.approx(2.0)
+    assert info["squeeze_window_s"]["count"] == 6 and info["squeeze_window_s"][
+        "median"
+    ] == pytest.approx(1.0)
+    assert info["ep_duration_s"]["count"] == 6 and info["ep_duration_s"]["median"] == pytest.approx(
+        2.0
+    )
     assert "durations_s" not in info
     assert info["schema_versions"] == {str(S.SCHEMA_VERSION): 6}
     assert "raw_streams" in info and info["raw_streams"]["servos"] == 6
     text = _run("info", str(ds))
     assert text.exit_code == 0 and "EP durations" not in text.output
-    assert "squeeze window (resampled): 1.00..1.00 s" in text.output and "whole EP: 2.00..2.00 s" in text.output
+    assert (
+        "squeeze window (resampled): 1.00..1.00 s" in text.output
+        and "whole EP: 2.00..2.00 s" in text.output
+    )
 
 
 def test_pack_then_arrays_and_info_agree(ds, tmp_path):
@@ -62,7 +69,11 @@ def test_pack_then_arrays_and_info_agree(ds, tmp_path):
     assert a_pack.tactile.shape == (6, 21, 28, 50) and a_pack.kinesthetic.dtype == np.float32
     assert not a_pack.has_tactile.all() and a_pack.tactile[~a_pack.has_tactile].max() == 0
     info = json.loads(_run("info", str(out), "--json").output)
-    assert info["kind"] == "packed" and info["grasps"] == 6 and info["objects"] == {"ball": 3, "cup": 3}
+    assert (
+        info["kind"] == "packed"
+        and info["grasps"] == 6
+        and info["objects"] == {"ball": 3, "cup": 3}
+    )
     assert _run("validate", str(out)).exit_code == 0
 
 
@@ -83,7 +94,9 @@ def test_pack_raw_keeps_the_raw_streams(ds, tmp_path):
             g = store.read(p)
             kept = f[S.PACKED_RAW][g.uuid]
             np.testing.assert_array_equal(kept["servos"]["position_deg"][()], g.servos.position_deg)
-            assert set(kept) == {k for k, v in S.RAW_GRASP_FIELD.items() if getattr(g, v) is not None}
+            assert set(kept) == {
+                k for k, v in S.RAW_GRASP_FIELD.items() if getattr(g, v) is not None
+            }
     # the resampled arrays are the same with or without --raw
     assert load_arrays(raw).fingerprint == load_arrays(plain).fingerprint
     assert _run("validate", str(raw)).exit_code == 0
@@ -122,7 +135,10 @@ def test_clean_dry_run_and_remove(ds):
     leftover = ds / f"{S.TEMP_PREFIX}abc.999999999.00{S.TEMP_SUFFIX}"
     leftover.write_bytes(b"x")
     r = _run("clean", str(ds), "--dry-run", "--json")
-    assert json.loads(r.output) == {"would_remove": [leftover.name], "kept_live": []} and leftover.exists()
+    assert (
+        json.loads(r.output) == {"would_remove": [leftover.name], "kept_live": []}
+        and leftover.exists()
+    )
     r = _run("clean", str(ds))
     assert r.exit_code == 0 and "removed 1" in r.output and not leftover.exists()
     assert len(DatasetStore(ds).grasp_paths()) == 6

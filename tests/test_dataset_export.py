@@ -44,8 +44,9 @@ def test_export_then_import_gives_the_same_arrays(tmp_path):
     t = scipy.io.loadmat(tmp_path / "x" / "Tactile_Data_Norm" / "cube_" / "cube_5.mat")
     assert k["datos2"].shape == (4, 41) and k["datos2"].dtype == np.float64
     assert t["frames2"].shape == (50, 28, 21) and t["frames2"].dtype == np.float64
-    assert scipy.io.whosmat(tmp_path / "x" / "Kinesthetic-Data" / "cube_" / "cube_5.mat") == \
-        [("datos2", (4, 41), "double")]
+    assert scipy.io.whosmat(tmp_path / "x" / "Kinesthetic-Data" / "cube_" / "cube_5.mat") == [
+        ("datos2", (4, 41), "double")
+    ]
     orig = scipy.io.loadmat(src / "Tactile_Data_Norm" / "cube_" / "cube_5.mat")["frames2"]
     np.testing.assert_allclose(t["frames2"], orig, rtol=0, atol=1e-12)
     assert _run("import", "lhf", tmp_path / "x", "-o", tmp_path / "y")[0] == 0
@@ -58,14 +59,18 @@ def test_recorded_grasps_are_numbered_in_file_order(tmp_path):
     code, out = _run("export", tmp_path / "d", "-o", tmp_path / "x")
     assert code == 0, out
     assert "6 numbered by file order" in out
-    assert sorted(p.name for p in (tmp_path / "x" / "Tactile_Data_Norm" / "obj1_").iterdir()) == \
-        ["obj1_1.mat", "obj1_2.mat", "obj1_3.mat"]
+    assert sorted(p.name for p in (tmp_path / "x" / "Tactile_Data_Norm" / "obj1_").iterdir()) == [
+        "obj1_1.mat",
+        "obj1_2.mat",
+        "obj1_3.mat",
+    ]
     assert _run("import", "lhf", tmp_path / "x", "-o", tmp_path / "y")[0] == 0
     b = load_arrays(tmp_path / "y")
     # the toy tactile values are fractional: they come back rounded, the angles exactly
     assert len(b) == len(a)
-    np.testing.assert_array_equal(np.sort(b.kinesthetic.reshape(len(b), -1), 0),
-                                  np.sort(a.kinesthetic.reshape(len(a), -1), 0))
+    np.testing.assert_array_equal(
+        np.sort(b.kinesthetic.reshape(len(b), -1), 0), np.sort(a.kinesthetic.reshape(len(a), -1), 0)
+    )
     assert np.abs(np.sort(b.tactile.ravel()) - np.sort(np.rint(a.tactile).ravel())).max() == 0
 
 
@@ -78,13 +83,18 @@ def test_export_refuses_a_non_empty_folder(tmp_path):
 
 
 def test_published_subset_round_trip(lhf_dir, tmp_path):
-    assert _run("import", "lhf", lhf_dir, "-o", tmp_path / "d", "--objects", "sponge_tube,ball_l")[0] == 0
+    assert (
+        _run("import", "lhf", lhf_dir, "-o", tmp_path / "d", "--objects", "sponge_tube,ball_l")[0]
+        == 0
+    )
     assert _run("export", tmp_path / "d", "-o", tmp_path / "x")[0] == 0
     # the exported files hold the published values: the angles to float32 (what a dataset
     # stores), the tactile frames to the last bit of k / 255
-    for sub, var, folder, fname in (("Kinesthetic-Data", "datos2", "ball_l_", "ball_l_12.mat"),
-                                    ("Kinesthetic-Data", "datos2", "sponge_tube_", "sponge_tube_3.mat"),
-                                    ("Tactile_Data_Norm", "frames2", "sponge_tube_", "sponge_tube_7.mat")):
+    for sub, var, folder, fname in (
+        ("Kinesthetic-Data", "datos2", "ball_l_", "ball_l_12.mat"),
+        ("Kinesthetic-Data", "datos2", "sponge_tube_", "sponge_tube_3.mat"),
+        ("Tactile_Data_Norm", "frames2", "sponge_tube_", "sponge_tube_7.mat"),
+    ):
         ours = scipy.io.loadmat(tmp_path / "x" / sub / folder / fname)[var]
         theirs = scipy.io.loadmat(lhf_dir / sub / folder / fname)[var]
         assert ours.shape == theirs.shape and ours.dtype == theirs.dtype

@@ -30,14 +30,19 @@ def _fake_lhf(root: Path) -> Path:
             if tactile:
                 tdir = root / "Tactile_Data_Norm" / obj
                 tdir.mkdir(parents=True, exist_ok=True)
-                scipy.io.savemat(tdir / f"{obj}{n}.mat", {"frames2": rng.integers(0, 256, (50, 28, 21)) / 255})
+                scipy.io.savemat(
+                    tdir / f"{obj}{n}.mat", {"frames2": rng.integers(0, 256, (50, 28, 21)) / 255}
+                )
     (root / "Kinesthetic-Data" / "empty_").mkdir()
     (root / "Kinesthetic-Data" / "desktop.ini").write_text("x")
-    scipy.io.savemat(root / "Kinesthetic-Data" / "pen_" / "pen_7.mat", {"datos2": np.zeros((3, 41))})
+    scipy.io.savemat(
+        root / "Kinesthetic-Data" / "pen_" / "pen_7.mat", {"datos2": np.zeros((3, 41))}
+    )
     (root / "Kinesthetic-Data" / "pen_" / "pen_8.mat").write_bytes(b"garbage")
     # a tactile grasp without its kinesthetic file is imported as tactile only
-    scipy.io.savemat(root / "Tactile_Data_Norm" / "cube_" / "cube_9.mat",
-                     {"frames2": np.zeros((50, 28, 21))})
+    scipy.io.savemat(
+        root / "Tactile_Data_Norm" / "cube_" / "cube_9.mat", {"frames2": np.zeros((50, 28, 21))}
+    )
     return root
 
 
@@ -64,8 +69,10 @@ def test_import_fake_tree(tmp_path):
     g = store.read(grasp_uuid("cube", 5))
     mat = scipy.io.loadmat(src / "Kinesthetic-Data" / "cube_" / "cube_5.mat")["datos2"]
     np.testing.assert_allclose(g.kinesthetic, mat.T, rtol=1e-6)
-    assert g.provenance["files"] == {"kinesthetic": "Kinesthetic-Data/cube_/cube_5.mat",
-                                     "tactile": "Tactile_Data_Norm/cube_/cube_5.mat"}
+    assert g.provenance["files"] == {
+        "kinesthetic": "Kinesthetic-Data/cube_/cube_5.mat",
+        "tactile": "Tactile_Data_Norm/cube_/cube_5.mat",
+    }
     assert g.source == "imported" and g.provenance["group"] == "cube/5"
     only_t = store.read(grasp_uuid("cube", 9))
     assert only_t.kinesthetic is None and only_t.modalities == ("tactile",)
@@ -80,8 +87,18 @@ def test_not_an_lhf_tree(tmp_path):
 
 def test_import_shared_subset_validates(lhf_dir, tmp_path):
     dest = tmp_path / "D"
-    result = CliRunner().invoke(cli, ["import", "lhf", str(lhf_dir), "-o", str(dest),
-                                      "--objects", "sponge_tube,antiseptic_bottle,constructable_yelllow_brick"])
+    result = CliRunner().invoke(
+        cli,
+        [
+            "import",
+            "lhf",
+            str(lhf_dir),
+            "-o",
+            str(dest),
+            "--objects",
+            "sponge_tube,antiseptic_bottle,constructable_yelllow_brick",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "imported 100 grasps of 2 objects" in result.output
     assert "Kinesthetic-Data_Norm" in result.output
@@ -93,12 +110,19 @@ def test_import_shared_subset_validates(lhf_dir, tmp_path):
     report = validate(dest)
     assert not report.fails("error"), report.to_dict()
     # imported grasps have no raw streams and no EP: those checks must stay silent
-    assert not {f.code for f in report.findings} & {"ep.no_squeeze", "raw.gap", "resample.mismatch",
-                                                   "started_utc.missing", "resample.unchecked"}
+    assert not {f.code for f in report.findings} & {
+        "ep.no_squeeze",
+        "raw.gap",
+        "resample.mismatch",
+        "started_utc.missing",
+        "resample.unchecked",
+    }
     # the values are the published ones: tactile raw units, kinesthetic degrees
     store = DatasetStore(dest, create=False)
     g = store.read(grasp_uuid("sponge_tube", 7))
-    mat = scipy.io.loadmat(lhf_dir / "Tactile_Data_Norm" / "sponge_tube_" / "sponge_tube_7.mat")["frames2"]
+    mat = scipy.io.loadmat(lhf_dir / "Tactile_Data_Norm" / "sponge_tube_" / "sponge_tube_7.mat")[
+        "frames2"
+    ]
     assert g.tactile[20, 10, 30] == pytest.approx(mat[30, 10, 20] * 255)
     assert g.tactile.max() <= 255 and np.all(g.tactile == np.round(g.tactile))
     a = load_arrays(dest)

@@ -47,7 +47,10 @@ def test_missing_modality_is_absent_not_zeros(tmp_path):
     with h5py.File(p, "r") as f:  # plain h5py reads it
         assert S.DS_TACTILE not in f[S.GROUP_RESAMPLED]
         assert f.attrs[S.ATTR_MODALITIES] == "kinesthetic"
-        assert f[S.GROUP_RESAMPLED][S.DS_KINESTHETIC].attrs[S.ATTR_CHANNELS] == "theta_2l,theta_2r,theta_al,theta_ar"
+        assert (
+            f[S.GROUP_RESAMPLED][S.DS_KINESTHETIC].attrs[S.ATTR_CHANNELS]
+            == "theta_2l,theta_2r,theta_al,theta_ar"
+        )
     back = read_grasp(p)
     assert back.tactile is None and back.tactile_raw is None and back.modalities == ("kinesthetic",)
 
@@ -58,7 +61,9 @@ def test_refuses_to_overwrite_and_bad_grasps(tmp_path):
     store.write(g)
     with pytest.raises(DatasetError, match="already exists"):
         store.write(g)
-    bad = Grasp(label="x", uuid="u1", source="virtual", started_utc="", kinesthetic=np.zeros((40, 4)))
+    bad = Grasp(
+        label="x", uuid="u1", source="virtual", started_utc="", kinesthetic=np.zeros((40, 4))
+    )
     with pytest.raises(DatasetError, match="shape"):
         store.write(bad)
     with pytest.raises(DatasetError, match="label"):
@@ -127,12 +132,18 @@ _WRITER = textwrap.dedent("""
 """)
 
 
-def _writer(tmp_path: Path, dest: Path, first_seed: int, count: int, hang_at: int) -> subprocess.Popen:
+def _writer(
+    tmp_path: Path, dest: Path, first_seed: int, count: int, hang_at: int
+) -> subprocess.Popen:
     script = tmp_path / "writer.py"
     script.write_text(_WRITER)
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen([sys.executable, str(script), str(dest), str(first_seed), str(count), str(hang_at)],
-                            stdout=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, str(script), str(dest), str(first_seed), str(count), str(hang_at)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def test_sigkill_mid_write_loses_only_the_grasp_in_flight(tmp_path):
@@ -172,7 +183,9 @@ def test_concurrent_writers_do_not_corrupt(tmp_path):
         out, _ = p.communicate(timeout=120)
         assert p.returncode == 0
         outs.append(out)
-    uuids = [line.split()[1] for out in outs for line in out.splitlines() if line.startswith("DONE")]
+    uuids = [
+        line.split()[1] for out in outs for line in out.splitlines() if line.startswith("DONE")
+    ]
     assert len(uuids) == 16 == len(set(uuids))
     store = DatasetStore(dest, create=False)
     assert len(store.grasp_paths()) == 16 and store.temp_leftovers() == []
@@ -197,25 +210,41 @@ def test_schema_names_match_the_grasp_streams():
 
 
 @settings(max_examples=25, deadline=None)
-@given(n=st.integers(2, 300), kin=st.booleans(), tac=st.booleans(), label=st.text(st.characters(blacklist_categories=("Cc", "Cs")), min_size=1, max_size=20),
-       seed=st.integers(0, 2**31))
+@given(
+    n=st.integers(2, 300),
+    kin=st.booleans(),
+    tac=st.booleans(),
+    label=st.text(st.characters(blacklist_categories=("Cc", "Cs")), min_size=1, max_size=20),
+    seed=st.integers(0, 2**31),
+)
 def test_any_grasp_round_trips(n, kin, tac, label, seed):
     if not label.strip():
         label = "x" + label
     rng = np.random.default_rng(seed)
     g = Grasp(
-        label=label, uuid=f"u{seed}-{n}-{int(kin)}{int(tac)}", source="real",
+        label=label,
+        uuid=f"u{seed}-{n}-{int(kin)}{int(tac)}",
+        source="real",
         started_utc="2026-01-01T00:00:00+00:00",
         kinesthetic=rng.normal(size=(41, 4)).astype(np.float32) if kin else None,
         tactile=rng.uniform(0, 255, (21, 28, 50)).astype(np.float32) if tac else None,
         potentiometers=PotentiometerStream(
-            t_s=np.cumsum(rng.uniform(0.001, 0.01, n)), t_device_us=np.arange(n, dtype=np.int64) * 5000,
-            seq=np.arange(n, dtype=np.int64), counts=rng.integers(0, 4096, (n, 2)).astype(np.uint16),
-            angle_deg=rng.normal(size=(n, 2)).astype(np.float32)),
-        tactile_raw=TactileStream(t_s=np.arange(n) * 0.01, t_device_s=np.arange(n) * 0.01,
-                                  seq=np.arange(n, dtype=np.int64),
-                                  frames=rng.integers(0, 256, (n, 28, 50)).astype(np.uint8)) if tac else None,
-        rig={"name": label, "values": [1, 2.5]}, notes={"n": n},
+            t_s=np.cumsum(rng.uniform(0.001, 0.01, n)),
+            t_device_us=np.arange(n, dtype=np.int64) * 5000,
+            seq=np.arange(n, dtype=np.int64),
+            counts=rng.integers(0, 4096, (n, 2)).astype(np.uint16),
+            angle_deg=rng.normal(size=(n, 2)).astype(np.float32),
+        ),
+        tactile_raw=TactileStream(
+            t_s=np.arange(n) * 0.01,
+            t_device_s=np.arange(n) * 0.01,
+            seq=np.arange(n, dtype=np.int64),
+            frames=rng.integers(0, 256, (n, 28, 50)).astype(np.uint8),
+        )
+        if tac
+        else None,
+        rig={"name": label, "values": [1, 2.5]},
+        notes={"n": n},
     )
     with tempfile.TemporaryDirectory() as tmp:
         back = read_grasp(DatasetStore(tmp).write(g))

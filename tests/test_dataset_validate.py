@@ -84,7 +84,9 @@ def test_damaged_files_each_named_and_exit_1(ds):
     result = CliRunner().invoke(cli, ["validate", str(ds), "--json"])
     assert result.exit_code == 1, result.output
     out = json.loads(result.output)
-    assert out["files_with_errors"] == sorted(["truncated.h5", "text.h5", "nan.h5", "shape.h5", "newer.h5"])
+    assert out["files_with_errors"] == sorted(
+        ["truncated.h5", "text.h5", "nan.h5", "shape.h5", "newer.h5"]
+    )
     by_file = {f["file"]: f["code"] for f in out["findings"] if f["severity"] == "error"}
     assert by_file["text.h5"] == "file.unreadable"
     assert by_file["nan.h5"] == "values.nonfinite"
@@ -119,9 +121,13 @@ def test_raw_stream_checks(ds):
     pa = store.write(a)
     # a gap: 40 potentiometer samples lost in the middle (resampled made consistent)
     b = _new(g)
-    keep = np.r_[0:60, 100:len(g.potentiometers.t_s)]
-    b.potentiometers = type(g.potentiometers)(**{f.name: getattr(g.potentiometers, f.name)[keep]
-                                                 for f in dataclasses.fields(g.potentiometers)})
+    keep = np.r_[0:60, 100 : len(g.potentiometers.t_s)]
+    b.potentiometers = type(g.potentiometers)(
+        **{
+            f.name: getattr(g.potentiometers, f.name)[keep]
+            for f in dataclasses.fields(g.potentiometers)
+        }
+    )
     pb = store.write(_rederive(b))
     report = validate(ds)
     assert "raw.time_not_increasing" in _codes(report, pa.name)
@@ -133,7 +139,9 @@ def test_no_squeeze_stuck_and_limits(ds):
     store = DatasetStore(ds)
     g = read_grasp(sorted(ds.glob("*.h5"))[0])
     flat = _new(g)
-    flat.commands = dataclasses.replace(g.commands, pwm_frac=np.full_like(g.commands.pwm_frac, 0.05))
+    flat.commands = dataclasses.replace(
+        g.commands, pwm_frac=np.full_like(g.commands.pwm_frac, 0.05)
+    )
     pos = np.repeat(g.servos.position_deg[:1], len(g.servos.t_s), axis=0)
     flat.servos = dataclasses.replace(g.servos, position_deg=pos)
     p_flat = store.write(_rederive(flat))
@@ -188,16 +196,27 @@ def test_duplicates_near_duplicates_and_imbalance(ds):
     store.write(synthetic_grasp("rare", seed=77, with_raw=False))
     report = validate(ds, resample=False)
     codes = _codes(report)
-    assert {"duplicate.data", "duplicate.near", "duplicate.across_labels", "duplicate.uuid",
-            "classes.imbalance", "classes.few", "uuid.file_name"} <= codes
+    assert {
+        "duplicate.data",
+        "duplicate.near",
+        "duplicate.across_labels",
+        "duplicate.uuid",
+        "classes.imbalance",
+        "classes.few",
+        "uuid.file_name",
+    } <= codes
     across = [f for f in report.findings if f.code == "duplicate.across_labels"]
     assert across and all(f.severity == "error" for f in across)
     assert {p_relabel.name, store.path_for(g2).name} & {f.file for f in across}
     copies = [f for f in report.findings if f.code == "duplicate.data"]
     assert copies and all(f.severity == "warn" for f in copies)
-    assert any(p_copy.name in f.message or f.file == p_copy.name for f in copies) or len(copies) >= 2
-    assert {f.file for f in report.findings if f.code == "duplicate.uuid"} == {"renamed--0000.h5",
-                                                                              store.path_for(g).name}
+    assert (
+        any(p_copy.name in f.message or f.file == p_copy.name for f in copies) or len(copies) >= 2
+    )
+    assert {f.file for f in report.findings if f.code == "duplicate.uuid"} == {
+        "renamed--0000.h5",
+        store.path_for(g).name,
+    }
 
 
 def test_label_missing_and_leftovers_and_fail_on(ds):
@@ -259,8 +278,9 @@ def test_repeated_findings_are_grouped(capsys):
     from haptic.dataset.validate import Finding, ValidationReport
 
     rep = ValidationReport("d", "directory")
-    rep.findings = [Finding("warn", "duplicate.near", f"near {i}", f"g{i}.h5", "same hint")
-                    for i in range(6)]
+    rep.findings = [
+        Finding("warn", "duplicate.near", f"near {i}", f"g{i}.h5", "same hint") for i in range(6)
+    ]
     rep.findings.append(Finding("error", "shape.tactile", "bad shape", "x.h5", "fix it"))
     _print_findings(rep, False, "grouped")
     out = capsys.readouterr().out.splitlines()
@@ -286,6 +306,8 @@ def test_many_identical_arrays_say_the_data_repeats(tmp_path):
     a.kinesthetic[7] = a.kinesthetic[6]  # two of obj1 share one kinesthetic array
     write_dataset(a, tmp_path / "d")
     report = validate(tmp_path / "d", resample=False)
-    dup = {f.message.split(" have")[0]: f.hint for f in report.findings if f.code == "duplicate.data"}
+    dup = {
+        f.message.split(" have")[0]: f.hint for f in report.findings if f.code == "duplicate.data"
+    }
     assert "the data repeats" in dup["5 grasps of obj0"]
     assert "stored twice" in dup["2 grasps of obj1"]

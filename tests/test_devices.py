@@ -18,16 +18,25 @@ from haptic.virtual.adc_board import VirtualAdcBoard
 
 
 def test_virtual_url_round_trips():
-    p = devices.VirtualParams(object_name="sponge", seed=3, faults=("servos.drop_reply=0.2", "adc.stall@3"))
+    p = devices.VirtualParams(
+        object_name="sponge", seed=3, faults=("servos.drop_reply=0.2", "adc.stall@3")
+    )
     assert devices.parse_virtual(p.url()) == p
     assert devices.parse_virtual("virtual://") == devices.VirtualParams()
-    assert devices.parse_virtual("virtual://?object=cube&plant=simple") == devices.VirtualParams("cube", plant="simple")
+    assert devices.parse_virtual("virtual://?object=cube&plant=simple") == devices.VirtualParams(
+        "cube", plant="simple"
+    )
     assert devices.parse_virtual("virtual://?adc=firmware").adc == "firmware"
     assert devices.parse_virtual(devices.VirtualParams(adc="firmware").url()).adc == "firmware"
 
 
-@pytest.mark.parametrize("url, words", [("virtual://?colour=red", "unknown parameter 'colour'"),
-                                        ("virtual://?seed=x", "seed must be an integer")])
+@pytest.mark.parametrize(
+    "url, words",
+    [
+        ("virtual://?colour=red", "unknown parameter 'colour'"),
+        ("virtual://?seed=x", "seed must be an integer"),
+    ],
+)
 def test_bad_virtual_urls_say_what_is_allowed(url, words):
     with pytest.raises(ConfigError, match=words):
         devices.parse_virtual(url)
@@ -54,19 +63,30 @@ def test_tcp_url_and_plain_host_give_the_same_client():
 
 
 def test_virtual_flag_and_fault_rules():
-    cfg = devices.select(RigConfig(), virtual=True, object_name="cube", seed=1, faults=("adc.stuck=1",))
+    cfg = devices.select(
+        RigConfig(), virtual=True, object_name="cube", seed=1, faults=("adc.stuck=1",)
+    )
     for k in devices.KINDS:
-        assert devices.parse_virtual(devices.url_of(cfg, k)) == devices.VirtualParams("cube", 1, ("adc.stuck=1",))
+        assert devices.parse_virtual(devices.url_of(cfg, k)) == devices.VirtualParams(
+            "cube", 1, ("adc.stuck=1",)
+        )
     with pytest.raises(UsageError, match="--fault only applies to a virtual rig"):
-        devices.select(RigConfig(servos=ServoConfig(port="/dev/ttyUSB0")), virtual=False, faults=("adc.mute",))
+        devices.select(
+            RigConfig(servos=ServoConfig(port="/dev/ttyUSB0")), virtual=False, faults=("adc.mute",)
+        )
     # faults join the config's own virtual:// devices
-    cfg = devices.select(RigConfig(adc=AdcConfig(port="virtual://?fault=adc.mute")), virtual=False,
-                         faults=("adc.stuck=1",))
+    cfg = devices.select(
+        RigConfig(adc=AdcConfig(port="virtual://?fault=adc.mute")),
+        virtual=False,
+        faults=("adc.stuck=1",),
+    )
     assert devices.parse_virtual(cfg.adc.port).faults == ("adc.mute", "adc.stuck=1")
 
 
 def test_virtual_devices_share_one_rig_and_must_agree():
-    cfg = RigConfig(servos=ServoConfig(port="virtual://cube"), adc=AdcConfig(port="virtual://sponge"))
+    cfg = RigConfig(
+        servos=ServoConfig(port="virtual://cube"), adc=AdcConfig(port="virtual://sponge")
+    )
     with pytest.raises(ConfigError, match="disagree on the object: cube, sponge"):
         with devices.served(cfg):
             pass
@@ -80,11 +100,16 @@ def test_served_names_no_rig_when_nothing_is_described():
 
 
 def test_served_points_virtual_devices_at_one_rig_and_leaves_the_rest():
-    cfg = RigConfig(servos=ServoConfig(port="virtual://?seed=2"), adc=AdcConfig(port="virtual://"),
-                    tekscan=TekscanConfig(host="tcp://10.1.2.3:5000"))
+    cfg = RigConfig(
+        servos=ServoConfig(port="virtual://?seed=2"),
+        adc=AdcConfig(port="virtual://"),
+        tekscan=TekscanConfig(host="tcp://10.1.2.3:5000"),
+    )
     with devices.served(cfg) as rig:
         assert rig.source == "virtual" and rig.notes["virtual_seed"] == 2
-        assert rig.config.servos.port.startswith("/dev/") and rig.config.adc.port.startswith("/dev/")
+        assert rig.config.servos.port.startswith("/dev/") and rig.config.adc.port.startswith(
+            "/dev/"
+        )
         assert rig.config.servos.port != rig.config.adc.port
         assert rig.config.tekscan.host == "tcp://10.1.2.3:5000"  # a real device stays as it was
         assert rig.available == {"servos", "adc", "tekscan"}
@@ -92,13 +117,13 @@ def test_served_points_virtual_devices_at_one_rig_and_leaves_the_rest():
 
 # -- a plugin scheme through the entry point group ---------------------------------------------
 
-PLUGIN = '''
+PLUGIN = """
 from haptic.drivers.potentiometer import PotentiometerBoard
 
 def make(kind, value, section, **options):
     # "labboard://PTY": the lab's own board name service, here just the pty behind it
     return PotentiometerBoard(value.split("://", 1)[1], rate_hz=section.rate_hz)
-'''
+"""
 
 
 def test_a_plugin_adds_a_scheme_through_its_entry_point(still_plant, tmp_path, monkeypatch):
@@ -106,7 +131,9 @@ def test_a_plugin_adds_a_scheme_through_its_entry_point(still_plant, tmp_path, m
     dist = tmp_path / "labboard_plugin-1.0.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: labboard-plugin\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text(f"[{devices.ENTRY_POINT_GROUP}]\nlabboard = labboard_plugin:make\n")
+    (dist / "entry_points.txt").write_text(
+        f"[{devices.ENTRY_POINT_GROUP}]\nlabboard = labboard_plugin:make\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(devices, "_registry", None)
     try:
@@ -125,6 +152,7 @@ def test_a_plugin_adds_a_scheme_through_its_entry_point(still_plant, tmp_path, m
 
 # -- haptic rig check over URLs ----------------------------------------------------------------
 
+
 def _write(tmp_path, text: str):
     p = tmp_path / "haptic.toml"
     p.write_text(text)
@@ -132,9 +160,14 @@ def _write(tmp_path, text: str):
 
 
 def test_rig_check_with_virtual_urls_for_every_device(no_config):
-    cfg = _write(no_config, '[servos]\nport = "virtual://sponge?seed=1"\n[adc]\nport = "virtual://"\n'
-                            '[tekscan]\nhost = "virtual://"\n')
-    res = CliRunner().invoke(cli, ["rig", "check", "--config", str(cfg), "--json", "--seconds", "0.5"])
+    cfg = _write(
+        no_config,
+        '[servos]\nport = "virtual://sponge?seed=1"\n[adc]\nport = "virtual://"\n'
+        '[tekscan]\nhost = "virtual://"\n',
+    )
+    res = CliRunner().invoke(
+        cli, ["rig", "check", "--config", str(cfg), "--json", "--seconds", "0.5"]
+    )
     out = json.loads(res.output)
     assert res.exit_code == 0, res.output
     assert out["ok"] and out["virtual"] is True
@@ -143,9 +176,14 @@ def test_rig_check_with_virtual_urls_for_every_device(no_config):
 
 
 def test_rig_check_fault_in_a_virtual_url_fails_that_check(no_config):
-    cfg = _write(no_config, '[servos]\nport = "virtual://"\n[adc]\nport = "virtual://?fault=adc.stuck=1"\n'
-                            '[tekscan]\nenabled = false\n')
-    res = CliRunner().invoke(cli, ["rig", "check", "--config", str(cfg), "--json", "--seconds", "0.5"])
+    cfg = _write(
+        no_config,
+        '[servos]\nport = "virtual://"\n[adc]\nport = "virtual://?fault=adc.stuck=1"\n'
+        "[tekscan]\nenabled = false\n",
+    )
+    res = CliRunner().invoke(
+        cli, ["rig", "check", "--config", str(cfg), "--json", "--seconds", "0.5"]
+    )
     out = json.loads(res.output)
     assert res.exit_code == 1 and out["faults"] == ["adc.stuck=1"]
     failed = [(c["device"], c["check"]) for c in out["checks"] if c["status"] == "fail"]
@@ -155,9 +193,14 @@ def test_rig_check_fault_in_a_virtual_url_fails_that_check(no_config):
 def test_rig_check_over_spy_shows_the_adc_traffic(still_plant, no_config):
     dump = no_config / "adc-traffic.txt"
     with VirtualAdcBoard(still_plant, seed=2) as vb:
-        cfg = _write(no_config, f'[servos]\nport = "virtual://"\n[adc]\nport = "spy://{vb.port}?file={dump}"\n'
-                                '[tekscan]\nenabled = false\n')
-        res = CliRunner().invoke(cli, ["rig", "check", "--config", str(cfg), "--seconds", "0.5", "--json"])
+        cfg = _write(
+            no_config,
+            f'[servos]\nport = "virtual://"\n[adc]\nport = "spy://{vb.port}?file={dump}"\n'
+            "[tekscan]\nenabled = false\n",
+        )
+        res = CliRunner().invoke(
+            cli, ["rig", "check", "--config", str(cfg), "--seconds", "0.5", "--json"]
+        )
     adc = [c for c in json.loads(res.output)["checks"] if c["device"] == "adc"]
     # the subject is the ADC board behind spy:// (the servo rows are the virtual rig's)
     assert len(adc) == 5 and all(c["status"] == "pass" for c in adc), adc
@@ -179,9 +222,14 @@ def test_rig_check_over_spy_dumps_to_stderr_without_a_file(still_plant, no_confi
 
 def test_device_option_overrides_one_device_of_the_config():
     base = RigConfig(servos=ServoConfig(port="/dev/ttyUSB0"), adc=AdcConfig(port="/dev/ttyACM0"))
-    cfg = devices.select(base, virtual=False, urls=("adc=spy:///dev/ttyACM0", "tekscan=tcp://10.0.0.5:47001"))
-    assert (cfg.servos.port, cfg.adc.port, cfg.tekscan.host) == ("/dev/ttyUSB0", "spy:///dev/ttyACM0",
-                                                                 "tcp://10.0.0.5:47001")
+    cfg = devices.select(
+        base, virtual=False, urls=("adc=spy:///dev/ttyACM0", "tekscan=tcp://10.0.0.5:47001")
+    )
+    assert (cfg.servos.port, cfg.adc.port, cfg.tekscan.host) == (
+        "/dev/ttyUSB0",
+        "spy:///dev/ttyACM0",
+        "tcp://10.0.0.5:47001",
+    )
     assert cfg.origins["adc.port"] == "--device"
     # after --virtual: the named device leaves the virtual rig, the others stay in it
     cfg = devices.select(base, virtual=True, urls=("servos=/dev/ttyUSB1",))
@@ -194,8 +242,19 @@ def test_device_option_overrides_one_device_of_the_config():
 def test_rig_check_device_option_over_spy(still_plant, no_config):
     dump = no_config / "traffic.txt"
     with VirtualAdcBoard(still_plant, seed=2) as vb:
-        res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--device", f"adc=spy://{vb.port}?file={dump}",
-                                       "--json", "--seconds", "0.4"])
+        res = CliRunner().invoke(
+            cli,
+            [
+                "rig",
+                "check",
+                "--virtual",
+                "--device",
+                f"adc=spy://{vb.port}?file={dump}",
+                "--json",
+                "--seconds",
+                "0.4",
+            ],
+        )
     out = json.loads(res.output)
     assert res.exit_code == 0, res.output
     assert [c for c in out["checks"] if c["device"] == "adc" and c["status"] == "fail"] == []

@@ -21,13 +21,30 @@ EMANUAL = [
     ("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D", 1, dp.INST_STATUS, "06 04 26", 0),
     ("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15", 1, dp.INST_READ, "84 00 04 00", None),
     ("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0", 1, dp.INST_STATUS, "A6 00 00 00", 0),
-    ("FF FF FD 00 01 09 00 03 74 00 00 02 00 00 CA 89", 1, dp.INST_WRITE, "74 00 00 02 00 00", None),
+    (
+        "FF FF FD 00 01 09 00 03 74 00 00 02 00 00 CA 89",
+        1,
+        dp.INST_WRITE,
+        "74 00 00 02 00 00",
+        None,
+    ),
     ("FF FF FD 00 01 04 00 55 00 A1 0C", 1, dp.INST_STATUS, "", 0),
     ("FF FF FD 00 01 03 00 08 2F 4E", 1, dp.INST_REBOOT, "", None),
-    ("FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA", 0xFE, dp.INST_SYNC_READ, "84 00 04 00 01 02", None),
+    (
+        "FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA",
+        0xFE,
+        dp.INST_SYNC_READ,
+        "84 00 04 00 01 02",
+        None,
+    ),
     ("FF FF FD 00 02 08 00 55 00 1F 08 00 00 BA BE", 2, dp.INST_STATUS, "1F 08 00 00", 0),
-    ("FF FF FD 00 FE 11 00 83 74 00 04 00 01 96 00 00 00 02 AA 00 00 00 82 87", 0xFE,
-     dp.INST_SYNC_WRITE, "74 00 04 00 01 96 00 00 00 02 AA 00 00 00", None),
+    (
+        "FF FF FD 00 FE 11 00 83 74 00 04 00 01 96 00 00 00 02 AA 00 00 00 82 87",
+        0xFE,
+        dp.INST_SYNC_WRITE,
+        "74 00 04 00 01 96 00 00 00 02 AA 00 00 00",
+        None,
+    ),
 ]
 
 
@@ -124,8 +141,15 @@ def test_fuzz_random_bytes_raise_only_packet_error(chunks):
 
 @settings(max_examples=200, deadline=None)
 @given(
-    st.lists(st.tuples(st.integers(0, 253), st.sampled_from([1, 2, 3, 0x55, 0x82, 0x83]), st.binary(max_size=40)),
-             min_size=1, max_size=5),
+    st.lists(
+        st.tuples(
+            st.integers(0, 253),
+            st.sampled_from([1, 2, 3, 0x55, 0x82, 0x83]),
+            st.binary(max_size=40),
+        ),
+        min_size=1,
+        max_size=5,
+    ),
     st.binary(max_size=20).filter(lambda b: 0xFF not in b),
     st.integers(1, 7),
 )
@@ -134,7 +158,7 @@ def test_fuzz_packets_survive_noise_and_any_chunking(packets, noise, chunk):
     parser = dp.PacketParser()
     got = []
     for k in range(0, len(stream), chunk):
-        parser.feed(stream[k:k + chunk])
+        parser.feed(stream[k : k + chunk])
         got += parser.packets()
     want = []
     for i, inst, params in packets:

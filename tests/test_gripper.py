@@ -52,8 +52,11 @@ def test_is_a_plant():
 
 
 def test_catalog_has_the_published_objects(lhf_dir):
-    folders = sorted(p.name.rstrip("_") for p in (lhf_dir / "Kinesthetic-Data").iterdir()
-                     if p.is_dir() and any(p.glob("*.mat")))
+    folders = sorted(
+        p.name.rstrip("_")
+        for p in (lhf_dir / "Kinesthetic-Data").iterdir()
+        if p.is_dir() and any(p.glob("*.mat"))
+    )
     assert len(folders) == 36
     assert sorted(PUBLISHED_NAMES) == folders
     assert "sponge" in CATALOG
@@ -68,11 +71,13 @@ def test_unknown_object_lists_the_catalog():
 def test_stiff_can_stops_earlier_than_soft_sponge():
     *_, can, prof_c, _ = run_ep("soda_can")
     *_, sponge, prof_s, _ = run_ep("sponge_rough")
+
     # travel of the actuated joints during the squeeze, from contact to the peak PWM
     def travel(rows, t, prof):
         ws, we = prof.squeeze_window_s
         i0, i1 = np.searchsorted(t, ws), np.searchsorted(t, we)
         return rows[i1, :2].mean() - rows[i0, :2].mean()
+
     _, _, t, *_ = run_ep("soda_can")
     assert travel(can, t, prof_c) < 0.5 * travel(sponge, t, prof_s)
     assert can[:, :2].max() < sponge[:, :2].max()
@@ -143,8 +148,12 @@ def _trajectory(name, seed):
 
 
 def test_brick_bags_confuse_each_other():
-    bags = ["constructable_green_brick", "constructable_red_brick", "constructable_yellow_brick",
-            "constructable_mixed_brick"]
+    bags = [
+        "constructable_green_brick",
+        "constructable_red_brick",
+        "constructable_yellow_brick",
+        "constructable_mixed_brick",
+    ]
     # the same pose (seed) for every object: what remains is what the objects themselves differ by
     traj = {name: _trajectory(name, 7) for name in bags + ["soda_can", "nut_m6", "sponge_tube"]}
     dist = lambda a, b: float(np.abs(traj[a] - traj[b]).mean())  # noqa: E731
@@ -166,8 +175,15 @@ def test_thread_safe_under_concurrent_calls():
         except Exception as exc:  # noqa: BLE001 - the test reports any failure
             errors.append(exc)
 
-    threads = [threading.Thread(target=hammer, args=(fn,)) for fn in (
-        lambda: g.command(0, 0.4, True), lambda: g.servo_state(1), g.distal_deg, g.tactile)]
+    threads = [
+        threading.Thread(target=hammer, args=(fn,))
+        for fn in (
+            lambda: g.command(0, 0.4, True),
+            lambda: g.servo_state(1),
+            g.distal_deg,
+            g.tactile,
+        )
+    ]
     for th in threads:
         th.start()
     for th in threads:

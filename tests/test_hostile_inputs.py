@@ -31,8 +31,13 @@ HAPTIC = [sys.executable, "-m", "haptic"]
 def results(tmp_path_factory):
     work = tmp_path_factory.mktemp("hostile") / "work"
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    proc = subprocess.run([sys.executable, str(Path(H.__file__)), str(work)], capture_output=True,
-                          text=True, timeout=1200, env={**os.environ, "COLUMNS": "200"})
+    proc = subprocess.run(
+        [sys.executable, str(Path(H.__file__)), str(work)],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+        env={**os.environ, "COLUMNS": "200"},
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     res = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -55,7 +60,9 @@ def _one_line_naming(r: dict, name: str) -> str:
 
 
 def test_memory_of_all_cases_together(results):
-    assert results["peak_rss_bytes"] is None or results["peak_rss_bytes"] < MAX_RSS_BYTES, results["peak_rss_bytes"]
+    assert results["peak_rss_bytes"] is None or results["peak_rss_bytes"] < MAX_RSS_BYTES, results[
+        "peak_rss_bytes"
+    ]
     assert not results["pwned"]
 
 
@@ -67,7 +74,9 @@ def test_bad_grasp_file(results, case):
     assert v["code"] == 1 and "Traceback" not in v["stdout"] + v["stderr"]
     finding = next(ln for ln in v["stdout"].splitlines() if ln.startswith(f"error {bad}: ["))
     code = finding.split("[", 1)[1].split("]", 1)[0]
-    for cmd in ("pack", "train", "evaluate", "predict") + (() if case in H.SHOW_READS else ("show",)):
+    for cmd in ("pack", "train", "evaluate", "predict") + (
+        () if case in H.SHOW_READS else ("show",)
+    ):
         line = _one_line_naming(r[cmd], bad)
         assert f"[{code}]" in line, (cmd, line, finding)  # the same words as validate's
     if case in H.SHOW_READS:
@@ -126,15 +135,23 @@ def _small_dataset(d: Path, n: int = 6) -> Path:
 def _limited(max_bytes: int):
     """RLIMIT_FSIZE in the child: a write past it fails with EFBIG (SIGXFSZ ignored), the
     same failing write(2) a full disk gives as ENOSPC."""
+
     def pre():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (max_bytes, max_bytes))
+
     return pre
 
 
 def _haptic(*args, preexec=None, cwd=None):
-    return subprocess.run([*HAPTIC, *map(str, args)], capture_output=True, text=True, timeout=300,
-                          preexec_fn=preexec, cwd=cwd)
+    return subprocess.run(
+        [*HAPTIC, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=preexec,
+        cwd=cwd,
+    )
 
 
 def _assert_write_failed(proc, path: Path):
@@ -158,8 +175,12 @@ def _tmpfs(path: Path, size: str) -> bool:
     if os.geteuid() != 0:
         return False
     path.mkdir()
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                          capture_output=True).returncode == 0
+    return (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True
+        ).returncode
+        == 0
+    )
 
 
 def test_full_disk_pack_show_and_report(tmp_path):
@@ -187,7 +208,10 @@ def test_read_only_folder(tmp_path):
     if os.geteuid() == 0:
         # root writes anywhere; a read-only bind is what a user without rights sees
         ro = tmp_path / "ro"
-        if not _tmpfs(ro, "1m") or subprocess.run(["mount", "-o", "remount,ro", str(ro)]).returncode:
+        if (
+            not _tmpfs(ro, "1m")
+            or subprocess.run(["mount", "-o", "remount,ro", str(ro)]).returncode
+        ):
             pytest.skip("cannot make a read-only mount")
     else:
         ro = tmp_path / "ro"
@@ -228,8 +252,9 @@ def test_clean_keeps_a_live_writers_temporaries_of_every_pattern(tmp_path):
     ds = _small_dataset(tmp_path / "ds", 1)
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                              capture_output=True, text=True).stdout.strip()
+        dead = subprocess.run(
+            [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+        ).stdout.strip()
         names = {
             f".tmp-ds.h5.{live.pid}.part": True,  # the old pack pattern
             f".tmp-ds.h5.{dead}.part": False,
@@ -272,10 +297,14 @@ def _lhf_tree(root: Path, datos2, frames2=None) -> Path:
     (root / "Tactile_Data_Norm" / "cube_").mkdir(parents=True)
     rng = np.random.default_rng(0)
     for n in range(1, 4):
-        scipy.io.savemat(root / "Kinesthetic-Data" / "cube_" / f"cube_{n}.mat",
-                         {"datos2": rng.uniform(0, 90, (4, 41))})
-        scipy.io.savemat(root / "Tactile_Data_Norm" / "cube_" / f"cube_{n}.mat",
-                         {"frames2": rng.uniform(0, 1, (50, 28, 21))})
+        scipy.io.savemat(
+            root / "Kinesthetic-Data" / "cube_" / f"cube_{n}.mat",
+            {"datos2": rng.uniform(0, 90, (4, 41))},
+        )
+        scipy.io.savemat(
+            root / "Tactile_Data_Norm" / "cube_" / f"cube_{n}.mat",
+            {"frames2": rng.uniform(0, 1, (50, 28, 21))},
+        )
     scipy.io.savemat(root / "Kinesthetic-Data" / "cube_" / "cube_4.mat", {"datos2": datos2})
     if frames2 is not None:
         scipy.io.savemat(root / "Tactile_Data_Norm" / "cube_" / "cube_4.mat", {"frames2": frames2})
@@ -305,9 +334,17 @@ def test_import_refuses_and_imports_nothing(tmp_path, what):
         assert not [p for p in dest.parent.iterdir() if p.name.startswith(".tmp-")]
 
 
-@pytest.mark.parametrize("resample_json", ['{"window_duration_s": "abc"}', '{"window_duration_s": 0}',
-                                           '{"window_duration_s": true}', '[1, 2]', '"text"',
-                                           '{"window_duration_s": 1e308}'])
+@pytest.mark.parametrize(
+    "resample_json",
+    [
+        '{"window_duration_s": "abc"}',
+        '{"window_duration_s": 0}',
+        '{"window_duration_s": true}',
+        "[1, 2]",
+        '"text"',
+        '{"window_duration_s": 1e308}',
+    ],
+)
 def test_show_with_a_strange_resample_json(tmp_path, resample_json):
     import h5py
     from click.testing import CliRunner
@@ -323,7 +360,9 @@ def test_show_with_a_strange_resample_json(tmp_path, resample_json):
     assert (tmp_path / "g.png").read_bytes()[:4] == b"\x89PNG"
 
 
-@pytest.mark.parametrize("value", ["9" * 5000, "-" + "9" * 5000, "0x" + "f" * 5000, "1e999", "9" * 300])
+@pytest.mark.parametrize(
+    "value", ["9" * 5000, "-" + "9" * 5000, "0x" + "f" * 5000, "1e999", "9" * 300]
+)
 def test_config_with_huge_numbers(tmp_path, value):
     from click.testing import CliRunner
 

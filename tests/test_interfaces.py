@@ -94,13 +94,17 @@ def test_tactile_source_real_driver(still_plant):
 
 
 def test_tactile_source_virtual_twin():
-    twin = devices.make("tekscan", RigConfig(tekscan=TekscanConfig(host="virtual://")), reconnect=False)
+    twin = devices.make(
+        "tekscan", RigConfig(tekscan=TekscanConfig(host="virtual://")), reconnect=False
+    )
     assert isinstance(twin, VirtualTekscanClient) and twin.reconnect is False
     _tekscan_round_trip(twin)
 
 
 def test_a_twin_that_fails_to_open_leaves_no_rig(monkeypatch):
-    twin = devices.make("adc", RigConfig(adc=AdcConfig(port="virtual://?fault=adc.mute", timeout_s=0.3)))
+    twin = devices.make(
+        "adc", RigConfig(adc=AdcConfig(port="virtual://?fault=adc.mute", timeout_s=0.3))
+    )
     from haptic.errors import AdcError
 
     with pytest.raises(AdcError, match="no reply"):

@@ -32,6 +32,10 @@ def test_servo_retries_are_logged(caplog):
                 bus.read_sample()
             retries = bus.stats.retries
     assert retries > 0
-    logged = [r for r in caplog.records if r.name == "haptic.drivers.dynamixel" and "retry" in r.getMessage()]
+    logged = [
+        r
+        for r in caplog.records
+        if r.name == "haptic.drivers.dynamixel" and "retry" in r.getMessage()
+    ]
     assert len(logged) == retries
     assert cfg.port in logged[0].getMessage()

@@ -23,7 +23,9 @@ from haptic.virtual.adc_board import VirtualAdcBoard
 from haptic.virtual.faults import parse_fault
 
 CAL_L = ChannelCalibration(counts_a=600.0, deg_a=0.0, counts_b=3400.0, deg_b=90.0)
-CAL_R = ChannelCalibration(counts_a=3500.0, deg_a=0.0, counts_b=700.0, deg_b=80.0)  # mounted reversed
+CAL_R = ChannelCalibration(
+    counts_a=3500.0, deg_a=0.0, counts_b=700.0, deg_b=80.0
+)  # mounted reversed
 
 
 class FixedPlant:
@@ -42,7 +44,9 @@ def board(*faults: str, **kwargs) -> VirtualAdcBoard:
 
 
 def driver(vb: VirtualAdcBoard, timeout_s: float = 0.5) -> PotentiometerBoard:
-    return PotentiometerBoard(vb.port, calibration=(CAL_L, CAL_R), rate_hz=500.0, timeout_s=timeout_s)
+    return PotentiometerBoard(
+        vb.port, calibration=(CAL_L, CAL_R), rate_hz=500.0, timeout_s=timeout_s
+    )
 
 
 def test_calibration_is_one_function_both_ways():
@@ -92,7 +96,9 @@ def test_garbage_and_crc_faults_are_counted_and_survived():
     assert s.crc_errors > 0 and s.garbage_bytes > 0 and s.resyncs > 0
     # A frame that fails its CRC is a gap in the sequence: the driver counts it as dropped.
     assert s.dropped >= s.crc_errors * 0.8
-    np.testing.assert_allclose(np.stack([x.angle_deg for x in samples]).mean(axis=0), [30, 50], atol=0.3)
+    np.testing.assert_allclose(
+        np.stack([x.angle_deg for x in samples]).mean(axis=0), [30, 50], atol=0.3
+    )
 
 
 def test_gap_fault_counts_dropped_frames_exactly():
@@ -149,8 +155,10 @@ def test_mute_board_gives_the_identify_timeout():
         adc = driver(vb, timeout_s=0.3)
         with pytest.raises(AdcError) as exc:
             adc.open()
-    assert str(exc.value) == (f"no reply from the ADC board on {vb.port} within 0.3 s: "
-                              "check the USB cable and that the firmware is flashed")
+    assert str(exc.value) == (
+        f"no reply from the ADC board on {vb.port} within 0.3 s: "
+        "check the USB cable and that the firmware is flashed"
+    )
 
 
 def test_rate_out_of_range_is_refused():
@@ -196,7 +204,9 @@ def test_no_such_port():
 
 def test_permission_denied_names_the_dialout_group(monkeypatch):
     def denied(*args, **kwargs):
-        raise serial.SerialException(errno.EACCES, "could not open port /dev/ttyACM0: [Errno 13] Permission denied")
+        raise serial.SerialException(
+            errno.EACCES, "could not open port /dev/ttyACM0: [Errno 13] Permission denied"
+        )
 
     monkeypatch.setattr(serial, "Serial", denied)
     with pytest.raises(AdcError, match="permission denied") as exc:

@@ -31,7 +31,13 @@ def test_triangle_shape_and_phases():
     assert np.all(np.diff(pwm[down]) < 0)
     assert p.pwm_at(2.0) == pytest.approx(0.3)
     assert p.pwm_at(5.0) == pytest.approx(0.3)
-    assert [p.phase_at(x) for x in (0.5, 1.5, 3.5, 4.5, 7.0)] == ["approach", "up", "hold", "down", "done"]
+    assert [p.phase_at(x) for x in (0.5, 1.5, 3.5, 4.5, 7.0)] == [
+        "approach",
+        "up",
+        "hold",
+        "down",
+        "done",
+    ]
     assert p.squeeze_window_s == (1.0, 4.0)
 
 

@@ -13,10 +13,19 @@ from haptic.grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStre
 def _commands(t0=100.0, approach=0.5, ramp=2.0, hold=0.5, hz=100.0, lo=0.05, hi=0.9):
     t = t0 + np.arange(0, approach + 2 * ramp + hold, 1 / hz)
     rel = t - t0
-    p = np.where(rel < approach, lo,
-                 np.where(rel < approach + ramp, lo + (hi - lo) * (rel - approach) / ramp,
-                          np.where(rel < approach + ramp + hold, hi,
-                                   hi - (hi - lo) * (rel - approach - ramp - hold) / ramp)))
+    p = np.where(
+        rel < approach,
+        lo,
+        np.where(
+            rel < approach + ramp,
+            lo + (hi - lo) * (rel - approach) / ramp,
+            np.where(
+                rel < approach + ramp + hold,
+                hi,
+                hi - (hi - lo) * (rel - approach - ramp - hold) / ramp,
+            ),
+        ),
+    )
     p = np.clip(p, lo, hi)
     return PwmCommandStream(t_s=t, pwm_frac=np.stack([p, p], 1).astype(np.float32))
 
@@ -25,19 +34,30 @@ def _streams(cmd, rng, *, pot_jitter_s=0.0):
     t = cmd.t_s
     n = t.size
     ang = np.linspace(10, 70, n)
-    servos = ServoStream(t_s=t.copy(), seq=np.arange(n), position_deg=np.stack([ang, ang + 1], 1).astype(np.float32),
-                         pwm_frac=cmd.pwm_frac.copy(), load_frac=np.zeros((n, 2), np.float32))
+    servos = ServoStream(
+        t_s=t.copy(),
+        seq=np.arange(n),
+        position_deg=np.stack([ang, ang + 1], 1).astype(np.float32),
+        pwm_frac=cmd.pwm_frac.copy(),
+        load_frac=np.zeros((n, 2), np.float32),
+    )
     tp = np.arange(t[0], t[-1], 1 / 200.0)
     dev_us = ((tp - tp[0]) * 1e6).astype(np.int64) + 123456
     host = tp + 0.001 + (rng.uniform(0, pot_jitter_s, tp.size) if pot_jitter_s else 0.0)
     pa = 2.0 * (tp - t[0])  # deg, linear in true sample time
-    pots = PotentiometerStream(t_s=host, t_device_us=dev_us, seq=np.arange(tp.size),
-                               counts=np.zeros((tp.size, 2), np.uint16),
-                               angle_deg=np.stack([pa, pa + 5], 1).astype(np.float32))
+    pots = PotentiometerStream(
+        t_s=host,
+        t_device_us=dev_us,
+        seq=np.arange(tp.size),
+        counts=np.zeros((tp.size, 2), np.uint16),
+        angle_deg=np.stack([pa, pa + 5], 1).astype(np.float32),
+    )
     tf = np.arange(t[0], t[-1], 1 / 30.0)
     frames = np.zeros((tf.size, 28, 50), np.uint8)
     frames[:, 10, 20] = np.linspace(0, 200, tf.size).astype(np.uint8)
-    tac = TactileStream(t_s=tf + 0.002, t_device_s=tf - tf[0], seq=np.arange(tf.size), frames=frames)
+    tac = TactileStream(
+        t_s=tf + 0.002, t_device_s=tf - tf[0], seq=np.arange(tf.size), frames=frames
+    )
     return servos, pots, tac
 
 
@@ -68,6 +88,7 @@ def test_shapes_and_values():
     assert np.all(np.diff(col) >= 0) and col[-1] > col[0]
     assert r.tactile[:, 0, 0].max() == 0
     import json
+
     json.dumps(r.params)
 
 
@@ -97,7 +118,13 @@ def test_stream_that_stops_early_is_an_error():
     cmd = _commands()
     servos, pots, tac = _streams(cmd, rng)
     keep = pots.t_s < cmd.t_s[0] + 1.5  # stopped in the middle of the ramp
-    short = PotentiometerStream(pots.t_s[keep], pots.t_device_us[keep], pots.seq[keep], pots.counts[keep], pots.angle_deg[keep])
+    short = PotentiometerStream(
+        pots.t_s[keep],
+        pots.t_device_us[keep],
+        pots.seq[keep],
+        pots.counts[keep],
+        pots.angle_deg[keep],
+    )
     with pytest.raises(AcquisitionError, match="potentiometer"):
         resample_streams(servos=servos, potentiometers=short, tactile=tac, commands=cmd)
 
@@ -111,10 +138,22 @@ def test_resample_grasp_reproduces_stored_arrays():
     rng = np.random.default_rng(4)
     cmd = _commands()
     servos, pots, tac = _streams(cmd, rng, pot_jitter_s=0.003)
-    r = resample_streams(servos=servos, potentiometers=pots, tactile=tac, commands=cmd, kinesthetic_steps=11)
-    g = Grasp(label="x", uuid="u", source="virtual", started_utc="2026-01-01T00:00:00Z",
-              kinesthetic=r.kinesthetic, tactile=r.tactile, commands=cmd, servos=servos,
-              potentiometers=pots, tactile_raw=tac, resample=r.params)
+    r = resample_streams(
+        servos=servos, potentiometers=pots, tactile=tac, commands=cmd, kinesthetic_steps=11
+    )
+    g = Grasp(
+        label="x",
+        uuid="u",
+        source="virtual",
+        started_utc="2026-01-01T00:00:00Z",
+        kinesthetic=r.kinesthetic,
+        tactile=r.tactile,
+        commands=cmd,
+        servos=servos,
+        potentiometers=pots,
+        tactile_raw=tac,
+        resample=r.params,
+    )
     again = resample_grasp(g)
     assert again.kinesthetic.shape == (11, 4)
     np.testing.assert_array_equal(again.kinesthetic, r.kinesthetic)

@@ -22,7 +22,9 @@ class FixedPlant:
         return (20.0, 35.0)
 
 
-def adc_results(*faults: str, stream_s: float = 0.4, timeout_s: float = 5.0) -> list[rc.CheckResult]:
+def adc_results(
+    *faults: str, stream_s: float = 0.4, timeout_s: float = 5.0
+) -> list[rc.CheckResult]:
     # timeout_s: long, so that a board thread descheduled on a busy machine is not a stall;
     # the stall test sets its own
     with VirtualAdcBoard(FixedPlant(), faults=[parse_fault(f) for f in faults], seed=3) as vb:
@@ -102,11 +104,19 @@ def test_not_served_devices_are_warned_not_checked():
     assert [(r.check, r.status) for r in tek] == [("served", rc.WARN)]
 
 
-@pytest.mark.parametrize("volts,temp,hw,expect", [
-    (11.1, 31.0, 0, {"input voltage": "pass", "temperature": "pass", "hardware error": "pass"}),
-    (8.0, 65.0, 0, {"input voltage": "warn", "temperature": "warn"}),
-    (5.9, 71.0, 0x20, {"input voltage": "fail", "temperature": "fail", "hardware error": "fail"}),
-])
+@pytest.mark.parametrize(
+    "volts,temp,hw,expect",
+    [
+        (11.1, 31.0, 0, {"input voltage": "pass", "temperature": "pass", "hardware error": "pass"}),
+        (8.0, 65.0, 0, {"input voltage": "warn", "temperature": "warn"}),
+        (
+            5.9,
+            71.0,
+            0x20,
+            {"input voltage": "fail", "temperature": "fail", "hardware error": "fail"},
+        ),
+    ],
+)
 def test_servo_thresholds(volts, temp, hw, expect):
     from haptic.drivers import dxl_registers as reg
 
@@ -120,7 +130,13 @@ def test_servo_thresholds(volts, temp, hw, expect):
 
 def test_result_json_shape():
     r = rc.CheckResult("adc", "rate", rc.WARN, "150 Hz", "do this")
-    assert r.to_dict() == {"device": "adc", "check": "rate", "status": "warn", "value": "150 Hz", "hint": "do this"}
+    assert r.to_dict() == {
+        "device": "adc",
+        "check": "rate",
+        "status": "warn",
+        "value": "150 Hz",
+        "hint": "do this",
+    }
 
 
 # -- the command -----------------------------------------------------------------------------
@@ -148,15 +164,22 @@ def test_virtual_rig_passes(no_config):
     assert all(set(c) == {"device", "check", "status", "value", "hint"} for c in out["checks"])
 
 
-@pytest.mark.parametrize("fault,device,check,words", [
-    ("adc.stuck=1", "adc", "theta_2r (A1)", "stuck at the rail"),
-    ("servos.stall", "servo 1", "ping", "no reply in time from virtual servo 1"),
-])
+@pytest.mark.parametrize(
+    "fault,device,check,words",
+    [
+        ("adc.stuck=1", "adc", "theta_2r (A1)", "stuck at the rail"),
+        ("servos.stall", "servo 1", "ping", "no reply in time from virtual servo 1"),
+    ],
+)
 def test_virtual_rig_with_a_fault_fails_naming_it(no_config, fault, device, check, words):
-    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", fault, "--seconds", "0.5"])
+    res = CliRunner().invoke(
+        cli, ["rig", "check", "--virtual", "--fault", fault, "--seconds", "0.5"]
+    )
     assert res.exit_code == 1
     assert words in res.output
-    res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", fault, "--json", "--seconds", "0.5"])
+    res = CliRunner().invoke(
+        cli, ["rig", "check", "--virtual", "--fault", fault, "--json", "--seconds", "0.5"]
+    )
     out = json.loads(res.output)
     assert out["ok"] is False and out["faults"] == [fault]
     failed = [(c["device"], c["check"]) for c in out["checks"] if c["status"] == "fail"]
@@ -207,7 +230,9 @@ def test_tekscan_dead_column_in_a_contact_is_found():
     checks = by_check(tekscan_results(PressedPlant(dead_col=20)))
     assert checks["connect"].status == rc.PASS
     assert checks["dead sensels"].status == rc.WARN
-    assert checks["dead sensels"].value.startswith("11 at 0 inside a contact")  # rows 5..15 of column 20
+    assert checks["dead sensels"].value.startswith(
+        "11 at 0 inside a contact"
+    )  # rows 5..15 of column 20
     assert checks["saturated sensels"].status == rc.PASS
 
 
@@ -220,8 +245,15 @@ def test_tekscan_saturated_sensels_fail():
 
 def test_tekscan_resting_noise_is_not_judged_dead():
     rng = np.random.default_rng(0)
-    frames = [Frame(i, i * 0.01, np.where(rng.random((28, 50)) < 0.2, rng.integers(4, 30, (28, 50)), 0).astype(float),
-                    np.ones((28, 50), bool)) for i in range(50)]
+    frames = [
+        Frame(
+            i,
+            i * 0.01,
+            np.where(rng.random((28, 50)) < 0.2, rng.integers(4, 30, (28, 50)), 0).astype(float),
+            np.ones((28, 50), bool),
+        )
+        for i in range(50)
+    ]
     assert rc._dead_in_contact(frames) == (0, 0)
 
 
@@ -235,7 +267,10 @@ def test_an_unloaded_sensors_fixed_pattern_is_no_contact_for_any_seed():
 
     for seed in range(120):
         plant = VirtualGripper("sponge", seed=seed)
-        frames = [Frame(i, i * 0.01, plant.tactile().astype(float), np.ones((28, 50), bool)) for i in range(10)]
+        frames = [
+            Frame(i, i * 0.01, plant.tactile().astype(float), np.ones((28, 50), bool))
+            for i in range(10)
+        ]
         assert rc._dead_in_contact(frames) == (0, 0), seed
 
 
@@ -244,17 +279,35 @@ def test_rig_check_tekscan_is_not_spurious_on_the_virtual_rig(seed):
     from haptic.virtual.gripper import VirtualGripper
 
     checks = by_check(tekscan_results(VirtualGripper("sponge", seed=seed)))
-    assert checks["dead sensels"].status == rc.PASS and checks["dead sensels"].value.startswith("not judged")
+    assert checks["dead sensels"].status == rc.PASS and checks["dead sensels"].value.startswith(
+        "not judged"
+    )
 
 
 def test_rig_check_with_adc_stuck_warns_of_nothing_on_the_tekscan():
     for seed in SPECKLE_SEEDS[:2]:
-        res = CliRunner().invoke(cli, ["rig", "check", "--virtual", "--fault", "adc.stuck=1", "--seed", str(seed),
-                                       "--seconds", "0.5", "--json"])
+        res = CliRunner().invoke(
+            cli,
+            [
+                "rig",
+                "check",
+                "--virtual",
+                "--fault",
+                "adc.stuck=1",
+                "--seed",
+                str(seed),
+                "--seconds",
+                "0.5",
+                "--json",
+            ],
+        )
         out = json.loads(res.stdout)
         assert res.exit_code == 1 and out["seed"] == seed  # the stuck channel fails the check ...
         tek = {c["check"]: c["status"] for c in out["checks"] if c["device"] == "tekscan"}
-        assert tek["dead sensels"] == "pass" and "warn" not in tek.values(), (seed, tek)  # ... and only it
+        assert tek["dead sensels"] == "pass" and "warn" not in tek.values(), (
+            seed,
+            tek,
+        )  # ... and only it
         assert any(c["device"] == "adc" and c["status"] == "fail" for c in out["checks"])
 
 

@@ -22,9 +22,15 @@ from haptic.virtual.simple_plant import SimpleMotorPlant
 def _start(*args: str) -> tuple[subprocess.Popen, dict]:
     # no stray $HAPTIC_CONFIG of the developer's: the defaults, or --config, decide the ids
     env = {k: v for k, v in os.environ.items() if k != "HAPTIC_CONFIG"}
-    proc = subprocess.Popen([sys.executable, "-m", "haptic", "rig", "virtual", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    r, _, _ = select.select([proc.stdout], [], [], 120)  # a hang bound: a busy machine starts it slowly
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "rig", "virtual", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    r, _, _ = select.select(
+        [proc.stdout], [], [], 120
+    )  # a hang bound: a busy machine starts it slowly
     assert r, "no endpoints line within 120 s"
     line = proc.stdout.readline()
     assert line, proc.stderr.read().decode()
@@ -70,8 +76,12 @@ def test_sdk_only_program_pings_configures_and_sync_reads_the_virtual_rig():
     try:
         assert endpoints["servos"]["ids"] == [1, 2] and endpoints["servos"]["baudrate"] == 1_000_000
         assert os.path.exists(endpoints["servos"]["port"])
-        done = subprocess.run([sys.executable, "-c", SDK_ONLY, json.dumps(endpoints)],
-                              capture_output=True, text=True, timeout=60)
+        done = subprocess.run(
+            [sys.executable, "-c", SDK_ONLY, json.dumps(endpoints)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert done.returncode == 0, done.stderr
         got = json.loads(done.stdout)
         assert got["models"] == {"1": 1060, "2": 1060}
@@ -113,12 +123,20 @@ def test_simple_plant_option():
 
 
 def test_bad_fault_spec_is_a_one_line_usage_error():
-    done = subprocess.run([sys.executable, "-m", "haptic", "rig", "virtual", "--fault", "servos.melt=1"],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "haptic", "rig", "virtual", "--fault", "servos.melt=1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 2
     assert done.stdout == ""
     lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "unknown fault servos.melt" in lines[0] and "servos.drop_reply" in lines[0]
+    assert (
+        len(lines) == 1
+        and "unknown fault servos.melt" in lines[0]
+        and "servos.drop_reply" in lines[0]
+    )
 
 
 def test_virtual_rig_config_points_at_the_endpoints():

@@ -50,12 +50,19 @@ class StandaloneRig:
     """``haptic rig virtual`` in its own process, as a technician starts it."""
 
     def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(HAPTIC + ["rig", "virtual", *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+        self.proc = subprocess.Popen(
+            HAPTIC + ["rig", "virtual", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            start_new_session=True,
+        )
         line = self.proc.stdout.readline()
         assert line, "haptic rig virtual printed no endpoints"
         self.endpoints = json.loads(line)
-        self.config = with_overrides(RigConfig(), "virtual rig", **_endpoints_overrides(self.endpoints))
+        self.config = with_overrides(
+            RigConfig(), "virtual rig", **_endpoints_overrides(self.endpoints)
+        )
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -79,14 +86,33 @@ def standalone(tmp_path_factory):
 
 def _collect_until_mid_ep(cfg_file: Path, out: Path) -> subprocess.Popen:
     """``collect --grasps 1 --ep-seconds 30`` (the issue's command), returned mid-EP."""
-    proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--config", str(cfg_file), "--grasps", "1",
-                                      "--ep-seconds", "30", "--yes", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        HAPTIC
+        + [
+            "collect",
+            "--object",
+            "sponge",
+            "--config",
+            str(cfg_file),
+            "--grasps",
+            "1",
+            "--ep-seconds",
+            "30",
+            "--yes",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     lines = []
     while True:  # the line each grasp prints as it begins (no terminal: no live view)
         line = proc.stdout.readline()
         if not line:
-            raise AssertionError(f"collect ended before its EP: {''.join(lines)}{proc.stderr.read()}")
+            raise AssertionError(
+                f"collect ended before its EP: {''.join(lines)}{proc.stderr.read()}"
+            )
         lines.append(line)
         if "recording (30 s EP)" in line:
             break
@@ -99,7 +125,9 @@ def _collect_until_mid_ep(cfg_file: Path, out: Path) -> subprocess.Popen:
 STOP_SIGNALS = [signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2, signal.SIGTERM]
 
 
-@pytest.mark.parametrize("sig", STOP_SIGNALS + [signal.SIGINT], ids=lambda s: signal.Signals(s).name)
+@pytest.mark.parametrize(
+    "sig", STOP_SIGNALS + [signal.SIGINT], ids=lambda s: signal.Signals(s).name
+)
 def test_stop_signal_mid_ep_turns_torque_off_and_exits_clearly(standalone, tmp_path, sig):
     rig, cfg_file = standalone
     out = tmp_path / "D"
@@ -174,7 +202,9 @@ def bridge():
     made = []
 
     def make(*faults: str) -> VirtualTekscanBridge:
-        b = VirtualTekscanBridge(_TactilePlant(), [parse_fault(f) for f in faults], frame_rate_hz=200.0, seed=7)
+        b = VirtualTekscanBridge(
+            _TactilePlant(), [parse_fault(f) for f in faults], frame_rate_hz=200.0, seed=7
+        )
         b.start()
         made.append(b)
         return b
@@ -210,7 +240,7 @@ def test_bridge_client_times_out_under_a_flood_of_bad_crc_frames():
         c = tb.TekscanBridgeClient(e["host"], e["port"], timeout_s=0.5, reconnect=False)
         c.open()
         try:
-            _, err = _in_thread(lambda: c.read(10 ** 9))  # frames for 0.2 s, then garbage forever
+            _, err = _in_thread(lambda: c.read(10**9))  # frames for 0.2 s, then garbage forever
         finally:
             c.close()
     assert isinstance(err, TekscanError) and "no frame" in str(err), err
@@ -246,7 +276,7 @@ def test_reconnects_back_off_against_a_bridge_that_hangs_up(bridge):
     assert isinstance(err, TekscanError), err
     # attempts k = 1, 2, ... start no earlier than MIN * (2**k - 1) after the drop
     bound = 1
-    while tb.RECONNECT_BACKOFF_MIN_S * (2 ** bound - 1) <= timeout_s + tb.RECONNECT_BACKOFF_MAX_S:
+    while tb.RECONNECT_BACKOFF_MIN_S * (2**bound - 1) <= timeout_s + tb.RECONNECT_BACKOFF_MAX_S:
         bound += 1
     assert c.stats.reconnect_attempts <= bound
     assert b.accepted <= bound + 1
@@ -292,7 +322,7 @@ def test_adc_ack_flood_keeps_a_bounded_queue_and_the_stream_times_out():
         drv.open()
         try:
             drv.start()
-            _, err = _in_thread(lambda: drv.read(10 ** 9))
+            _, err = _in_thread(lambda: drv.read(10**9))
             assert isinstance(err, AdcError) and "no valid frame" in str(err), err
             assert vb.acks_flooded > 10 * proto.MAX_QUEUED_MESSAGES
             assert len(drv._decoder.messages) <= proto.MAX_QUEUED_MESSAGES
@@ -321,7 +351,9 @@ def test_a_flooding_bridge_cannot_hold_the_ep_past_its_end(timeout_s):
     assert torque == [0, 0]
     assert corrupt > 100  # the flood reached the client
     if timeout_s < profile.duration_s:
-        assert isinstance(err, GraspAborted) and err.cause == "tekscan" and "no frame" in str(err), err
+        assert (
+            isinstance(err, GraspAborted) and err.cause == "tekscan" and "no frame" in str(err)
+        ), err
     else:
         assert err is None or (isinstance(err, GraspAborted) and err.cause != "tekscan"), err
         if err is None:
@@ -353,7 +385,9 @@ def test_ep_session_arms_the_bus_watchdog_and_disarms_it_after(simple_rig):
 
     with _servo_bus(simple_rig) as bus:
         with bus.ep_session():
-            assert [bus.read_register(i, reg.BUS_WATCHDOG) for i in bus.ids] == [EP_BUS_WATCHDOG] * 2
+            assert [bus.read_register(i, reg.BUS_WATCHDOG) for i in bus.ids] == [
+                EP_BUS_WATCHDOG
+            ] * 2
             assert [bus.read_register(i, reg.TORQUE_ENABLE) for i in bus.ids] == [1, 1]
         assert [bus.read_register(i, reg.BUS_WATCHDOG) for i in bus.ids] == [0, 0]
         assert [bus.read_register(i, reg.TORQUE_ENABLE) for i in bus.ids] == [0, 0]
@@ -363,7 +397,9 @@ def test_a_host_stall_mid_ep_trips_the_watchdog_and_the_driver_says_so(simple_ri
     from haptic.errors import ServoWatchdogError
 
     with _servo_bus(simple_rig) as bus:
-        with pytest.raises(ServoWatchdogError, match=r"Bus Watchdog saw no instruction for more than 100 ms"):
+        with pytest.raises(
+            ServoWatchdogError, match=r"Bus Watchdog saw no instruction for more than 100 ms"
+        ):
             with bus.ep_session():
                 bus.write_pwm((0.3, 0.3))
                 time.sleep(0.5)  # the host sends nothing: as a stalled loop would
@@ -381,7 +417,9 @@ def test_noise_on_the_bus_does_not_feed_the_watchdog(simple_rig):
     assert port.openPort()
     ph = PacketHandler(2.0)
     try:
-        assert ph.write1ByteTxRx(port, 1, reg.OPERATING_MODE.address, reg.OPERATING_MODE_PWM)[1] == 0
+        assert (
+            ph.write1ByteTxRx(port, 1, reg.OPERATING_MODE.address, reg.OPERATING_MODE_PWM)[1] == 0
+        )
         assert ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 0)[1] == 0
         assert ph.write2ByteTxRx(port, 1, reg.GOAL_PWM.address, 100)[1] == 0
         assert ph.write1ByteTxRx(port, 1, reg.BUS_WATCHDOG.address, 5)[1] == 0

@@ -60,7 +60,9 @@ def test_open_identifies_both_servos(rig):
 def test_from_config_needs_a_port():
     with pytest.raises(ConfigError, match="servos.port"):
         ServoBus.from_config(ServoConfig())
-    bus = ServoBus.from_config(ServoConfig(port="/dev/ttyUSB7", left_id=3, right_id=4, pwm_limit=500))
+    bus = ServoBus.from_config(
+        ServoConfig(port="/dev/ttyUSB7", left_id=3, right_id=4, pwm_limit=500)
+    )
     assert (bus.port_name, bus.ids, bus.pwm_limit) == ("/dev/ttyUSB7", (3, 4), 500)
 
 
@@ -83,10 +85,17 @@ def test_open_error_mapping_of_pyserial_exceptions():
     import serial
 
     bus = ServoBus("/dev/ttyUSB0")
-    err = bus._open_error(serial.SerialException(
-        13, "could not open port /dev/ttyUSB0: [Errno 13] Permission denied: '/dev/ttyUSB0'"))
+    err = bus._open_error(
+        serial.SerialException(
+            13, "could not open port /dev/ttyUSB0: [Errno 13] Permission denied: '/dev/ttyUSB0'"
+        )
+    )
     assert "permission denied opening /dev/ttyUSB0" in str(err) and "dialout" in str(err)
-    err = bus._open_error(serial.SerialException(16, "could not open port /dev/ttyUSB0: [Errno 16] Device or resource busy"))
+    err = bus._open_error(
+        serial.SerialException(
+            16, "could not open port /dev/ttyUSB0: [Errno 16] Device or resource busy"
+        )
+    )
     assert "in use" in str(err)
 
 
@@ -96,7 +105,9 @@ def test_unknown_id_is_no_reply_naming_port_id_and_baud(rig):
     bus = ServoBus(port, ids=(1, 5), retries=1, virtual=False)
     with pytest.raises(ServoCommunicationError) as exc:
         bus.open()
-    assert str(exc.value).startswith(f"no reply from servo 5 on {port}: check power, baud rate (1000000) and id")
+    assert str(exc.value).startswith(
+        f"no reply from servo 5 on {port}: check power, baud rate (1000000) and id"
+    )
     assert exc.value.servo_id == 5
     assert bus.stats.rx_timeouts == 2 and bus.stats.retries == 1
 
@@ -108,7 +119,9 @@ def test_a_virtual_bus_is_recognised_and_its_failure_says_so(rig):
     with pytest.raises(ServoCommunicationError) as exc:
         bus.open()
     msg = str(exc.value)
-    assert bus.virtual and msg.startswith(f"no reply in time from virtual servo 5 on {port} (the virtual rig")
+    assert bus.virtual and msg.startswith(
+        f"no reply in time from virtual servo 5 on {port} (the virtual rig"
+    )
     assert "overloaded" in msg and "servos.retries" in msg and "check power" not in msg
     # each try waited the virtual floor, not the SDK's 34 ms
     assert f"2 tries of {dynamixel.VIRTUAL_PACKET_TIMEOUT_MS:g} ms at least" in msg
@@ -197,7 +210,9 @@ def test_sigterm_inside_ep_session_leaves_torque_off(rig):
                 bus.write_pwm((0.6, 0.6))
                 bus.read_sample()
     """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     try:
         assert proc.stdout.readline().strip() == b"running", proc.stderr.read().decode()
         time.sleep(0.2)
@@ -231,7 +246,9 @@ def test_latency_timer_above_1ms_warns_how_to_fix(rig, tmp_path, monkeypatch):
 
 def test_wrong_model_is_refused():
     with VirtualRig(faults=["servos.model=1200"], plant="simple") as rig:
-        with pytest.raises(ServoError, match=r"servo 1 .* model number 1200, not an XL430-W250 \(1060\)"):
+        with pytest.raises(
+            ServoError, match=r"servo 1 .* model number 1200, not an XL430-W250 \(1060\)"
+        ):
             _bus(rig).open()
 
 
@@ -277,7 +294,9 @@ def test_overload_gives_torque_off_reboot_and_a_hardware_error():
         with _bus(rig) as bus:
             with pytest.raises(ServoHardwareError) as exc:
                 with bus.ep_session():
-                    deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
+                    deadline = (
+                        time.monotonic() + 60
+                    )  # until the fault hits; a bound for a hang only
                     while time.monotonic() < deadline:
                         bus.write_pwm((0.2, 0.2))
                         bus.read_sample()
@@ -314,9 +333,13 @@ def test_stalled_bus_is_a_communication_error_and_close_never_raises():
 def test_one_stalled_servo_is_named():
     with VirtualRig(faults=["servos.stall=2@0.2"], plant="simple") as rig:
         with _bus(rig, retries=1) as bus:
-            with pytest.raises(ServoCommunicationError, match="no reply in time from virtual servo 2") as exc:
+            with pytest.raises(
+                ServoCommunicationError, match="no reply in time from virtual servo 2"
+            ) as exc:
                 with bus.ep_session():
-                    deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
+                    deadline = (
+                        time.monotonic() + 60
+                    )  # until the fault hits; a bound for a hang only
                     while time.monotonic() < deadline:
                         bus.write_pwm((0.1, 0.1))
                         bus.read_sample()

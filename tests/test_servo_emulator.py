@@ -51,7 +51,9 @@ def sdk(rig):
         _wait_booted(port, ph, i)
     for i in (1, 2):
         # EEPROM survives REBOOT: put back what other tests changed
-        assert ph.write1ByteTxRx(port, i, reg.OPERATING_MODE.address, reg.OPERATING_MODE_POSITION) == (0, 0)
+        assert ph.write1ByteTxRx(
+            port, i, reg.OPERATING_MODE.address, reg.OPERATING_MODE_POSITION
+        ) == (0, 0)
         assert ph.write2ByteTxRx(port, i, reg.PWM_LIMIT.address, 885) == (0, 0)
         assert ph.write1ByteTxRx(port, i, reg.RETURN_DELAY_TIME.address, 250) == (0, 0)
     yield port, ph
@@ -81,7 +83,10 @@ def test_broadcast_ping_finds_both(sdk):
 def test_pwm_set_up_and_sync_write_read_move_the_fingers(sdk):
     port, ph = sdk
     for i in (1, 2):
-        assert ph.write1ByteTxRx(port, i, reg.OPERATING_MODE.address, reg.OPERATING_MODE_PWM) == (0, 0)
+        assert ph.write1ByteTxRx(port, i, reg.OPERATING_MODE.address, reg.OPERATING_MODE_PWM) == (
+            0,
+            0,
+        )
         # the mode write reset Goal PWM to the PWM Limit: it must go to 0 before torque on
         assert ph.read2ByteTxRx(port, i, reg.GOAL_PWM.address)[0] == 885
         assert ph.write2ByteTxRx(port, i, reg.GOAL_PWM.address, 0) == (0, 0)
@@ -99,7 +104,9 @@ def test_pwm_set_up_and_sync_write_read_move_the_fingers(sdk):
     positions = []
     for _ in range(20):
         assert gsr.txRxPacket() == COMM_SUCCESS
-        positions.append(reg.PRESENT_POSITION.decode(gsr.getData(1, reg.PRESENT_POSITION.address, 4)))
+        positions.append(
+            reg.PRESENT_POSITION.decode(gsr.getData(1, reg.PRESENT_POSITION.address, 4))
+        )
         time.sleep(0.01)
     assert reg.PRESENT_PWM.decode(gsr.getData(1, reg.PRESENT_PWM.address, 2)) == 40
     assert reg.PRESENT_PWM.decode(gsr.getData(2, reg.PRESENT_PWM.address, 2)) == -200  # signed
@@ -125,10 +132,14 @@ def test_goal_pwm_above_the_limit_is_a_data_limit_error(sdk):
     port, ph = sdk
     assert ph.write2ByteTxRx(port, 2, reg.PWM_LIMIT.address, 400) == (0, 0)
     assert ph.write2ByteTxRx(port, 2, reg.GOAL_PWM.address, 401)[1] == reg.ERR_DATA_LIMIT
-    assert ph.write2ByteTxRx(port, 2, reg.GOAL_PWM.address, (-401) & 0xFFFF)[1] == reg.ERR_DATA_LIMIT
+    assert (
+        ph.write2ByteTxRx(port, 2, reg.GOAL_PWM.address, (-401) & 0xFFFF)[1] == reg.ERR_DATA_LIMIT
+    )
     assert ph.write2ByteTxRx(port, 2, reg.GOAL_PWM.address, 400) == (0, 0)
     assert ph.write1ByteTxRx(port, 2, reg.OPERATING_MODE.address, 7)[1] == reg.ERR_DATA_RANGE
-    assert ph.write1ByteTxRx(port, 2, reg.GOAL_PWM.address, 7)[1] == reg.ERR_DATA_LENGTH  # half a register
+    assert (
+        ph.write1ByteTxRx(port, 2, reg.GOAL_PWM.address, 7)[1] == reg.ERR_DATA_LENGTH
+    )  # half a register
 
 
 def test_crc_error_and_instruction_error(sdk, rig):
@@ -219,7 +230,10 @@ def test_sync_read_answers_in_request_order_and_skips_absent_ids():
     bus = _bus()
     for sv in bus.servos:
         sv.set(reg.RETURN_DELAY_TIME, 0)
-    bus._handle(dp.Packet(dp.BROADCAST_ID, dp.INST_SYNC_READ, bytes([64, 0, 1, 0, 2, 9, 1])), time.monotonic())
+    bus._handle(
+        dp.Packet(dp.BROADCAST_ID, dp.INST_SYNC_READ, bytes([64, 0, 1, 0, 2, 9, 1])),
+        time.monotonic(),
+    )
     ids = [pkt[4] for pkt in bus._pty.sent]
     assert ids == [2, 1]
 

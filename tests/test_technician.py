@@ -66,7 +66,9 @@ def _canonical(fd: int) -> bool:
     return bool(lflag & termios.ICANON) and bool(lflag & termios.ECHO)
 
 
-@pytest.mark.parametrize("typed, answer", [(b"r", "r"), (b"Q", "q"), (b"\r", ""), (b"\n", ""), (b"xz\x1b[Ar", "r")])
+@pytest.mark.parametrize(
+    "typed, answer", [(b"r", "r"), (b"Q", "q"), (b"\r", ""), (b"\n", ""), (b"xz\x1b[Ar", "r")]
+)
 def test_a_key_answers_on_a_terminal_without_enter(typed, answer):
     master, slave, stream = _pty()
     try:
@@ -85,10 +87,16 @@ def test_keys_pressed_before_the_prompt_do_not_count_and_ctrl_c_restores_the_ter
         os.write(master, b"\n")  # pressed during the EP: must not start the next grasp
         # a pty hands bytes to the terminal's input queue asynchronously: wait until it is there
         assert select.select([slave], [], [], 30)[0] == [slave]
-        assert read_key(Console(file=_KeysAfterPrompt(master, b"q")), "q stops: ", stream=stream) == "q"
+        assert (
+            read_key(Console(file=_KeysAfterPrompt(master, b"q")), "q stops: ", stream=stream)
+            == "q"
+        )
         with pytest.raises(KeyboardInterrupt):
-            read_key(Console(file=_KeysAfterPrompt(master, b"", then=KeyboardInterrupt())), "q stops: ",
-                     stream=stream)
+            read_key(
+                Console(file=_KeysAfterPrompt(master, b"", then=KeyboardInterrupt())),
+                "q stops: ",
+                stream=stream,
+            )
         assert _canonical(slave)
         with pytest.raises(EOFError):  # Ctrl-D: nobody there, like a closed pipe
             read_key(Console(file=_KeysAfterPrompt(master, b"\x04")), "q stops: ", stream=stream)
@@ -107,7 +115,9 @@ def test_a_pipe_still_answers_with_lines():
         import builtins
 
         orig = builtins.input
-        builtins.input = lambda prompt="": stream.readline().rstrip("\n")  # what console.input calls
+        builtins.input = lambda prompt="": stream.readline().rstrip(
+            "\n"
+        )  # what console.input calls
         try:
             assert read_key(console, "q stops: ", stream=stream) == "r"
         finally:
@@ -120,7 +130,9 @@ class _Stderr(threading.Thread):
         self.pipe, self.text = pipe, ""
 
     def run(self) -> None:
-        for chunk in iter(lambda: self.pipe.read1(4096) if hasattr(self.pipe, "read1") else self.pipe.read(1), b""):
+        for chunk in iter(
+            lambda: self.pipe.read1(4096) if hasattr(self.pipe, "read1") else self.pipe.read(1), b""
+        ):
             self.text += chunk.decode("utf-8", "replace")
 
     def wait_for(self, needle: str, count: int, proc, timeout: float = 180.0) -> None:
@@ -138,9 +150,27 @@ def test_collect_on_a_terminal_takes_single_keys(tmp_path):
     master, slave = pty.openpty()
     proc = None
     try:
-        proc = subprocess.Popen(HAPTIC + ["collect", "--object", "sponge", "--virtual", "--grasps", "3",
-                                          "--ep-seconds", "1", "--out", str(d), "--json", "--seed", "2"],
-                                stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(
+            HAPTIC
+            + [
+                "collect",
+                "--object",
+                "sponge",
+                "--virtual",
+                "--grasps",
+                "3",
+                "--ep-seconds",
+                "1",
+                "--out",
+                str(d),
+                "--json",
+                "--seed",
+                "2",
+            ],
+            stdin=slave,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
         err = _Stderr(proc.stderr)
         err.start()
         prompt = "stops: "  # one word: rich may wrap the prompt line anywhere between words
@@ -170,14 +200,43 @@ def test_collect_on_a_terminal_takes_single_keys(tmp_path):
 
 def test_a_long_object_label_is_refused_before_the_rig_starts(tmp_path):
     d = tmp_path / "D"
-    r = _run(["collect", "--object", "x" * 300, "--virtual", "--grasps", "1", "--ep-seconds", "2", "--yes",
-              "--out", str(d)])
+    r = _run(
+        [
+            "collect",
+            "--object",
+            "x" * 300,
+            "--virtual",
+            "--grasps",
+            "1",
+            "--ep-seconds",
+            "2",
+            "--yes",
+            "--out",
+            str(d),
+        ]
+    )
     assert r.returncode == 2, r.stderr
-    assert r.stderr.count("\n") == 1 and f"at most {MAX_NAME_CHARS}" in r.stderr and "Traceback" not in r.stderr
+    assert (
+        r.stderr.count("\n") == 1
+        and f"at most {MAX_NAME_CHARS}" in r.stderr
+        and "Traceback" not in r.stderr
+    )
     assert "checking the rig" not in r.stdout + r.stderr  # nothing started, no EP run
     assert not list(d.glob("**/*.h5")) if d.exists() else True
-    res = CliRunner().invoke(cli, ["collect", "--object", "sponge", "--operator", "o" * 101, "--virtual",
-                                   "--yes", "--out", str(d)])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "collect",
+            "--object",
+            "sponge",
+            "--operator",
+            "o" * 101,
+            "--virtual",
+            "--yes",
+            "--out",
+            str(d),
+        ],
+    )
     assert res.exit_code == 2 and "--operator: the operator is 101 characters long" in res.output
 
 
@@ -192,16 +251,28 @@ def test_the_store_and_the_session_refuse_long_names_before_writing(tmp_path):
     from haptic.config import EpConfig, RigConfig
 
     with pytest.raises(DatasetError, match="the operator is"):  # before any device is opened
-        run_session(RigConfig(), store, label="sponge", grasps=1, profile=EpProfile.from_config(EpConfig()),
-                    source="virtual", operator="o" * 500, yes=True)
+        run_session(
+            RigConfig(),
+            store,
+            label="sponge",
+            grasps=1,
+            profile=EpProfile.from_config(EpConfig()),
+            source="virtual",
+            operator="o" * 500,
+            yes=True,
+        )
 
 
 # -- did you mean ---------------------------------------------------------------------------------
 
 
 def test_a_typo_in_the_object_says_did_you_mean(tmp_path):
-    res = CliRunner().invoke(cli, ["collect", "--object", "spnge", "--virtual", "--yes", "--out", str(tmp_path)])
-    assert res.exit_code == 2 and "did you mean sponge" in res.output and "sponge_tube" in res.output
+    res = CliRunner().invoke(
+        cli, ["collect", "--object", "spnge", "--virtual", "--yes", "--out", str(tmp_path)]
+    )
+    assert (
+        res.exit_code == 2 and "did you mean sponge" in res.output and "sponge_tube" in res.output
+    )
     from haptic.virtual.objects import get_object
 
     with pytest.raises(UsageError, match="did you mean tennis_ball"):
@@ -238,7 +309,16 @@ def test_every_command_that_writes_takes_dash_o():
         for p in cmd.params:
             if isinstance(p, click.Option) and WRITE_OPTIONS & set(p.opts):
                 writers[name] = p.opts
-    assert {"collect", "calibrate", "config init", "evaluate", "train", "import lhf", "pack", "show"} <= set(writers)
+    assert {
+        "collect",
+        "calibrate",
+        "config init",
+        "evaluate",
+        "train",
+        "import lhf",
+        "pack",
+        "show",
+    } <= set(writers)
     missing = {n: opts for n, opts in writers.items() if "-o" not in opts}
     assert not missing, missing
 
@@ -279,7 +359,12 @@ def test_the_write_prompt_defaults_and_a_closed_stdin_means_no(monkeypatch):
     from haptic.commands.collect import _ask_yes_no
 
     console = Console(file=io.StringIO())
-    for typed, default, want in (("", False, False), ("", True, True), ("y", False, True), ("no", True, False)):
+    for typed, default, want in (
+        ("", False, False),
+        ("", True, True),
+        ("y", False, True),
+        ("no", True, False),
+    ):
         monkeypatch.setattr(console, "input", lambda prompt, typed=typed: typed)
         assert _ask_yes_no(console, "Write? [y/N] ", default=default) is want
 
@@ -299,11 +384,17 @@ def test_calibrate_edits_the_file_in_place_keeping_comments(tmp_path):
     assert out["written"] == str(target)
     text = target.read_text()
     assert text.startswith("# Lab rig B: described by hand, keep these notes\n[servos]\n")
-    assert "left_zero_deg = 0.0  # zero measured 2026-03-01" in text or "# zero measured 2026-03-01" in text
+    assert (
+        "left_zero_deg = 0.0  # zero measured 2026-03-01" in text
+        or "# zero measured 2026-03-01" in text
+    )
     assert "deg_b = 45.0   # the old 90 deg gauge" in text
     assert (tmp_path / "rig.toml.bak").read_text() == COMMENTED
     # the diff names exactly what changed, and the file loads with the new values
-    assert "-deg_b = 90   # the old 90 deg gauge" in out["diff"] and "+deg_b = 45.0   # the old 90 deg gauge" in out["diff"]
+    assert (
+        "-deg_b = 90   # the old 90 deg gauge" in out["diff"]
+        and "+deg_b = 45.0   # the old 90 deg gauge" in out["diff"]
+    )
     from haptic.config import load_config
 
     cfg = load_config(target)
@@ -316,14 +407,27 @@ def test_edit_toml_keeps_every_other_byte_and_refuses_what_it_cannot_follow():
     from haptic.errors import ConfigError
 
     text = COMMENTED + "\n[adc]   # the board\nrate_hz = 200\n"
-    new = edit_toml(text, {"adc.left.deg_b": 45.0, "adc.right.counts_a": 600.0, "servos.right_zero_deg": 1.5})
-    assert new.startswith(COMMENTED.replace("deg_b = 90 ", "deg_b = 45.0 ").split("\n[adc.left]")[0])
-    assert "deg_b = 45.0   # the old 90 deg gauge" in new and "[adc]   # the board\nrate_hz = 200\n" in new
+    new = edit_toml(
+        text, {"adc.left.deg_b": 45.0, "adc.right.counts_a": 600.0, "servos.right_zero_deg": 1.5}
+    )
+    assert new.startswith(
+        COMMENTED.replace("deg_b = 90 ", "deg_b = 45.0 ").split("\n[adc.left]")[0]
+    )
+    assert (
+        "deg_b = 45.0   # the old 90 deg gauge" in new
+        and "[adc]   # the board\nrate_hz = 200\n" in new
+    )
     cfg = parse_config(new)
-    assert (cfg.adc.left.deg_b, cfg.adc.right.counts_a, cfg.servos.right_zero_deg) == (45.0, 600.0, 1.5)
+    assert (cfg.adc.left.deg_b, cfg.adc.right.counts_a, cfg.servos.right_zero_deg) == (
+        45.0,
+        600.0,
+        1.5,
+    )
     with pytest.raises(ConfigError, match="cannot change adc.left.deg_b in place"):
         edit_toml("[adc]\nleft = {deg_b = 90.0}\n", {"adc.left.deg_b": 45.0}, "inline.toml")
-    with pytest.raises(ConfigError, match="calibration points are too close"):  # a failed calibration
+    with pytest.raises(
+        ConfigError, match="calibration points are too close"
+    ):  # a failed calibration
         edit_toml("", {"adc.left.counts_a": 512.0, "adc.left.counts_b": 512.5}, "x.toml")
 
 

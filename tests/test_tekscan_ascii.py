@@ -34,11 +34,21 @@ def make_export(
 ) -> Path:
     """An export in Tekscan's layout; NaN cells are written as B."""
     rows, cols = frames[0].shape
-    lines = ["DATA_TYPE MOVIE", "VERSION Tekscan Pressure Measurement System 7.00-22", "SENSOR_TYPE 6077",
-             f"ROWS {rows}", f"COLS {cols}", f"ROW_SPACING {spacing}", f"COL_SPACING {spacing}"]
+    lines = [
+        "DATA_TYPE MOVIE",
+        "VERSION Tekscan Pressure Measurement System 7.00-22",
+        "SENSOR_TYPE 6077",
+        f"ROWS {rows}",
+        f"COLS {cols}",
+        f"ROW_SPACING {spacing}",
+        f"COL_SPACING {spacing}",
+    ]
     if spf is not None:
         lines.append(f"SECONDS_PER_FRAME {spf}")
-    lines += [f"START_FRAME {start}", f"END_FRAME {end_frame if end_frame is not None else start + len(frames) - 1}"]
+    lines += [
+        f"START_FRAME {start}",
+        f"END_FRAME {end_frame if end_frame is not None else start + len(frames) - 1}",
+    ]
     if units is not None:
         lines.append(f"UNITS {units}")
     lines += list(extra_header) + ["ASCII_DATA @@", ""]
@@ -59,11 +69,17 @@ def make_export(
     return p
 
 
-def some_frames(n: int = 3, rows: int = 4, cols: int = 5, *, seed: int = 0, integer: bool = True) -> list[np.ndarray]:
+def some_frames(
+    n: int = 3, rows: int = 4, cols: int = 5, *, seed: int = 0, integer: bool = True
+) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        f = rng.integers(0, 256, size=(rows, cols)).astype(float) if integer else np.round(rng.uniform(0, 500, (rows, cols)), 3)
+        f = (
+            rng.integers(0, 256, size=(rows, cols)).astype(float)
+            if integer
+            else np.round(rng.uniform(0, 500, (rows, cols)), 3)
+        )
         f[0, 0] = np.nan
         f[-1, -1] = np.nan
         out.append(f)
@@ -118,8 +134,20 @@ def test_fixture_json_from_cli(iscan_fixture):
     res = CliRunner().invoke(cli, ["tekscan", "inspect", str(iscan_fixture), "--json"])
     assert res.exit_code == 0, res.output
     d = json.loads(res.output)
-    for key in ("frames", "rows", "cols", "units", "sensor_type", "start_frame", "end_frame",
-                "seconds_per_frame", "duration_s", "masked_cells", "total", "raw_sum_ok"):
+    for key in (
+        "frames",
+        "rows",
+        "cols",
+        "units",
+        "sensor_type",
+        "start_frame",
+        "end_frame",
+        "seconds_per_frame",
+        "duration_s",
+        "masked_cells",
+        "total",
+        "raw_sum_ok",
+    ):
         assert key in d
     assert d["total"] == summarize(iscan_fixture).total
 
@@ -142,7 +170,9 @@ def test_bare_frame_lines_use_seconds_per_frame_and_start_frame(tmp_path):
     assert s.first_frame == 5 and s.last_frame == 7
     assert s.duration_s == pytest.approx(0.04)
     assert s.raw_sum_ok is None and s.to_dict()["time_source"] == "seconds_per_frame"
-    with TekscanAsciiReader(make_export(tmp_path, some_frames(3), bare=True, start=5, spf=0.02)) as r:
+    with TekscanAsciiReader(
+        make_export(tmp_path, some_frames(3), bare=True, start=5, spf=0.02)
+    ) as r:
         assert [(f.index, round(f.t_s, 6)) for f in r] == [(5, 0.0), (6, 0.02), (7, 0.04)]
 
 
@@ -152,7 +182,9 @@ def test_bare_frames_without_seconds_per_frame_are_an_error(tmp_path):
         summarize(p)
 
 
-@pytest.mark.parametrize("units,label", [("KPa", "kPa"), ("MPa", "MPa"), ("PSI", "psi"), ("raw", "raw")])
+@pytest.mark.parametrize(
+    "units,label", [("KPa", "kPa"), ("MPa", "MPa"), ("PSI", "psi"), ("raw", "raw")]
+)
 def test_units(tmp_path, units, label):
     h = read_header(make_export(tmp_path, some_frames(1), units=units))
     assert h.units == label and h.units_label == units
@@ -170,14 +202,28 @@ def test_kpa_with_saturation_pressure(tmp_path):
 
 
 def test_saturation_pressure_in_other_units_is_converted(tmp_path):
-    h = read_header(make_export(tmp_path, some_frames(1), units="KPa", extra_header=["SATURATION_PRESSURE 125 PSI"]))
+    h = read_header(
+        make_export(
+            tmp_path, some_frames(1), units="KPa", extra_header=["SATURATION_PRESSURE 125 PSI"]
+        )
+    )
     assert h.saturation == pytest.approx(125 * 6.894757, rel=1e-6)
-    h = read_header(make_export(tmp_path, some_frames(1), units="PSI", extra_header=["SATURATION_PRESSURE 100"]))
+    h = read_header(
+        make_export(tmp_path, some_frames(1), units="PSI", extra_header=["SATURATION_PRESSURE 100"])
+    )
     assert h.saturation == 100.0
 
 
-@pytest.mark.parametrize("spacing,mm", [("0.127 centimeters", 1.27), ("1.27 mm", 1.27), ("0.05 inches", 1.27),
-                                        ("2 millimeters", 2.0), ("0.1 in", 2.54)])
+@pytest.mark.parametrize(
+    "spacing,mm",
+    [
+        ("0.127 centimeters", 1.27),
+        ("1.27 mm", 1.27),
+        ("0.05 inches", 1.27),
+        ("2 millimeters", 2.0),
+        ("0.1 in", 2.54),
+    ],
+)
 def test_spacing_normalised_to_mm(tmp_path, spacing, mm):
     h = read_header(make_export(tmp_path, some_frames(1), spacing=spacing))
     assert h.row_spacing_mm == pytest.approx(mm) and h.col_spacing_mm == pytest.approx(mm)
@@ -199,8 +245,16 @@ def test_crlf_reads_like_lf(tmp_path):
 
 
 def test_comments_block_unknown_keys_and_calibration_kept(tmp_path):
-    extra = ["VersaPogoFsx 0", "MY_LAB_KEY some value", "COMMENTS:", "finger 3, sponge", "second line",
-             "CALIBRATION_POINT_1 40.5 N", "SCALE_FACTOR 0.25", "NOISE_THRESHOLD 3"]
+    extra = [
+        "VersaPogoFsx 0",
+        "MY_LAB_KEY some value",
+        "COMMENTS:",
+        "finger 3, sponge",
+        "second line",
+        "CALIBRATION_POINT_1 40.5 N",
+        "SCALE_FACTOR 0.25",
+        "NOISE_THRESHOLD 3",
+    ]
     h = read_header(make_export(tmp_path, some_frames(1), extra_header=extra))
     assert h.comments == "finger 3, sponge\nsecond line"
     assert h.get("MY_LAB_KEY") == "some value" and h.get("VersaPogoFsx") == "0"
@@ -217,8 +271,20 @@ def test_raw_sum_mismatch_is_reported_and_strict_raises(tmp_path):
     assert s.raw_sum_ok is False and s.raw_sum_mismatches == [2]
     with pytest.raises(FormatError, match="Raw Sum") as e:
         list(TekscanAsciiReader(p, strict_raw_sum=True))
-    assert e.value.line == (tmp_path / "x.csv").read_text().splitlines().index(
-        next(line for line in (tmp_path / "x.csv").read_text().splitlines() if line.startswith("Frame 2"))) + 1
+    assert (
+        e.value.line
+        == (tmp_path / "x.csv")
+        .read_text()
+        .splitlines()
+        .index(
+            next(
+                line
+                for line in (tmp_path / "x.csv").read_text().splitlines()
+                if line.startswith("Frame 2")
+            )
+        )
+        + 1
+    )
 
 
 def test_spreadsheet_padding_with_commas_is_tolerated(tmp_path):
@@ -243,7 +309,9 @@ def _edit(p: Path, lineno: int, new: str | None) -> Path:
 
 
 def _line_of(p: Path, prefix: str) -> int:
-    return next(i for i, line in enumerate(p.read_text().splitlines(), 1) if line.startswith(prefix))
+    return next(
+        i for i, line in enumerate(p.read_text().splitlines(), 1) if line.startswith(prefix)
+    )
 
 
 def _error(p: Path) -> FormatError:
@@ -382,12 +450,20 @@ _GOOD = None
 def _good_text(tmp_path_factory) -> str:
     global _GOOD
     if _GOOD is None:
-        _GOOD = make_export(tmp_path_factory.mktemp("fuzz"), some_frames(2, rows=3, cols=3)).read_text()
+        _GOOD = make_export(
+            tmp_path_factory.mktemp("fuzz"), some_frames(2, rows=3, cols=3)
+        ).read_text()
     return _GOOD
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.text(alphabet=st.sampled_from(list("Frame 0123456789,.B@\n\r-eROWSCOL_ASCIIDAT:")), max_size=400))
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.text(
+        alphabet=st.sampled_from(list("Frame 0123456789,.B@\n\r-eROWSCOL_ASCIIDAT:")), max_size=400
+    )
+)
 def test_fuzz_random_text(tmp_path, text):
     p = tmp_path / "fuzz.csv"
     p.write_text(text, encoding="cp1252", errors="replace")
@@ -397,7 +473,9 @@ def test_fuzz_random_text(tmp_path, text):
         pass
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
 def test_fuzz_mutated_valid_file(tmp_path, tmp_path_factory, data):
     good = _good_text(tmp_path_factory)
@@ -406,11 +484,11 @@ def test_fuzz_mutated_valid_file(tmp_path, tmp_path_factory, data):
         i = data.draw(st.integers(0, len(text)))
         op = data.draw(st.sampled_from(["del", "ins", "dup"]))
         if op == "del":
-            text = text[:i] + text[i + data.draw(st.integers(1, 20)):]
+            text = text[:i] + text[i + data.draw(st.integers(1, 20)) :]
         elif op == "ins":
             text = text[:i] + data.draw(st.text(max_size=5)) + text[i:]
         else:
-            text = text[:i] + text[i:i + 30] + text[i:]
+            text = text[:i] + text[i : i + 30] + text[i:]
     p = tmp_path / "fuzz.csv"
     p.write_bytes(text.encode("utf-8", errors="replace"))
     try:
@@ -430,12 +508,28 @@ def test_fuzz_random_bytes(tmp_path_factory, blob):
         pass
 
 
-_HEADER_KEYS = ["ROWS", "COLS", "START_FRAME", "END_FRAME", "SECONDS_PER_FRAME", "UNITS", "ROW_SPACING",
-                "COL_SPACING", "SENSEL_AREA", "SATURATION_PRESSURE", "COMMENTS:", "ASCII_DATA", "Frame", "B,B"]
+_HEADER_KEYS = [
+    "ROWS",
+    "COLS",
+    "START_FRAME",
+    "END_FRAME",
+    "SECONDS_PER_FRAME",
+    "UNITS",
+    "ROW_SPACING",
+    "COL_SPACING",
+    "SENSEL_AREA",
+    "SATURATION_PRESSURE",
+    "COMMENTS:",
+    "ASCII_DATA",
+    "Frame",
+    "B,B",
+]
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(_HEADER_KEYS), st.text(max_size=12)), max_size=8), st.data())
+@given(
+    st.lists(st.tuples(st.sampled_from(_HEADER_KEYS), st.text(max_size=12)), max_size=8), st.data()
+)
 def test_fuzz_header_values_of_any_unicode(tmp_path_factory, pairs, data):
     good = _good_text(tmp_path_factory).splitlines()
     for key, value in pairs:
@@ -454,18 +548,21 @@ def test_fuzz_header_values_of_any_unicode(tmp_path_factory, pairs, data):
 _HUGE = "9" * 5000
 
 
-@pytest.mark.parametrize("old, new", [
-    ("ROWS 3", f"ROWS {_HUGE}"),
-    ("COLS 3", f"COLS {_HUGE}"),
-    ("START_FRAME 1", f"START_FRAME {_HUGE}"),
-    ("END_FRAME 2", f"END_FRAME {_HUGE}"),
-    ("SECONDS_PER_FRAME 0.01", f"SECONDS_PER_FRAME {_HUGE}"),
-    ("SECONDS_PER_FRAME 0.01", f"SECONDS_PER_FRAME 0.{_HUGE}"),
-    ("Frame 1,", f"Frame {_HUGE},"),
-    ("Frame 2,", f"Frame {_HUGE},"),
-    ("Frame 1, 0,", f"Frame 1, {_HUGE},"),
-    ("Raw Sum=,,", f"Raw Sum=,,{_HUGE}"),
-])
+@pytest.mark.parametrize(
+    "old, new",
+    [
+        ("ROWS 3", f"ROWS {_HUGE}"),
+        ("COLS 3", f"COLS {_HUGE}"),
+        ("START_FRAME 1", f"START_FRAME {_HUGE}"),
+        ("END_FRAME 2", f"END_FRAME {_HUGE}"),
+        ("SECONDS_PER_FRAME 0.01", f"SECONDS_PER_FRAME {_HUGE}"),
+        ("SECONDS_PER_FRAME 0.01", f"SECONDS_PER_FRAME 0.{_HUGE}"),
+        ("Frame 1,", f"Frame {_HUGE},"),
+        ("Frame 2,", f"Frame {_HUGE},"),
+        ("Frame 1, 0,", f"Frame 1, {_HUGE},"),
+        ("Raw Sum=,,", f"Raw Sum=,,{_HUGE}"),
+    ],
+)
 def test_5000_digit_numbers_are_format_errors(tmp_path, old, new):
     text = make_export(tmp_path, some_frames(2, rows=3, cols=3)).read_text()
     assert old in text
@@ -487,7 +584,7 @@ def test_5000_digit_cell_is_not_a_crash(tmp_path):
     text = make_export(tmp_path, frames).read_text()
     lines = text.splitlines()
     i = next(k for k, ln in enumerate(lines) if ln.startswith("Frame 1")) + 2
-    lines[i] = _HUGE + lines[i][lines[i].index(","):]
+    lines[i] = _HUGE + lines[i][lines[i].index(",") :]
     p = tmp_path / "cell.csv"
     p.write_text("\n".join(lines) + "\n")
     with pytest.raises(FormatError):

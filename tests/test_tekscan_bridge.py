@@ -51,7 +51,9 @@ def bridge_factory():
     made: list[VirtualTekscanBridge] = []
 
     def make(*faults: str, rate: float = 200.0, plant=None) -> VirtualTekscanBridge:
-        b = VirtualTekscanBridge(plant or PressPlant(), [parse_fault(f) for f in faults], frame_rate_hz=rate, seed=7)
+        b = VirtualTekscanBridge(
+            plant or PressPlant(), [parse_fault(f) for f in faults], frame_rate_hz=rate, seed=7
+        )
         b.start()
         made.append(b)
         return b
@@ -86,7 +88,9 @@ def test_decoder_byte_by_byte_and_resync_after_garbage():
     frames = [encode_frame(i, i * 10_000, np.full((3, 4), i, np.uint8)) for i in range(1, 6)]
     bad = bytearray(frames[2])
     bad[HEADER_SIZE + 6] ^= 0x55  # a cell byte: the CRC fails
-    stream = b"\x00junkTK\x01" + frames[0] + frames[1] + bytes(bad) + b"TTKK" + frames[3] + frames[4]
+    stream = (
+        b"\x00junkTK\x01" + frames[0] + frames[1] + bytes(bad) + b"TTKK" + frames[3] + frames[4]
+    )
     d = BridgeDecoder()
     got = []
     for b in stream:
@@ -115,9 +119,16 @@ def test_other_protocol_version_is_flagged():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.one_of(st.binary(max_size=40), st.sampled_from([MAGIC, b"T", b"K"]),
-                          st.integers(0, 255).map(lambda v: encode_frame(v, v, np.full((2, 2), v, np.uint8)))),
-                max_size=20))
+@given(
+    st.lists(
+        st.one_of(
+            st.binary(max_size=40),
+            st.sampled_from([MAGIC, b"T", b"K"]),
+            st.integers(0, 255).map(lambda v: encode_frame(v, v, np.full((2, 2), v, np.uint8))),
+        ),
+        max_size=20,
+    )
+)
 def test_fuzz_decoder_never_raises_and_keeps_good_frames(chunks):
     d = BridgeDecoder()
     out = []
@@ -260,7 +271,9 @@ def test_connection_refused_names_host_port_and_hint():
     with pytest.raises(TekscanError) as e:
         TekscanBridgeClient("127.0.0.1", port, timeout_s=0.5).open()
     assert f"127.0.0.1:{port}" in str(e.value)
-    assert "is the bridge running on the Tekscan PC? see firmware_notes/tekscan_bridge.md" in str(e.value)
+    assert "is the bridge running on the Tekscan PC? see firmware_notes/tekscan_bridge.md" in str(
+        e.value
+    )
 
 
 def test_a_silent_server_is_not_taken_for_a_bridge():
@@ -292,7 +305,11 @@ def test_registered_in_the_virtual_rig():
     dev = DEVICE_FACTORIES["tekscan"](PressPlant(), [], None)
     try:
         ep = dev.start()
-        assert dev.name == "tekscan" and ep == {"host": "127.0.0.1", "port": ep["port"]} and ep["port"] > 0
+        assert (
+            dev.name == "tekscan"
+            and ep == {"host": "127.0.0.1", "port": ep["port"]}
+            and ep["port"] > 0
+        )
     finally:
         dev.stop()
 
@@ -302,7 +319,12 @@ def test_reference_windows_bridge_network_half_in_fake_mode():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "firmware_notes" / "tekscan_bridge" / "bridge_windows.py"
+    path = (
+        Path(__file__).resolve().parents[1]
+        / "firmware_notes"
+        / "tekscan_bridge"
+        / "bridge_windows.py"
+    )
     spec = importlib.util.spec_from_file_location("bridge_windows", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -58,7 +58,9 @@ class Link:
         end = time.monotonic() + timeout_s
         while len(self.frames) < n_frames and time.monotonic() < end:
             self.pump(0.01)
-        assert len(self.frames) >= n_frames, f"{len(self.frames)} of {n_frames} frames within {timeout_s:g} s"
+        assert len(self.frames) >= n_frames, (
+            f"{len(self.frames)} of {n_frames} frames within {timeout_s:g} s"
+        )
 
     def ack_of(self, cmd: int) -> None:
         """Until the board acknowledges ``cmd``; every frame it sent before is in by then."""
@@ -86,7 +88,11 @@ def link_to():
 
 
 def test_identify_reply(link_to):
-    link = link_to(VirtualAdcBoard(FixedPlant(0, 0), firmware_version="2.3.4", resolution_bits=10, rate_hz=123.0))
+    link = link_to(
+        VirtualAdcBoard(
+            FixedPlant(0, 0), firmware_version="2.3.4", resolution_bits=10, rate_hz=123.0
+        )
+    )
     link.send(proto.CMD_IDENTIFY)
     msg = link.reply()
     assert msg.type == proto.MSG_INFO
@@ -119,7 +125,10 @@ def test_counts_follow_the_plant_through_the_inverse_calibration(link_to):
 def test_rate_limits_and_unknown_types_get_a_nak(link_to):
     link = link_to(VirtualAdcBoard(FixedPlant(0, 0), min_rate_hz=10.0, max_rate_hz=1000.0))
     link.send(proto.CMD_SET_RATE, 5.0)
-    assert proto.NAK.unpack(link.reply().payload) == (proto.CMD_SET_RATE, proto.ERR_RATE_OUT_OF_RANGE)
+    assert proto.NAK.unpack(link.reply().payload) == (
+        proto.CMD_SET_RATE,
+        proto.ERR_RATE_OUT_OF_RANGE,
+    )
     link.ser.write(proto.encode_packet(proto.MSG_DATA, b"\x00" * 6))
     assert proto.NAK.unpack(link.reply().payload) == (proto.MSG_DATA, proto.ERR_UNKNOWN_COMMAND)
     link.ser.write(proto.encode_packet(proto.CMD_SET_RATE, b"\x01"))
@@ -169,7 +178,9 @@ def test_unknown_fault_lists_the_known_ones():
 
 
 def test_faults_of_other_devices_are_ignored():
-    vb = VirtualAdcBoard(FixedPlant(0, 0), faults=[parse_fault("servos.stall"), parse_fault("adc.gap=0.1")])
+    vb = VirtualAdcBoard(
+        FixedPlant(0, 0), faults=[parse_fault("servos.stall"), parse_fault("adc.gap=0.1")]
+    )
     assert [str(f) for f in vb.faults] == ["adc.gap=0.1"]
     vb.stop()
 

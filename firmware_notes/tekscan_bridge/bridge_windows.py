@@ -55,7 +55,9 @@ MAX_CAPTURE_ERRORS = 20  #: consecutive failed captures before clients are told 
 class TekApiSensor:
     """One sensor on an Evolution handle, through TekAPI (pythonnet). UNTESTED, see above."""
 
-    def __init__(self, tekapi_dir: str, map_file: str, frame_period_us: int, sensitivity: int) -> None:
+    def __init__(
+        self, tekapi_dir: str, map_file: str, frame_period_us: int, sensitivity: int
+    ) -> None:
         import clr  # pythonnet
 
         sys.path.append(tekapi_dir)
@@ -116,9 +118,13 @@ class FakeSensor:
 
 
 class Bridge:
-    def __init__(self, sensor, sensor_type: str, frame_rate_hz: float, bind: str, port: int) -> None:
+    def __init__(
+        self, sensor, sensor_type: str, frame_rate_hz: float, bind: str, port: int
+    ) -> None:
         self.sensor = sensor
-        self.hello = BridgeHello(sensor.rows, sensor.cols, frame_rate_hz, sensor_type, BRIDGE_VERSION)
+        self.hello = BridgeHello(
+            sensor.rows, sensor.cols, frame_rate_hz, sensor_type, BRIDGE_VERSION
+        )
         self.period_s = 1.0 / frame_rate_hz
         self.listener = socket.create_server((bind, port), reuse_port=False)
         self.listener.settimeout(0.2)
@@ -152,8 +158,10 @@ class Bridge:
                 if cells is None:
                     errors += 1
                     if errors == MAX_CAPTURE_ERRORS:
-                        self._broadcast(encode_error(f"TekCaptureDataFrame failed {errors} times in a row"),
-                                        everyone=True)
+                        self._broadcast(
+                            encode_error(f"TekCaptureDataFrame failed {errors} times in a row"),
+                            everyone=True,
+                        )
                     continue
                 errors = 0
                 self._broadcast(encode_frame(self.seq, self.t_us(), cells))
@@ -228,7 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tekapi-dir", help="folder holding TekAPI.dll")
     ap.add_argument("--map-file", help="the sensor's map file (.mp)")
     ap.add_argument("--sensitivity", type=int, default=20, help="1..40, as I-Scan's slider")
-    ap.add_argument("--fake", action="store_true", help="synthetic frames, no TekAPI (network test)")
+    ap.add_argument(
+        "--fake", action="store_true", help="synthetic frames, no TekAPI (network test)"
+    )
     ap.add_argument("--rows", type=int, default=28, help="--fake only")
     ap.add_argument("--cols", type=int, default=50, help="--fake only")
     args = ap.parse_args(argv)
@@ -237,11 +247,15 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if not args.tekapi_dir or not args.map_file:
             ap.error("--tekapi-dir and --map-file are needed (or --fake)")
-        sensor = TekApiSensor(args.tekapi_dir, args.map_file, int(1e6 / args.rate), args.sensitivity)
+        sensor = TekApiSensor(
+            args.tekapi_dir, args.map_file, int(1e6 / args.rate), args.sensitivity
+        )
     try:
         bridge = Bridge(sensor, args.sensor_type, args.rate, args.bind, args.port)
-        print(f"serving {sensor.rows}x{sensor.cols} frames at {args.rate:g} Hz on {args.bind}:{bridge.port}",
-              flush=True)
+        print(
+            f"serving {sensor.rows}x{sensor.cols} frames at {args.rate:g} Hz on {args.bind}:{bridge.port}",
+            flush=True,
+        )
         bridge.serve_forever()
     except KeyboardInterrupt:
         pass

@@ -37,13 +37,22 @@ class CalibrationResult:
     gauge_deg: float
 
     def apply(self, cfg: RigConfig) -> RigConfig:
-        left = ChannelCalibration(counts_a=self.open_counts[0], deg_a=self.open_deg,
-                                  counts_b=self.gauge_counts[0], deg_b=self.gauge_deg)
-        right = ChannelCalibration(counts_a=self.open_counts[1], deg_a=self.open_deg,
-                                   counts_b=self.gauge_counts[1], deg_b=self.gauge_deg)
+        left = ChannelCalibration(
+            counts_a=self.open_counts[0],
+            deg_a=self.open_deg,
+            counts_b=self.gauge_counts[0],
+            deg_b=self.gauge_deg,
+        )
+        right = ChannelCalibration(
+            counts_a=self.open_counts[1],
+            deg_a=self.open_deg,
+            counts_b=self.gauge_counts[1],
+            deg_b=self.gauge_deg,
+        )
         adc = dataclasses.replace(cfg.adc, left=left, right=right)
-        servos = dataclasses.replace(cfg.servos, left_zero_deg=self.servo_zero_deg[0],
-                                     right_zero_deg=self.servo_zero_deg[1])
+        servos = dataclasses.replace(
+            cfg.servos, left_zero_deg=self.servo_zero_deg[0], right_zero_deg=self.servo_zero_deg[1]
+        )
         return dataclasses.replace(cfg, adc=adc, servos=servos)
 
 
@@ -77,9 +86,12 @@ def _mean_counts_holding(board, rate_hz: float, bus, pwm: float) -> np.ndarray:
                 samples.extend(got)
                 last = now
             elif now - last > timeout_s:
-                raise AdcError(f"the ADC board on {board.port} stopped streaming: no valid frame for "
-                               f"{timeout_s:g} s", port=board.port,
-                               hint="check the USB cable and the board's power")
+                raise AdcError(
+                    f"the ADC board on {board.port} stopped streaming: no valid frame for "
+                    f"{timeout_s:g} s",
+                    port=board.port,
+                    hint="check the USB cable and the board's power",
+                )
             time.sleep(0.01)
     finally:
         board.stop()
@@ -87,13 +99,16 @@ def _mean_counts_holding(board, rate_hz: float, bus, pwm: float) -> np.ndarray:
     return np.median(counts, axis=0)
 
 
-def calibrate(cfg: RigConfig, *, gauge_deg: float, open_deg: float = 0.0,
-              confirm=lambda step: None) -> CalibrationResult:
+def calibrate(
+    cfg: RigConfig, *, gauge_deg: float, open_deg: float = 0.0, confirm=lambda step: None
+) -> CalibrationResult:
     """Run both steps on the rig of ``cfg``; ``confirm(step)`` waits for the operator
     ("open", then "gauge")."""
     from .. import devices
 
-    raw = dataclasses.replace(cfg, servos=dataclasses.replace(cfg.servos, left_zero_deg=0.0, right_zero_deg=0.0))
+    raw = dataclasses.replace(
+        cfg, servos=dataclasses.replace(cfg.servos, left_zero_deg=0.0, right_zero_deg=0.0)
+    )
     bus = devices.make("servos", raw)
     board = devices.make("adc", cfg)
     try:
@@ -117,10 +132,20 @@ def calibrate(cfg: RigConfig, *, gauge_deg: float, open_deg: float = 0.0,
         board.close()
         bus.close()
     if np.any(np.abs(gauge_counts - open_counts) < 8):
-        bad = [side for side, d in zip(("left", "right"), gauge_counts - open_counts, strict=True) if abs(d) < 8]
-        raise AcquisitionError(f"the {' and '.join(bad)} potentiometer read the same open and on the gauge "
-                               f"(open {open_counts.tolist()}, gauge {gauge_counts.tolist()} counts)",
-                               hint="is the gauge between the fingers and the potentiometer wired?")
-    return CalibrationResult(open_counts=tuple(map(float, open_counts)), gauge_counts=tuple(map(float, gauge_counts)),
-                             servo_zero_deg=tuple(float(round(z, 3)) for z in zero),
-                             open_deg=float(open_deg), gauge_deg=float(gauge_deg))
+        bad = [
+            side
+            for side, d in zip(("left", "right"), gauge_counts - open_counts, strict=True)
+            if abs(d) < 8
+        ]
+        raise AcquisitionError(
+            f"the {' and '.join(bad)} potentiometer read the same open and on the gauge "
+            f"(open {open_counts.tolist()}, gauge {gauge_counts.tolist()} counts)",
+            hint="is the gauge between the fingers and the potentiometer wired?",
+        )
+    return CalibrationResult(
+        open_counts=tuple(map(float, open_counts)),
+        gauge_counts=tuple(map(float, gauge_counts)),
+        servo_zero_deg=tuple(float(round(z, 3)) for z in zero),
+        open_deg=float(open_deg),
+        gauge_deg=float(gauge_deg),
+    )

@@ -13,7 +13,9 @@ from .recorder import Live
 
 
 class LiveView:
-    def __init__(self, console, profile: EpProfile, title: str, *, rates_hz: dict[str, float]) -> None:
+    def __init__(
+        self, console, profile: EpProfile, title: str, *, rates_hz: dict[str, float]
+    ) -> None:
         self.console = console
         self.profile = profile
         self.title = title
@@ -57,7 +59,10 @@ class LiveView:
         t = Table.grid(padding=(0, 2))
         t.add_column(style="bold")
         t.add_column()
-        t.add_row("EP", f"{s.phase:<8} {s.t_rel_s:5.1f} / {s.duration_s:.1f} s   PWM {s.pwm_frac * 100:5.1f} %")
+        t.add_row(
+            "EP",
+            f"{s.phase:<8} {s.t_rel_s:5.1f} / {s.duration_s:.1f} s   PWM {s.pwm_frac * 100:5.1f} %",
+        )
         t.add_row("profile", self._profile_line())
         t.add_row("theta_a (servo)", f"L {s.position_deg[0]:6.1f}  R {s.position_deg[1]:6.1f} deg")
         t.add_row("theta_2 (pot)", f"L {s.distal_deg[0]:6.1f}  R {s.distal_deg[1]:6.1f} deg")
@@ -66,9 +71,17 @@ class LiveView:
         r = self.rates_hz
         streams = s.stream_hz or {"ADC": s.adc_hz, "Tekscan": s.tekscan_hz}
         asked = {"ADC": r.get("adc", 0)}
-        parts = [f"{label} {hz:5.1f}" + (f"/{asked[label]:g}" if label in asked else "")
-                 for label, hz in streams.items()]
-        t.add_row("rates", f"control {s.control_hz:5.1f}/{r.get('control', 0):g} Hz   servo {s.servo_hz:5.1f}   "
-                           + "   ".join(parts) + f" Hz   late steps {s.late_steps}")
+        parts = [
+            f"{label} {hz:5.1f}" + (f"/{asked[label]:g}" if label in asked else "")
+            for label, hz in streams.items()
+        ]
+        t.add_row(
+            "rates",
+            f"control {s.control_hz:5.1f}/{r.get('control', 0):g} Hz   servo {s.servo_hz:5.1f}   "
+            + "   ".join(parts)
+            + f" Hz   late steps {s.late_steps}",
+        )
         frac = s.t_rel_s / s.duration_s if s.duration_s else 0.0
-        return Group(f"[bold]{self.title}[/]", t, ProgressBar(total=1.0, completed=min(1.0, frac), width=60))
+        return Group(
+            f"[bold]{self.title}[/]", t, ProgressBar(total=1.0, completed=min(1.0, frac), width=60)
+        )

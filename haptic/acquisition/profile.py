@@ -35,8 +35,14 @@ class EpProfile:
 
     @classmethod
     def from_config(cls, ep: EpConfig) -> EpProfile:
-        return cls(pwm_min=ep.pwm_min, pwm_max=ep.pwm_max, approach_s=ep.approach_s,
-                   ramp_s=ep.ramp_s, hold_s=ep.hold_s, control_hz=ep.control_hz)
+        return cls(
+            pwm_min=ep.pwm_min,
+            pwm_max=ep.pwm_max,
+            approach_s=ep.approach_s,
+            ramp_s=ep.ramp_s,
+            hold_s=ep.hold_s,
+            control_hz=ep.control_hz,
+        )
 
     @property
     def duration_s(self) -> float:
@@ -57,7 +63,9 @@ class EpProfile:
         if not total_s > 0:
             raise UsageError(f"--ep-seconds must be positive, not {total_s}")
         k = total_s / self.duration_s
-        return replace(self, approach_s=self.approach_s * k, ramp_s=self.ramp_s * k, hold_s=self.hold_s * k)
+        return replace(
+            self, approach_s=self.approach_s * k, ramp_s=self.ramp_s * k, hold_s=self.hold_s * k
+        )
 
     def phase_at(self, t_rel_s: float) -> str:
         a, r, h = self.approach_s, self.ramp_s, self.hold_s
@@ -92,6 +100,12 @@ class EpProfile:
         return t, np.array([self.pwm_at(x) for x in t], dtype=np.float64)
 
     def to_dict(self) -> dict[str, float]:
-        return {"pwm_min": self.pwm_min, "pwm_max": self.pwm_max, "approach_s": self.approach_s,
-                "ramp_s": self.ramp_s, "hold_s": self.hold_s, "control_hz": self.control_hz,
-                "duration_s": self.duration_s}
+        return {
+            "pwm_min": self.pwm_min,
+            "pwm_max": self.pwm_max,
+            "approach_s": self.approach_s,
+            "ramp_s": self.ramp_s,
+            "hold_s": self.hold_s,
+            "control_hz": self.control_hz,
+            "duration_s": self.duration_s,
+        }

@@ -64,7 +64,9 @@ class GraspAborted(AcquisitionError):
 
     def __init__(self, message: str, *, cause: str, hint: str | None = None) -> None:
         super().__init__(message, hint=hint)
-        self.cause = cause  #: servos.hardware, servos.watchdog, servos.bus, adc, tekscan, resample, deadline
+        self.cause = (
+            cause  #: servos.hardware, servos.watchdog, servos.bus, adc, tekscan, resample, deadline
+        )
 
 
 @dataclass
@@ -107,12 +109,24 @@ class RigDevices:
     def streams(self, cfg: RigConfig, buffers: _Buffers | None = None) -> list[StreamAdapter]:
         """One adapter per streaming device, in drain order; the two built-in ones feed
         ``buffers`` (the grasp's streams)."""
-        out = [StreamAdapter(ADC, self.adc, timeout_s=cfg.adc.timeout_s or DEFAULT_STREAM_TIMEOUT_S,
-                             rate_hz=cfg.adc.rate_hz, sink=buffers.add_pots if buffers else None)]
+        out = [
+            StreamAdapter(
+                ADC,
+                self.adc,
+                timeout_s=cfg.adc.timeout_s or DEFAULT_STREAM_TIMEOUT_S,
+                rate_hz=cfg.adc.rate_hz,
+                sink=buffers.add_pots if buffers else None,
+            )
+        ]
         if self.tekscan is not None:
-            out.append(StreamAdapter(TEKSCAN, self.tekscan,
-                                     timeout_s=cfg.tekscan.timeout_s or DEFAULT_STREAM_TIMEOUT_S,
-                                     sink=buffers.add_frames if buffers else None))
+            out.append(
+                StreamAdapter(
+                    TEKSCAN,
+                    self.tekscan,
+                    timeout_s=cfg.tekscan.timeout_s or DEFAULT_STREAM_TIMEOUT_S,
+                    sink=buffers.add_frames if buffers else None,
+                )
+            )
         for st in self.extra:
             st.count, st.samples = 0, []
         return out + list(self.extra)
@@ -223,23 +237,32 @@ class _Buffers:
 
     def streams(self, tactile_shape: tuple[int, int]):
         n = len(self.srv_t)
-        commands = PwmCommandStream(t_s=np.array(self.cmd_t, dtype=np.float64),
-                                    pwm_frac=np.repeat(np.array(self.cmd_p, dtype=np.float32)[:, None], 2, axis=1))
-        servos = ServoStream(t_s=np.array(self.srv_t, dtype=np.float64), seq=np.arange(n, dtype=np.int64),
-                             position_deg=np.array(self.srv_pos, dtype=np.float32).reshape(n, 2),
-                             pwm_frac=np.array(self.srv_pwm, dtype=np.float32).reshape(n, 2),
-                             load_frac=np.array(self.srv_load, dtype=np.float32).reshape(n, 2))
+        commands = PwmCommandStream(
+            t_s=np.array(self.cmd_t, dtype=np.float64),
+            pwm_frac=np.repeat(np.array(self.cmd_p, dtype=np.float32)[:, None], 2, axis=1),
+        )
+        servos = ServoStream(
+            t_s=np.array(self.srv_t, dtype=np.float64),
+            seq=np.arange(n, dtype=np.int64),
+            position_deg=np.array(self.srv_pos, dtype=np.float32).reshape(n, 2),
+            pwm_frac=np.array(self.srv_pwm, dtype=np.float32).reshape(n, 2),
+            load_frac=np.array(self.srv_load, dtype=np.float32).reshape(n, 2),
+        )
         m = len(self.pot_t)
-        pots = PotentiometerStream(t_s=np.array(self.pot_t, dtype=np.float64),
-                                   t_device_us=np.array(self.pot_dev, dtype=np.int64),
-                                   seq=np.array(self.pot_seq, dtype=np.int64),
-                                   counts=np.array(self.pot_counts, dtype=np.uint16).reshape(m, 2),
-                                   angle_deg=np.array(self.pot_deg, dtype=np.float32).reshape(m, 2))
+        pots = PotentiometerStream(
+            t_s=np.array(self.pot_t, dtype=np.float64),
+            t_device_us=np.array(self.pot_dev, dtype=np.int64),
+            seq=np.array(self.pot_seq, dtype=np.int64),
+            counts=np.array(self.pot_counts, dtype=np.uint16).reshape(m, 2),
+            angle_deg=np.array(self.pot_deg, dtype=np.float32).reshape(m, 2),
+        )
         k = len(self.tac_t)
-        tac = TactileStream(t_s=np.array(self.tac_t, dtype=np.float64),
-                            t_device_s=np.array(self.tac_dev, dtype=np.float64),
-                            seq=np.array(self.tac_seq, dtype=np.int64),
-                            frames=(np.stack(self.tac_frames) if k else np.zeros((0, *tactile_shape), np.uint8)))
+        tac = TactileStream(
+            t_s=np.array(self.tac_t, dtype=np.float64),
+            t_device_s=np.array(self.tac_dev, dtype=np.float64),
+            seq=np.array(self.tac_seq, dtype=np.int64),
+            frames=(np.stack(self.tac_frames) if k else np.zeros((0, *tactile_shape), np.uint8)),
+        )
         return commands, servos, pots, tac
 
 
@@ -262,8 +285,12 @@ def _jitter_ms(t: list[float], period_s: float) -> dict[str, float]:
         return {}
     dt = np.diff(np.asarray(t))
     dev = np.abs(dt - period_s) * 1e3
-    return {"interval_p50_ms": float(np.median(dt) * 1e3), "jitter_p50_ms": float(np.percentile(dev, 50)),
-            "jitter_p99_ms": float(np.percentile(dev, 99)), "interval_max_ms": float(dt.max() * 1e3)}
+    return {
+        "interval_p50_ms": float(np.median(dt) * 1e3),
+        "jitter_p50_ms": float(np.percentile(dev, 50)),
+        "jitter_p99_ms": float(np.percentile(dev, 99)),
+        "interval_max_ms": float(dt.max() * 1e3),
+    }
 
 
 def wait_open(bus, timeout_s: float = OPEN_WAIT_S) -> float:
@@ -289,8 +316,13 @@ def wait_open(bus, timeout_s: float = OPEN_WAIT_S) -> float:
         time.sleep(0.02)
 
 
-def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
-           on_live: Callable[[Live], None] | None = None) -> tuple[tuple, dict]:
+def run_ep(
+    devices: RigDevices,
+    cfg: RigConfig,
+    profile: EpProfile,
+    *,
+    on_live: Callable[[Live], None] | None = None,
+) -> tuple[tuple, dict]:
     """Run the EP once; the raw streams and the loop's statistics. Raises GraspAborted."""
     period = 1.0 / profile.control_hz
     bus = devices.servos
@@ -304,8 +336,9 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
     try:
         wait_open(bus)
     except ServoError as exc:
-        raise GraspAborted(f"servo bus failed before the EP: {exc.message}", cause="servos.bus",
-                           hint=exc.hint) from None
+        raise GraspAborted(
+            f"servo bus failed before the EP: {exc.message}", cause="servos.bus", hint=exc.hint
+        ) from None
     started: list[StreamAdapter] = []
     try:
         for st in streams:
@@ -350,46 +383,69 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
                     st.drain(now)  # bounded by the driver; a stall raises GraspAborted
                 if on_live is not None and k % live_every == 0:
                     hz = {st.name: rates[st.name].update(now, st.count) for st in streams}
-                    on_live(Live(
-                        t_rel_s=t_rel, duration_s=profile.duration_s, phase=profile.phase_at(t_rel),
-                        pwm_frac=pwm, position_deg=tuple(map(float, s.position_deg)),
-                        distal_deg=tuple(map(float, b.pot_deg[-1])) if b.pot_deg else (0.0, 0.0),
-                        load_frac=tuple(map(float, s.load_frac)),
-                        tactile_sum=float(b.tac_frames[-1].sum()) if b.tac_frames else 0.0,
-                        tactile_peak=int(b.tac_frames[-1].max()) if b.tac_frames else 0,
-                        control_hz=rates["control"].update(now, len(b.cmd_t)),
-                        servo_hz=rates["servo"].update(now, len(b.srv_t)),
-                        adc_hz=hz.get("adc", 0.0), tekscan_hz=hz.get("tekscan", 0.0),
-                        stream_hz={st.kind.label: hz[st.name] for st in streams},
-                        late_steps=late))
+                    on_live(
+                        Live(
+                            t_rel_s=t_rel,
+                            duration_s=profile.duration_s,
+                            phase=profile.phase_at(t_rel),
+                            pwm_frac=pwm,
+                            position_deg=tuple(map(float, s.position_deg)),
+                            distal_deg=tuple(map(float, b.pot_deg[-1]))
+                            if b.pot_deg
+                            else (0.0, 0.0),
+                            load_frac=tuple(map(float, s.load_frac)),
+                            tactile_sum=float(b.tac_frames[-1].sum()) if b.tac_frames else 0.0,
+                            tactile_peak=int(b.tac_frames[-1].max()) if b.tac_frames else 0,
+                            control_hz=rates["control"].update(now, len(b.cmd_t)),
+                            servo_hz=rates["servo"].update(now, len(b.srv_t)),
+                            adc_hz=hz.get("adc", 0.0),
+                            tekscan_hz=hz.get("tekscan", 0.0),
+                            stream_hz={st.kind.label: hz[st.name] for st in streams},
+                            late_steps=late,
+                        )
+                    )
                 k += 1
                 after = time.monotonic()
                 if after > t0 + k * period + period:
                     # overran by more than a whole period: take the next deadline after now
                     late += 1
-                    log.debug("control step %d late by %.1f ms", k, (after - (t0 + k * period)) * 1e3)
+                    log.debug(
+                        "control step %d late by %.1f ms", k, (after - (t0 + k * period)) * 1e3
+                    )
                     k = int((after - t0) / period) + 1
             # the streams run on for a moment after the release, so they cover its end
             stats["ep_end_s"] = time.monotonic()
         stats["ep_overrun_s"] = time.monotonic() - (t0 + profile.duration_s)  # torque is off now
     except ServoHardwareError as exc:
-        raise GraspAborted(f"servo fault during the EP: {exc.message}", cause="servos.hardware",
-                           hint=exc.hint) from None
+        raise GraspAborted(
+            f"servo fault during the EP: {exc.message}", cause="servos.hardware", hint=exc.hint
+        ) from None
     except ServoWatchdogError as exc:
-        raise GraspAborted(f"the servos stopped during the EP: {exc.message}", cause="servos.watchdog",
-                           hint=exc.hint) from None
+        raise GraspAborted(
+            f"the servos stopped during the EP: {exc.message}",
+            cause="servos.watchdog",
+            hint=exc.hint,
+        ) from None
     except ServoError as exc:
-        raise GraspAborted(f"servo bus failed during the EP: {exc.message}", cause="servos.bus",
-                           hint=exc.hint) from None
+        raise GraspAborted(
+            f"servo bus failed during the EP: {exc.message}", cause="servos.bus", hint=exc.hint
+        ) from None
     finally:
         for st in streams:
             st.stop()  # the last samples, then stop; never raises
     if late:
         log.info("%d late control step(s) in the EP", late)
-    stats.update(t0_s=t0, control_steps=len(b.cmd_t), late_steps=late,
-                 servo_samples=len(b.srv_t), potentiometer_samples=len(b.pot_t), tactile_frames=len(b.tac_t),
-                 adc_dropped=0, tekscan_dropped=0,
-                 servo_retries=int(getattr(bus.stats, "retries", 0)) - retries_before)
+    stats.update(
+        t0_s=t0,
+        control_steps=len(b.cmd_t),
+        late_steps=late,
+        servo_samples=len(b.srv_t),
+        potentiometer_samples=len(b.pot_t),
+        tactile_frames=len(b.tac_t),
+        adc_dropped=0,
+        tekscan_dropped=0,
+        servo_retries=int(getattr(bus.stats, "retries", 0)) - retries_before,
+    )
     for st in streams:
         stats[f"{st.name}_dropped"] = st.dropped()
         if st.name not in ("adc", "tekscan"):  # an extra stream: its samples counted here
@@ -399,9 +455,18 @@ def run_ep(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *,
     return b.streams((cfg.tekscan.rows, cfg.tekscan.cols)), stats
 
 
-def record_grasp(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *, label: str, source: str,
-                 operator: str = "", session_id: str = "",
-                 on_live: Callable[[Live], None] | None = None, notes: dict | None = None) -> Grasp:
+def record_grasp(
+    devices: RigDevices,
+    cfg: RigConfig,
+    profile: EpProfile,
+    *,
+    label: str,
+    source: str,
+    operator: str = "",
+    session_id: str = "",
+    on_live: Callable[[Live], None] | None = None,
+    notes: dict | None = None,
+) -> Grasp:
     """Run the EP, resample over the squeeze window, and return the labelled grasp."""
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
     (commands, servos, pots, tac), stats = run_ep(devices, cfg, profile, on_live=on_live)
@@ -409,18 +474,38 @@ def record_grasp(devices: RigDevices, cfg: RigConfig, profile: EpProfile, *, lab
     ws, we = profile.squeeze_window_s
     tactile = tac if devices.tekscan is not None else None
     try:
-        res = resample_streams(servos=servos, potentiometers=pots, tactile=tactile, commands=commands,
-                               kinesthetic_steps=cfg.ep.kinesthetic_steps, tactile_steps=cfg.ep.tactile_steps,
-                               window=(t0 + ws, t0 + we))
+        res = resample_streams(
+            servos=servos,
+            potentiometers=pots,
+            tactile=tactile,
+            commands=commands,
+            kinesthetic_steps=cfg.ep.kinesthetic_steps,
+            tactile_steps=cfg.ep.tactile_steps,
+            window=(t0 + ws, t0 + we),
+        )
     except AcquisitionError as exc:
-        raise GraspAborted(f"the grasp cannot be resampled: {exc.message}", cause="resample",
-                           hint=exc.hint) from None
+        raise GraspAborted(
+            f"the grasp cannot be resampled: {exc.message}", cause="resample", hint=exc.hint
+        ) from None
     res.params["window_from_ep_start_s"] = [ws, we]
     ep = profile.to_dict()
     ep.update({"achieved": {k: v for k, v in stats.items() if k not in ("t0_s", "ep_end_s")}})
     return Grasp(
-        label=label, uuid=str(_uuid.uuid4()), source=source, started_utc=started, session_id=session_id,
-        operator=operator, kinesthetic=res.kinesthetic, tactile=res.tactile, commands=commands,
-        servos=servos, potentiometers=pots, tactile_raw=tactile, rig=to_dict(cfg), ep=ep,
-        resample=res.params, software_version=__version__, notes=dict(notes or {}),
+        label=label,
+        uuid=str(_uuid.uuid4()),
+        source=source,
+        started_utc=started,
+        session_id=session_id,
+        operator=operator,
+        kinesthetic=res.kinesthetic,
+        tactile=res.tactile,
+        commands=commands,
+        servos=servos,
+        potentiometers=pots,
+        tactile_raw=tactile,
+        rig=to_dict(cfg),
+        ep=ep,
+        resample=res.params,
+        software_version=__version__,
+        notes=dict(notes or {}),
     )

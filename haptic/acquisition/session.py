@@ -40,12 +40,20 @@ class SessionSummary:
     recognitions: list[tuple[str, str]] = field(default_factory=list)  #: (file name, line)
 
     def to_dict(self) -> dict:
-        return {"session_id": self.session_id, "label": self.label, "planned": self.planned,
-                "written": [str(p) for p in self.written],
-                "rejected": [{"attempt": a, "cause": c, "message": m} for a, c, m in self.rejected],
-                "rerecorded": [str(p) for p in self.rerecorded], "stopped": self.stopped,
-                **({"recognitions": [{"grasp": f, "recognition": r} for f, r in self.recognitions]}
-                   if self.recognitions else {})}
+        return {
+            "session_id": self.session_id,
+            "label": self.label,
+            "planned": self.planned,
+            "written": [str(p) for p in self.written],
+            "rejected": [{"attempt": a, "cause": c, "message": m} for a, c, m in self.rejected],
+            "rerecorded": [str(p) for p in self.rerecorded],
+            "stopped": self.stopped,
+            **(
+                {"recognitions": [{"grasp": f, "recognition": r} for f, r in self.recognitions]}
+                if self.recognitions
+                else {}
+            ),
+        }
 
 
 def _result_line(g) -> str:
@@ -60,15 +68,29 @@ def _result_line(g) -> str:
     a = g.ep.get("achieved", {})
     c = a.get("control", {})
     if c:
-        parts.append(f"control {1e3 / c['interval_p50_ms']:.0f} Hz, p99 jitter {c['jitter_p99_ms']:.1f} ms")
+        parts.append(
+            f"control {1e3 / c['interval_p50_ms']:.0f} Hz, p99 jitter {c['jitter_p99_ms']:.1f} ms"
+        )
     return "; ".join(parts)
 
 
-def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpProfile, source: str,
-                operator: str = "", yes: bool = False, console=None,
-                ask: Callable[[str], str] | None = None, live: bool = True,
-                notes: dict | None = None, summary: SessionSummary | None = None,
-                on_written: Callable[[object, Path], str] | None = None) -> SessionSummary:
+def run_session(
+    cfg: RigConfig,
+    store,
+    *,
+    label: str,
+    grasps: int,
+    profile: EpProfile,
+    source: str,
+    operator: str = "",
+    yes: bool = False,
+    console=None,
+    ask: Callable[[str], str] | None = None,
+    live: bool = True,
+    notes: dict | None = None,
+    summary: SessionSummary | None = None,
+    on_written: Callable[[object, Path], str] | None = None,
+) -> SessionSummary:
     """Record up to ``grasps`` grasps of ``label`` into ``store``; the summary.
 
     ``on_written(grasp, path)`` runs after each grasp is durably written (e.g. its
@@ -88,21 +110,37 @@ def run_session(cfg: RigConfig, store, *, label: str, grasps: int, profile: EpPr
 
         def ask(text: str) -> str:
             return read_key(console, text)
+
     if summary is None:
         summary = new_summary(label, grasps)
     from ..dataset.store import check_names
 
     check_names(label, operator, summary.session_id)  # before the EP, not when its grasp is written
     try:
-        _loop(cfg, store, summary, label=label, grasps=grasps, profile=profile, source=source,
-              operator=operator, yes=yes, console=console, ask=ask, live=live, notes=notes,
-              on_written=on_written)
+        _loop(
+            cfg,
+            store,
+            summary,
+            label=label,
+            grasps=grasps,
+            profile=profile,
+            source=source,
+            operator=operator,
+            yes=yes,
+            console=console,
+            ask=ask,
+            live=live,
+            notes=notes,
+            on_written=on_written,
+        )
     except KeyboardInterrupt:
         summary.stopped = "interrupted (Ctrl-C); torque is off, the grasp in flight was not written"
         raise
     except SystemExit as exc:
         by = f" by {exc.signal_name}" if getattr(exc, "signal_name", None) else ""
-        summary.stopped = (f"terminated{by} (exit {exc.code}); torque is off, the grasp in flight was not written")
+        summary.stopped = (
+            f"terminated{by} (exit {exc.code}); torque is off, the grasp in flight was not written"
+        )
         raise
     return summary
 
@@ -111,8 +149,23 @@ def new_summary(label: str, grasps: int) -> SessionSummary:
     return SessionSummary(session_id=_uuid.uuid4().hex[:12], label=label, planned=grasps)
 
 
-def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source, operator, yes, console,
-          ask, live, notes, on_written=None) -> None:
+def _loop(
+    cfg,
+    store,
+    summary: SessionSummary,
+    *,
+    label,
+    grasps,
+    profile,
+    source,
+    operator,
+    yes,
+    console,
+    ask,
+    live,
+    notes,
+    on_written=None,
+) -> None:
     attempt = 0
     failures = 0
     rates = {"control": profile.control_hz, "adc": cfg.adc.rate_hz}
@@ -121,8 +174,10 @@ def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source
             n = len(summary.written) + 1
             if not yes:
                 try:
-                    answer = ask(f"Place [bold]{label}[/] in the gripper; Enter records grasp {n}/{grasps}"
-                                 f"{', r records the last one again' if summary.written else ''}, q stops: ")
+                    answer = ask(
+                        f"Place [bold]{label}[/] in the gripper; Enter records grasp {n}/{grasps}"
+                        f"{', r records the last one again' if summary.written else ''}, q stops: "
+                    )
                 except EOFError:  # stdin closed: nobody there to place the object
                     answer = "q"
                 answer = answer.strip().lower()
@@ -136,7 +191,9 @@ def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source
                     moved = keep / last.name
                     shutil.move(str(last), str(moved))
                     summary.rerecorded.append(moved)
-                    console.print(f"moved {last.name} to {RERECORDED_DIR}/; recording grasp {n - 1} again")
+                    console.print(
+                        f"moved {last.name} to {RERECORDED_DIR}/; recording grasp {n - 1} again"
+                    )
                     n -= 1
             attempt += 1
             title = f"{label}: grasp {n}/{grasps} ({source} rig)"
@@ -145,31 +202,58 @@ def _loop(cfg, store, summary: SessionSummary, *, label, grasps, profile, source
                     from .live import LiveView
 
                     with LiveView(console, profile, title, rates_hz=rates) as view:
-                        g = record_grasp(devices, cfg, profile, label=label, source=source, operator=operator,
-                                         session_id=summary.session_id, on_live=view.update, notes=notes)
+                        g = record_grasp(
+                            devices,
+                            cfg,
+                            profile,
+                            label=label,
+                            source=source,
+                            operator=operator,
+                            session_id=summary.session_id,
+                            on_live=view.update,
+                            notes=notes,
+                        )
                 else:
                     # no live view: one line, so a log (or a script) sees each EP begin
                     from rich.markup import escape
 
-                    console.print(f"{escape(title)}: recording ({profile.duration_s:g} s EP) ...", highlight=False)
-                    g = record_grasp(devices, cfg, profile, label=label, source=source, operator=operator,
-                                     session_id=summary.session_id, notes=notes)
+                    console.print(
+                        f"{escape(title)}: recording ({profile.duration_s:g} s EP) ...",
+                        highlight=False,
+                    )
+                    g = record_grasp(
+                        devices,
+                        cfg,
+                        profile,
+                        label=label,
+                        source=source,
+                        operator=operator,
+                        session_id=summary.session_id,
+                        notes=notes,
+                    )
             except GraspAborted as exc:
                 failures += 1
                 summary.rejected.append((attempt, exc.cause, str(exc)))
-                console.print(f"[bold red]grasp {n} rejected[/] ({exc.cause}): {exc}", highlight=False)
+                console.print(
+                    f"[bold red]grasp {n} rejected[/] ({exc.cause}): {exc}", highlight=False
+                )
                 stop = _recover(devices, cfg, exc, console)
                 if stop:
                     summary.stopped = stop
                     break
                 if failures >= MAX_CONSECUTIVE_FAILURES:
-                    summary.stopped = f"{failures} grasps in a row failed; check the rig ('haptic rig check')"
+                    summary.stopped = (
+                        f"{failures} grasps in a row failed; check the rig ('haptic rig check')"
+                    )
                     break
                 continue
             failures = 0
             path = store.write(g)
             summary.written.append(path)
-            console.print(f"[green]grasp {n}/{grasps} written[/] {path.name}: {_result_line(g)}", highlight=False)
+            console.print(
+                f"[green]grasp {n}/{grasps} written[/] {path.name}: {_result_line(g)}",
+                highlight=False,
+            )
             if on_written is not None:
                 _after_write(on_written, g, path, summary, console)
 
@@ -191,8 +275,10 @@ def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) ->
     try:
         if exc.cause == "servos.bus":
             if getattr(devices.servos, "virtual", False):
-                return ("the virtual rig's servo bus stopped answering (an overloaded machine, or the rig "
-                        "has stopped); start again when the machine is less busy, or raise servos.retries")
+                return (
+                    "the virtual rig's servo bus stopped answering (an overloaded machine, or the rig "
+                    "has stopped); start again when the machine is less busy, or raise servos.retries"
+                )
             return "the servo bus stopped answering; check its power and cable, then start again"
         if exc.cause == "adc":
             devices.reopen_adc(cfg)
@@ -207,7 +293,10 @@ def print_summary(console, s: SessionSummary, out: Path) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    console.print(f"[bold]session {s.session_id}[/]: {escape(s.label)} into {escape(str(out))}", highlight=False)
+    console.print(
+        f"[bold]session {s.session_id}[/]: {escape(s.label)} into {escape(str(out))}",
+        highlight=False,
+    )
     t = Table(show_header=False)
     t.add_column("")
     t.add_column("")
@@ -226,4 +315,3 @@ def print_summary(console, s: SessionSummary, out: Path) -> None:
     for name, line in s.recognitions:
         t.add_row(f"  {escape(name[:24])}", escape(line))
     console.print(t)
-

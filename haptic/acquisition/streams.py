@@ -108,8 +108,11 @@ class StreamAdapter:
             got = self.device.read_available()
             if not got and now_s - self.last_s > self.timeout_s:
                 err = self.kind.stall_error or self.kind.errors[0]
-                raise err(self.kind.stalled(self.device.where, now_s - self.last_s), port=self.device.where,
-                          hint=self.kind.stall_hint)
+                raise err(
+                    self.kind.stalled(self.device.where, now_s - self.last_s),
+                    port=self.device.where,
+                    hint=self.kind.stall_hint,
+                )
         except self.kind.errors as exc:
             raise self.abort(exc) from None
         if got:
@@ -177,22 +180,34 @@ def _adc_kind() -> StreamKind:
     from ..errors import AdcError
 
     return StreamKind(
-        name="adc", label="ADC", errors=(AdcError,), what="potentiometer stream",
-        stalled=lambda where, s: f"the ADC board on {where} stopped streaming: no frame for {s:.2f} s in the EP",
+        name="adc",
+        label="ADC",
+        errors=(AdcError,),
+        what="potentiometer stream",
+        stalled=lambda where, s: (
+            f"the ADC board on {where} stopped streaming: no frame for {s:.2f} s in the EP"
+        ),
         stall_hint="check the USB cable and the board's power",
         start_failed="the ADC board did not start streaming",
-        device_time_s=lambda sample: sample.t_device_us * 1e-6)
+        device_time_s=lambda sample: sample.t_device_us * 1e-6,
+    )
 
 
 def _tekscan_kind() -> StreamKind:
     from ..errors import TekscanError
 
     return StreamKind(
-        name="tekscan", label="Tekscan", errors=(TekscanError,), what="tactile stream",
-        stalled=lambda where, s: f"no frame from the Tekscan bridge at {where} for {s:.2f} s in the EP",
+        name="tekscan",
+        label="Tekscan",
+        errors=(TekscanError,),
+        what="tactile stream",
+        stalled=lambda where, s: (
+            f"no frame from the Tekscan bridge at {where} for {s:.2f} s in the EP"
+        ),
         stall_hint="check the sensor handle and the bridge PC",
         start_failed="the Tekscan bridge failed before the EP",
-        device_time_s=lambda frame: frame.t_s)
+        device_time_s=lambda frame: frame.t_s,
+    )
 
 
 ADC = _adc_kind()

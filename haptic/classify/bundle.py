@@ -69,10 +69,17 @@ class ModelBundle:
 
     def to_dict(self) -> dict:
         """The on-disk layout (module docstring), keys in the order bundles have always had."""
-        return {"format": BUNDLE_FORMAT, "bundle_version": BUNDLE_VERSION,
-                "haptic_version": self.haptic_version, "torch_version": self.torch_version,
-                **{f.name: getattr(self, f.name) for f in fields(self)
-                   if f.name not in ("haptic_version", "torch_version")}}
+        return {
+            "format": BUNDLE_FORMAT,
+            "bundle_version": BUNDLE_VERSION,
+            "haptic_version": self.haptic_version,
+            "torch_version": self.torch_version,
+            **{
+                f.name: getattr(self, f.name)
+                for f in fields(self)
+                if f.name not in ("haptic_version", "torch_version")
+            },
+        }
 
     @classmethod
     def from_dict(cls, st: dict) -> ModelBundle:
@@ -92,11 +99,17 @@ def training_fingerprint(arrays, rows: np.ndarray) -> str:
     """SHA-256 over the training rows, the same row hashing as the dataset fingerprint."""
     from ..dataset.arrays import fingerprint_of, row_sha256
 
-    return fingerprint_of([
-        row_sha256(str(arrays.grasp_ids[i]), str(arrays.labels[i]),
-                   arrays.kinesthetic[i] if arrays.has_kinesthetic[i] else None,
-                   arrays.tactile[i] if arrays.has_tactile[i] else None)
-        for i in rows])
+    return fingerprint_of(
+        [
+            row_sha256(
+                str(arrays.grasp_ids[i]),
+                str(arrays.labels[i]),
+                arrays.kinesthetic[i] if arrays.has_kinesthetic[i] else None,
+                arrays.tactile[i] if arrays.has_tactile[i] else None,
+            )
+            for i in rows
+        ]
+    )
 
 
 def _fuser_state(f) -> dict:
@@ -111,17 +124,28 @@ def _fuser_state(f) -> dict:
     return st
 
 
-def bundle_state(ts: TrainedSet, *, preset_config: dict, seed: int, train_per_class: int | None,
-                 dataset_fingerprint: str, train_fingerprint: str, train_grasp_ids) -> ModelBundle:
+def bundle_state(
+    ts: TrainedSet,
+    *,
+    preset_config: dict,
+    seed: int,
+    train_per_class: int | None,
+    dataset_fingerprint: str,
+    train_fingerprint: str,
+    train_grasp_ids,
+) -> ModelBundle:
     fusion = {}
     for name in ("bayesian", "neural", "loglinear"):
         f = getattr(ts, name)
         if f is not None:
             fusion[name] = _fuser_state(f)
     return ModelBundle(
-        preset=ts.preset, preset_config=preset_config, seed=int(seed),
+        preset=ts.preset,
+        preset_config=preset_config,
+        seed=int(seed),
         train_per_class=-1 if train_per_class is None else int(train_per_class),
-        dataset_fingerprint=str(dataset_fingerprint), train_fingerprint=str(train_fingerprint),
+        dataset_fingerprint=str(dataset_fingerprint),
+        train_fingerprint=str(train_fingerprint),
         train_grasp_ids=[str(g) for g in train_grasp_ids],
         base={m: c.state() for m, c in ts.base.items()},
         neural_base={m: c.state() for m, c in ts.neural_base.items()},
@@ -149,31 +173,45 @@ def check_archive(p: Path) -> None:
 
     size = p.stat().st_size
     if size > L.MAX_BUNDLE_BYTES:
-        raise ModelError(f"{p}: {size} bytes, more than a model bundle may hold ({L.MAX_BUNDLE_BYTES})")
+        raise ModelError(
+            f"{p}: {size} bytes, more than a model bundle may hold ({L.MAX_BUNDLE_BYTES})"
+        )
     try:
         with zipfile.ZipFile(p) as z:
             infos = z.infolist()
     except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError):
-        raise ModelError(f"{p}: not a loadable haptic model bundle (not a zip archive)",
-                         hint="make one with 'haptic train'") from None
+        raise ModelError(
+            f"{p}: not a loadable haptic model bundle (not a zip archive)",
+            hint="make one with 'haptic train'",
+        ) from None
     if len(infos) > L.MAX_BUNDLE_ENTRIES:
-        raise ModelError(f"{p}: the archive has {len(infos)} entries (a bundle has at most {L.MAX_BUNDLE_ENTRIES})")
+        raise ModelError(
+            f"{p}: the archive has {len(infos)} entries (a bundle has at most {L.MAX_BUNDLE_ENTRIES})"
+        )
     declared = 0
     pickles = [i for i in infos if i.filename.endswith("/data.pkl") or i.filename == "data.pkl"]
     for i in infos:
         if i.compress_type != zipfile.ZIP_STORED or i.file_size != i.compress_size:
-            raise ModelError(f"{p}: archive entry {i.filename[:80]!r} is compressed ({i.compress_size} bytes "
-                             f"inflating to {i.file_size}); haptic train writes none",
-                             hint="not a bundle made by 'haptic train'")
+            raise ModelError(
+                f"{p}: archive entry {i.filename[:80]!r} is compressed ({i.compress_size} bytes "
+                f"inflating to {i.file_size}); haptic train writes none",
+                hint="not a bundle made by 'haptic train'",
+            )
         declared += i.file_size
     if declared > L.MAX_BUNDLE_BYTES:
-        raise ModelError(f"{p}: the archive declares {declared} bytes (a bundle has at most {L.MAX_BUNDLE_BYTES})")
+        raise ModelError(
+            f"{p}: the archive declares {declared} bytes (a bundle has at most {L.MAX_BUNDLE_BYTES})"
+        )
     if len(pickles) != 1:
-        raise ModelError(f"{p}: not a model bundle (the archive holds {len(pickles)} data.pkl entries, not 1)",
-                         hint="make one with 'haptic train'")
+        raise ModelError(
+            f"{p}: not a model bundle (the archive holds {len(pickles)} data.pkl entries, not 1)",
+            hint="make one with 'haptic train'",
+        )
     if pickles[0].file_size > L.MAX_BUNDLE_PICKLE_BYTES:
-        raise ModelError(f"{p}: the bundle's index is {pickles[0].file_size} bytes "
-                         f"(at most {L.MAX_BUNDLE_PICKLE_BYTES})")
+        raise ModelError(
+            f"{p}: the bundle's index is {pickles[0].file_size} bytes "
+            f"(at most {L.MAX_BUNDLE_PICKLE_BYTES})"
+        )
 
 
 def _load_error(p: Path, exc: BaseException) -> ModelError:
@@ -183,8 +221,10 @@ def _load_error(p: Path, exc: BaseException) -> ModelError:
         why = "it holds Python objects other than tensors and plain values; refused, nothing in it ran"
     else:
         why = f"{type(exc).__name__} while reading it"
-    return ModelError(f"{p}: not a loadable haptic model bundle ({why})",
-                      hint="bundles hold only tensors and plain values; make one with 'haptic train'")
+    return ModelError(
+        f"{p}: not a loadable haptic model bundle ({why})",
+        hint="bundles hold only tensors and plain values; make one with 'haptic train'",
+    )
 
 
 def load_bundle(path: str | os.PathLike) -> ModelBundle:
@@ -203,10 +243,12 @@ def load_bundle(path: str | os.PathLike) -> ModelBundle:
         raise ModelError(f"{p}: not a haptic model bundle", hint="make one with 'haptic train'")
     v = st.get("bundle_version")
     if v != BUNDLE_VERSION:
-        raise ModelError(f"{p}: model bundle version {str(v)[:20]}, this haptic {__version__} reads version "
-                         f"{BUNDLE_VERSION}",
-                         hint=f"retrain with this version (the bundle was made by haptic "
-                              f"{str(st.get('haptic_version', '?'))[:20]})")
+        raise ModelError(
+            f"{p}: model bundle version {str(v)[:20]}, this haptic {__version__} reads version "
+            f"{BUNDLE_VERSION}",
+            hint=f"retrain with this version (the bundle was made by haptic "
+            f"{str(st.get('haptic_version', '?'))[:20]})",
+        )
     _check_state(p, st)
     return ModelBundle.from_dict(st)
 
@@ -214,7 +256,9 @@ def load_bundle(path: str | os.PathLike) -> ModelBundle:
 def _check_state(p: Path, st: dict) -> None:
     def bad(what: str) -> ModelError:
         what = " ".join(what.replace("model bundle: ", "").split())[:200]
-        return ModelError(f"{p}: the model bundle is damaged ({what})", hint="retrain it with 'haptic train'")
+        return ModelError(
+            f"{p}: the model bundle is damaged ({what})", hint="retrain it with 'haptic train'"
+        )
 
     ids = st.get("train_grasp_ids")
     if not isinstance(ids, list) or not all(isinstance(g, str) for g in ids):
@@ -250,21 +294,36 @@ def _dry_run(ts: TrainedSet) -> None:
     from ..dataset.schema import KINESTHETIC_SHAPE, TACTILE_SHAPE
 
     one = np.ones(1, dtype=bool)
-    a = GraspArrays(grasp_ids=np.array(["dry-run"]), labels=np.array([""]),
-                    kinesthetic=np.zeros((1, *KINESTHETIC_SHAPE), np.float32), has_kinesthetic=one,
-                    tactile=np.zeros((1, *TACTILE_SHAPE), np.float32), has_tactile=one,
-                    sources=np.array(["virtual"]), groups=np.array(["dry-run"]), fingerprint="")
+    a = GraspArrays(
+        grasp_ids=np.array(["dry-run"]),
+        labels=np.array([""]),
+        kinesthetic=np.zeros((1, *KINESTHETIC_SHAPE), np.float32),
+        has_kinesthetic=one,
+        tactile=np.zeros((1, *TACTILE_SHAPE), np.float32),
+        has_tactile=one,
+        sources=np.array(["virtual"]),
+        groups=np.array(["dry-run"]),
+        fingerprint="",
+    )
     for name, post in ts.predict(a, np.arange(1)).items():
         proba = np.asarray(post.proba)
         if proba.shape != (1, len(post.classes)) or not np.all(np.isfinite(proba)):
-            raise ModelError(f"the {name} classifier gives posteriors of shape {proba.shape} for "
-                             f"{len(post.classes)} classes")
+            raise ModelError(
+                f"the {name} classifier gives posteriors of shape {proba.shape} for "
+                f"{len(post.classes)} classes"
+            )
 
 
 def trained_set_from_state(bundle: ModelBundle) -> TrainedSet:
     """The bundle's classifiers and fusers, ready to predict."""
-    return _trained_set({"preset": bundle.preset, "base": bundle.base,
-                         "neural_base": bundle.neural_base, "fusion": bundle.fusion})
+    return _trained_set(
+        {
+            "preset": bundle.preset,
+            "base": bundle.base,
+            "neural_base": bundle.neural_base,
+            "fusion": bundle.fusion,
+        }
+    )
 
 
 def _trained_set(st: dict) -> TrainedSet:
@@ -277,14 +336,18 @@ def _trained_set(st: dict) -> TrainedSet:
         fz = st["fusion"]
         if "bayesian" in fz:
             b = BayesianFusion(prior=fz["bayesian"]["prior"].double().numpy().tolist())
-            ts.bayesian = b.fit(classes_a=fz["bayesian"]["classes_a"], classes_b=fz["bayesian"]["classes_b"])
+            ts.bayesian = b.fit(
+                classes_a=fz["bayesian"]["classes_a"], classes_b=fz["bayesian"]["classes_b"]
+            )
         if "loglinear" in fz:
             lg = LogLinearFusion()
             lg._setup(fz["loglinear"]["classes_a"], fz["loglinear"]["classes_b"])
             lg.weights_ = fz["loglinear"]["weights"].double().numpy()
             if lg.weights_.shape != (2,) or not np.all(np.isfinite(lg.weights_)):
-                raise ModelError(f"model bundle is damaged (log-linear weights of shape {lg.weights_.shape}, "
-                                 "expected 2)")
+                raise ModelError(
+                    f"model bundle is damaged (log-linear weights of shape {lg.weights_.shape}, "
+                    "expected 2)"
+                )
             ts.loglinear = lg
         if "neural" in fz:
             nf = NeuralFusion(hidden=int(fz["neural"]["hidden"]))
@@ -296,8 +359,10 @@ def _trained_set(st: dict) -> TrainedSet:
     except ModelError:
         raise
     except (KeyError, TypeError, AttributeError, RuntimeError, ValueError) as exc:
-        raise ModelError(f"model bundle is damaged ({type(exc).__name__}: {exc})",
-                         hint="retrain it with 'haptic train'") from None
+        raise ModelError(
+            f"model bundle is damaged ({type(exc).__name__}: {exc})",
+            hint="retrain it with 'haptic train'",
+        ) from None
     return ts
 
 
@@ -316,12 +381,16 @@ def resolve_model(name_or_path: str | os.PathLike) -> Path:
     if key in BUNDLED_MODELS:
         q = BUNDLED_MODELS[key]
         if not q.is_file():
-            raise ModelError(f"the bundled model {key!r} is missing from this installation ({q})",
-                             hint="reinstall haptic, or give a model file made by 'haptic train'")
+            raise ModelError(
+                f"the bundled model {key!r} is missing from this installation ({q})",
+                hint="reinstall haptic, or give a model file made by 'haptic train'",
+            )
         return q
-    raise ModelError(f"model {key} does not exist",
-                     hint=f"give a model file made by 'haptic train' or a bundled model: "
-                          f"{', '.join(BUNDLED_MODELS)}")
+    raise ModelError(
+        f"model {key} does not exist",
+        hint=f"give a model file made by 'haptic train' or a bundled model: "
+        f"{', '.join(BUNDLED_MODELS)}",
+    )
 
 
 def recipe_of(path: str | os.PathLike) -> dict | None:
@@ -341,16 +410,22 @@ def model_card(path: str | os.PathLike, bundle: ModelBundle) -> dict:
     """What ``haptic model info`` prints: the bundle's own facts, plus its recipe's rates."""
     recipe = recipe_of(path) or {}
     return {
-        "model": next((n for n, p in BUNDLED_MODELS.items() if p.resolve() == Path(path).resolve()),
-                      Path(path).name),
-        "file": str(path), "size_bytes": Path(path).stat().st_size,
-        "preset": bundle.preset, "seed": bundle.seed,
-        "haptic_version": bundle.haptic_version, "torch_version": bundle.torch_version,
+        "model": next(
+            (n for n, p in BUNDLED_MODELS.items() if p.resolve() == Path(path).resolve()),
+            Path(path).name,
+        ),
+        "file": str(path),
+        "size_bytes": Path(path).stat().st_size,
+        "preset": bundle.preset,
+        "seed": bundle.seed,
+        "haptic_version": bundle.haptic_version,
+        "torch_version": bundle.torch_version,
         "train_per_class": bundle.train_per_class,
         "n_train": len(bundle.train_grasp_ids),
         "dataset_fingerprint": bundle.dataset_fingerprint,
         "train_fingerprint": bundle.train_fingerprint,
         "classes": bundle.classes,
         "fusers": sorted(bundle.fusion),
-        "recipe": recipe.get("recipe"), "evaluated": recipe.get("evaluated"),
+        "recipe": recipe.get("recipe"),
+        "evaluated": recipe.get("evaluated"),
     }

@@ -25,8 +25,10 @@ class ClassifierResult:
 
     def recall(self) -> dict[str, float]:
         tot = self.confusion.sum(1)
-        return {c: float(self.confusion[i, i] / tot[i]) if tot[i] else math.nan
-                for i, c in enumerate(self.classes)}
+        return {
+            c: float(self.confusion[i, i] / tot[i]) if tot[i] else math.nan
+            for i, c in enumerate(self.classes)
+        }
 
 
 @dataclass
@@ -71,12 +73,21 @@ class Evaluation:
             x = self.rates(name)
             mean = float(x.mean())
             std = float(x.std(ddof=1)) if len(x) > 1 else 0.0
-            half = float(stats.t.ppf(0.975, len(x) - 1) * std / math.sqrt(len(x))) if len(x) > 1 else math.nan
+            half = (
+                float(stats.t.ppf(0.975, len(x) - 1) * std / math.sqrt(len(x)))
+                if len(x) > 1
+                else math.nan
+            )
             first = next(r.results[name] for r in self.repetitions if name in r.results)
-            out[name] = {"mean": mean, "std": std, "ci95": [mean - half, mean + half],
-                         "n_repetitions": len(x), "n_classes": int((first.confusion.sum(1) > 0).sum()),
-                         "n_test_per_repetition": first.n,
-                         "recall": self.mean_recall(name)}
+            out[name] = {
+                "mean": mean,
+                "std": std,
+                "ci95": [mean - half, mean + half],
+                "n_repetitions": len(x),
+                "n_classes": int((first.confusion.sum(1) > 0).sum()),
+                "n_test_per_repetition": first.n,
+                "recall": self.mean_recall(name),
+            }
         return out
 
     def mean_confusion(self, name: str) -> tuple[list[str], np.ndarray]:
@@ -94,16 +105,32 @@ class Evaluation:
 
     def to_dict(self) -> dict:
         return {
-            "preset": self.preset, "train_per_class": self.train_per_class, "seed": self.seed,
-            "dataset_fingerprint": self.fingerprint, "summary": self.summary(),
-            "split": self.split, "leaked": self.leaked(), "train_only": self.train_only(),
+            "preset": self.preset,
+            "train_per_class": self.train_per_class,
+            "seed": self.seed,
+            "dataset_fingerprint": self.fingerprint,
+            "summary": self.summary(),
+            "split": self.split,
+            "leaked": self.leaked(),
+            "train_only": self.train_only(),
             "repetitions": [
-                {"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
-                 "accuracy": {n: v.accuracy for n, v in r.results.items()},
-                 "results": {n: {"classes": v.classes, "n": v.n, "accuracy": v.accuracy,
-                                 "confusion": v.confusion.astype(int).tolist()}
-                             for n, v in r.results.items()}}
-                for r in self.repetitions],
+                {
+                    "seed": r.seed,
+                    "seconds": r.seconds,
+                    "leaked": r.leaked,
+                    "accuracy": {n: v.accuracy for n, v in r.results.items()},
+                    "results": {
+                        n: {
+                            "classes": v.classes,
+                            "n": v.n,
+                            "accuracy": v.accuracy,
+                            "confusion": v.confusion.astype(int).tolist(),
+                        }
+                        for n, v in r.results.items()
+                    },
+                }
+                for r in self.repetitions
+            ],
         }
 
 
@@ -118,11 +145,18 @@ def score(post: Posteriors, labels: np.ndarray) -> ClassifierResult | None:
     index = {c: i for i, c in enumerate(post.classes)}
     conf = np.zeros((len(post.classes), len(post.classes)), dtype=np.int64)
     np.add.at(conf, ([index[t] for t in truth], [index[p] for p in pred]), 1)
-    return ClassifierResult(list(post.classes), float((pred == truth).mean()), int(keep.sum()), conf)
+    return ClassifierResult(
+        list(post.classes), float((pred == truth).mean()), int(keep.sum()), conf
+    )
 
 
-def run_repetition(arrays: GraspArrays, preset: Preset, plan: SplitPlan, seed: int,
-                   progress: Progress | None = None) -> Repetition:
+def run_repetition(
+    arrays: GraspArrays,
+    preset: Preset,
+    plan: SplitPlan,
+    seed: int,
+    progress: Progress | None = None,
+) -> Repetition:
     """One repetition: the split ``plan`` draws with ``seed``, everything ``preset`` trains, the
     test rates. A pure function of its arguments (top level, picklable), so that a process pool
     or a Ray cluster runs exactly what the serial loop runs."""
@@ -152,32 +186,62 @@ def run_repetition(arrays: GraspArrays, preset: Preset, plan: SplitPlan, seed: i
     return Repetition(seed, time.perf_counter() - t0, results, leaked, sp.train_only)
 
 
-def evaluate(arrays: GraspArrays, preset: Preset, *, repeats: int = 20, train_per_class: int = 15,
-             seed: int = 0, progress: Progress | None = None,
-             on_repetition: Callable[[int, Repetition], None] | None = None,
-             split: SplitSpec | None = None,
-             jobs: int = 1, backend: str = "local", address: str | None = None,
-             threads: int | None = None, device: str | None = None) -> Evaluation:
+def evaluate(
+    arrays: GraspArrays,
+    preset: Preset,
+    *,
+    repeats: int = 20,
+    train_per_class: int = 15,
+    seed: int = 0,
+    progress: Progress | None = None,
+    on_repetition: Callable[[int, Repetition], None] | None = None,
+    split: SplitSpec | None = None,
+    jobs: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    threads: int | None = None,
+    device: str | None = None,
+) -> Evaluation:
     """``split`` None: the paper's protocol with ``train_per_class`` (the CLI's default is the
     grouped split, see protocol.py). ``jobs`` > 1 or ``backend="ray"`` run the repetitions in
     parallel (see :mod:`.parallel`); they come back in seed order whatever order they finish in."""
     spec = split or SplitSpec("paper", train_per_class=train_per_class)
     plan = SplitPlan(arrays, spec)
-    ev = Evaluation(preset.name, train_per_class, seed, arrays.fingerprint,
-                    split={**spec.to_dict(), "groups_per_object": plan.groups_per_object(),
-                           "grasps_with_session": plan.sessions_known})
+    ev = Evaluation(
+        preset.name,
+        train_per_class,
+        seed,
+        arrays.fingerprint,
+        split={
+            **spec.to_dict(),
+            "groups_per_object": plan.groups_per_object(),
+            "grasps_with_session": plan.sessions_known,
+        },
+    )
     seeds = repetition_seeds(seed, repeats)
     if jobs > 1 or backend != "local":
         from .parallel import run_parallel
 
-        ev.repetitions.extend(run_parallel(arrays, preset, plan, seeds, jobs=jobs,
-                                           backend=backend, address=address, threads=threads,
-                                           device=device, progress=progress,
-                                           on_repetition=on_repetition))
+        ev.repetitions.extend(
+            run_parallel(
+                arrays,
+                preset,
+                plan,
+                seeds,
+                jobs=jobs,
+                backend=backend,
+                address=address,
+                threads=threads,
+                device=device,
+                progress=progress,
+                on_repetition=on_repetition,
+            )
+        )
         return ev
     from .parallel import rep_label
 
     for r, s in enumerate(seeds):
+
         def labelled(stage: str, done: int, total: int, _r: int = r) -> None:
             progress(rep_label(_r, repeats, stage), done, total)
 

@@ -26,8 +26,10 @@ def common_classes(classes_a: Sequence[str], classes_b: Sequence[str]) -> list[s
     b = set(classes_b)
     out = [c for c in classes_a if c in b]
     if not out:
-        raise ModelError("the two modalities know no class in common, so they cannot be fused",
-                         hint=f"first knows {list(classes_a)[:5]}..., second {list(classes_b)[:5]}...")
+        raise ModelError(
+            "the two modalities know no class in common, so they cannot be fused",
+            hint=f"first knows {list(classes_a)[:5]}..., second {list(classes_b)[:5]}...",
+        )
     return out
 
 
@@ -108,8 +110,15 @@ class BayesianFusion(_Fuser):
     def __init__(self, prior: str | Sequence[float] = "uniform") -> None:
         self.prior = prior
 
-    def fit(self, proba_a=None, proba_b=None, y: Sequence[str] | None = None, *,
-            classes_a: Sequence[str], classes_b: Sequence[str]) -> BayesianFusion:
+    def fit(
+        self,
+        proba_a=None,
+        proba_b=None,
+        y: Sequence[str] | None = None,
+        *,
+        classes_a: Sequence[str],
+        classes_b: Sequence[str],
+    ) -> BayesianFusion:
         self._setup(classes_a, classes_b)
         k = len(self.classes_)
         if isinstance(self.prior, str):
@@ -117,14 +126,18 @@ class BayesianFusion(_Fuser):
                 prior = np.full(k, 1.0 / k)
             elif self.prior == "frequency":
                 if y is None:
-                    raise ModelError("BayesianFusion(prior='frequency') needs the training labels y")
+                    raise ModelError(
+                        "BayesianFusion(prior='frequency') needs the training labels y"
+                    )
                 ys = np.asarray(y, dtype=str)
                 prior = np.array([(ys == c).sum() for c in self.classes_], dtype=np.float64)
                 if prior.sum() == 0:
                     raise ModelError("no training label is one of the classes both modalities know")
                 prior = prior / prior.sum()
             else:
-                raise ModelError(f"unknown prior {self.prior!r}", hint="uniform, frequency or a list")
+                raise ModelError(
+                    f"unknown prior {self.prior!r}", hint="uniform, frequency or a list"
+                )
         else:
             prior = np.asarray(self.prior, dtype=np.float64)
             if prior.shape != (k,) or np.any(prior < 0) or prior.sum() <= 0:
@@ -152,8 +165,15 @@ class LogLinearFusion(_Fuser):
         self.eps = eps
         self.max_weight = max_weight
 
-    def fit(self, proba_a, proba_b, y: Sequence[str], *, classes_a: Sequence[str],
-            classes_b: Sequence[str]) -> LogLinearFusion:
+    def fit(
+        self,
+        proba_a,
+        proba_b,
+        y: Sequence[str],
+        *,
+        classes_a: Sequence[str],
+        classes_b: Sequence[str],
+    ) -> LogLinearFusion:
         from scipy.optimize import minimize
 
         self._setup(classes_a, classes_b)
@@ -174,12 +194,21 @@ class LogLinearFusion(_Fuser):
             s = e.sum(1, keepdims=True)
             q = e / s
             loss = -(z[rows, target] - m[:, 0] - np.log(s[:, 0])).mean()
-            grad = np.array([-(la[rows, target] - (q * la).sum(1)).mean(),
-                             -(lb[rows, target] - (q * lb).sum(1)).mean()])
+            grad = np.array(
+                [
+                    -(la[rows, target] - (q * la).sum(1)).mean(),
+                    -(lb[rows, target] - (q * lb).sum(1)).mean(),
+                ]
+            )
             return float(loss), grad
 
-        res = minimize(nll, np.array([1.0, 1.0]), jac=True, method="L-BFGS-B",
-                       bounds=[(0.0, self.max_weight)] * 2)
+        res = minimize(
+            nll,
+            np.array([1.0, 1.0]),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[(0.0, self.max_weight)] * 2,
+        )
         self.weights_ = np.asarray(res.x, dtype=np.float64)
         return self
 
@@ -195,16 +224,26 @@ class LogLinearFusion(_Fuser):
 class NeuralFusion(_Fuser):
     """The paper's neural fusion: FusionMLP(2N -> 64 -> 64 -> N) on the two posteriors."""
 
-    def __init__(self, config=None, hidden: int = 64, val_fraction: float = 0.0,
-                 seed: int = 0) -> None:
+    def __init__(
+        self, config=None, hidden: int = 64, val_fraction: float = 0.0, seed: int = 0
+    ) -> None:
         self.config = config
         self.hidden = hidden
         self.val_fraction = val_fraction
         self.seed = seed
 
-    def fit(self, proba_a, proba_b, y: Sequence[str], *, classes_a: Sequence[str],
-            classes_b: Sequence[str], val_mask: np.ndarray | None = None,
-            progress=None, stage: str = "fusion network") -> NeuralFusion:
+    def fit(
+        self,
+        proba_a,
+        proba_b,
+        y: Sequence[str],
+        *,
+        classes_a: Sequence[str],
+        classes_b: Sequence[str],
+        val_mask: np.ndarray | None = None,
+        progress=None,
+        stage: str = "fusion network",
+    ) -> NeuralFusion:
         import torch
 
         from .models import FusionMLP
@@ -222,8 +261,17 @@ class NeuralFusion(_Fuser):
         cfg = self.config or TrainConfig(lr=1e-4, epochs=200, batch_size=16)
         torch.manual_seed(self.seed)
         self.net_ = FusionMLP(len(self.classes_), self.hidden)
-        fit_network(self.net_, x[~vm], t[~vm], cfg, seed=self.seed,
-                    x_val=x[vm], y_val=t[vm], progress=progress, stage=stage)
+        fit_network(
+            self.net_,
+            x[~vm],
+            t[~vm],
+            cfg,
+            seed=self.seed,
+            x_val=x[vm],
+            y_val=t[vm],
+            progress=progress,
+            stage=stage,
+        )
         return self
 
     def predict_proba(self, proba_a, proba_b) -> np.ndarray:

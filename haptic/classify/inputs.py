@@ -26,8 +26,9 @@ class InputTransform:
 
     def __init__(self, name: str) -> None:
         if name not in TRANSFORMS:
-            raise ModelError(f"unknown input transform {name!r}",
-                             hint=f"known: {', '.join(sorted(TRANSFORMS))}")
+            raise ModelError(
+                f"unknown input transform {name!r}", hint=f"known: {', '.join(sorted(TRANSFORMS))}"
+            )
         self.name = name
         self.stats: dict[str, torch.Tensor] = {}
 
@@ -37,9 +38,11 @@ class InputTransform:
 
     def check(self, raw: np.ndarray) -> None:
         if raw.ndim != 1 + len(self.raw_shape) or tuple(raw.shape[1:]) != self.raw_shape:
-            raise ModelError(f"{self.name}: grasps have shape {tuple(raw.shape[1:])}, "
-                             f"the model expects {self.raw_shape}",
-                             hint="the dataset was resampled differently from the training data")
+            raise ModelError(
+                f"{self.name}: grasps have shape {tuple(raw.shape[1:])}, "
+                f"the model expects {self.raw_shape}",
+                hint="the dataset was resampled differently from the training data",
+            )
 
     def fit(self, raw: np.ndarray) -> InputTransform:
         self.check(raw)
@@ -61,6 +64,7 @@ class InputTransform:
 
 # --- the transforms: (fit(raw) -> stats, apply(raw, stats) -> network input) ------------------
 
+
 def _no_stats(raw: torch.Tensor) -> dict[str, torch.Tensor]:
     return {}
 
@@ -77,8 +81,10 @@ def _tactile_summary_raw(x: torch.Tensor) -> torch.Tensor:
 
 def _tactile_summary_fit(raw: torch.Tensor) -> dict[str, torch.Tensor]:
     s = _tactile_summary_raw(raw)
-    return {"mean": s.mean((0, 2, 3), keepdim=True)[0],
-            "std": s.std((0, 2, 3), keepdim=True)[0].clamp_min(1e-6)}
+    return {
+        "mean": s.mean((0, 2, 3), keepdim=True)[0],
+        "std": s.std((0, 2, 3), keepdim=True)[0].clamp_min(1e-6),
+    }
 
 
 def _tactile_summary(x: torch.Tensor, stats: dict) -> torch.Tensor:
@@ -102,10 +108,23 @@ def _tactile_profiles_raw(x: torch.Tensor) -> torch.Tensor:
     contact = peak > 0.02
     edges = torch.linspace(0, 1, PROFILE_BINS + 1)
     idx = torch.bucketize(peak.clamp(0, 1 - 1e-6), edges[1:-1])
-    hist = torch.zeros(len(x), PROFILE_BINS).scatter_add_(
-        1, idx.flatten(1), contact.flatten(1).float()) / contact[0].numel()
-    return torch.cat([cols, rows, force, hist, contact.float().mean((1, 2))[:, None],
-                      peak.sum((1, 2))[:, None] / 100], 1)
+    hist = (
+        torch.zeros(len(x), PROFILE_BINS).scatter_add_(
+            1, idx.flatten(1), contact.flatten(1).float()
+        )
+        / contact[0].numel()
+    )
+    return torch.cat(
+        [
+            cols,
+            rows,
+            force,
+            hist,
+            contact.float().mean((1, 2))[:, None],
+            peak.sum((1, 2))[:, None] / 100,
+        ],
+        1,
+    )
 
 
 def _tactile_profiles_fit(raw: torch.Tensor) -> dict[str, torch.Tensor]:

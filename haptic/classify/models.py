@@ -59,7 +59,7 @@ class ConvLSTM2D(nn.Module):
         nn.init.orthogonal_(self.conv_h.weight)
         with torch.no_grad():
             self.conv_x.bias.zero_()
-            self.conv_x.bias[filters:2 * filters] = 1.0  # gate order i, f, c, o as Keras
+            self.conv_x.bias[filters : 2 * filters] = 1.0  # gate order i, f, c, o as Keras
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (batch, time, channels, height, width)
@@ -79,8 +79,14 @@ class ConvLSTM2D(nn.Module):
 class TactileConvLSTM(nn.Module):
     """The paper's tactile network: ConvLSTM(8, 5x5, same) -> flatten -> linear N."""
 
-    def __init__(self, n_classes: int, height: int = 28, width: int = 50, filters: int = 8,
-                 kernel_size: int = 5) -> None:
+    def __init__(
+        self,
+        n_classes: int,
+        height: int = 28,
+        width: int = 50,
+        filters: int = 8,
+        kernel_size: int = 5,
+    ) -> None:
         super().__init__()
         self.convlstm = ConvLSTM2D(1, filters, kernel_size)
         self.head = _keras_linear(nn.Linear(filters * height * width, n_classes))
@@ -103,7 +109,7 @@ def _keras_lstm(lstm: nn.LSTM) -> nn.LSTM:
         elif name.startswith("bias_ih"):
             p.data.zero_()
             n = p.shape[0] // 4
-            p.data[n:2 * n] = 1.0  # torch gate order i, f, g, o
+            p.data[n : 2 * n] = 1.0  # torch gate order i, f, g, o
         elif name.startswith("bias_hh"):
             p.data.zero_()
     return lstm
@@ -115,8 +121,9 @@ class KinestheticLSTM(nn.Module):
     The original feeds the (4, 41) array as 4 time steps of 41 features, so the joints are the
     sequence; this keeps that layout (the caller passes (batch, 4, 41))."""
 
-    def __init__(self, n_classes: int, n_features: int = 41, hidden1: int = 1000,
-                 hidden2: int = 100) -> None:
+    def __init__(
+        self, n_classes: int, n_features: int = 41, hidden1: int = 1000, hidden2: int = 100
+    ) -> None:
         super().__init__()
         self.lstm1 = _keras_lstm(nn.LSTM(n_features, hidden1, batch_first=True))
         self.lstm2 = _keras_lstm(nn.LSTM(hidden1, hidden2, batch_first=True))
@@ -134,8 +141,10 @@ class FusionMLP(nn.Module):
     def __init__(self, n_classes: int, hidden: int = 64) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            _keras_linear(nn.Linear(2 * n_classes, hidden)), nn.ReLU(),
-            _keras_linear(nn.Linear(hidden, hidden)), nn.ReLU(),
+            _keras_linear(nn.Linear(2 * n_classes, hidden)),
+            nn.ReLU(),
+            _keras_linear(nn.Linear(hidden, hidden)),
+            nn.ReLU(),
             _keras_linear(nn.Linear(hidden, n_classes)),
         )
 
@@ -156,16 +165,28 @@ class TactileCNN(nn.Module):
     with the members, so this saves no time against separate networks; it is kept for the
     single-module bundle layout.)"""
 
-    def __init__(self, n_classes: int, in_channels: int = 2, height: int = 14, width: int = 25,
-                 width_mult: int = 24, dropout: float = 0.2, members: int = 1) -> None:
+    def __init__(
+        self,
+        n_classes: int,
+        in_channels: int = 2,
+        height: int = 14,
+        width: int = 25,
+        width_mult: int = 24,
+        dropout: float = 0.2,
+        members: int = 1,
+    ) -> None:
         super().__init__()
         w, e = width_mult, members
         self.members = e
         self.features = nn.Sequential(
-            nn.Conv2d(in_channels * e, w * e, 3, padding=1, groups=e), nn.BatchNorm2d(w * e),
-            nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(w * e, 2 * w * e, 3, padding=1, groups=e), nn.BatchNorm2d(2 * w * e),
-            nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(in_channels * e, w * e, 3, padding=1, groups=e),
+            nn.BatchNorm2d(w * e),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
+            nn.Conv2d(w * e, 2 * w * e, 3, padding=1, groups=e),
+            nn.BatchNorm2d(2 * w * e),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
         )
         self.flat = 2 * w * (height // 4) * (width // 4)
         self.dropout = nn.Dropout(dropout)
@@ -185,16 +206,28 @@ class KinestheticConv1D(nn.Module):
 
     ``members``: an ensemble in one module, as in :class:`TactileCNN`."""
 
-    def __init__(self, n_classes: int, in_channels: int = 8, width: int = 64,
-                 dropout: float = 0.3, members: int = 1) -> None:
+    def __init__(
+        self,
+        n_classes: int,
+        in_channels: int = 8,
+        width: int = 64,
+        dropout: float = 0.3,
+        members: int = 1,
+    ) -> None:
         super().__init__()
         w, e = width, members
         self.members = e
         self.features = nn.Sequential(
-            nn.Conv1d(in_channels * e, w * e, 5, padding=2, groups=e), nn.BatchNorm1d(w * e), nn.ReLU(),
-            nn.Conv1d(w * e, w * e, 5, padding=2, groups=e), nn.BatchNorm1d(w * e), nn.ReLU(),
+            nn.Conv1d(in_channels * e, w * e, 5, padding=2, groups=e),
+            nn.BatchNorm1d(w * e),
+            nn.ReLU(),
+            nn.Conv1d(w * e, w * e, 5, padding=2, groups=e),
+            nn.BatchNorm1d(w * e),
+            nn.ReLU(),
             nn.MaxPool1d(2),
-            nn.Conv1d(w * e, w * e, 3, padding=1, groups=e), nn.BatchNorm1d(w * e), nn.ReLU(),
+            nn.Conv1d(w * e, w * e, 3, padding=1, groups=e),
+            nn.BatchNorm1d(w * e),
+            nn.ReLU(),
         )
         self.dropout = nn.Dropout(dropout)
         self.head = nn.Conv1d(2 * w * e, n_classes * e, 1, groups=e)
@@ -212,11 +245,16 @@ class TactileMLP(nn.Module):
     """A small MLP over a feature vector (``tactile_profiles``): few weights, for data with
     few distinct tactile arrays per object."""
 
-    def __init__(self, n_classes: int, in_features: int = 117, hidden: int = 64,
-                 dropout: float = 0.3) -> None:
+    def __init__(
+        self, n_classes: int, in_features: int = 117, hidden: int = 64, dropout: float = 0.3
+    ) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(in_features, hidden), nn.ReLU(), nn.Dropout(dropout),
-                                 nn.Linear(hidden, n_classes))
+        self.net = nn.Sequential(
+            nn.Linear(in_features, hidden),
+            nn.ReLU(),
+            nn.Dropout(dropout),
+            nn.Linear(hidden, n_classes),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
@@ -253,8 +291,13 @@ class TactileNearest(nn.Module):
             s = s.masked_fill(d.detach() < 1e-6, -1e4)
         onehot = F.one_hot(self.memory_y, self.n_classes).T.bool()  # (classes, memory)
         counts = onehot.sum(1).clamp_min(1).log()
-        out = torch.stack([torch.logsumexp(s.masked_fill(~onehot[c], -1e4), 1) - counts[c]
-                           for c in range(self.n_classes)], 1)
+        out = torch.stack(
+            [
+                torch.logsumexp(s.masked_fill(~onehot[c], -1e4), 1) - counts[c]
+                for c in range(self.n_classes)
+            ],
+            1,
+        )
         return out.clamp_min(-1e4)
 
 
@@ -276,8 +319,10 @@ def build(arch: str, n_classes: int, **hparams) -> nn.Module:
     try:
         cls = ARCHITECTURES[arch]
     except KeyError:
-        raise ModelError(f"unknown network architecture {arch!r}",
-                         hint=f"known: {', '.join(sorted(ARCHITECTURES))}") from None
+        raise ModelError(
+            f"unknown network architecture {arch!r}",
+            hint=f"known: {', '.join(sorted(ARCHITECTURES))}",
+        ) from None
     try:
         return cls(n_classes, **hparams)
     except TypeError as exc:

@@ -51,8 +51,10 @@ def oversubscribed(jobs: int, threads: int, cores: int | None = None) -> str | N
     """A one-line note when ``jobs`` x ``threads`` exceeds the cores, else None."""
     cores = available_cores() if cores is None else cores
     if jobs * threads > cores:
-        return (f"note: {jobs} job(s) x {threads} thread(s) on {cores} core(s): the repetitions "
-                "will compete for the cores; --jobs at most the core count is fastest")
+        return (
+            f"note: {jobs} job(s) x {threads} thread(s) on {cores} core(s): the repetitions "
+            "will compete for the cores; --jobs at most the core count is fastest"
+        )
     return None
 
 
@@ -99,9 +101,18 @@ def _drain(events, progress: Progress | None, stop: threading.Event) -> None:
             progress(*item)
 
 
-def run_local(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
-              jobs: int, threads: int, device: str = "cpu", progress: Progress | None = None,
-              on_repetition: Callable | None = None) -> list:
+def run_local(
+    arrays: GraspArrays,
+    preset: Preset,
+    plan,
+    seeds: list[int],
+    *,
+    jobs: int,
+    threads: int,
+    device: str = "cpu",
+    progress: Progress | None = None,
+    on_repetition: Callable | None = None,
+) -> list:
     # spawn, not fork: a forked child inherits torch's thread pool in whatever state the
     # parent left it, which can deadlock; spawn costs one torch import per worker
     ctx = mp.get_context("spawn")
@@ -111,10 +122,15 @@ def run_local(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
     drainer.start()
     out: dict[int, object] = {}
     try:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(seeds)), mp_context=ctx,
-                                 initializer=_init_worker, initargs=(arrays, threads, device, events)) as pool:
-            pending = {pool.submit(_pool_task, i, len(seeds), preset, plan, s)
-                       for i, s in enumerate(seeds)}
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, len(seeds)),
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(arrays, threads, device, events),
+        ) as pool:
+            pending = {
+                pool.submit(_pool_task, i, len(seeds), preset, plan, s) for i, s in enumerate(seeds)
+            }
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
@@ -127,10 +143,10 @@ def run_local(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
                     except Exception as exc:  # a worker killed (out of memory) or crashed
                         for p in pending:
                             p.cancel()
-                        raise ParallelError(f"a repetition's worker process failed: "
-                                            f"{type(exc).__name__}: {exc}",
-                                            hint="rerun with --jobs 1 to see the error in place") \
-                            from None
+                        raise ParallelError(
+                            f"a repetition's worker process failed: {type(exc).__name__}: {exc}",
+                            hint="rerun with --jobs 1 to see the error in place",
+                        ) from None
                     out[i] = rep
                     if on_repetition is not None:
                         on_repetition(len(out) - 1, rep)
@@ -142,8 +158,8 @@ def run_local(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
 
 # --- Ray ---------------------------------------------------------------------------------------
 
-def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int,
-              device: str):
+
+def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int, device: str):
     import torch
 
     from .evaluate import run_repetition
@@ -154,14 +170,25 @@ def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int
     return run_repetition(arrays, preset, plan, seed)
 
 
-def run_ray(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
-            jobs: int, threads: int, device: str = "cpu", address: str | None = None,
-            on_repetition: Callable | None = None) -> list:
+def run_ray(
+    arrays: GraspArrays,
+    preset: Preset,
+    plan,
+    seeds: list[int],
+    *,
+    jobs: int,
+    threads: int,
+    device: str = "cpu",
+    address: str | None = None,
+    on_repetition: Callable | None = None,
+) -> list:
     try:
         import ray
     except ImportError:
-        raise ParallelError("--backend ray needs Ray, which is not installed",
-                            hint="pip install 'haptic[ray]', or use --backend local") from None
+        raise ParallelError(
+            "--backend ray needs Ray, which is not installed",
+            hint="pip install 'haptic[ray]', or use --backend local",
+        ) from None
     started = False
     if not ray.is_initialized():
         try:
@@ -171,9 +198,11 @@ def run_ray(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
                 # a private local cluster sized to --jobs: repetitions take a CPU each
                 ray.init(num_cpus=jobs, include_dashboard=False, log_to_driver=False)
         except Exception as exc:  # ConnectionError, RuntimeError, ...: Ray's own kinds
-            raise ParallelError(f"cannot start or reach the Ray cluster"
-                                f"{' at ' + address if address else ''}: {exc}",
-                                hint="check --address (ray status on the head node)") from None
+            raise ParallelError(
+                f"cannot start or reach the Ray cluster"
+                f"{' at ' + address if address else ''}: {exc}",
+                hint="check --address (ray status on the head node)",
+            ) from None
         started = True
     try:
         # a GPU run asks Ray for a GPU per task: Ray then places tasks on GPU nodes only
@@ -193,7 +222,9 @@ def run_ray(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
                     cause = exc.as_instanceof_cause()
                     if isinstance(cause, HapticError):
                         raise cause from None
-                    raise ParallelError(f"a repetition failed on the Ray cluster: {cause}") from None
+                    raise ParallelError(
+                        f"a repetition failed on the Ray cluster: {cause}"
+                    ) from None
                 if on_repetition is not None:
                     on_repetition(len(out) - 1, out[index[r]])
         return [out[i] for i in range(len(seeds))]
@@ -202,19 +233,49 @@ def run_ray(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
             ray.shutdown()
 
 
-def run_parallel(arrays: GraspArrays, preset: Preset, plan, seeds: list[int], *,
-                 jobs: int, backend: str = "local", address: str | None = None,
-                 threads: int | None = None, device: str | None = None,
-                 progress: Progress | None = None, on_repetition: Callable | None = None) -> list:
+def run_parallel(
+    arrays: GraspArrays,
+    preset: Preset,
+    plan,
+    seeds: list[int],
+    *,
+    jobs: int,
+    backend: str = "local",
+    address: str | None = None,
+    threads: int | None = None,
+    device: str | None = None,
+    progress: Progress | None = None,
+    on_repetition: Callable | None = None,
+) -> list:
     if backend not in BACKENDS:
-        raise ParallelError(f"unknown backend {backend!r}", hint=f"use one of {', '.join(BACKENDS)}")
+        raise ParallelError(
+            f"unknown backend {backend!r}", hint=f"use one of {', '.join(BACKENDS)}"
+        )
     from .train import current_device
 
     threads = threads or DEFAULT_THREADS
     # auto resolves here, once: every worker then trains where the first one would
     device = device if device in ("cpu", "cuda") else current_device().type
     if backend == "ray":
-        return run_ray(arrays, preset, plan, seeds, jobs=jobs, threads=threads,
-                       device=device, address=address, on_repetition=on_repetition)
-    return run_local(arrays, preset, plan, seeds, jobs=jobs, threads=threads,
-                     device=device, progress=progress, on_repetition=on_repetition)
+        return run_ray(
+            arrays,
+            preset,
+            plan,
+            seeds,
+            jobs=jobs,
+            threads=threads,
+            device=device,
+            address=address,
+            on_repetition=on_repetition,
+        )
+    return run_local(
+        arrays,
+        preset,
+        plan,
+        seeds,
+        jobs=jobs,
+        threads=threads,
+        device=device,
+        progress=progress,
+        on_repetition=on_repetition,
+    )

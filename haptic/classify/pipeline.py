@@ -67,14 +67,18 @@ class TrainedSet:
             both = rows[arrays.has_tactile[rows] & arrays.has_kinesthetic[rows]]
             pt = _proba(self.base["tactile"], arrays, "tactile", both)
             pk = _proba(self.base["kinesthetic"], arrays, "kinesthetic", both)
-            out["bayesian"] = Posteriors(both, self.bayesian.classes_,
-                                         self.bayesian.predict_proba(pt, pk))
+            out["bayesian"] = Posteriors(
+                both, self.bayesian.classes_, self.bayesian.predict_proba(pt, pk)
+            )
             if self.neural_base:
                 nt = _proba(self.neural_base["tactile"], arrays, "tactile", both)
                 nk = _proba(self.neural_base["kinesthetic"], arrays, "kinesthetic", both)
-                out["neural"] = Posteriors(both, self.neural.classes_, self.neural.predict_proba(nt, nk))
-                out["loglinear"] = Posteriors(both, self.loglinear.classes_,
-                                              self.loglinear.predict_proba(nt, nk))
+                out["neural"] = Posteriors(
+                    both, self.neural.classes_, self.neural.predict_proba(nt, nk)
+                )
+                out["loglinear"] = Posteriors(
+                    both, self.loglinear.classes_, self.loglinear.predict_proba(nt, nk)
+                )
         return out
 
 
@@ -85,11 +89,16 @@ class Posteriors:
     proba: np.ndarray  #: (len(rows), len(classes))
 
     def predicted(self) -> np.ndarray:
-        return np.array(self.classes, dtype=str)[self.proba.argmax(1)] if len(self.rows) else \
-            np.zeros(0, dtype=str)
+        return (
+            np.array(self.classes, dtype=str)[self.proba.argmax(1)]
+            if len(self.rows)
+            else np.zeros(0, dtype=str)
+        )
 
 
-def _proba(clf: ModalityClassifier, arrays: GraspArrays, modality: str, rows: np.ndarray) -> np.ndarray:
+def _proba(
+    clf: ModalityClassifier, arrays: GraspArrays, modality: str, rows: np.ndarray
+) -> np.ndarray:
     if len(rows) == 0:
         return np.zeros((0, len(clf.classes)))
     return clf.predict_proba(modality_raw(arrays, modality)[rows])
@@ -100,18 +109,38 @@ def present_modalities(arrays: GraspArrays, rows: np.ndarray | None = None) -> l
     return [m for m in MODALITIES if modality_rows(arrays, m)[rows].any()]
 
 
-def _fit_modality(spec: NetworkSpec, modality: str, arrays: GraspArrays, rows: np.ndarray,
-                  preset: Preset, seed: int, progress: Progress | None, stage: str) -> ModalityClassifier:
+def _fit_modality(
+    spec: NetworkSpec,
+    modality: str,
+    arrays: GraspArrays,
+    rows: np.ndarray,
+    preset: Preset,
+    seed: int,
+    progress: Progress | None,
+    stage: str,
+) -> ModalityClassifier:
     r = rows[modality_rows(arrays, modality)[rows]]
     labels = arrays.labels[r]
     val = per_class_holdout(arrays.labels, r, preset.val_fraction, np.random.default_rng(seed + 1))
     clf = ModalityClassifier(modality, spec.arch, spec.hparams, spec.transform, spec.config)
-    return clf.fit(modality_raw(arrays, modality)[r], labels, seed=seed, val_mask=val,
-                   progress=progress, stage=stage)
+    return clf.fit(
+        modality_raw(arrays, modality)[r],
+        labels,
+        seed=seed,
+        val_mask=val,
+        progress=progress,
+        stage=stage,
+    )
 
 
-def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: int,
-            progress: Progress | None = None, group_ids: np.ndarray | None = None) -> TrainedSet:
+def fit_set(
+    arrays: GraspArrays,
+    train_rows: np.ndarray,
+    preset: Preset,
+    seed: int,
+    progress: Progress | None = None,
+    group_ids: np.ndarray | None = None,
+) -> TrainedSet:
     """Train everything ``preset`` trains, on ``train_rows`` only.
 
     ``group_ids`` (per row of ``arrays``, from a grouped split): the neural arm's inner split
@@ -124,13 +153,15 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
     out = TrainedSet(preset.name)
     for k, m in enumerate(mods):
         spec = getattr(preset, m)
-        out.base[m] = _fit_modality(spec, m, arrays, train_rows, preset, seed * 100 + k, progress,
-                                  f"{m} network")
+        out.base[m] = _fit_modality(
+            spec, m, arrays, train_rows, preset, seed * 100 + k, progress, f"{m} network"
+        )
     if len(mods) < 2:
         return out
     t, k = out.base["tactile"], out.base["kinesthetic"]
     out.bayesian = BayesianFusion(prior=preset.prior).fit(
-        y=arrays.labels[train_rows], classes_a=t.classes, classes_b=k.classes)
+        y=arrays.labels[train_rows], classes_a=t.classes, classes_b=k.classes
+    )
 
     # neural arm: base networks on part of the training grasps, fusion on the rest
     sub_labels = arrays.labels[train_rows]
@@ -142,34 +173,47 @@ def fit_set(arrays: GraspArrays, train_rows: np.ndarray, preset: Preset, seed: i
         inner = stratified_split(sub_labels, arrays.groups[train_rows], n_per - n_fusion, seed + 2)
         base_rows, fusion_rows = train_rows[inner.train], train_rows[inner.test]
     else:
-        tr, te, _ = grouped_split(sub_labels, np.asarray(group_ids)[train_rows],
-                                  preset.fusion_fraction, seed + 2)
+        tr, te, _ = grouped_split(
+            sub_labels, np.asarray(group_ids)[train_rows], preset.fusion_fraction, seed + 2
+        )
         both_te = te[arrays.has_tactile[train_rows[te]] & arrays.has_kinesthetic[train_rows[te]]]
         if len(both_te) == 0:
             return out
         base_rows, fusion_rows = train_rows[tr], train_rows[te]
     sub = np.concatenate([base_rows, fusion_rows])
     hashes = {m: content_hashes_rows(arrays, m, sub) for m in MODALITIES}
-    out.inner_leaked = leak_counts(hashes, np.arange(len(base_rows)),
-                                   np.arange(len(base_rows), len(sub)))
+    out.inner_leaked = leak_counts(
+        hashes, np.arange(len(base_rows)), np.arange(len(base_rows), len(sub))
+    )
     for j, m in enumerate(MODALITIES):
         spec = getattr(preset, m)
         if preset.neural_arm_ensemble is not None:
             spec = replace(spec, config=replace(spec.config, ensemble=preset.neural_arm_ensemble))
         if preset.neural_arm_min_steps is not None:
-            spec = replace(spec, config=replace(spec.config,
-                                                             min_steps_per_class=preset.neural_arm_min_steps))
-        out.neural_base[m] = _fit_modality(spec, m, arrays, base_rows, preset,
-                                           seed * 100 + 10 + j, progress,
-                                           f"{m} network, neural arm")
+            spec = replace(
+                spec, config=replace(spec.config, min_steps_per_class=preset.neural_arm_min_steps)
+            )
+        out.neural_base[m] = _fit_modality(
+            spec,
+            m,
+            arrays,
+            base_rows,
+            preset,
+            seed * 100 + 10 + j,
+            progress,
+            f"{m} network, neural arm",
+        )
     both = fusion_rows[arrays.has_tactile[fusion_rows] & arrays.has_kinesthetic[fusion_rows]]
     nt, nk = out.neural_base["tactile"], out.neural_base["kinesthetic"]
     pt = _proba(nt, arrays, "tactile", both)
     pk = _proba(nk, arrays, "kinesthetic", both)
     y = arrays.labels[both]
-    val = per_class_holdout(arrays.labels, both, preset.val_fraction, np.random.default_rng(seed + 3))
+    val = per_class_holdout(
+        arrays.labels, both, preset.val_fraction, np.random.default_rng(seed + 3)
+    )
     out.neural = NeuralFusion(preset.fusion, hidden=preset.fusion_hidden, seed=seed + 4).fit(
-        pt, pk, y, classes_a=nt.classes, classes_b=nk.classes, val_mask=val, progress=progress)
+        pt, pk, y, classes_a=nt.classes, classes_b=nk.classes, val_mask=val, progress=progress
+    )
     out.loglinear = LogLinearFusion().fit(pt, pk, y, classes_a=nt.classes, classes_b=nk.classes)
     return out
 
@@ -180,8 +224,15 @@ def content_hashes_rows(arrays: GraspArrays, modality: str, rows: np.ndarray) ->
 
     has = modality_rows(arrays, modality)
     raw = modality_raw(arrays, modality)
-    return np.array([hashlib.sha256(np.ascontiguousarray(raw[i], dtype="<f4").tobytes()).hexdigest()
-                     if has[i] else "" for i in rows], dtype=str)
+    return np.array(
+        [
+            hashlib.sha256(np.ascontiguousarray(raw[i], dtype="<f4").tobytes()).hexdigest()
+            if has[i]
+            else ""
+            for i in rows
+        ],
+        dtype=str,
+    )
 
 
 def _grasps_per_class(labels: np.ndarray, groups: np.ndarray) -> int:
@@ -194,8 +245,10 @@ def check_modalities(ts: TrainedSet, arrays: GraspArrays) -> None:
     (Objects the bundle does not know are predicted and reported as unknown.)"""
     mods = present_modalities(arrays)
     if not [m for m in mods if m in ts.base]:
-        raise ModelError(f"the dataset holds {', '.join(mods) or 'no'} data, the model knows only "
-                         f"{', '.join(ts.base)}")
+        raise ModelError(
+            f"the dataset holds {', '.join(mods) or 'no'} data, the model knows only "
+            f"{', '.join(ts.base)}"
+        )
 
 
 def check_compatible(ts: TrainedSet, arrays: GraspArrays) -> None:
@@ -206,10 +259,14 @@ def check_compatible(ts: TrainedSet, arrays: GraspArrays) -> None:
     mods = present_modalities(arrays)
     usable = [m for m in mods if m in ts.base]
     if not usable:
-        raise ModelError(f"the dataset holds {', '.join(mods) or 'no'} data, the model knows only "
-                         f"{', '.join(ts.base)}")
+        raise ModelError(
+            f"the dataset holds {', '.join(mods) or 'no'} data, the model knows only "
+            f"{', '.join(ts.base)}"
+        )
     unknown = sorted(set(arrays.labels.tolist()) - known - {""})
     if unknown:
-        raise ModelError(f"the dataset has {len(unknown)} object(s) the model was not trained on: "
-                         f"{', '.join(unknown[:6])}",
-                         hint="train on a dataset with these objects, or predict on known ones")
+        raise ModelError(
+            f"the dataset has {len(unknown)} object(s) the model was not trained on: "
+            f"{', '.join(unknown[:6])}",
+            hint="train on a dataset with these objects, or predict on known ones",
+        )

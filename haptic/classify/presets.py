@@ -47,66 +47,116 @@ class Preset:
 
 PAPER = Preset(
     name="paper",
-    tactile=NetworkSpec("tactile_convlstm", "tactile_unit",
-                        TrainConfig(lr=1e-4, epochs=30, batch_size=16)),
-    kinesthetic=NetworkSpec("kinesthetic_lstm", "kinesthetic_minmax_joints",
-                            TrainConfig(lr=1e-5, epochs=700, batch_size=16)),
+    tactile=NetworkSpec(
+        "tactile_convlstm", "tactile_unit", TrainConfig(lr=1e-4, epochs=30, batch_size=16)
+    ),
+    kinesthetic=NetworkSpec(
+        "kinesthetic_lstm",
+        "kinesthetic_minmax_joints",
+        TrainConfig(lr=1e-5, epochs=700, batch_size=16),
+    ),
     fusion=TrainConfig(lr=1e-4, epochs=200, batch_size=16),
     description="Pastor et al. 2021: ConvLSTM 30 epochs, LSTM 1000-100 700 epochs, fusion MLP "
-                "200 epochs, Adam, batch 16, 20 % validation",
+    "200 epochs, Adam, batch 16, 20 % validation",
 )
 
 DEFAULT = Preset(
     name="default",
     tactile=NetworkSpec(
-        "tactile_cnn", "tactile_summary",
-        TrainConfig(lr=3e-3, epochs=30, batch_size=32, optimizer="adamw", weight_decay=1e-2,
-                    schedule="onecycle", label_smoothing=0.1, pixel_shift=1, ensemble=2,
-                    min_steps_per_class=15.0),
-        {"width_mult": 24, "dropout": 0.2}),
+        "tactile_cnn",
+        "tactile_summary",
+        TrainConfig(
+            lr=3e-3,
+            epochs=30,
+            batch_size=32,
+            optimizer="adamw",
+            weight_decay=1e-2,
+            schedule="onecycle",
+            label_smoothing=0.1,
+            pixel_shift=1,
+            ensemble=2,
+            min_steps_per_class=15.0,
+        ),
+        {"width_mult": 24, "dropout": 0.2},
+    ),
     kinesthetic=NetworkSpec(
-        "kinesthetic_conv1d", "kinesthetic_angles_velocity",
-        TrainConfig(lr=5e-3, epochs=45, batch_size=64, optimizer="adamw", weight_decay=1e-2,
-                    # 0.2, not 0.1: softer kinesthetic posteriors cost the Bayesian product less
-                    # when they are wrong (tuning splits 100-102: +0.3 points with 5 grasps
-                    # per object, no change with 15)
-                    schedule="onecycle", label_smoothing=0.2, mirror=True, time_shift=2,
-                    noise_std=0.05, scale_std=0.1, ensemble=2, tta_shifts=2,
-                    min_steps_per_class=11.12),
-        {"width": 64, "dropout": 0.3}),
-    fusion=TrainConfig(lr=3e-3, epochs=100, batch_size=16, optimizer="adamw",
-                       weight_decay=1e-2, schedule="onecycle"),
+        "kinesthetic_conv1d",
+        "kinesthetic_angles_velocity",
+        TrainConfig(
+            lr=5e-3,
+            epochs=45,
+            batch_size=64,
+            optimizer="adamw",
+            weight_decay=1e-2,
+            # 0.2, not 0.1: softer kinesthetic posteriors cost the Bayesian product less
+            # when they are wrong (tuning splits 100-102: +0.3 points with 5 grasps
+            # per object, no change with 15)
+            schedule="onecycle",
+            label_smoothing=0.2,
+            mirror=True,
+            time_shift=2,
+            noise_std=0.05,
+            scale_std=0.1,
+            ensemble=2,
+            tta_shifts=2,
+            min_steps_per_class=11.12,
+        ),
+        {"width": 64, "dropout": 0.3},
+    ),
+    fusion=TrainConfig(
+        lr=3e-3,
+        epochs=100,
+        batch_size=16,
+        optimizer="adamw",
+        weight_decay=1e-2,
+        schedule="onecycle",
+    ),
     val_fraction=0.0,
     neural_arm_ensemble=1,
     neural_arm_min_steps=0.0,
     description="per-channel normalisation, small CNNs, AdamW + one-cycle, left/right mirror "
-                "and time-shift augmentation; all training grasps train (fixed schedule)",
+    "and time-shift augmentation; all training grasps train (fixed schedule)",
 )
 
 #: ``default`` with a tactile network that generalises across distinct arrays: an MLP over
 #: features that do not move with the object's place on the sensor (issue 11, grouped split)
 INVARIANT = replace(
-    DEFAULT, name="invariant",
+    DEFAULT,
+    name="invariant",
     tactile=NetworkSpec(
-        "tactile_mlp", "tactile_profiles",
-        TrainConfig(lr=3e-3, epochs=60, batch_size=32, optimizer="adamw", weight_decay=1e-2,
-                    schedule="onecycle", label_smoothing=0.1, noise_std=0.1, ensemble=2,
-                    min_steps_per_class=15.0),
-        {"in_features": PROFILE_FEATURES, "hidden": 64, "dropout": 0.3}),
+        "tactile_mlp",
+        "tactile_profiles",
+        TrainConfig(
+            lr=3e-3,
+            epochs=60,
+            batch_size=32,
+            optimizer="adamw",
+            weight_decay=1e-2,
+            schedule="onecycle",
+            label_smoothing=0.1,
+            noise_std=0.1,
+            ensemble=2,
+            min_steps_per_class=15.0,
+        ),
+        {"in_features": PROFILE_FEATURES, "hidden": 64, "dropout": 0.3},
+    ),
     description="default, with the tactile CNN replaced by an MLP over sorted row/column "
-                "profiles, pressure histogram and force over time of the tactile frames",
+    "profiles, pressure histogram and force over time of the tactile frames",
 )
 
 #: ``default`` with soft nearest neighbours over the same shift-invariant tactile features
 NEAREST = replace(
-    DEFAULT, name="nearest",
+    DEFAULT,
+    name="nearest",
     tactile=NetworkSpec(
-        "tactile_nearest", "tactile_profiles",
+        "tactile_nearest",
+        "tactile_profiles",
         TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
-        {"in_features": PROFILE_FEATURES}),
+        {"in_features": PROFILE_FEATURES},
+    ),
     description="default, with the tactile CNN replaced by soft nearest neighbours over sorted "
-                "row/column profiles, pressure histogram and force over time (only the "
-                "temperature is learned; a grasp never matches its own array in training)",
+    "row/column profiles, pressure histogram and force over time (only the "
+    "temperature is learned; a grasp never matches its own array in training)",
 )
 
 PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT, NEAREST)}
@@ -116,4 +166,7 @@ def get_preset(name: str) -> Preset:
     try:
         return PRESETS[name]
     except KeyError:
-        raise UsageError(f"unknown preset {name!r}{did_you_mean(name, PRESETS)}", hint=f"use one of: {', '.join(PRESETS)}") from None
+        raise UsageError(
+            f"unknown preset {name!r}{did_you_mean(name, PRESETS)}",
+            hint=f"use one of: {', '.join(PRESETS)}",
+        ) from None

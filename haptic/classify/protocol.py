@@ -28,8 +28,14 @@ def repetition_seeds(seed: int, repeats: int) -> list[int]:
     return [int(seed) + r for r in range(int(repeats))]
 
 
-def stratified_split(labels: Sequence[str], groups: Sequence[str], train_per_class: int,
-                     seed: int, *, min_test: int = 1) -> Split:
+def stratified_split(
+    labels: Sequence[str],
+    groups: Sequence[str],
+    train_per_class: int,
+    seed: int,
+    *,
+    min_test: int = 1,
+) -> Split:
     """``train_per_class`` grasps of every object for training, the rest for test."""
     labels = np.asarray(labels, dtype=str)
     groups = np.asarray(groups, dtype=str)
@@ -48,13 +54,15 @@ def stratified_split(labels: Sequence[str], groups: Sequence[str], train_per_cla
         raise DatasetError(
             f"{len(short)} object(s) have too few grasps for {train_per_class} training grasps "
             f"and {min_test} test grasp(s): {', '.join(short[:6])}",
-            hint="lower --train-per-class")
+            hint="lower --train-per-class",
+        )
     is_train = np.isin(groups, train_groups)
     return Split(seed, np.flatnonzero(is_train), np.flatnonzero(~is_train))
 
 
-def per_class_holdout(labels: Sequence[str], rows: np.ndarray, n_or_fraction: float,
-                      rng: np.random.Generator) -> np.ndarray:
+def per_class_holdout(
+    labels: Sequence[str], rows: np.ndarray, n_or_fraction: float, rng: np.random.Generator
+) -> np.ndarray:
     """A boolean mask over ``rows`` that holds out, per object, ``n_or_fraction`` of its rows
     (a count if >= 1, else a fraction, rounded, never all of them and at least one when the
     fraction is positive and the object has two rows or more)."""
@@ -100,7 +108,9 @@ def content_hashes(arrays, modality: str) -> np.ndarray:
     return out.astype(str)
 
 
-def leak_counts(hashes: dict[str, np.ndarray], train: np.ndarray, test: np.ndarray) -> dict[str, int]:
+def leak_counts(
+    hashes: dict[str, np.ndarray], train: np.ndarray, test: np.ndarray
+) -> dict[str, int]:
     """Per modality, how many test rows have a bit-identical array among the training rows."""
     out = {}
     for m, h in hashes.items():
@@ -146,10 +156,13 @@ class SplitSpec:
 
     def __post_init__(self) -> None:
         if self.kind not in SPLITS:
-            raise DatasetError(f"unknown split {self.kind!r}", hint=f"use one of: {', '.join(SPLITS)}")
+            raise DatasetError(
+                f"unknown split {self.kind!r}", hint=f"use one of: {', '.join(SPLITS)}"
+            )
         if self.group_by not in GROUP_BY:
-            raise DatasetError(f"unknown --group-by {self.group_by!r}",
-                               hint=f"use one of: {', '.join(GROUP_BY)}")
+            raise DatasetError(
+                f"unknown --group-by {self.group_by!r}", hint=f"use one of: {', '.join(GROUP_BY)}"
+            )
         if not 0 < self.test_share < 1:
             raise DatasetError(f"test share must be between 0 and 1, got {self.test_share}")
 
@@ -178,8 +191,11 @@ class SplitPlan:
         self.grasp_groups = np.asarray(arrays.groups, dtype=str)
         self.hashes = {m: content_hashes(arrays, m) for m in MODALITIES}
         sessions = getattr(arrays, "sessions", None)
-        self.sessions = (np.full(len(arrays), "", dtype=str) if sessions is None
-                         else np.asarray(sessions, dtype=str))
+        self.sessions = (
+            np.full(len(arrays), "", dtype=str)
+            if sessions is None
+            else np.asarray(sessions, dtype=str)
+        )
         keys = [self.grasp_groups]  # one physical grasp is always one group
         if spec.group_by in ("content", "content+session"):
             keys += [self.hashes[m] for m in MODALITIES]
@@ -194,19 +210,39 @@ class SplitPlan:
     def split(self, seed: int) -> PlannedSplit:
         if self.spec.kind == "paper":
             sp = stratified_split(self.labels, self.grasp_groups, self.spec.train_per_class, seed)
-            return PlannedSplit(sp.seed, sp.train, sp.test, leak_counts(self.hashes, sp.train, sp.test),
-                                (), len(np.unique(self.grasp_groups)))
-        train, test, train_only = grouped_split(self.labels, self.group_ids, self.spec.test_share, seed)
-        return PlannedSplit(seed, train, test, leak_counts(self.hashes, train, test), tuple(train_only),
-                            int(self.group_ids.max()) + 1 if len(self.group_ids) else 0)
+            return PlannedSplit(
+                sp.seed,
+                sp.train,
+                sp.test,
+                leak_counts(self.hashes, sp.train, sp.test),
+                (),
+                len(np.unique(self.grasp_groups)),
+            )
+        train, test, train_only = grouped_split(
+            self.labels, self.group_ids, self.spec.test_share, seed
+        )
+        return PlannedSplit(
+            seed,
+            train,
+            test,
+            leak_counts(self.hashes, train, test),
+            tuple(train_only),
+            int(self.group_ids.max()) + 1 if len(self.group_ids) else 0,
+        )
 
     def groups_per_object(self) -> dict[str, int]:
-        return {c: int(len(np.unique(self.group_ids[self.labels == c])))
-                for c in sorted(set(self.labels.tolist()))}
+        return {
+            c: int(len(np.unique(self.group_ids[self.labels == c])))
+            for c in sorted(set(self.labels.tolist()))
+        }
 
 
-def grouped_split(labels: Sequence[str], group_ids: np.ndarray, test_share: float, seed: int,
-                  ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def grouped_split(
+    labels: Sequence[str],
+    group_ids: np.ndarray,
+    test_share: float,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Per object, whole groups to the test side: the first group drawn, then more while the
     test grasps stay within ``test_share`` of the object's grasps, never all of them; the
     training rows, test rows and train-only objects."""

@@ -39,8 +39,13 @@ class Recogniser:
 
         a = arrays_from_grasps([grasp])
         posts = self.ts.predict(a, np.arange(1))
-        out = {"grasp_id": grasp.uuid, "label": grasp.label, "known": grasp.label in self.known,
-               "model": self.name, "model_fingerprint": self.bundle.train_fingerprint}
+        out = {
+            "grasp_id": grasp.uuid,
+            "label": grasp.label,
+            "known": grasp.label in self.known,
+            "model": self.name,
+            "model_fingerprint": self.bundle.train_fingerprint,
+        }
         for name, post in posts.items():
             if len(post.rows):
                 order = np.argsort(-post.proba[0], kind="stable")[: self.top]
@@ -67,7 +72,9 @@ def describe(rec: dict, width: int | None = None) -> str:
     return head + ("; ".join(parts) if parts else "no classifier applies to this grasp")
 
 
-def write_prediction(dataset_dir: str | os.PathLike, grasp_path: str | os.PathLike, rec: dict) -> Path:
+def write_prediction(
+    dataset_dir: str | os.PathLike, grasp_path: str | os.PathLike, rec: dict
+) -> Path:
     """``predictions/<grasp stem>.json``, written atomically (a crash leaves no half file)."""
     d = Path(dataset_dir) / PREDICTIONS_DIR
     d.mkdir(exist_ok=True)
@@ -75,8 +82,9 @@ def write_prediction(dataset_dir: str | os.PathLike, grasp_path: str | os.PathLi
     final = d / f"{stem}.json"
     tmp = d / f".{stem}.json.tmp"
     try:
-        tmp.write_text(json.dumps({**rec, "grasp_file": Path(grasp_path).name}, indent=1),
-                       encoding="utf-8")
+        tmp.write_text(
+            json.dumps({**rec, "grasp_file": Path(grasp_path).name}, indent=1), encoding="utf-8"
+        )
         os.replace(tmp, final)
     except OSError as exc:
         raise ModelError(f"cannot write the prediction {final}: {exc.strerror or exc}") from None

@@ -14,9 +14,14 @@ from ..errors import HapticError
 from ..writes import temp_name, write_error
 from .evaluate import Evaluation
 
-TITLES = {"tactile": "Tactile", "kinesthetic": "Kinesthetic", "neural": "Neural fusion",
-          "bayesian": "Bayesian fusion", "loglinear": "Log-linear fusion",
-          "kinesthetic_fused_objects": "Kinesthetic (fused objects)"}
+TITLES = {
+    "tactile": "Tactile",
+    "kinesthetic": "Kinesthetic",
+    "neural": "Neural fusion",
+    "bayesian": "Bayesian fusion",
+    "loglinear": "Log-linear fusion",
+    "kinesthetic_fused_objects": "Kinesthetic (fused objects)",
+}
 CONFUSION_ORDER = ("tactile", "kinesthetic", "neural", "bayesian", "loglinear")
 
 
@@ -27,9 +32,16 @@ PAGE_IN = 7.16
 FORMATS = ("png", "pdf")
 #: below this many repetitions a box plot is degenerate: the rates are shown as points
 MIN_BOX = 5
-_STYLE = {"font.size": 6, "axes.titlesize": 6.5, "axes.labelsize": 6, "xtick.labelsize": 4.5,
-          "ytick.labelsize": 4.5, "legend.fontsize": 5.5, "pdf.fonttype": 42,
-          "font.family": "DejaVu Sans"}
+_STYLE = {
+    "font.size": 6,
+    "axes.titlesize": 6.5,
+    "axes.labelsize": 6,
+    "xtick.labelsize": 4.5,
+    "ytick.labelsize": 4.5,
+    "legend.fontsize": 5.5,
+    "pdf.fonttype": 42,
+    "font.family": "DejaVu Sans",
+}
 
 
 def evaluation_from_json(path: str | os.PathLike) -> Evaluation:
@@ -37,13 +49,28 @@ def evaluation_from_json(path: str | os.PathLike) -> Evaluation:
     from .evaluate import ClassifierResult, Repetition
 
     doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    ev = Evaluation(doc["preset"], doc["train_per_class"], doc["seed"], doc["dataset_fingerprint"],
-                    split=doc.get("split") or {})
+    ev = Evaluation(
+        doc["preset"],
+        doc["train_per_class"],
+        doc["seed"],
+        doc["dataset_fingerprint"],
+        split=doc.get("split") or {},
+    )
     for r in doc["repetitions"]:
-        ev.repetitions.append(Repetition(r["seed"], r["seconds"], {
-            n: ClassifierResult(v["classes"], v["accuracy"], v["n"], np.array(v["confusion"]))
-            for n, v in r["results"].items()}, dict(r.get("leaked") or {}),
-            tuple(r.get("train_only") or ())))
+        ev.repetitions.append(
+            Repetition(
+                r["seed"],
+                r["seconds"],
+                {
+                    n: ClassifierResult(
+                        v["classes"], v["accuracy"], v["n"], np.array(v["confusion"])
+                    )
+                    for n, v in r["results"].items()
+                },
+                dict(r.get("leaked") or {}),
+                tuple(r.get("train_only") or ()),
+            )
+        )
     return ev
 
 
@@ -69,8 +96,15 @@ def _matrix(ax, classes: list[str], m: np.ndarray, *, numbers: bool, ylabels: bo
         for i in range(k):
             for j in range(k):
                 if m[i, j] >= 0.005:
-                    ax.text(j, i, f"{m[i, j] * 100:.0f}", ha="center", va="center", fontsize=4,
-                            color="white" if m[i, j] > 0.5 else "black")
+                    ax.text(
+                        j,
+                        i,
+                        f"{m[i, j] * 100:.0f}",
+                        ha="center",
+                        va="center",
+                        fontsize=4,
+                        color="white" if m[i, j] > 0.5 else "black",
+                    )
     return im
 
 
@@ -79,7 +113,9 @@ def _title(ev: Evaluation, name: str, summary: dict) -> str:
     return f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} % ({k} objects)"
 
 
-def write_report(ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None = None) -> dict[str, str]:
+def write_report(
+    ev: Evaluation, out_dir: str | os.PathLike, extra: dict | None = None
+) -> dict[str, str]:
     """Write the figures (PNG and PDF) and ``evaluation.json``; return their paths.
 
     ``confusion_<classifier>``: one mean confusion matrix at column width;
@@ -114,8 +150,10 @@ def _write_report_into(ev: Evaluation, out: Path, extra: dict | None) -> dict[st
     paths: dict[str, str] = {}
     names = [n for n in CONFUSION_ORDER if n in ev.names()]
     summary = ev.summary()
-    what = (f"mean over {len(ev.repetitions)} repetition{'s' if len(ev.repetitions) != 1 else ''}, "
-            f"preset {ev.preset}, {split_words(ev)}")
+    what = (
+        f"mean over {len(ev.repetitions)} repetition{'s' if len(ev.repetitions) != 1 else ''}, "
+        f"preset {ev.preset}, {split_words(ev)}"
+    )
     with plt.rc_context(_STYLE):
         # --- Fig. 5, one classifier per figure, at column width ----------------------------
         for name in names:
@@ -146,7 +184,7 @@ def _write_report_into(ev: Evaluation, out: Path, extra: dict | None) -> dict[st
                 span = 6 // len(row)
                 shared = len({tuple(ev.mean_confusion(n)[0]) for n in row}) == 1
                 for j, name in enumerate(row):
-                    ax = fig.add_subplot(gs[r, j * span:(j + 1) * span])
+                    ax = fig.add_subplot(gs[r, j * span : (j + 1) * span])
                     classes, m = ev.mean_confusion(name)
                     im = _matrix(ax, classes, m, numbers=False, ylabels=not shared or j == 0)
                     ax.set_title(_title(ev, name, summary))
@@ -168,28 +206,45 @@ def _write_report_into(ev: Evaluation, out: Path, extra: dict | None) -> dict[st
         fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.4), layout="constrained")
         few = len(ev.repetitions) < MIN_BOX
         if not few:
-            ax.boxplot(data, widths=0.55, showmeans=True, flierprops={"markersize": 2},
-                       meanprops={"markersize": 3}, medianprops={"linewidth": 0.8},
-                       boxprops={"linewidth": 0.6}, whiskerprops={"linewidth": 0.6},
-                       capprops={"linewidth": 0.6})
+            ax.boxplot(
+                data,
+                widths=0.55,
+                showmeans=True,
+                flierprops={"markersize": 2},
+                meanprops={"markersize": 3},
+                medianprops={"linewidth": 0.8},
+                boxprops={"linewidth": 0.6},
+                whiskerprops={"linewidth": 0.6},
+                capprops={"linewidth": 0.6},
+            )
         rng = np.random.default_rng(0)
         for i, d in enumerate(data, start=1):
             jitter = rng.uniform(-0.12, 0.12, len(d)) if len(d) > 1 else np.zeros(len(d))
-            ax.scatter(i + jitter, d, s=9 if few else 4, alpha=0.9 if few else 0.5,
-                       color="tab:blue" if few else "tab:gray", zorder=3, linewidths=0,
-)
+            ax.scatter(
+                i + jitter,
+                d,
+                s=9 if few else 4,
+                alpha=0.9 if few else 0.5,
+                color="tab:blue" if few else "tab:gray",
+                zorder=3,
+                linewidths=0,
+            )
             if few:
                 ax.hlines(d.mean(), i - 0.25, i + 0.25, color="black", linewidth=0.8)
-        ax.set_xticks(range(1, len(box) + 1),
-                      [TITLES.get(n, n).replace(" (", "\n(").replace(" fusion", "\nfusion")
-                       for n in box], fontsize=5)
+        ax.set_xticks(
+            range(1, len(box) + 1),
+            [TITLES.get(n, n).replace(" (", "\n(").replace(" fusion", "\nfusion") for n in box],
+            fontsize=5,
+        )
         ax.set_xlim(0.4, len(box) + 0.6)
         ax.set_ylabel("recognition rate (%)")
         ax.grid(axis="y", alpha=0.3, linewidth=0.4)
         key = "dots: the repetitions, bars: their mean" if few else "dots: the repetitions"
-        ax.set_title(f"Recognition rate per repetition ({len(ev.repetitions)} repetitions, "
-                     f"preset {ev.preset},\n{split_words(ev)}; {key})",
-                     fontsize=6)
+        ax.set_title(
+            f"Recognition rate per repetition ({len(ev.repetitions)} repetitions, "
+            f"preset {ev.preset},\n{split_words(ev)}; {key})",
+            fontsize=6,
+        )
         _save(fig, out, "rates", paths, "rates")
         plt.close(fig)
     paths["json"] = str(out / "evaluation.json")

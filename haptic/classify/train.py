@@ -35,10 +35,13 @@ def set_device(name: str) -> torch.device:
     if name not in DEVICES:
         raise ModelError(f"unknown device {name!r}", hint="use cpu, cuda or auto")
     if name == "cuda" and not torch.cuda.is_available():
-        raise ModelError("--device cuda: torch sees no CUDA GPU on this machine",
-                         hint="use --device cpu (or auto), or install a CUDA build of torch")
-    _device = torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available())
-                           else "cpu")
+        raise ModelError(
+            "--device cuda: torch sees no CUDA GPU on this machine",
+            hint="use --device cpu (or auto), or install a CUDA build of torch",
+        )
+    _device = torch.device(
+        "cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu"
+    )
     return _device
 
 
@@ -93,7 +96,7 @@ def make_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
 
 def _batches(n: int, batch_size: int, gen: torch.Generator) -> list[torch.Tensor]:
     perm = torch.randperm(n, generator=gen)
-    out = [perm[i:i + batch_size] for i in range(0, n, batch_size)]
+    out = [perm[i : i + batch_size] for i in range(0, n, batch_size)]
     # batch norm cannot train on a batch of one; fold a lone last grasp into the batch before
     if len(out) > 1 and len(out[-1]) == 1:
         last = out.pop()
@@ -120,20 +123,34 @@ def _augment(x: torch.Tensor, cfg: TrainConfig, gen: torch.Generator) -> torch.T
         x = _shift(x, k)
     if cfg.pixel_shift and x.dim() == 4:
         # the object never lands on exactly the same sensels twice
-        dy, dx = (int(v) for v in torch.randint(-cfg.pixel_shift, cfg.pixel_shift + 1, (2,),
-                                                generator=gen))
+        dy, dx = (
+            int(v)
+            for v in torch.randint(-cfg.pixel_shift, cfg.pixel_shift + 1, (2,), generator=gen)
+        )
         x = torch.roll(x, (dy, dx), (2, 3))
     if cfg.noise_std:
         x = x + cfg.noise_std * torch.randn(x.shape, generator=gen)
     if cfg.scale_std:
-        x = x * (1 + cfg.scale_std * torch.randn(x.shape[0], x.shape[1], *([1] * (x.dim() - 2)),
-                                                 generator=gen))
+        x = x * (
+            1
+            + cfg.scale_std
+            * torch.randn(x.shape[0], x.shape[1], *([1] * (x.dim() - 2)), generator=gen)
+        )
     return x
 
 
-def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConfig, *,
-                seed: int, x_val: torch.Tensor | None = None, y_val: torch.Tensor | None = None,
-                progress: Progress | None = None, stage: str = "") -> FitHistory:
+def fit_network(
+    net: nn.Module,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    cfg: TrainConfig,
+    *,
+    seed: int,
+    x_val: torch.Tensor | None = None,
+    y_val: torch.Tensor | None = None,
+    progress: Progress | None = None,
+    stage: str = "",
+) -> FitHistory:
     """Train ``net`` in place on prepared inputs ``x`` and class indices ``y``."""
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)  # on the CPU: the same draws on every device
@@ -146,8 +163,9 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
         cfg = replace(cfg, epochs=math.ceil(min_steps / steps_per_epoch))
     sched = None
     if cfg.schedule == "onecycle":
-        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr,
-                                                    total_steps=cfg.epochs * steps_per_epoch)
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch
+        )
     elif cfg.schedule != "constant":
         raise ModelError(f"unknown schedule {cfg.schedule!r}", hint="use constant or onecycle")
     hist = FitHistory()
@@ -161,8 +179,14 @@ def fit_network(net: nn.Module, x: torch.Tensor, y: torch.Tensor, cfg: TrainConf
             yb = y[idx].to(dev)
             out = net(xb)
             if out.dim() == 3:  # an ensemble in one module: each member's own loss
-                loss = F.cross_entropy(out.reshape(-1, out.shape[2]), yb.repeat_interleave(out.shape[1]),
-                                       label_smoothing=cfg.label_smoothing) * out.shape[1]
+                loss = (
+                    F.cross_entropy(
+                        out.reshape(-1, out.shape[2]),
+                        yb.repeat_interleave(out.shape[1]),
+                        label_smoothing=cfg.label_smoothing,
+                    )
+                    * out.shape[1]
+                )
             else:
                 loss = F.cross_entropy(out, yb, label_smoothing=cfg.label_smoothing)
             opt.zero_grad()
@@ -210,9 +234,11 @@ def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256)
     outs = []
     with torch.no_grad():
         for i in range(0, len(x), batch):
-            xb = x[i:i + batch].to(dev)
+            xb = x[i : i + batch].to(dev)
             views = [xb] if not cfg.mirror else [xb, xb[:, MIRROR_CHANNELS]]
-            views = [_shift(v, k) for k in range(-cfg.tta_shifts, cfg.tta_shifts + 1) for v in views]
+            views = [
+                _shift(v, k) for k in range(-cfg.tta_shifts, cfg.tta_shifts + 1) for v in views
+            ]
             # all views in one forward call: one grasp costs one batched pass, not many
             p = _member_mean(net(torch.cat(views))).reshape(len(views), len(xb), -1).mean(0)
             outs.append(p.cpu())
@@ -224,8 +250,9 @@ def _logits(net: nn.Module, x: torch.Tensor, cfg: TrainConfig, batch: int = 256)
 class ModalityClassifier:
     """One modality's classifier: transform + network(s) + class names."""
 
-    def __init__(self, modality: str, arch: str, hparams: dict, transform: str,
-                 config: TrainConfig) -> None:
+    def __init__(
+        self, modality: str, arch: str, hparams: dict, transform: str, config: TrainConfig
+    ) -> None:
         self.modality = modality
         self.arch = arch
         self.hparams = dict(hparams)
@@ -235,16 +262,27 @@ class ModalityClassifier:
         self.nets: list[nn.Module] = []
         self.histories: list[FitHistory] = []
 
-    def fit(self, raw: np.ndarray, labels: Sequence[str], *, seed: int,
-            val_mask: np.ndarray | None = None, progress: Progress | None = None,
-            stage: str | None = None) -> ModalityClassifier:
+    def fit(
+        self,
+        raw: np.ndarray,
+        labels: Sequence[str],
+        *,
+        seed: int,
+        val_mask: np.ndarray | None = None,
+        progress: Progress | None = None,
+        stage: str | None = None,
+    ) -> ModalityClassifier:
         labels = np.asarray(labels, dtype=str)
         if len(raw) != len(labels) or len(raw) == 0:
-            raise ModelError(f"{self.modality}: {len(raw)} grasps and {len(labels)} labels to train on")
+            raise ModelError(
+                f"{self.modality}: {len(raw)} grasps and {len(labels)} labels to train on"
+            )
         val_mask = np.zeros(len(raw), bool) if val_mask is None else np.asarray(val_mask, bool)
         self.classes = sorted(set(labels.tolist()))
         if len(self.classes) < 2:
-            raise ModelError(f"{self.modality}: training needs at least two objects, got {self.classes}")
+            raise ModelError(
+                f"{self.modality}: training needs at least two objects, got {self.classes}"
+            )
         index = {c: i for i, c in enumerate(self.classes)}
         y_all = torch.tensor([index[c] for c in labels])
         train = ~val_mask
@@ -262,8 +300,17 @@ class ModalityClassifier:
             name = stage or self.modality
             if self.config.ensemble > 1:
                 name = f"{name}, ensemble member {k + 1} of {self.config.ensemble}"
-            hist = fit_network(net, x, y, self.config, seed=seed + 7919 * k, x_val=xv, y_val=yv,
-                               progress=progress, stage=name)
+            hist = fit_network(
+                net,
+                x,
+                y,
+                self.config,
+                seed=seed + 7919 * k,
+                x_val=xv,
+                y_val=yv,
+                progress=progress,
+                stage=name,
+            )
             self.nets.append(net)
             self.histories.append(hist)
         return self
@@ -282,17 +329,28 @@ class ModalityClassifier:
     # --- state: tensors and plain values only (see bundle.py) ---------------------------
     def state(self) -> dict:
         return {
-            "modality": self.modality, "arch": self.arch, "hparams": dict(self.hparams),
-            "transform": self.transform.name, "transform_state": self.transform.state(),
-            "config": self.config.to_dict(), "classes": list(self.classes),
-            "nets": [{k: v.detach().cpu().clone() for k, v in n.state_dict().items()} for n in self.nets],
+            "modality": self.modality,
+            "arch": self.arch,
+            "hparams": dict(self.hparams),
+            "transform": self.transform.name,
+            "transform_state": self.transform.state(),
+            "config": self.config.to_dict(),
+            "classes": list(self.classes),
+            "nets": [
+                {k: v.detach().cpu().clone() for k, v in n.state_dict().items()} for n in self.nets
+            ],
         }
 
     @classmethod
     def from_state(cls, st: dict) -> ModalityClassifier:
         try:
-            out = cls(st["modality"], st["arch"], st["hparams"], st["transform"],
-                      TrainConfig(**st["config"]))
+            out = cls(
+                st["modality"],
+                st["arch"],
+                st["hparams"],
+                st["transform"],
+                TrainConfig(**st["config"]),
+            )
             out.transform.load_state(st["transform_state"])
             out.classes = [str(c) for c in st["classes"]]
             for sd in st["nets"]:
@@ -301,6 +359,8 @@ class ModalityClassifier:
                 net.eval()
                 out.nets.append(net)
         except (KeyError, TypeError, RuntimeError) as exc:
-            raise ModelError(f"model bundle: the {st.get('modality', '?')} classifier is damaged "
-                             f"({type(exc).__name__}: {exc})") from None
+            raise ModelError(
+                f"model bundle: the {st.get('modality', '?')} classifier is damaged "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
         return out

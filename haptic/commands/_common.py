@@ -9,18 +9,26 @@ from typing import Any
 import click
 
 config_option = click.option(
-    "--config", "config_path", type=click.Path(dir_okay=False), default=None,
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False),
+    default=None,
     help="Rig description (TOML). Default: $HAPTIC_CONFIG, ./haptic.toml, then the user config dir.",
 )
 
 device_option = click.option(
-    "--device", "device_urls", multiple=True, metavar="KIND=URL",
+    "--device",
+    "device_urls",
+    multiple=True,
+    metavar="KIND=URL",
     help="Use this device instead of the config's (repeatable): KIND is servos, adc or tekscan; URL a "
-         "path, a pyserial URL (adc: spy:///dev/ttyACM0 hexdumps its traffic), tcp://HOST:PORT "
-         "(tekscan) or virtual://. See docs/devices.md.",
+    "path, a pyserial URL (adc: spy:///dev/ttyACM0 hexdumps its traffic), tcp://HOST:PORT "
+    "(tekscan) or virtual://. See docs/devices.md.",
 )
 
-json_option = click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
+json_option = click.option(
+    "--json", "as_json", is_flag=True, help="Print one JSON object instead of tables."
+)
 
 
 def print_json(obj: Any) -> None:

@@ -15,8 +15,13 @@ def print_check_table(title: str, results, ok: bool) -> None:
     for col in ("device", "check", "status", "value", "what to do"):
         table.add_column(col, overflow="fold")
     for r in results:
-        table.add_row(escape(r.device), escape(r.check), f"[{_STYLE[r.status]}]{r.status}[/]",
-                      escape(r.value), escape(r.hint))
+        table.add_row(
+            escape(r.device),
+            escape(r.check),
+            f"[{_STYLE[r.status]}]{r.status}[/]",
+            escape(r.value),
+            escape(r.hint),
+        )
     console = Console()
     console.print(table)
     fails = sum(r.status == "fail" for r in results)
@@ -24,7 +29,9 @@ def print_check_table(title: str, results, ok: bool) -> None:
     if ok:
         console.print(f"[green]all devices pass[/]{f' ({warns} warning(s))' if warns else ''}")
         return
-    console.print(f"[bold red]{fails} check(s) failed[/]{f', {warns} warning(s)' if warns else ''}:")
+    console.print(
+        f"[bold red]{fails} check(s) failed[/]{f', {warns} warning(s)' if warns else ''}:"
+    )
     # One unwrapped line per failure, whatever the terminal width: easy to read out or paste.
     for r in results:
         if r.status == "fail":

@@ -25,10 +25,14 @@ def _device(name: str) -> None:
 
 
 def device_option(f):
-    return click.option("--device", type=click.Choice(("cpu", "cuda", "auto")), default="cpu",
-                        show_default=True,
-                        help="Where the networks run; auto picks cuda when torch sees a GPU. "
-                             "Results on cuda differ from cpu in the last digits.")(f)
+    return click.option(
+        "--device",
+        type=click.Choice(("cpu", "cuda", "auto")),
+        default="cpu",
+        show_default=True,
+        help="Where the networks run; auto picks cuda when torch sees a GPU. "
+        "Results on cuda differ from cpu in the last digits.",
+    )(f)
 
 
 @contextlib.contextmanager
@@ -45,10 +49,18 @@ def _progress(enabled: bool = True):
     )
 
     console = Console(stderr=True)
-    prog = Progress(TextColumn("{task.description:<52}"), BarColumn(bar_width=24),
-                    MofNCompleteColumn(), TextColumn("elapsed"), TimeElapsedColumn(),
-                    TextColumn("left"), TimeRemainingColumn(), console=console, transient=True,
-                    disable=not (enabled and console.is_terminal))
+    prog = Progress(
+        TextColumn("{task.description:<52}"),
+        BarColumn(bar_width=24),
+        MofNCompleteColumn(),
+        TextColumn("elapsed"),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+        disable=not (enabled and console.is_terminal),
+    )
     with prog:
         yield prog
 
@@ -96,14 +108,18 @@ def _check_writable(path: str) -> None:
 
     parent = Path(path).resolve().parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise ModelError(f"cannot write the model bundle {path}: folder {parent} is missing or "
-                         "not writable", hint="create the folder or choose another -o")
+        raise ModelError(
+            f"cannot write the model bundle {path}: folder {parent} is missing or not writable",
+            hint="create the folder or choose another -o",
+        )
 
 
 skip_invalid_option = click.option(
-    "--skip-invalid", is_flag=True,
+    "--skip-invalid",
+    is_flag=True,
     help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr) "
-         "instead of stopping at the first. A packed file is verified whole either way.")
+    "instead of stopping at the first. A packed file is verified whole either way.",
+)
 
 
 def _load(dataset: str, skip_invalid: bool = False):
@@ -128,22 +144,35 @@ def split_options(f):
         SPLITS,
     )
 
-    f = click.option("--test-share", type=click.FloatRange(0, 1, min_open=True, max_open=True),
-                     default=DEFAULT_TEST_SHARE, show_default=True,
-                     help="grouped: per object, the first group drawn is tested, then more "
-                          "whole groups while the test grasps stay within this share of its "
-                          "grasps; at least one group stays for training.")(f)
-    f = click.option("--group-by", type=click.Choice(GROUP_BY), default=DEFAULT_GROUP_BY,
-                     show_default=True,
-                     help="grouped: grasps with a bit-identical array in any modality (content) "
-                          "and/or of one recording session (session; imported grasps have "
-                          "none) form one group, transitively.")(f)
-    f = click.option("--split", "split_kind", type=click.Choice(SPLITS), default=DEFAULT_SPLIT,
-                     show_default=True,
-                     help="grouped: no group straddles training and test, so no test grasp has "
-                          "a copy in training (the honest figure). paper: random per-grasp "
-                          "splits with --train-per-class, the published protocol (on the "
-                          "published data it tests tactile on copies of training arrays).")(f)
+    f = click.option(
+        "--test-share",
+        type=click.FloatRange(0, 1, min_open=True, max_open=True),
+        default=DEFAULT_TEST_SHARE,
+        show_default=True,
+        help="grouped: per object, the first group drawn is tested, then more "
+        "whole groups while the test grasps stay within this share of its "
+        "grasps; at least one group stays for training.",
+    )(f)
+    f = click.option(
+        "--group-by",
+        type=click.Choice(GROUP_BY),
+        default=DEFAULT_GROUP_BY,
+        show_default=True,
+        help="grouped: grasps with a bit-identical array in any modality (content) "
+        "and/or of one recording session (session; imported grasps have "
+        "none) form one group, transitively.",
+    )(f)
+    f = click.option(
+        "--split",
+        "split_kind",
+        type=click.Choice(SPLITS),
+        default=DEFAULT_SPLIT,
+        show_default=True,
+        help="grouped: no group straddles training and test, so no test grasp has "
+        "a copy in training (the honest figure). paper: random per-grasp "
+        "splits with --train-per-class, the published protocol (on the "
+        "published data it tests tactile on copies of training arrays).",
+    )(f)
     return f
 
 
@@ -172,33 +201,80 @@ def _pct(x) -> str:
 @click.command("evaluate")
 @click.argument("dataset", type=click.Path())
 @click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
-@click.option("--repeats", type=click.IntRange(1), default=20, show_default=True,
-              help="Random stratified splits.")
-@click.option("--train-per-class", type=click.IntRange(1), default=15, show_default=True,
-              help="--split paper: training grasps per object; the rest are test grasps.")
+@click.option(
+    "--repeats",
+    type=click.IntRange(1),
+    default=20,
+    show_default=True,
+    help="Random stratified splits.",
+)
+@click.option(
+    "--train-per-class",
+    type=click.IntRange(1),
+    default=15,
+    show_default=True,
+    help="--split paper: training grasps per object; the rest are test grasps.",
+)
 @split_options
-@click.option("--seed", type=int, default=0, show_default=True,
-              help="Repetition r uses seed S+r.")
-@click.option("-o", "--report", "report_dir", type=click.Path(file_okay=False), default=None,
-              help="Write confusion.png, rates.png and evaluation.json here.")
-@click.option("--threads", type=click.IntRange(1), default=None,
-              help="torch CPU threads per repetition  [default: 1]. The results depend on it "
-                   "(the last digits of a sum), not on --jobs.")
-@click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
-              help="Repetitions run at once, each in its own process (or Ray task). "
-                   "The results do not depend on it.")
-@click.option("--backend", type=click.Choice(("local", "ray")), default="local",
-              show_default=True,
-              help="local: a process pool on this machine; ray: Ray tasks "
-                   "(pip install 'haptic[ray]').")
-@click.option("--address", default=None, metavar="ADDR",
-              help="The Ray cluster to use (e.g. ray://head:10001 or auto); default: start "
-                   "a local one with --jobs CPUs.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Repetition r uses seed S+r.")
+@click.option(
+    "-o",
+    "--report",
+    "report_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Write confusion.png, rates.png and evaluation.json here.",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(1),
+    default=None,
+    help="torch CPU threads per repetition  [default: 1]. The results depend on it "
+    "(the last digits of a sum), not on --jobs.",
+)
+@click.option(
+    "--jobs",
+    type=click.IntRange(1),
+    default=1,
+    show_default=True,
+    help="Repetitions run at once, each in its own process (or Ray task). "
+    "The results do not depend on it.",
+)
+@click.option(
+    "--backend",
+    type=click.Choice(("local", "ray")),
+    default="local",
+    show_default=True,
+    help="local: a process pool on this machine; ray: Ray tasks (pip install 'haptic[ray]').",
+)
+@click.option(
+    "--address",
+    default=None,
+    metavar="ADDR",
+    help="The Ray cluster to use (e.g. ray://head:10001 or auto); default: start "
+    "a local one with --jobs CPUs.",
+)
 @device_option
 @skip_invalid_option
 @json_option
-def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by, test_share,
-                 seed, report_dir, threads, jobs, backend, address, device, skip_invalid, as_json):
+def evaluate_cmd(
+    dataset,
+    preset,
+    repeats,
+    train_per_class,
+    split_kind,
+    group_by,
+    test_share,
+    seed,
+    report_dir,
+    threads,
+    jobs,
+    backend,
+    address,
+    device,
+    skip_invalid,
+    as_json,
+):
     """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
 
     Prints mean, standard deviation and 95 % interval of the recognition rate per
@@ -231,10 +307,21 @@ def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by
     t0 = time.perf_counter()
     with _progress(True) as prog:
         bars = _Bars(prog, repeats)
-        ev = evaluate(arrays, get_preset(preset), repeats=repeats, train_per_class=train_per_class,
-                      seed=seed, progress=bars.epoch, on_repetition=bars.repetition, split=spec,
-                      jobs=jobs, backend=backend, address=address, threads=threads,
-                      device=device)
+        ev = evaluate(
+            arrays,
+            get_preset(preset),
+            repeats=repeats,
+            train_per_class=train_per_class,
+            seed=seed,
+            progress=bars.epoch,
+            on_repetition=bars.repetition,
+            split=spec,
+            jobs=jobs,
+            backend=backend,
+            address=address,
+            threads=threads,
+            device=device,
+        )
     seconds = time.perf_counter() - t0
     summary = ev.summary()
     paths = {}
@@ -243,38 +330,72 @@ def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by
 
         paths = write_report(ev, report_dir, extra={"seconds": seconds})
     if as_json:
-        print_json({"preset": preset, "repeats": repeats, "train_per_class": train_per_class,
-                    "seed": seed, "seconds": seconds, "jobs": jobs, "backend": backend,
-                    "threads_per_job": threads, "device": device,
-                    "dataset_fingerprint": arrays.fingerprint,
-                    "split": ev.split, "leaked": ev.leaked(), "train_only": ev.train_only(),
-                    "summary": summary, "report": paths,
-                    "repetitions": [{"seed": r.seed, "seconds": r.seconds, "leaked": r.leaked,
-                                     "train_only": list(r.train_only),
-                                     "accuracy": {n: v.accuracy for n, v in r.results.items()}}
-                                    for r in ev.repetitions]})
+        print_json(
+            {
+                "preset": preset,
+                "repeats": repeats,
+                "train_per_class": train_per_class,
+                "seed": seed,
+                "seconds": seconds,
+                "jobs": jobs,
+                "backend": backend,
+                "threads_per_job": threads,
+                "device": device,
+                "dataset_fingerprint": arrays.fingerprint,
+                "split": ev.split,
+                "leaked": ev.leaked(),
+                "train_only": ev.train_only(),
+                "summary": summary,
+                "report": paths,
+                "repetitions": [
+                    {
+                        "seed": r.seed,
+                        "seconds": r.seconds,
+                        "leaked": r.leaked,
+                        "train_only": list(r.train_only),
+                        "accuracy": {n: v.accuracy for n, v in r.results.items()},
+                    }
+                    for r in ev.repetitions
+                ],
+            }
+        )
         return
     from rich.console import Console
     from rich.table import Table
 
-    how = (f"{train_per_class} training grasps per object" if split_kind == "paper" else
-           f"grouped by {group_by}, test share {test_share:g}")
-    table = Table(title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
-                        f"({seconds:.0f} s, {jobs} job(s))")
+    how = (
+        f"{train_per_class} training grasps per object"
+        if split_kind == "paper"
+        else f"grouped by {group_by}, test share {test_share:g}"
+    )
+    table = Table(
+        title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
+        f"({seconds:.0f} s, {jobs} job(s))"
+    )
     for col in ("classifier", "objects", "test grasps", "mean %", "std %", "95 % interval"):
         table.add_column(col, justify="left" if col == "classifier" else "right")
     for name, s in summary.items():
         lo, hi = s["ci95"]
-        table.add_row(name, str(s["n_classes"]), str(s["n_test_per_repetition"]), _pct(s["mean"]),
-                      _pct(s["std"]), f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-")
+        table.add_row(
+            name,
+            str(s["n_classes"]),
+            str(s["n_test_per_repetition"]),
+            _pct(s["mean"]),
+            _pct(s["std"]),
+            f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-",
+        )
     console = Console()
     console.print(table)
     leaked = ev.leaked()
-    console.print("leaked (most test grasps of a repetition with an identical array in "
-                  "training): " + ", ".join(f"{k} {v}" for k, v in leaked.items()), highlight=False)
+    console.print(
+        "leaked (most test grasps of a repetition with an identical array in "
+        "training): " + ", ".join(f"{k} {v}" for k, v in leaked.items()),
+        highlight=False,
+    )
     if ev.train_only():
-        console.print(f"train only (one group, never tested): {', '.join(ev.train_only())}",
-                      highlight=False)
+        console.print(
+            f"train only (one group, never tested): {', '.join(ev.train_only())}", highlight=False
+        )
     for name, s in summary.items():
         worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
         console.print(f"{name}: lowest recall " + ", ".join(f"{c} {_pct(r)} %" for c, r in worst))
@@ -284,18 +405,29 @@ def evaluate_cmd(dataset, preset, repeats, train_per_class, split_kind, group_by
 
 @click.command("train")
 @click.argument("dataset", type=click.Path())
-@click.option("-o", "--output", "model_path", type=click.Path(dir_okay=False), required=True,
-              help="The model bundle to write.")
+@click.option(
+    "-o",
+    "--output",
+    "model_path",
+    type=click.Path(dir_okay=False),
+    required=True,
+    help="The model bundle to write.",
+)
 @click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
-@click.option("--train-per-class", type=click.IntRange(1), default=None,
-              help="Train on N grasps per object, drawn with --seed (default: all grasps).")
+@click.option(
+    "--train-per-class",
+    type=click.IntRange(1),
+    default=None,
+    help="Train on N grasps per object, drawn with --seed (default: all grasps).",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=click.IntRange(1), default=None, help="torch CPU threads.")
 @device_option
 @skip_invalid_option
 @json_option
-def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, device, skip_invalid,
-              as_json):
+def train_cmd(
+    dataset, model_path, preset, train_per_class, seed, threads, device, skip_invalid, as_json
+):
     """Train both networks and the fusers; save them as one model bundle."""
     from ..classify.bundle import save_bundle
     from ..classify.deploy import train_bundle
@@ -307,8 +439,13 @@ def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, devic
     arrays = _load(dataset, skip_invalid)
     with _progress(True) as prog:
         bars = _Bars(prog, None)
-        bundle = train_bundle(arrays, get_preset(preset), train_per_class=train_per_class,
-                              seed=seed, progress=bars.epoch)
+        bundle = train_bundle(
+            arrays,
+            get_preset(preset),
+            train_per_class=train_per_class,
+            seed=seed,
+            progress=bars.epoch,
+        )
     save_bundle(model_path, bundle)
     leaked = None
     if train_per_class is not None:
@@ -318,32 +455,49 @@ def train_cmd(dataset, model_path, preset, train_per_class, seed, threads, devic
         from ..classify.protocol import MODALITIES, content_hashes, leak_counts
 
         trained = np.isin(arrays.grasp_ids, bundle.train_grasp_ids)
-        leaked = leak_counts({m: content_hashes(arrays, m) for m in MODALITIES},
-                             np.flatnonzero(trained), np.flatnonzero(~trained))
-    info = {"model": model_path, "preset": preset, "n_train": len(bundle.train_grasp_ids),
-            **({"leaked": leaked} if leaked is not None else {}),
-            "classes": {m: len(c) for m, c in bundle.classes.items()},
-            "fusers": sorted(bundle.fusion), "train_fingerprint": bundle.train_fingerprint}
+        leaked = leak_counts(
+            {m: content_hashes(arrays, m) for m in MODALITIES},
+            np.flatnonzero(trained),
+            np.flatnonzero(~trained),
+        )
+    info = {
+        "model": model_path,
+        "preset": preset,
+        "n_train": len(bundle.train_grasp_ids),
+        **({"leaked": leaked} if leaked is not None else {}),
+        "classes": {m: len(c) for m, c in bundle.classes.items()},
+        "fusers": sorted(bundle.fusion),
+        "train_fingerprint": bundle.train_fingerprint,
+    }
     if as_json:
         print_json(info)
     else:
-        click.echo(f"wrote {model_path}: preset {preset}, {info['n_train']} training grasps, "
-                   + ", ".join(f"{m} {n} objects" for m, n in info["classes"].items())
-                   + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else ""))
+        click.echo(
+            f"wrote {model_path}: preset {preset}, {info['n_train']} training grasps, "
+            + ", ".join(f"{m} {n} objects" for m, n in info["classes"].items())
+            + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else "")
+        )
         if leaked is not None:
-            click.echo("leaked (grasps not trained on with an identical array in training): "
-                       + ", ".join(f"{k} {v}" for k, v in leaked.items()))
+            click.echo(
+                "leaked (grasps not trained on with an identical array in training): "
+                + ", ".join(f"{k} {v}" for k, v in leaked.items())
+            )
 
 
 @click.command("predict")
 @click.argument("model_path", metavar="MODEL", type=click.Path())
 @click.argument("dataset", type=click.Path())
-@click.option("--top", type=click.IntRange(1), default=3, show_default=True,
-              help="Classes listed per grasp and classifier.")
-@click.option("--only-unseen", is_flag=True,
-              help="Skip the grasps the model was trained on.")
-@click.option("--jsonl", is_flag=True,
-              help="One JSON object per grasp and line, then one summary line.")
+@click.option(
+    "--top",
+    type=click.IntRange(1),
+    default=3,
+    show_default=True,
+    help="Classes listed per grasp and classifier.",
+)
+@click.option("--only-unseen", is_flag=True, help="Skip the grasps the model was trained on.")
+@click.option(
+    "--jsonl", is_flag=True, help="One JSON object per grasp and line, then one summary line."
+)
 @device_option
 @json_option
 def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
@@ -367,8 +521,9 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
     if jsonl:
         for g in out["grasps"]:
             click.echo(json.dumps(g, separators=(",", ":")))
-        click.echo(json.dumps({k: v for k, v in out.items() if k != "grasps"},
-                              separators=(",", ":")))
+        click.echo(
+            json.dumps({k: v for k, v in out.items() if k != "grasps"}, separators=(",", ":"))
+        )
         return
     if as_json:
         print_json(out)
@@ -376,13 +531,18 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
     from rich.console import Console
     from rich.table import Table
 
-    names = [n for n in ("bayesian", "tactile", "kinesthetic", "neural", "loglinear")
-             if any(n in g for g in out["grasps"])]
+    names = [
+        n
+        for n in ("bayesian", "tactile", "kinesthetic", "neural", "loglinear")
+        if any(n in g for g in out["grasps"])
+    ]
     console = Console()
     if console.width < 120:  # the fusion and the two modalities are what a reader needs
         names = [n for n in names if n in ("bayesian", "tactile", "kinesthetic")]
-    table = Table(title=f"{out['n']} grasps ({out['n_trained_on']} seen in training, "
-                        f"{out['n_unknown']} of objects the model does not know)")
+    table = Table(
+        title=f"{out['n']} grasps ({out['n_trained_on']} seen in training, "
+        f"{out['n_unknown']} of objects the model does not know)"
+    )
     # labels fold onto a second line rather than being cut
     table.add_column("grasp", overflow="fold")
     table.add_column("object", overflow="fold")
@@ -390,16 +550,24 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
         table.add_column(n, overflow="fold")
     for g in out["grasps"]:
         obj = g["label"] if g["known"] else f"{g['label']} (unknown)"
-        table.add_row(g["grasp_id"][:8], obj,
-                      *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names])
+        table.add_row(
+            g["grasp_id"][:8],
+            obj,
+            *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names],
+        )
     console.print(table)
     for n in names:
         if out["accuracy"][n] is not None:
-            console.print(f"{n}: {_pct(out['accuracy'][n])} % of {out['n_scored'][n]} grasps "
-                          "of known objects", highlight=False)
+            console.print(
+                f"{n}: {_pct(out['accuracy'][n])} % of {out['n_scored'][n]} grasps "
+                "of known objects",
+                highlight=False,
+            )
     if out["unknown_objects"]:
-        console.print(f"unknown to the model (not scored): {', '.join(out['unknown_objects'])}",
-                      highlight=False)
+        console.print(
+            f"unknown to the model (not scored): {', '.join(out['unknown_objects'])}",
+            highlight=False,
+        )
 
 
 @click.group("model")
@@ -422,20 +590,30 @@ def model_info_cmd(model_path, as_json):
     from rich.console import Console
 
     console = Console()
-    console.print(f"[bold]{card['model']}[/] ({card['file']}, {card['size_bytes'] / 1e6:.1f} MB)",
-                  highlight=False)
-    console.print(f"preset {card['preset']}, seed {card['seed']}, {card['n_train']} training "
-                  f"grasps, made by haptic {card['haptic_version']}", highlight=False)
-    console.print(f"training data: dataset fingerprint {card['dataset_fingerprint'][:12]}..., "
-                  f"training fingerprint {card['train_fingerprint'][:12]}...", highlight=False)
+    console.print(
+        f"[bold]{card['model']}[/] ({card['file']}, {card['size_bytes'] / 1e6:.1f} MB)",
+        highlight=False,
+    )
+    console.print(
+        f"preset {card['preset']}, seed {card['seed']}, {card['n_train']} training "
+        f"grasps, made by haptic {card['haptic_version']}",
+        highlight=False,
+    )
+    console.print(
+        f"training data: dataset fingerprint {card['dataset_fingerprint'][:12]}..., "
+        f"training fingerprint {card['train_fingerprint'][:12]}...",
+        highlight=False,
+    )
     if card.get("recipe"):
         console.print("made with: " + " && ".join(card["recipe"]["commands"]), highlight=False)
     for m, cl in card["classes"].items():
         console.print(f"{m} ({len(cl)} objects): {', '.join(cl)}", highlight=False)
     for split, rates in (card.get("evaluated") or {}).items():
-        console.print(f"evaluated, {split}: " + ", ".join(
-            f"{k} {v:.2f} %" for k, v in rates.items() if isinstance(v, (int, float))),
-            highlight=False)
+        console.print(
+            f"evaluated, {split}: "
+            + ", ".join(f"{k} {v:.2f} %" for k, v in rates.items() if isinstance(v, (int, float))),
+            highlight=False,
+        )
 
 
 def register(cli: click.Group) -> None:

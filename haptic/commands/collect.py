@@ -19,34 +19,91 @@ def register(cli: click.Group) -> None:
 
 
 @click.command("collect")
-@click.option("--object", "object_name", required=True, metavar="NAME",
-              help="Label of the object in the gripper (with --virtual: a catalog object, e.g. sponge).")
-@click.option("--grasps", type=click.IntRange(1, 100000), default=10, show_default=True,
-              help="Grasps to record.")
-@click.option("-o", "--out", "--output", "out", type=click.Path(file_okay=False), default=DEFAULT_OUT,
-              show_default=True,
-              help="Dataset directory the grasps are written into (created if missing).")
+@click.option(
+    "--object",
+    "object_name",
+    required=True,
+    metavar="NAME",
+    help="Label of the object in the gripper (with --virtual: a catalog object, e.g. sponge).",
+)
+@click.option(
+    "--grasps",
+    type=click.IntRange(1, 100000),
+    default=10,
+    show_default=True,
+    help="Grasps to record.",
+)
+@click.option(
+    "-o",
+    "--out",
+    "--output",
+    "out",
+    type=click.Path(file_okay=False),
+    default=DEFAULT_OUT,
+    show_default=True,
+    help="Dataset directory the grasps are written into (created if missing).",
+)
 @config_option
-@click.option("--virtual", is_flag=True, help="Record from a virtual rig holding --object (a rehearsal).")
+@click.option(
+    "--virtual", is_flag=True, help="Record from a virtual rig holding --object (a rehearsal)."
+)
 @click.option("--operator", default="", help="Who records (stored in every grasp).")
-@click.option("--ep-seconds", type=click.FloatRange(0.2, 600.0), default=None,
-              help="Shorten (or stretch) the whole EP to this many seconds, keeping its shape.")
-@click.option("--yes", "-y", is_flag=True, help="No prompts: record the grasps one after the other.")
-@click.option("--seed", type=int, default=None, help="With --virtual: seed of the virtual object's poses.")
-@click.option("--fault", "faults", multiple=True, metavar="SPEC", hidden=True,
-              help="With --virtual: inject a device fault, e.g. adc.stall@3 (repeatable).")
-@click.option("--model", "model", default=None, metavar="MODEL",
-              help="Recognise each grasp once it is written: a model file from 'haptic train' or "
-                   "a bundled model (lhf). Top 3 of the Bayesian fusion and of each modality are "
-                   "shown and kept in <out>/predictions/<grasp>.json.")
-@click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
-              help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
-                   "(built with make -C firmware_notes/adc_firmware).")
+@click.option(
+    "--ep-seconds",
+    type=click.FloatRange(0.2, 600.0),
+    default=None,
+    help="Shorten (or stretch) the whole EP to this many seconds, keeping its shape.",
+)
+@click.option(
+    "--yes", "-y", is_flag=True, help="No prompts: record the grasps one after the other."
+)
+@click.option(
+    "--seed", type=int, default=None, help="With --virtual: seed of the virtual object's poses."
+)
+@click.option(
+    "--fault",
+    "faults",
+    multiple=True,
+    metavar="SPEC",
+    hidden=True,
+    help="With --virtual: inject a device fault, e.g. adc.stall@3 (repeatable).",
+)
+@click.option(
+    "--model",
+    "model",
+    default=None,
+    metavar="MODEL",
+    help="Recognise each grasp once it is written: a model file from 'haptic train' or "
+    "a bundled model (lhf). Top 3 of the Bayesian fusion and of each modality are "
+    "shown and kept in <out>/predictions/<grasp>.json.",
+)
+@click.option(
+    "--adc",
+    "adc_board",
+    type=click.Choice(["twin", "firmware"]),
+    default="twin",
+    show_default=True,
+    help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
+    "(built with make -C firmware_notes/adc_firmware).",
+)
 @device_option
 @json_option
-def collect(object_name: str, grasps: int, out: str, config_path: str | None, virtual: bool, operator: str,
-            ep_seconds: float | None, yes: bool, seed: int | None, faults: tuple[str, ...],
-            model: str | None, adc_board: str, device_urls: tuple[str, ...], as_json: bool) -> None:
+def collect(
+    object_name: str,
+    grasps: int,
+    out: str,
+    config_path: str | None,
+    virtual: bool,
+    operator: str,
+    ep_seconds: float | None,
+    yes: bool,
+    seed: int | None,
+    faults: tuple[str, ...],
+    model: str | None,
+    adc_board: str,
+    device_urls: tuple[str, ...],
+    as_json: bool,
+) -> None:
     """Record grasps of one object with the squeeze-and-release EP.
 
     Checks the rig first (as 'haptic rig check'), then for each grasp: asks you to place the
@@ -68,12 +125,22 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
         raise UsageError("--object must name the object")
     from ..dataset.store import name_problem
 
-    for option, what, text in (("--object", "object label", object_name), ("--operator", "operator", operator)):
+    for option, what, text in (
+        ("--object", "object label", object_name),
+        ("--operator", "operator", operator),
+    ):
         problem = name_problem(what, text)
         if problem:  # checked before the EP: the grasp would be lost when its file is named
             raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
-    cfg = devices.select(load_config(config_path), virtual=virtual, object_name=object_name, seed=seed,
-                         faults=faults, urls=device_urls, adc_board=adc_board)
+    cfg = devices.select(
+        load_config(config_path),
+        virtual=virtual,
+        object_name=object_name,
+        seed=seed,
+        faults=faults,
+        urls=device_urls,
+        adc_board=adc_board,
+    )
     profile = EpProfile.from_config(cfg.ep)
     if ep_seconds is not None:
         profile = profile.scaled_to(ep_seconds)
@@ -88,12 +155,16 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
             from ._render import print_check_table
 
             print_check_table("before recording", results, False)
-            raise AcquisitionError("the rig check failed; nothing was recorded",
-                                   hint="fix what the table says, then run 'haptic collect' again")
+            raise AcquisitionError(
+                "the rig check failed; nothing was recorded",
+                hint="fix what the table says, then run 'haptic collect' again",
+            )
         if "tekscan" not in rig.available:
             import dataclasses
 
-            rig_cfg = dataclasses.replace(rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False))
+            rig_cfg = dataclasses.replace(
+                rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False)
+            )
         notes = rig.notes
         summary = new_summary(object_name, grasps)
         # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
@@ -103,9 +174,20 @@ def collect(object_name: str, grasps: int, out: str, config_path: str | None, vi
 
         previous = install_stop_handlers(raise_terminated)
         try:
-            run_session(rig_cfg, store, label=object_name, grasps=grasps, profile=profile, source=rig.source,
-                        operator=operator, yes=yes, console=console, notes=notes, summary=summary,
-                        on_written=on_written)
+            run_session(
+                rig_cfg,
+                store,
+                label=object_name,
+                grasps=grasps,
+                profile=profile,
+                source=rig.source,
+                operator=operator,
+                yes=yes,
+                console=console,
+                notes=notes,
+                summary=summary,
+                on_written=on_written,
+            )
         finally:
             restore_handlers(previous)
             try:
@@ -135,22 +217,55 @@ def _recognition_hook(model: str, out: Path, console):
 
 @click.command("calibrate")
 @config_option
-@click.option("--virtual", is_flag=True, help="Calibrate a virtual rig holding the calibration gauge (a rehearsal).")
-@click.option("--gauge-deg", type=click.FloatRange(1.0, 120.0), default=45.0, show_default=True,
-              help="Distal angle the gauge holds the fingers at.")
-@click.option("--open-deg", type=click.FloatRange(-30.0, 30.0), default=0.0, show_default=True,
-              help="Distal angle of a finger resting open.")
-@click.option("-o", "--write", "write_to", type=click.Path(dir_okay=False), default=None,
-              help="File to write (default: the config file in use, else ./haptic.toml; with --virtual: "
-                   "none, unless you confirm at the prompt).")
+@click.option(
+    "--virtual",
+    is_flag=True,
+    help="Calibrate a virtual rig holding the calibration gauge (a rehearsal).",
+)
+@click.option(
+    "--gauge-deg",
+    type=click.FloatRange(1.0, 120.0),
+    default=45.0,
+    show_default=True,
+    help="Distal angle the gauge holds the fingers at.",
+)
+@click.option(
+    "--open-deg",
+    type=click.FloatRange(-30.0, 30.0),
+    default=0.0,
+    show_default=True,
+    help="Distal angle of a finger resting open.",
+)
+@click.option(
+    "-o",
+    "--write",
+    "write_to",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="File to write (default: the config file in use, else ./haptic.toml; with --virtual: "
+    "none, unless you confirm at the prompt).",
+)
 @click.option("--dry-run", is_flag=True, help="Show the new calibration, write nothing.")
-@click.option("--yes", "-y", is_flag=True,
-              help="No prompts (the fingers must be open, then on the gauge); writes without asking, "
-                   "except a virtual rig's values, which go only where --write says.")
+@click.option(
+    "--yes",
+    "-y",
+    is_flag=True,
+    help="No prompts (the fingers must be open, then on the gauge); writes without asking, "
+    "except a virtual rig's values, which go only where --write says.",
+)
 @device_option
 @json_option
-def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg: float,
-              write_to: str | None, dry_run: bool, yes: bool, device_urls: tuple[str, ...], as_json: bool) -> None:
+def calibrate(
+    config_path: str | None,
+    virtual: bool,
+    gauge_deg: float,
+    open_deg: float,
+    write_to: str | None,
+    dry_run: bool,
+    yes: bool,
+    device_urls: tuple[str, ...],
+    as_json: bool,
+) -> None:
     """Two-point calibration of each potentiometer and the servo zero.
 
     Step 1: fingers open, torque off (the servo zero and the first potentiometer point).
@@ -171,32 +286,53 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
     console = Console(stderr=as_json)
 
     def confirm(step: str) -> None:
-        text = {"open": "Let the fingers rest open (torque goes off), then press Enter: ",
-                "gauge": f"Put the {gauge_deg:g} deg gauge between the fingers, then press Enter "
-                         "(they will close on it): "}[step]
+        text = {
+            "open": "Let the fingers rest open (torque goes off), then press Enter: ",
+            "gauge": f"Put the {gauge_deg:g} deg gauge between the fingers, then press Enter "
+            "(they will close on it): ",
+        }[step]
         if yes:
             console.print(text.split(",")[0].split(" (")[0] + " ...")
         else:
             console.input(text)
 
     gauge = devices.VirtualParams(object_name="gauge", seed=0)
-    with devices.served(devices.select(cfg, virtual=virtual, rehearsal=gauge, urls=device_urls),
-                        what="haptic calibrate") as rig:
-        result = run_calibration(rig.config, gauge_deg=gauge_deg, open_deg=open_deg, confirm=confirm)
+    with devices.served(
+        devices.select(cfg, virtual=virtual, rehearsal=gauge, urls=device_urls),
+        what="haptic calibrate",
+    ) as rig:
+        result = run_calibration(
+            rig.config, gauge_deg=gauge_deg, open_deg=open_deg, confirm=confirm
+        )
     new = result.apply(cfg)
-    rows = [("servos.left_zero_deg", cfg.servos.left_zero_deg, new.servos.left_zero_deg),
-            ("servos.right_zero_deg", cfg.servos.right_zero_deg, new.servos.right_zero_deg)]
+    rows = [
+        ("servos.left_zero_deg", cfg.servos.left_zero_deg, new.servos.left_zero_deg),
+        ("servos.right_zero_deg", cfg.servos.right_zero_deg, new.servos.right_zero_deg),
+    ]
     for side in ("left", "right"):
         for key in ("counts_a", "deg_a", "counts_b", "deg_b"):
-            rows.append((f"adc.{side}.{key}", getattr(getattr(cfg.adc, side), key), getattr(getattr(new.adc, side), key)))
+            rows.append(
+                (
+                    f"adc.{side}.{key}",
+                    getattr(getattr(cfg.adc, side), key),
+                    getattr(getattr(new.adc, side), key),
+                )
+            )
     # rounded to 0.001 (counts and degrees): finer is noise, and the file stays readable
     rows = [(k, b, round(float(a), 3)) for k, b, a in rows]
     changes = {k: a for k, b, a in rows if a != b}
-    target = Path(write_to) if write_to else (cfg.path if cfg.path is not None else Path("haptic.toml"))
+    target = (
+        Path(write_to) if write_to else (cfg.path if cfg.path is not None else Path("haptic.toml"))
+    )
     old_text, new_text = _calibrated_text(target, cfg, changes)
-    diff = "".join(difflib.unified_diff((old_text or "").splitlines(keepends=True), new_text.splitlines(keepends=True),
-                                        fromfile=str(target) if old_text is not None else "/dev/null",
-                                        tofile=str(target)))
+    diff = "".join(
+        difflib.unified_diff(
+            (old_text or "").splitlines(keepends=True),
+            new_text.splitlines(keepends=True),
+            fromfile=str(target) if old_text is not None else "/dev/null",
+            tofile=str(target),
+        )
+    )
     if not as_json:
         table = Table(title=f"calibration ({rig.title})", title_justify="left")
         for col in ("key", "before", "after"):
@@ -219,18 +355,34 @@ def calibrate(config_path: str | None, virtual: bool, gauge_deg: float, open_deg
             ok = False if yes else _ask_yes_no(console, question, default=False)
             why_not = "virtual rig: nothing written (pass --write PATH to keep these values)"
         else:
-            ok = True if yes else _ask_yes_no(console, f"Write these changes into {target}? [Y/n] ", default=True)
+            ok = (
+                True
+                if yes
+                else _ask_yes_no(
+                    console, f"Write these changes into {target}? [Y/n] ", default=True
+                )
+            )
             why_not = "nothing written"
         if ok:
             _write_config(target, old_text, new_text)
             written = True
     if as_json:
-        print_json({"virtual": rig.rehearsal, "written": str(target) if written else None, "diff": diff,
-                    "changes": [{"key": k, "before": b, "after": a} for k, b, a in rows]})
+        print_json(
+            {
+                "virtual": rig.rehearsal,
+                "written": str(target) if written else None,
+                "diff": diff,
+                "changes": [{"key": k, "before": b, "after": a} for k, b, a in rows],
+            }
+        )
         return
     if written:
-        console.print(escape(f"written to {target}" + (f" (previous file kept as {target.name}.bak)"
-                                                       if old_text is not None else "")))
+        console.print(
+            escape(
+                f"written to {target}"
+                + (f" (previous file kept as {target.name}.bak)" if old_text is not None else "")
+            )
+        )
     else:
         console.print(escape(why_not))
 
@@ -267,8 +419,20 @@ def _print_diff(console, diff: str) -> None:
     from rich.markup import escape
 
     for line in diff.splitlines():
-        style = "green" if line.startswith("+") else "red" if line.startswith("-") else "dim" if line.startswith("@") else ""
-        console.print(f"[{style}]{escape(line)}[/]" if style else escape(line), highlight=False, soft_wrap=True)
+        style = (
+            "green"
+            if line.startswith("+")
+            else "red"
+            if line.startswith("-")
+            else "dim"
+            if line.startswith("@")
+            else ""
+        )
+        console.print(
+            f"[{style}]{escape(line)}[/]" if style else escape(line),
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 def _ask_yes_no(console, question: str, *, default: bool) -> bool:

@@ -32,11 +32,13 @@ def show(config_path: str | None, as_json: bool) -> None:
     cfg = load_config(config_path)
     values = flatten(cfg)
     if as_json:
-        print_json({
-            "path": str(cfg.path) if cfg.path else None,
-            "values": values,
-            "origins": {k: cfg.origins.get(k, "default") for k in values},
-        })
+        print_json(
+            {
+                "path": str(cfg.path) if cfg.path else None,
+                "values": values,
+                "origins": {k: cfg.origins.get(k, "default") for k in values},
+            }
+        )
         return
     from rich.console import Console
     from rich.markup import escape
@@ -49,14 +51,22 @@ def show(config_path: str | None, as_json: bool) -> None:
     table.add_column("value")
     table.add_column("from")
     for k, v in values.items():
-        table.add_row(k, "-" if v is None else escape(str(v)), escape(cfg.origins.get(k, "default")))
+        table.add_row(
+            k, "-" if v is None else escape(str(v)), escape(cfg.origins.get(k, "default"))
+        )
     console.print(table)
 
 
 @config.command("init")
 @click.argument("path", type=click.Path(dir_okay=False), default=None, required=False)
-@click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None,
-              help="File to write (the same as PATH). Default: ./haptic.toml.")
+@click.option(
+    "-o",
+    "--output",
+    "output",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="File to write (the same as PATH). Default: ./haptic.toml.",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing file.")
 def init(path: str | None, output: str | None, force: bool) -> None:
     """Write a commented haptic.toml with every key at its default.
@@ -72,9 +82,13 @@ def init(path: str | None, output: str | None, force: bool) -> None:
     if p.exists() and not force:
         raise ConfigError(f"{p} already exists", hint="pass --force to overwrite it")
     try:
-        p.write_text("# haptic rig description; see 'haptic config show'\n\n" + dump_toml(RigConfig()),
-                     encoding="utf-8")
+        p.write_text(
+            "# haptic rig description; see 'haptic config show'\n\n" + dump_toml(RigConfig()),
+            encoding="utf-8",
+        )
     except OSError as exc:
-        raise ConfigError(f"cannot write {p}: {exc.strerror or exc}",
-                          hint="check that the folder exists and is writable") from None
+        raise ConfigError(
+            f"cannot write {p}: {exc.strerror or exc}",
+            hint="check that the folder exists and is writable",
+        ) from None
     click.echo(f"wrote {p}")

@@ -28,10 +28,19 @@ def _progress(console_stderr: bool = True, *, transient: bool = False):
 
     console = Console(stderr=console_stderr)
     # off where stderr is not a terminal: a bar drawn into a log leaves blank lines there
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("left"),
-                    TimeRemainingColumn(), TextColumn("{task.fields[item]}"),
-                    console=console, transient=transient, disable=not console.is_terminal)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("elapsed"),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[item]}"),
+        console=console,
+        transient=transient,
+        disable=not console.is_terminal,
+    )
 
 
 @click.group("import")
@@ -41,12 +50,24 @@ def import_group() -> None:
 
 @import_group.command("lhf")
 @click.argument("src", type=click.Path(exists=True, file_okay=False))
-@click.option("-o", "--output", "dest", required=True, type=click.Path(file_okay=False),
-              help="Dataset directory to import into (created if absent).")
-@click.option("--objects", default=None, help="Only these objects, comma-separated (e.g. sponge_tube,ball_l).")
-@click.option("--max-objects", type=click.IntRange(min=1), default=None, help="Only the first N objects.")
+@click.option(
+    "-o",
+    "--output",
+    "dest",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Dataset directory to import into (created if absent).",
+)
+@click.option(
+    "--objects", default=None, help="Only these objects, comma-separated (e.g. sponge_tube,ball_l)."
+)
+@click.option(
+    "--max-objects", type=click.IntRange(min=1), default=None, help="Only the first N objects."
+)
 @json_option
-def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | None, as_json: bool) -> None:
+def import_lhf_cmd(
+    src: str, dest: str, objects: str | None, max_objects: int | None, as_json: bool
+) -> None:
     """Import the published LSTM-Haptic-Fusion dataset (.mat files) from SRC.
 
     Pairs the kinesthetic and tactile files of each grasp by object folder and grasp
@@ -66,13 +87,17 @@ def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | 
     if as_json:
         print_json(report.to_dict())
         return
-    click.echo(f"imported {report.imported} grasps of {len(report.objects)} objects into {report.dest} "
-               f"({report.with_tactile} with tactile, {report.kinesthetic_only} kinesthetic only, "
-               f"{report.tactile_only} tactile only); {report.already_present} already there")
+    click.echo(
+        f"imported {report.imported} grasps of {len(report.objects)} objects into {report.dest} "
+        f"({report.with_tactile} with tactile, {report.kinesthetic_only} kinesthetic only, "
+        f"{report.tactile_only} tactile only); {report.already_present} already there"
+    )
     for folder in report.empty_folders:
         click.echo(f"ignored empty folder {folder} (no grasps)")
     for d, n in report.not_imported_dirs.items():
-        click.echo(f"not imported: {d}/ ({n} files; the same grasps scaled to 0..1, raw degrees kept instead)")
+        click.echo(
+            f"not imported: {d}/ ({n} files; the same grasps scaled to 0..1, raw degrees kept instead)"
+        )
     reasons: dict[str, int] = {}
     for s in report.skipped:
         reasons[s.reason] = reasons.get(s.reason, 0) + 1
@@ -82,27 +107,52 @@ def import_lhf_cmd(src: str, dest: str, objects: str | None, max_objects: int | 
 
 @click.command("validate")
 @click.argument("dataset", type=_DATASET)
-@click.option("--fail-on", type=click.Choice(["warn", "error"]), default="error", show_default=True,
-              help="Exit 1 when a finding of this severity or worse is present.")
-@click.option("--no-resample-check", is_flag=True, help="Skip re-deriving resampled arrays from raw streams.")
+@click.option(
+    "--fail-on",
+    type=click.Choice(["warn", "error"]),
+    default="error",
+    show_default=True,
+    help="Exit 1 when a finding of this severity or worse is present.",
+)
+@click.option(
+    "--no-resample-check", is_flag=True, help="Skip re-deriving resampled arrays from raw streams."
+)
 @click.option("--show-info", is_flag=True, help="Also list findings of severity info.")
-@click.option("--summary", "mode", flag_value="summary",
-              help="One line per kind of finding: its count and a few example files.")
-@click.option("--all", "mode", flag_value="all",
-              help="Every finding on its own lines (default: a kind found more than "
-                   f"{_GROUP_OVER} times is one line with its count and examples).")
+@click.option(
+    "--summary",
+    "mode",
+    flag_value="summary",
+    help="One line per kind of finding: its count and a few example files.",
+)
+@click.option(
+    "--all",
+    "mode",
+    flag_value="all",
+    help="Every finding on its own lines (default: a kind found more than "
+    f"{_GROUP_OVER} times is one line with its count and examples).",
+)
 @json_option
 @click.pass_context
-def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_check: bool,
-                 show_info: bool, mode: str | None, as_json: bool) -> None:
+def validate_cmd(
+    ctx: click.Context,
+    dataset: str,
+    fail_on: str,
+    no_resample_check: bool,
+    show_info: bool,
+    mode: str | None,
+    as_json: bool,
+) -> None:
     """Check a dataset directory or packed file; exit 1 if anything reaches --fail-on."""
     from ..dataset.validate import validate
 
     if sys.stderr.isatty() and not as_json:
         with _progress(transient=True) as prog:
             task = prog.add_task("validating", total=None, item="")
-            report = validate(dataset, resample=not no_resample_check,
-                              progress=lambda d, t: prog.update(task, completed=d, total=t))
+            report = validate(
+                dataset,
+                resample=not no_resample_check,
+                progress=lambda d, t: prog.update(task, completed=d, total=t),
+            )
     else:
         report = validate(dataset, resample=not no_resample_check)
     failed = report.fails(fail_on)
@@ -113,9 +163,11 @@ def validate_cmd(ctx: click.Context, dataset: str, fail_on: str, no_resample_che
     else:
         _print_findings(report, show_info, mode or "grouped")
         verdict = "FAILED" if failed else "ok"
-        click.echo(f"{verdict}: {report.grasps_checked} grasp file(s) checked in {report.path}; "
-                   f"{report.count('error')} error(s), {report.count('warn')} warning(s), "
-                   f"{report.count('info')} note(s)")
+        click.echo(
+            f"{verdict}: {report.grasps_checked} grasp file(s) checked in {report.path}; "
+            f"{report.count('error')} error(s), {report.count('warn')} warning(s), "
+            f"{report.count('info')} note(s)"
+        )
     ctx.exit(1 if failed else 0)
 
 
@@ -135,8 +187,9 @@ def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
                     click.echo(f"      hint: {f.hint}")
             continue
         files = [f.file or "(dataset)" for f in found]
-        examples = ", ".join(files[:_EXAMPLES]) + (f" and {len(files) - _EXAMPLES} more"
-                                                   if len(files) > _EXAMPLES else "")
+        examples = ", ".join(files[:_EXAMPLES]) + (
+            f" and {len(files) - _EXAMPLES} more" if len(files) > _EXAMPLES else ""
+        )
         click.echo(f"{severity:5} [{code}] x{len(found)}: {examples}")
         # one example per distinct hint: a kind can mean different things (2 copies of a grasp
         # vs 50 grasps sharing one array) and each reading needs its own advice
@@ -153,7 +206,9 @@ def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
 
 @click.command("info")
 @click.argument("dataset", type=_DATASET)
-@click.option("--grasps", "list_grasps", is_flag=True, help="Also list every grasp (uuid, label, file).")
+@click.option(
+    "--grasps", "list_grasps", is_flag=True, help="Also list every grasp (uuid, label, file)."
+)
 @json_option
 def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
     """What a dataset directory or packed file holds."""
@@ -167,8 +222,10 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
     from rich.table import Table
 
     con = Console()
-    con.print(f"[bold]{info['path']}[/] ({info['kind']}): {info['grasps']} grasps of "
-              f"{info['object_count']} objects, schema {', '.join(info['schema_versions']) or '-'}")
+    con.print(
+        f"[bold]{info['path']}[/] ({info['kind']}): {info['grasps']} grasps of "
+        f"{info['object_count']} objects, schema {', '.join(info['schema_versions']) or '-'}"
+    )
     table = Table("object", "grasps", "with tactile")
     for label, n in info["objects"].items():
         table.add_row(label, str(n), str(info["tactile_per_object"].get(label, 0)))
@@ -176,33 +233,58 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
     for key in ("sources", "sessions", "modalities"):
         if key in info:
             con.print(f"{key}: " + ", ".join(f"{k} {v}" for k, v in info[key].items()))
-    con.print("shapes: " + "; ".join(f"{m} " + ", ".join(f"{s} ({n})" for s, n in v.items())
-                                     for m, v in info["shapes"].items() if v))
-    for key, name, absent in (("squeeze_window_s", "squeeze window (resampled)", "not recorded"),
-                              ("ep_duration_s", "whole EP", "not recorded (no EP description or raw streams)")):
+    con.print(
+        "shapes: "
+        + "; ".join(
+            f"{m} " + ", ".join(f"{s} ({n})" for s, n in v.items())
+            for m, v in info["shapes"].items()
+            if v
+        )
+    )
+    for key, name, absent in (
+        ("squeeze_window_s", "squeeze window (resampled)", "not recorded"),
+        ("ep_duration_s", "whole EP", "not recorded (no EP description or raw streams)"),
+    ):
         d = info[key]
         if d.get("count"):
-            con.print(f"{name}: {d['min']:.2f}..{d['max']:.2f} s (median {d['median']:.2f}, {d['count']} grasps)")
+            con.print(
+                f"{name}: {d['min']:.2f}..{d['max']:.2f} s (median {d['median']:.2f}, {d['count']} grasps)"
+            )
         else:
             con.print(f"{name}: {absent}")
     if info.get("unreadable"):
         con.print(f"[red]{len(info['unreadable'])} unreadable file(s)[/]: run 'haptic validate'")
     if info.get("temp_leftovers"):
-        con.print(f"[yellow]{info['temp_leftovers']} temporary leftover(s)[/]: 'haptic clean {info['path']}'")
+        con.print(
+            f"[yellow]{info['temp_leftovers']} temporary leftover(s)[/]: 'haptic clean {info['path']}'"
+        )
     if list_grasps:
         for g in info["grasp_list"]:
-            con.print(f"{g['uuid']}  {g['label']}  {','.join(g['modalities'])}  {g.get('file', '')}")
+            con.print(
+                f"{g['uuid']}  {g['label']}  {','.join(g['modalities'])}  {g.get('file', '')}"
+            )
 
 
 @click.command("pack")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="The packed file to write, e.g. dataset.h5 (outside the dataset directory).")
-@click.option("--raw", is_flag=True,
-              help="Also keep each grasp's raw streams (servo, potentiometer, tactile samples "
-                   "at their own rates) under raw/<grasp id>; a bigger file.")
-@click.option("--skip-invalid", is_flag=True,
-              help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr).")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="The packed file to write, e.g. dataset.h5 (outside the dataset directory).",
+)
+@click.option(
+    "--raw",
+    is_flag=True,
+    help="Also keep each grasp's raw streams (servo, potentiometer, tactile samples "
+    "at their own rates) under raw/<grasp id>; a bigger file.",
+)
+@click.option(
+    "--skip-invalid",
+    is_flag=True,
+    help="Leave out grasp files that 'haptic validate' calls an error (each named on stderr).",
+)
 @json_option
 def pack_cmd(dataset: str, output: str, raw: bool, skip_invalid: bool, as_json: bool) -> None:
     """Pack a dataset directory into one compressed file with a SHA-256 manifest.
@@ -218,25 +300,44 @@ def pack_cmd(dataset: str, output: str, raw: bool, skip_invalid: bool, as_json: 
     skipped: list = []
     with _progress(transient=True) as prog:
         task = prog.add_task("packing: reading grasps", total=None, item="")
-        res = pack_dataset(dataset, output, progress=lambda d, t: prog.update(task, completed=d, total=t),
-                           raw=raw, skip_invalid=skip_invalid, skipped=skipped)
+        res = pack_dataset(
+            dataset,
+            output,
+            progress=lambda d, t: prog.update(task, completed=d, total=t),
+            raw=raw,
+            skip_invalid=skip_invalid,
+            skipped=skipped,
+        )
     for _, reason in skipped:
         click.echo(f"skipped {reason}", err=True)
-    out = {"path": str(res.path), "grasps": res.grasps, "fingerprint": res.fingerprint, "bytes": res.bytes,
-           "raw_grasps": res.raw_grasps if raw else None}
+    out = {
+        "path": str(res.path),
+        "grasps": res.grasps,
+        "fingerprint": res.fingerprint,
+        "bytes": res.bytes,
+        "raw_grasps": res.raw_grasps if raw else None,
+    }
     if as_json:
         print_json(out)
     else:
-        click.echo(f"packed {res.grasps} grasps into {res.path} ({res.bytes / 1e6:.1f} MB), "
-                   f"fingerprint {res.fingerprint[:16]}"
-                   + (f"; raw streams of {res.raw_grasps} grasp(s) kept" if raw else ""))
+        click.echo(
+            f"packed {res.grasps} grasps into {res.path} ({res.bytes / 1e6:.1f} MB), "
+            f"fingerprint {res.fingerprint[:16]}"
+            + (f"; raw streams of {res.raw_grasps} grasp(s) kept" if raw else "")
+        )
 
 
 @click.command("show")
 @click.argument("dataset", type=_DATASET)
 @click.argument("grasp", required=False)
-@click.option("-o", "--output", default="grasp.png", show_default=True, type=click.Path(dir_okay=False),
-              help="Figure to write: .png, .pdf or .svg.")
+@click.option(
+    "-o",
+    "--output",
+    default="grasp.png",
+    show_default=True,
+    type=click.Path(dir_okay=False),
+    help="Figure to write: .png, .pdf or .svg.",
+)
 def show_cmd(dataset: str, grasp: str | None, output: str) -> None:
     """Draw one GRASP (uuid, unique uuid prefix, or file name) like the paper's Fig. 2.
 
@@ -271,22 +372,40 @@ def _grasp_from_packed(path: str, key: str):
     if key == "" and hits:  # no grasp named: the first one
         hits = hits[:1]
     if len(hits) != 1:
-        raise DatasetError(f"{key!r} matches {len(hits)} grasps in {path}",
-                           hint=f"give a unique uuid prefix ('haptic info {path} --grasps' lists them)")
+        raise DatasetError(
+            f"{key!r} matches {len(hits)} grasps in {path}",
+            hint=f"give a unique uuid prefix ('haptic info {path} --grasps' lists them)",
+        )
     i = hits[0]
-    return Grasp(label=str(a.labels[i]), uuid=str(a.grasp_ids[i]), source=str(a.sources[i]), started_utc="",
-                 kinesthetic=a.kinesthetic[i] if a.has_kinesthetic[i] else None,
-                 tactile=a.tactile[i] if a.has_tactile[i] else None,
-                 provenance={"group": str(a.groups[i])})
+    return Grasp(
+        label=str(a.labels[i]),
+        uuid=str(a.grasp_ids[i]),
+        source=str(a.sources[i]),
+        started_utc="",
+        kinesthetic=a.kinesthetic[i] if a.has_kinesthetic[i] else None,
+        tactile=a.tactile[i] if a.has_tactile[i] else None,
+        provenance={"group": str(a.groups[i])},
+    )
 
 
 @click.command("export")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["lhf"]), default="lhf", show_default=True,
-              help="lhf: the published LSTM-Haptic-Fusion layout (MATLAB .mat per grasp), read by "
-                   "the paper's notebooks and 'haptic import lhf'.")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
-              help="A new (or empty) folder to write.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["lhf"]),
+    default="lhf",
+    show_default=True,
+    help="lhf: the published LSTM-Haptic-Fusion layout (MATLAB .mat per grasp), read by "
+    "the paper's notebooks and 'haptic import lhf'.",
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="A new (or empty) folder to write.",
+)
 @json_option
 def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
     """Write DATASET in another tool's layout.
@@ -299,40 +418,64 @@ def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
 
     with _progress(transient=True) as prog:
         task = prog.add_task("exporting", total=None, item="")
-        res = export_lhf(dataset, output,
-                         progress=lambda d, t, item: prog.update(task, completed=d, total=t, item=item))
+        res = export_lhf(
+            dataset,
+            output,
+            progress=lambda d, t, item: prog.update(task, completed=d, total=t, item=item),
+        )
     if as_json:
         print_json(res.to_dict())
         return
-    click.echo(f"exported {res.grasps} grasps of {len(res.objects)} objects to {res.dest} "
-               f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
-               + (f"; {res.renumbered} numbered by file order (no imported grasp number)"
-                  if res.renumbered else ""))
+    click.echo(
+        f"exported {res.grasps} grasps of {len(res.objects)} objects to {res.dest} "
+        f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
+        + (
+            f"; {res.renumbered} numbered by file order (no imported grasp number)"
+            if res.renumbered
+            else ""
+        )
+    )
 
 
 @click.command("clean")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("--dry-run", is_flag=True, help="Only list what would be removed.")
-@click.option("--include-live", is_flag=True,
-              help="Also remove temporaries of writers that still seem to run on this host.")
+@click.option(
+    "--include-live",
+    is_flag=True,
+    help="Also remove temporaries of writers that still seem to run on this host.",
+)
 @json_option
 def clean_cmd(dataset: str, dry_run: bool, include_live: bool, as_json: bool) -> None:
     """Remove temporary files left by interrupted writes (never a finished grasp)."""
     from ..dataset.store import DatasetStore
 
     store = DatasetStore(dataset, create=False)
-    paths = store.removable_leftovers(include_live=include_live) if dry_run else \
-        store.remove_leftovers(include_live=include_live)
+    paths = (
+        store.removable_leftovers(include_live=include_live)
+        if dry_run
+        else store.remove_leftovers(include_live=include_live)
+    )
     kept = [p.name for p in store.temp_leftovers() if p not in set(paths)]
     if as_json:
-        print_json({"removed" if not dry_run else "would_remove": [p.name for p in paths],
-                    "kept_live": kept})
+        print_json(
+            {
+                "removed" if not dry_run else "would_remove": [p.name for p in paths],
+                "kept_live": kept,
+            }
+        )
         return
     verb = "would remove" if dry_run else "removed"
     for p in paths:
         click.echo(f"{verb} {p.name}")
-    click.echo(f"{verb} {len(paths)} temporary file(s) from {dataset}"
-               + (f"; kept {len(kept)} of writers still running (--include-live removes them)" if kept else ""))
+    click.echo(
+        f"{verb} {len(paths)} temporary file(s) from {dataset}"
+        + (
+            f"; kept {len(kept)} of writers still running (--include-live removes them)"
+            if kept
+            else ""
+        )
+    )
 
 
 def register(cli: click.Group) -> None:

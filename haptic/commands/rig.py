@@ -17,19 +17,43 @@ def rig() -> None:
 
 
 @rig.command("virtual")
-@click.option("--object", "object_name", default=None, help="Object between the fingers (physics model).")
+@click.option(
+    "--object", "object_name", default=None, help="Object between the fingers (physics model)."
+)
 @click.option("--seed", type=int, default=None, help="Random seed of the physics and sensor noise.")
-@click.option("--fault", "faults", multiple=True, metavar="SPEC",
-              help="Inject a fault, e.g. servos.drop_reply=0.2, servos.overload@1.5 (repeatable; "
-                   "'haptic rig faults' lists them).")
-@click.option("--plant", type=click.Choice(["gripper", "simple"]), default="gripper", show_default=True,
-              help="Physics: the gripper with the object, or free fingers with nothing to grasp.")
-@click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
-              help="The ADC board is the Python twin, or the real firmware run in simavr "
-                   "(built with make -C firmware_notes/adc_firmware).")
+@click.option(
+    "--fault",
+    "faults",
+    multiple=True,
+    metavar="SPEC",
+    help="Inject a fault, e.g. servos.drop_reply=0.2, servos.overload@1.5 (repeatable; "
+    "'haptic rig faults' lists them).",
+)
+@click.option(
+    "--plant",
+    type=click.Choice(["gripper", "simple"]),
+    default="gripper",
+    show_default=True,
+    help="Physics: the gripper with the object, or free fingers with nothing to grasp.",
+)
+@click.option(
+    "--adc",
+    "adc_board",
+    type=click.Choice(["twin", "firmware"]),
+    default="twin",
+    show_default=True,
+    help="The ADC board is the Python twin, or the real firmware run in simavr "
+    "(built with make -C firmware_notes/adc_firmware).",
+)
 @config_option
-def virtual(object_name: str | None, seed: int | None, faults: tuple[str, ...], plant: str,
-            adc_board: str, config_path: str | None) -> None:
+def virtual(
+    object_name: str | None,
+    seed: int | None,
+    faults: tuple[str, ...],
+    plant: str,
+    adc_board: str,
+    config_path: str | None,
+) -> None:
     """Serve the virtual rig in the foreground until Ctrl-C or SIGTERM.
 
     The first line on stdout is one JSON object naming the endpoints, e.g.

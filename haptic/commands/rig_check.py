@@ -13,22 +13,54 @@ def register(cli: click.Group) -> None:
 
 @click.command("check")
 @config_option
-@click.option("--virtual", is_flag=True,
-              help="Start a virtual rig for the check and stop it afterwards (a rehearsal without hardware).")
-@click.option("--fault", "faults", multiple=True, metavar="SPEC",
-              help="With --virtual (or virtual:// devices in the config): inject a fault, e.g. adc.stuck=1, "
-                   "servos.stall (repeatable).")
-@click.option("--seed", type=int, default=None,
-              help="With --virtual: seed of the virtual rig (its object pose and sensor pattern), to repeat a check.")
-@click.option("--seconds", "stream_s", type=click.FloatRange(0.2, 30.0), default=1.0, show_default=True,
-              help="How long each stream (ADC, Tekscan) is watched.")
-@click.option("--adc", "adc_board", type=click.Choice(["twin", "firmware"]), default="twin", show_default=True,
-              help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
-                   "(built with make -C firmware_notes/adc_firmware).")
+@click.option(
+    "--virtual",
+    is_flag=True,
+    help="Start a virtual rig for the check and stop it afterwards (a rehearsal without hardware).",
+)
+@click.option(
+    "--fault",
+    "faults",
+    multiple=True,
+    metavar="SPEC",
+    help="With --virtual (or virtual:// devices in the config): inject a fault, e.g. adc.stuck=1, "
+    "servos.stall (repeatable).",
+)
+@click.option(
+    "--seed",
+    type=int,
+    default=None,
+    help="With --virtual: seed of the virtual rig (its object pose and sensor pattern), to repeat a check.",
+)
+@click.option(
+    "--seconds",
+    "stream_s",
+    type=click.FloatRange(0.2, 30.0),
+    default=1.0,
+    show_default=True,
+    help="How long each stream (ADC, Tekscan) is watched.",
+)
+@click.option(
+    "--adc",
+    "adc_board",
+    type=click.Choice(["twin", "firmware"]),
+    default="twin",
+    show_default=True,
+    help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
+    "(built with make -C firmware_notes/adc_firmware).",
+)
 @device_option
 @json_option
-def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed: int | None, stream_s: float,
-          adc_board: str, device_urls: tuple[str, ...], as_json: bool) -> None:
+def check(
+    config_path: str | None,
+    virtual: bool,
+    faults: tuple[str, ...],
+    seed: int | None,
+    stream_s: float,
+    adc_board: str,
+    device_urls: tuple[str, ...],
+    as_json: bool,
+) -> None:
     """Check every device: servos, the ADC board, the Tekscan source.
 
     Servos: ping, model, firmware, input voltage, temperature, hardware error, latency
@@ -43,12 +75,22 @@ def check(config_path: str | None, virtual: bool, faults: tuple[str, ...], seed:
     from ..config import load_config
     from ._render import print_check_table
 
-    cfg = devices.select(load_config(config_path), virtual=virtual, seed=seed, faults=faults, urls=device_urls,
-                         adc_board=adc_board)
+    cfg = devices.select(
+        load_config(config_path),
+        virtual=virtual,
+        seed=seed,
+        faults=faults,
+        urls=device_urls,
+        adc_board=adc_board,
+    )
     progress = None if as_json else _progress
     with devices.served(cfg) as rig:
-        results = check_rig(rig.config, stream_s=stream_s, not_served=set(devices.KINDS) - rig.available,
-                            progress=progress)
+        results = check_rig(
+            rig.config,
+            stream_s=stream_s,
+            not_served=set(devices.KINDS) - rig.available,
+            progress=progress,
+        )
     ok = passed(results)
     if as_json:
         print_json({"ok": ok, "checks": [r.to_dict() for r in results], **rig.json_fields})

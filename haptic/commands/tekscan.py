@@ -21,8 +21,13 @@ def tekscan() -> None:
 
 @tekscan.command("inspect")
 @click.argument("file", type=click.Path(dir_okay=False))
-@click.option("--frame", "frame_number", type=int, default=None,
-              help="Picture this frame number instead of the peak frame.")
+@click.option(
+    "--frame",
+    "frame_number",
+    type=int,
+    default=None,
+    help="Picture this frame number instead of the peak frame.",
+)
 @json_option
 def inspect(file: str, frame_number: int | None, as_json: bool) -> None:
     """Print what a Tekscan ASCII export (Save ASCII, frame data) holds.
@@ -38,9 +43,15 @@ def inspect(file: str, frame_number: int | None, as_json: bool) -> None:
     if as_json:
         d = s.to_dict()
         if frame_number is not None and s.shown is not None:
-            d["frame"] = {"index": s.shown.index, "t_s": s.shown.t_s, "total": s.shown.total,
-                          "cells": [[None if not m else v for v, m in zip(row, mrow, strict=True)]
-                                    for row, mrow in zip(s.shown.cells.tolist(), s.shown.mask.tolist(), strict=True)]}
+            d["frame"] = {
+                "index": s.shown.index,
+                "t_s": s.shown.t_s,
+                "total": s.shown.total,
+                "cells": [
+                    [None if not m else v for v, m in zip(row, mrow, strict=True)]
+                    for row, mrow in zip(s.shown.cells.tolist(), s.shown.mask.tolist(), strict=True)
+                ],
+            }
         print_json(d)
         return
     _print_summary(s)
@@ -61,32 +72,57 @@ def _print_summary(s) -> None:
     def row(label: str, value) -> None:
         table.add_row(label, "-" if value is None else str(value))
 
-    row("sensor", f"{h.sensor_type or '?'}: {h.rows} rows x {h.cols} cols"
-        + (f", spacing {h.row_spacing_mm:g} x {h.col_spacing_mm:g} mm"
-           if h.row_spacing_mm is not None and h.col_spacing_mm is not None else ""))
+    row(
+        "sensor",
+        f"{h.sensor_type or '?'}: {h.rows} rows x {h.cols} cols"
+        + (
+            f", spacing {h.row_spacing_mm:g} x {h.col_spacing_mm:g} mm"
+            if h.row_spacing_mm is not None and h.col_spacing_mm is not None
+            else ""
+        ),
+    )
     row("units", h.units + ("" if h.units_label is not None else " (no UNITS line; raw assumed)"))
-    row("frames", f"{s.frames} (numbers {s.first_frame}..{s.last_frame}"
-        + (f", {s.missing_frames} missing" if s.missing_frames else "") + ")")
+    row(
+        "frames",
+        f"{s.frames} (numbers {s.first_frame}..{s.last_frame}"
+        + (f", {s.missing_frames} missing" if s.missing_frames else "")
+        + ")",
+    )
     row("header range", f"START_FRAME {h.start_frame}, END_FRAME {h.end_frame}")
-    spf = f"{h.seconds_per_frame:g} s/frame nominal" if h.seconds_per_frame else "no SECONDS_PER_FRAME"
+    spf = (
+        f"{h.seconds_per_frame:g} s/frame nominal"
+        if h.seconds_per_frame
+        else "no SECONDS_PER_FRAME"
+    )
     dur = "-" if s.duration_s is None else f"{s.duration_s:.3f} s"
     row("time", f"{dur} first to last frame ({d['time_source']} times); {spf}")
-    row("masked cells", f"{s.masked_cells} per frame (B, outside the sensor map)"
-        + ("" if s.mask_constant else "; the mask changes between frames"))
+    row(
+        "masked cells",
+        f"{s.masked_cells} per frame (B, outside the sensor map)"
+        + ("" if s.mask_constant else "; the mask changes between frames"),
+    )
     row("total", f"{s.total:g} {h.units} (every cell of every frame)")
     row("max cell", f"{s.max_cell:g} {h.units}")
     if h.saturation is not None:
         row("saturated", f"{s.saturated_cells} cell readings at >= {h.saturation:g} {h.units}")
     if s.raw_sum_ok is None:
-        why = "no Raw Sum in the file" if s.raw_sums_given == 0 else \
-            f"{s.raw_sums_given} Raw Sums given, not checkable in {h.units} units"
+        why = (
+            "no Raw Sum in the file"
+            if s.raw_sums_given == 0
+            else f"{s.raw_sums_given} Raw Sums given, not checkable in {h.units} units"
+        )
         row("Raw Sum", why)
     elif s.raw_sum_ok:
         row("Raw Sum", Text(f"ok on all {s.raw_sums_given} frames", style="green"))
     else:
         bad = s.raw_sum_mismatches
-        row("Raw Sum", Text(f"MISMATCH on {len(bad)} frames: {bad[:10]}{' ...' if len(bad) > 10 else ''}",
-                            style="bold red"))
+        row(
+            "Raw Sum",
+            Text(
+                f"MISMATCH on {len(bad)} frames: {bad[:10]}{' ...' if len(bad) > 10 else ''}",
+                style="bold red",
+            ),
+        )
     if h.calibration:
         row("calibration", "; ".join(f"{k} {v}" for k, v in h.calibration.items()))
     if h.comments:

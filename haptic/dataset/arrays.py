@@ -49,8 +49,9 @@ def grasp_session(grasp: Grasp) -> str:
     return str(grasp.session_id or "")
 
 
-def row_sha256(grasp_id: str, label: str, kinesthetic: np.ndarray | None,
-               tactile: np.ndarray | None) -> str:
+def row_sha256(
+    grasp_id: str, label: str, kinesthetic: np.ndarray | None, tactile: np.ndarray | None
+) -> str:
     """The hash of one row as packed: id, label and the float32 arrays (absent = no bytes)."""
     h = hashlib.sha256()
     for part in (grasp_id, label):
@@ -74,9 +75,12 @@ def fingerprint_of(row_hashes: list[str] | np.ndarray) -> str:
 
 def row_hashes(a: GraspArrays) -> list[str]:
     return [
-        row_sha256(str(a.grasp_ids[i]), str(a.labels[i]),
-                   a.kinesthetic[i] if a.has_kinesthetic[i] else None,
-                   a.tactile[i] if a.has_tactile[i] else None)
+        row_sha256(
+            str(a.grasp_ids[i]),
+            str(a.labels[i]),
+            a.kinesthetic[i] if a.has_kinesthetic[i] else None,
+            a.tactile[i] if a.has_tactile[i] else None,
+        )
         for i in range(len(a))
     ]
 
@@ -98,7 +102,10 @@ def arrays_from_grasps(grasps: list[Grasp]) -> GraspArrays:
     out = GraspArrays(
         grasp_ids=np.array([g.uuid for g in grasps], dtype=str),
         labels=np.array([g.label for g in grasps], dtype=str),
-        kinesthetic=kin, has_kinesthetic=has_k, tactile=tac, has_tactile=has_t,
+        kinesthetic=kin,
+        has_kinesthetic=has_k,
+        tactile=tac,
+        has_tactile=has_t,
         sources=np.array([g.source for g in grasps], dtype=str),
         groups=np.array([grasp_group(g) for g in grasps], dtype=str),
         fingerprint="",
@@ -138,8 +145,11 @@ def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
             )
             manifest = strings(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256]) if verify else []
         except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
-            raise Problem("file.damaged", f"the packed file cannot be read to the end ({first_line(exc)})",
-                          "pack the dataset again").error(where) from None
+            raise Problem(
+                "file.damaged",
+                f"the packed file cannot be read to the end ({first_line(exc)})",
+                "pack the dataset again",
+            ).error(where) from None
     if verify:
         _verify_packed(out, manifest, where)
     return out
@@ -156,12 +166,18 @@ def _verify_packed(a: GraspArrays, manifest: list[str], where: str) -> None:
     hashes = row_hashes(a)
     bad = [i for i, (h, m) in enumerate(zip(hashes, manifest, strict=True)) if h != m]
     if bad:
-        raise Problem("pack.hash_mismatch", f"{len(bad)} row(s) do not match their manifest SHA-256 "
-                      f"(first: grasp {a.grasp_ids[bad[0]]})",
-                      "the packed file is corrupt or was edited; pack it again").error(where)
+        raise Problem(
+            "pack.hash_mismatch",
+            f"{len(bad)} row(s) do not match their manifest SHA-256 "
+            f"(first: grasp {a.grasp_ids[bad[0]]})",
+            "the packed file is corrupt or was edited; pack it again",
+        ).error(where)
     if fingerprint_of(hashes) != a.fingerprint:
-        raise Problem("pack.fingerprint", "the fingerprint attribute does not match the rows",
-                      "pack the dataset again").error(where)
+        raise Problem(
+            "pack.fingerprint",
+            "the fingerprint attribute does not match the rows",
+            "pack the dataset again",
+        ).error(where)
 
 
 @dataclass
@@ -170,8 +186,9 @@ class SkippedFile:
     reason: str  #: the one-line error
 
 
-def load_arrays(path: str | os.PathLike, *, skip_invalid: bool = False,
-                skipped: list[SkippedFile] | None = None) -> GraspArrays:
+def load_arrays(
+    path: str | os.PathLike, *, skip_invalid: bool = False, skipped: list[SkippedFile] | None = None
+) -> GraspArrays:
     """The training arrays of a dataset directory or a packed file (fast: one read).
 
     Every grasp file goes through the checked reader; a file validate calls an error stops
@@ -201,11 +218,16 @@ def load_arrays(path: str | os.PathLike, *, skip_invalid: bool = False,
                 skipped.append(SkippedFile(q.name, str(exc)))
             continue
         if g.uuid in seen:
-            raise DatasetError(f"{q}: [duplicate.uuid] grasp {g.uuid} is stored twice "
-                               f"({seen[g.uuid]} and {q.name})", hint="keep one copy")
+            raise DatasetError(
+                f"{q}: [duplicate.uuid] grasp {g.uuid} is stored twice "
+                f"({seen[g.uuid]} and {q.name})",
+                hint="keep one copy",
+            )
         seen[g.uuid] = q.name
         grasps.append(g)
     if not grasps:
-        raise DatasetError(f"dataset {p}: none of its {len(paths)} grasp file(s) is valid",
-                           hint="run 'haptic validate' on it")
+        raise DatasetError(
+            f"dataset {p}: none of its {len(paths)} grasp file(s) is valid",
+            hint="run 'haptic validate' on it",
+        )
     return arrays_from_grasps(grasps)

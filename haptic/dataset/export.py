@@ -43,9 +43,14 @@ class ExportResult:
     renumbered: int = 0  #: grasps without (or with a clashing) imported grasp number
 
     def to_dict(self) -> dict:
-        return {"dest": self.dest, "grasps": self.grasps, "kinesthetic_files": self.kinesthetic_files,
-                "tactile_files": self.tactile_files, "objects": dict(sorted(self.objects.items())),
-                "renumbered": self.renumbered}
+        return {
+            "dest": self.dest,
+            "grasps": self.grasps,
+            "kinesthetic_files": self.kinesthetic_files,
+            "tactile_files": self.tactile_files,
+            "objects": dict(sorted(self.objects.items())),
+            "renumbered": self.renumbered,
+        }
 
 
 def datos2_of(kinesthetic: np.ndarray) -> np.ndarray:
@@ -72,7 +77,11 @@ def _numbers(grasps: list, result: ExportResult) -> list[int]:
     out: list[int | None] = []
     for g in grasps:
         n = (g.provenance or {}).get("grasp_number")
-        n = int(n) if isinstance(n, (int, np.integer)) or (isinstance(n, str) and n.isdigit()) else None
+        n = (
+            int(n)
+            if isinstance(n, (int, np.integer)) or (isinstance(n, str) and n.isdigit())
+            else None
+        )
         if n is not None and n >= 1 and n not in taken.setdefault(g.label, set()):
             taken[g.label].add(n)
             out.append(n)
@@ -89,8 +98,12 @@ def _numbers(grasps: list, result: ExportResult) -> list[int]:
     return [int(n) for n in out]
 
 
-def export_lhf(src: str | os.PathLike, dest: str | os.PathLike, *,
-               progress: Callable[[int, int, str], None] | None = None) -> ExportResult:
+def export_lhf(
+    src: str | os.PathLike,
+    dest: str | os.PathLike,
+    *,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> ExportResult:
     import scipy.io
 
     store = DatasetStore(src, create=False)
@@ -99,17 +112,23 @@ def export_lhf(src: str | os.PathLike, dest: str | os.PathLike, *,
         raise DatasetError(f"dataset {src} holds no grasp files")
     out = Path(dest)
     if out.resolve() == store.path.resolve() or store.path.resolve() in out.resolve().parents:
-        raise DatasetError(f"{dest}: the export cannot go inside the dataset it exports",
-                           hint="write it next to the dataset")
+        raise DatasetError(
+            f"{dest}: the export cannot go inside the dataset it exports",
+            hint="write it next to the dataset",
+        )
     if out.exists() and any(out.iterdir()):
-        raise DatasetError(f"{dest} exists and is not empty",
-                           hint="export into a new folder (an export never overwrites)")
+        raise DatasetError(
+            f"{dest} exists and is not empty",
+            hint="export into a new folder (an export never overwrites)",
+        )
     grasps = []
     for i, p in enumerate(paths):
         g = store.read(p, raw=False)
         if not _SAFE.match(g.label) or g.label.endswith("_"):
-            raise DatasetError(f"{p.name}: object name {g.label!r} cannot be a folder of the "
-                               "published layout (letters, digits, _ . - only, not ending in _)")
+            raise DatasetError(
+                f"{p.name}: object name {g.label!r} cannot be a folder of the "
+                "published layout (letters, digits, _ . - only, not ending in _)"
+            )
         grasps.append(g)
         if progress:
             progress(i, 2 * len(paths), f"reading {p.name}")
@@ -121,15 +140,22 @@ def export_lhf(src: str | os.PathLike, dest: str | os.PathLike, *,
                 progress(len(paths) + i, 2 * len(paths), f"{g.label}_{n}.mat")
             folder = f"{g.label}_"
             wrote = False
-            for sub, var, arr, conv in ((KINESTHETIC_DIR, KINESTHETIC_VAR, g.kinesthetic, datos2_of),
-                                        (TACTILE_DIR, TACTILE_VAR, g.tactile, frames2_of)):
+            for sub, var, arr, conv in (
+                (KINESTHETIC_DIR, KINESTHETIC_VAR, g.kinesthetic, datos2_of),
+                (TACTILE_DIR, TACTILE_VAR, g.tactile, frames2_of),
+            ):
                 if arr is None:
                     continue
                 d = out / sub / folder
                 d.mkdir(parents=True, exist_ok=True)
                 # MATLAB 5 format, as the published files: scipy and MATLAB both read it
-                scipy.io.savemat(d / f"{g.label}_{n}.mat", {var: conv(arr)}, format="5",
-                                 do_compression=False, oned_as="column")
+                scipy.io.savemat(
+                    d / f"{g.label}_{n}.mat",
+                    {var: conv(arr)},
+                    format="5",
+                    do_compression=False,
+                    oned_as="column",
+                )
                 wrote = True
                 if var == KINESTHETIC_VAR:
                     result.kinesthetic_files += 1
@@ -139,8 +165,10 @@ def export_lhf(src: str | os.PathLike, dest: str | os.PathLike, *,
                 result.grasps += 1
                 result.objects[g.label] = result.objects.get(g.label, 0) + 1
     except OSError as exc:
-        raise DatasetError(f"cannot write the export into {out}: {exc.strerror or exc}",
-                           hint="check free space and permissions") from None
+        raise DatasetError(
+            f"cannot write the export into {out}: {exc.strerror or exc}",
+            hint="check free space and permissions",
+        ) from None
     if progress:
         progress(2 * len(paths), 2 * len(paths), "")
     return result

@@ -31,17 +31,28 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
     has_t, has_k = grasp.tactile is not None, grasp.kinesthetic is not None
     duration = grasp.resample.get("window_duration_s") if isinstance(grasp.resample, dict) else None
     # resample_json is the file's own text: use it only where it is a plausible duration
-    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration < 1e6:
+    if (
+        isinstance(duration, bool)
+        or not isinstance(duration, (int, float))
+        or not 0 < duration < 1e6
+    ):
         duration = None
     group = grasp.provenance.get("group") if isinstance(grasp.provenance, dict) else None
     n_strip = STRIP_FRAMES if has_t else 0
     fig = plt.figure(figsize=(12, 5.6 if has_t and has_k else 3.8), layout="constrained")
     rows = [0.9, 1.0] if has_t and has_k else [1.0]
-    gs = fig.add_gridspec(len(rows), max(n_strip, 1) + (1 if has_t else 0), height_ratios=rows,
-                          width_ratios=[1] * max(n_strip, 1) + ([0.08] if has_t else []))
+    gs = fig.add_gridspec(
+        len(rows),
+        max(n_strip, 1) + (1 if has_t else 0),
+        height_ratios=rows,
+        width_ratios=[1] * max(n_strip, 1) + ([0.08] if has_t else []),
+    )
     title = f"{grasp.label}  |  grasp {grasp.uuid}"
-    sub = f"source: {grasp.source}" + (f", {group}" if group else "") + (
-        f", session {grasp.session_id}" if grasp.session_id else "")
+    sub = (
+        f"source: {grasp.source}"
+        + (f", {group}" if group else "")
+        + (f", session {grasp.session_id}" if grasp.session_id else "")
+    )
     fig.suptitle(f"{title}\n{sub}", fontsize=11)
     row = 0
     if has_t:
@@ -55,8 +66,15 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
         for j, t in enumerate(idx):
             ax = fig.add_subplot(gs[row, j])
             # shown upright: the sensor's 50-sensel (long) axis along the finger, vertically
-            im = ax.imshow(tac[t].T, cmap="inferno", vmin=lo, vmax=hi, origin="lower",
-                           interpolation="nearest", aspect="equal")
+            im = ax.imshow(
+                tac[t].T,
+                cmap="inferno",
+                vmin=lo,
+                vmax=hi,
+                origin="lower",
+                interpolation="nearest",
+                aspect="equal",
+            )
             ax.set_xticks([])
             ax.set_yticks([])
             digits = 1 if duration and duration >= 5 else 2
@@ -67,7 +85,9 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
                 ax.set_xlabel("row (28)", fontsize=7)
         cax = fig.add_subplot(gs[row, n_strip])
         cb = fig.colorbar(im, cax=cax)
-        cb.set_label(f"pressure, raw units\n(this grasp: {lo:.0f} to {hi:.0f} of 0..255)", fontsize=8)
+        cb.set_label(
+            f"pressure, raw units\n(this grasp: {lo:.0f} to {hi:.0f} of 0..255)", fontsize=8
+        )
         row += 1
     if has_k:
         kin = np.asarray(grasp.kinesthetic, dtype=np.float32)

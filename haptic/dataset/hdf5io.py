@@ -29,8 +29,12 @@ from ..grasp import (
 )
 from . import schema as S
 
-_STREAM_TYPES = {"commands": PwmCommandStream, "servos": ServoStream,
-                 "potentiometers": PotentiometerStream, "tactile": TactileStream}
+_STREAM_TYPES = {
+    "commands": PwmCommandStream,
+    "servos": ServoStream,
+    "potentiometers": PotentiometerStream,
+    "tactile": TactileStream,
+}
 #: compress only what is big enough to be worth a chunked layout
 _COMPRESS_MIN_BYTES = 16_384
 
@@ -39,21 +43,33 @@ def check_grasp(grasp: Grasp) -> None:
     """Refuse to write a grasp that a reader would reject (shapes, dtypes, label, source)."""
     if not isinstance(grasp.label, str) or not grasp.label.strip():
         raise DatasetError(f"grasp {grasp.uuid!r} has no object label", hint="set Grasp.label")
-    for what, text in (("label", grasp.label), ("operator", grasp.operator), ("session id", grasp.session_id)):
+    for what, text in (
+        ("label", grasp.label),
+        ("operator", grasp.operator),
+        ("session id", grasp.session_id),
+    ):
         bad = [c for c in text if unicodedata.category(c) in ("Cc", "Cs")]
         if bad:
-            raise DatasetError(f"grasp {grasp.uuid!r}: the {what} {text!r} contains control character {bad[0]!r}",
-                               hint="use printable text (HDF5 strings cannot hold NUL)")
+            raise DatasetError(
+                f"grasp {grasp.uuid!r}: the {what} {text!r} contains control character {bad[0]!r}",
+                hint="use printable text (HDF5 strings cannot hold NUL)",
+            )
     if not isinstance(grasp.uuid, str) or not grasp.uuid:
         raise DatasetError(f"grasp of {grasp.label!r} has no uuid")
     if S.NAME_SEP in grasp.uuid or "/" in grasp.uuid:
         raise DatasetError(f"grasp uuid {grasp.uuid!r} contains {S.NAME_SEP!r} or '/'")
     if grasp.source not in SOURCES:
-        raise DatasetError(f"grasp {grasp.uuid}: source {grasp.source!r} is not one of {', '.join(SOURCES)}")
-    for name, arr, shape in (("kinesthetic", grasp.kinesthetic, S.KINESTHETIC_SHAPE),
-                             ("tactile", grasp.tactile, S.TACTILE_SHAPE)):
+        raise DatasetError(
+            f"grasp {grasp.uuid}: source {grasp.source!r} is not one of {', '.join(SOURCES)}"
+        )
+    for name, arr, shape in (
+        ("kinesthetic", grasp.kinesthetic, S.KINESTHETIC_SHAPE),
+        ("tactile", grasp.tactile, S.TACTILE_SHAPE),
+    ):
         if arr is not None and np.shape(arr) != shape:
-            raise DatasetError(f"grasp {grasp.uuid}: {name} has shape {np.shape(arr)}, expected {shape}")
+            raise DatasetError(
+                f"grasp {grasp.uuid}: {name} has shape {np.shape(arr)}, expected {shape}"
+            )
     for group, fields in S.RAW_STREAMS.items():
         stream = getattr(grasp, S.RAW_GRASP_FIELD[group])
         if stream is None:
@@ -64,8 +80,10 @@ def check_grasp(grasp: Grasp) -> None:
             if n is None:
                 n = a.shape[0] if a.ndim else -1
             if a.ndim == 0 or a.shape[0] != n:
-                raise DatasetError(f"grasp {grasp.uuid}: raw {group}.{fname} has {a.shape}, "
-                                   f"its stream has {n} samples")
+                raise DatasetError(
+                    f"grasp {grasp.uuid}: raw {group}.{fname} has {a.shape}, "
+                    f"its stream has {n} samples"
+                )
 
 
 def _json(obj: Any) -> str:
@@ -84,7 +102,9 @@ def _json_default(o: Any):
 
 def _dataset(g: h5py.Group, name: str, data: np.ndarray) -> h5py.Dataset:
     if data.nbytes >= _COMPRESS_MIN_BYTES:
-        return g.create_dataset(name, data=data, compression="gzip", compression_opts=4, shuffle=True)
+        return g.create_dataset(
+            name, data=data, compression="gzip", compression_opts=4, shuffle=True
+        )
     return g.create_dataset(name, data=data)
 
 
@@ -108,7 +128,9 @@ def encode_grasp(grasp: Grasp) -> bytes:
             a[attr] = _json(getattr(grasp, fld) or {})
         res = f.create_group(S.GROUP_RESAMPLED)
         if grasp.kinesthetic is not None:
-            d = _dataset(res, S.DS_KINESTHETIC, np.asarray(grasp.kinesthetic, dtype=S.RESAMPLED_DTYPE))
+            d = _dataset(
+                res, S.DS_KINESTHETIC, np.asarray(grasp.kinesthetic, dtype=S.RESAMPLED_DTYPE)
+            )
             d.attrs[S.ATTR_CHANNELS] = ",".join(KINESTHETIC_CHANNELS)
             d.attrs[S.ATTR_UNITS] = S.KINESTHETIC_UNITS
         if grasp.tactile is not None:
@@ -160,8 +182,11 @@ def schema_version_of(f: h5py.File, where: str) -> int:
         raise DatasetError(f"{where}: {S.ATTR_SCHEMA_VERSION} is not an integer") from None
     if version not in S.KNOWN_SCHEMA_VERSIONS:
         if version > S.SCHEMA_VERSION:
-            raise DatasetError(f"{where}: schema version {version} is newer than this haptic "
-                               f"understands ({S.SCHEMA_VERSION})", hint="upgrade haptic to read it")
+            raise DatasetError(
+                f"{where}: schema version {version} is newer than this haptic "
+                f"understands ({S.SCHEMA_VERSION})",
+                hint="upgrade haptic to read it",
+            )
         raise DatasetError(f"{where}: unknown schema version {version}")
     return version
 
@@ -226,7 +251,8 @@ def grasp_equal(a: Grasp, b: Grasp) -> bool:
             if (x is None) != (y is None):
                 return False
             if x is not None and not all(
-                np.array_equal(getattr(x, s.name), getattr(y, s.name)) for s in dataclasses.fields(x)
+                np.array_equal(getattr(x, s.name), getattr(y, s.name))
+                for s in dataclasses.fields(x)
             ):
                 return False
         elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):

@@ -50,8 +50,12 @@ def _ep_duration_s(f: h5py.File) -> float | None:
 def _stats(values: list[float]) -> dict:
     if not values:
         return {"count": 0}
-    return {"count": len(values), "min": float(np.min(values)), "median": float(np.median(values)),
-            "max": float(np.max(values))}
+    return {
+        "count": len(values),
+        "min": float(np.min(values)),
+        "median": float(np.median(values)),
+        "max": float(np.max(values)),
+    }
 
 
 def _shape_key(shape) -> str:
@@ -83,10 +87,16 @@ def _summary(records: list[dict], extra: dict) -> dict:
         "sources": dict(sorted(Counter(r["source"] for r in records).items())),
         "modalities": dict(sorted(mods.items())),
         "shapes": {k: dict(v) for k, v in shapes.items()},
-        "schema_versions": {str(k): v for k, v in sorted(Counter(r["schema_version"] for r in records).items())},
+        "schema_versions": {
+            str(k): v for k, v in sorted(Counter(r["schema_version"] for r in records).items())
+        },
         # two different lengths, named apart: the squeeze the grasp's arrays cover, and the EP
-        "squeeze_window_s": _stats([r["squeeze_window_s"] for r in records if r.get("squeeze_window_s") is not None]),
-        "ep_duration_s": _stats([r["ep_duration_s"] for r in records if r.get("ep_duration_s") is not None]),
+        "squeeze_window_s": _stats(
+            [r["squeeze_window_s"] for r in records if r.get("squeeze_window_s") is not None]
+        ),
+        "ep_duration_s": _stats(
+            [r["ep_duration_s"] for r in records if r.get("ep_duration_s") is not None]
+        ),
     }
     out.update(extra)
     return out
@@ -121,20 +131,27 @@ def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
     store = DatasetStore(p, create=False)
     paths = store.grasp_paths()
     if not paths:
-        raise DatasetError(f"{p} holds no grasp files (*.h5): not a dataset",
-                           hint="give a dataset directory or a file made by 'haptic pack'")
+        raise DatasetError(
+            f"{p} holds no grasp files (*.h5): not a dataset",
+            hint="give a dataset directory or a file made by 'haptic pack'",
+        )
     records, unreadable = [], []
     for q in paths:
         try:
             records.append(_record_of_file(q))
         except Exception:  # noqa: BLE001 -- a damaged file is counted, validate says why
             unreadable.append(q.name)
-    extra = {"path": str(p), "kind": "directory", "unreadable": unreadable,
-             "temp_leftovers": len(store.temp_leftovers()),
-             "raw_streams": dict(sorted(Counter(s for r in records for s in r["raw_streams"]).items()))}
+    extra = {
+        "path": str(p),
+        "kind": "directory",
+        "unreadable": unreadable,
+        "temp_leftovers": len(store.temp_leftovers()),
+        "raw_streams": dict(sorted(Counter(s for r in records for s in r["raw_streams"]).items())),
+    }
     if list_grasps:
-        extra["grasp_list"] = [{k: r[k] for k in ("uuid", "label", "file", "source", "modalities")}
-                               for r in records]
+        extra["grasp_list"] = [
+            {k: r[k] for k in ("uuid", "label", "file", "source", "modalities")} for r in records
+        ]
     return _summary(records, extra)
 
 
@@ -149,27 +166,49 @@ def _packed_info(p: Path, list_grasps: bool) -> dict:
             created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
             source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
             fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
-            ids, labels, sources = (strings(f[k]) for k in (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES))
+            ids, labels, sources = (
+                strings(f[k]) for k in (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES)
+            )
             has_k = f[S.PACKED_HAS_KINESTHETIC][()].astype(bool)
             has_t = f[S.PACKED_HAS_TACTILE][()].astype(bool)
         except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
-            raise Problem("file.damaged", f"the packed file cannot be read ({first_line(exc)})",
-                          "pack the dataset again").error(p) from None
+            raise Problem(
+                "file.damaged",
+                f"the packed file cannot be read ({first_line(exc)})",
+                "pack the dataset again",
+            ).error(p) from None
     records = []
     for i in range(n):
         mods = [m for m, has in (("kinesthetic", has_k[i]), ("tactile", has_t[i])) if has]
-        records.append({
-            "uuid": ids[i], "label": labels[i], "source": sources[i],
-            "session_id": "", "schema_version": version, "modalities": mods,
-            "squeeze_window_s": None, "ep_duration_s": None,
-            "shapes": {m: _shape_key(S.KINESTHETIC_SHAPE if m == "kinesthetic" else S.TACTILE_SHAPE)
-                       for m in mods},
-            "file": ids[i],
-        })
-    extra = {"path": str(p), "kind": "packed", "fingerprint": fingerprint, "created_utc": created,
-             "packed_from": source, "bytes": p.stat().st_size}
+        records.append(
+            {
+                "uuid": ids[i],
+                "label": labels[i],
+                "source": sources[i],
+                "session_id": "",
+                "schema_version": version,
+                "modalities": mods,
+                "squeeze_window_s": None,
+                "ep_duration_s": None,
+                "shapes": {
+                    m: _shape_key(S.KINESTHETIC_SHAPE if m == "kinesthetic" else S.TACTILE_SHAPE)
+                    for m in mods
+                },
+                "file": ids[i],
+            }
+        )
+    extra = {
+        "path": str(p),
+        "kind": "packed",
+        "fingerprint": fingerprint,
+        "created_utc": created,
+        "packed_from": source,
+        "bytes": p.stat().st_size,
+    }
     out = _summary(records, extra)
     out.pop("sessions")
     if list_grasps:
-        out["grasp_list"] = [{k: r[k] for k in ("uuid", "label", "source", "modalities")} for r in records]
+        out["grasp_list"] = [
+            {k: r[k] for k in ("uuid", "label", "source", "modalities")} for r in records
+        ]
     return out

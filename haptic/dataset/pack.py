@@ -49,8 +49,10 @@ def _read_one(path: Path):
         with h5py.File(io.BytesIO(data), "r") as f:
             grasp = decode_checked(f, str(path), raw=False)
     except OSError as exc:
-        raise DatasetError(f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
-                           hint="run 'haptic validate' and move damaged files out before packing") from None
+        raise DatasetError(
+            f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
+            hint="run 'haptic validate' and move damaged files out before packing",
+        ) from None
     return grasp, hashlib.sha256(data).hexdigest()
 
 
@@ -71,15 +73,23 @@ def _copy_raw(f: h5py.File, paths: list[Path], file_of: dict[str, str]) -> int:
     return n
 
 
-def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
-                 progress: Callable[[int, int], None] | None = None, *, raw: bool = False,
-                 skip_invalid: bool = False, skipped: list | None = None) -> PackResult:
+def pack_dataset(
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    raw: bool = False,
+    skip_invalid: bool = False,
+    skipped: list | None = None,
+) -> PackResult:
     """``raw``: also keep every grasp's raw streams (``raw/<grasp id>``), several times the
     size; without it the packed file holds the resampled arrays only."""
     store = DatasetStore(src, create=False)
     if Path(out).resolve().parent == store.path.resolve():
-        raise DatasetError(f"{out}: the packed file cannot go inside the dataset it packs",
-                           hint="write it next to the dataset, e.g. -o dataset.h5")
+        raise DatasetError(
+            f"{out}: the packed file cannot go inside the dataset it packs",
+            hint="write it next to the dataset, e.g. -o dataset.h5",
+        )
     paths = store.grasp_paths()
     if not paths:
         raise DatasetError(f"dataset {src} holds no grasp files")
@@ -94,15 +104,19 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
                 skipped.append((p.name, str(exc)))
             continue
         if g.uuid in file_of:
-            raise DatasetError(f"grasp {g.uuid} is stored twice: {file_of[g.uuid]} and {p.name}",
-                               hint="remove one of them")
+            raise DatasetError(
+                f"grasp {g.uuid} is stored twice: {file_of[g.uuid]} and {p.name}",
+                hint="remove one of them",
+            )
         grasps.append(g)
         file_of[g.uuid], sha_of[g.uuid] = p.name, sha
         if progress:
             progress(i + 1, len(paths))
     if not grasps:
-        raise DatasetError(f"dataset {src}: none of its {len(paths)} grasp file(s) is valid",
-                           hint="run 'haptic validate' on it")
+        raise DatasetError(
+            f"dataset {src}: none of its {len(paths)} grasp file(s) is valid",
+            hint="run 'haptic validate' on it",
+        )
     arr = arrays_from_grasps(grasps)
     hashes = row_hashes(arr)
     out = Path(out)
@@ -118,14 +132,29 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
         f.attrs[S.ATTR_CREATED_UTC] = datetime.now(UTC).isoformat(timespec="seconds")
         f.attrs[S.ATTR_SOURCE_PATH] = str(Path(src).resolve())
         f.attrs[S.ATTR_GRASPS] = n
-        for name, values in ((S.PACKED_GRASP_IDS, arr.grasp_ids), (S.PACKED_LABELS, arr.labels),
-                             (S.PACKED_SOURCES, arr.sources), (S.PACKED_GROUPS, arr.groups)):
+        for name, values in (
+            (S.PACKED_GRASP_IDS, arr.grasp_ids),
+            (S.PACKED_LABELS, arr.labels),
+            (S.PACKED_SOURCES, arr.sources),
+            (S.PACKED_GROUPS, arr.groups),
+        ):
             f.create_dataset(name, data=_vlen(values))
         rows = min(_CHUNK_ROWS, n)
-        for name, data in ((S.PACKED_KINESTHETIC, arr.kinesthetic), (S.PACKED_TACTILE, arr.tactile)):
-            d = f.create_dataset(name, data=data, chunks=(rows, *data.shape[1:]),
-                                 compression="gzip", compression_opts=4, shuffle=True)
-            d.attrs[S.ATTR_UNITS] = S.KINESTHETIC_UNITS if name == S.PACKED_KINESTHETIC else S.TACTILE_UNITS
+        for name, data in (
+            (S.PACKED_KINESTHETIC, arr.kinesthetic),
+            (S.PACKED_TACTILE, arr.tactile),
+        ):
+            d = f.create_dataset(
+                name,
+                data=data,
+                chunks=(rows, *data.shape[1:]),
+                compression="gzip",
+                compression_opts=4,
+                shuffle=True,
+            )
+            d.attrs[S.ATTR_UNITS] = (
+                S.KINESTHETIC_UNITS if name == S.PACKED_KINESTHETIC else S.TACTILE_UNITS
+            )
         f[S.PACKED_TACTILE].attrs[S.ATTR_AXES] = "grasp," + S.TACTILE_AXES
         f.create_dataset(S.PACKED_HAS_KINESTHETIC, data=arr.has_kinesthetic)
         f.create_dataset(S.PACKED_HAS_TACTILE, data=arr.has_tactile)
@@ -140,5 +169,10 @@ def pack_dataset(src: str | os.PathLike, out: str | os.PathLike,
             fh.write(buf.getbuffer())
     del buf
     fsync_dir(out.parent)
-    return PackResult(path=out, grasps=n, fingerprint=arr.fingerprint, bytes=out.stat().st_size,
-                      raw_grasps=raw_grasps)
+    return PackResult(
+        path=out,
+        grasps=n,
+        fingerprint=arr.fingerprint,
+        bytes=out.stat().st_size,
+        raw_grasps=raw_grasps,
+    )

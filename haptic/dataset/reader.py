@@ -34,8 +34,10 @@ class Problem:
     fatal: bool = True
 
     def error(self, where: str | os.PathLike) -> DatasetError:
-        return DatasetError(f"{where}: [{self.code}] {self.message}",
-                            hint=self.hint or "run 'haptic validate' on the dataset")
+        return DatasetError(
+            f"{where}: [{self.code}] {self.message}",
+            hint=self.hint or "run 'haptic validate' on the dataset",
+        )
 
 
 _DAMAGED_HINT = "the file is truncated or corrupt; record, import or pack it again"
@@ -53,11 +55,16 @@ def _link_problem(parent: h5py.Group, name: str, where: str) -> Problem | None:
     if link is None or isinstance(link, h5py.HardLink):
         return None
     kind = "an external link" if isinstance(link, h5py.ExternalLink) else "a soft link"
-    return Problem("schema.link", f"/{where} is {kind}, not a stored node",
-                   "haptic files hold no links; the file was edited by hand")
+    return Problem(
+        "schema.link",
+        f"/{where} is {kind}, not a stored node",
+        "haptic files hold no links; the file was edited by hand",
+    )
 
 
-def node(parent: h5py.Group, name: str, where: str, kind: type) -> tuple[object | None, Problem | None]:
+def node(
+    parent: h5py.Group, name: str, where: str, kind: type
+) -> tuple[object | None, Problem | None]:
     """``parent[name]`` if it is a hard-linked ``kind`` (Group or Dataset)."""
     p = _link_problem(parent, name, where)
     if p is not None:
@@ -65,11 +72,16 @@ def node(parent: h5py.Group, name: str, where: str, kind: type) -> tuple[object 
     try:
         obj = parent[name]
     except (KeyError, OSError, RuntimeError, ValueError) as exc:
-        return None, Problem("file.damaged", f"/{where} cannot be opened ({first_line(exc)})", _DAMAGED_HINT)
+        return None, Problem(
+            "file.damaged", f"/{where} cannot be opened ({first_line(exc)})", _DAMAGED_HINT
+        )
     if not isinstance(obj, kind):
         what = "group" if kind is h5py.Group else "dataset"
-        return None, Problem("schema.node_kind", f"/{where} is not a {what}",
-                             "the file was written by another program or edited by hand")
+        return None, Problem(
+            "schema.node_kind",
+            f"/{where} is not a {what}",
+            "the file was written by another program or edited by hand",
+        )
     return obj, None
 
 
@@ -78,21 +90,31 @@ def storage_problem(ds: h5py.Dataset, where: str) -> Problem | None:
     declares 10^6 rows but stores none would read back as 10^6 rows of zeros)."""
     try:
         if ds.is_virtual:
-            return Problem("schema.storage", f"/{where} is a virtual dataset (its data is in other files)")
+            return Problem(
+                "schema.storage", f"/{where} is a virtual dataset (its data is in other files)"
+            )
         if ds.external:
             return Problem("schema.storage", f"/{where} keeps its data in an external file")
         if ds.size == 0:
             return None
         if ds.chunks is None:
-            stored = ds.id.get_storage_size() > 0 or ds.id.get_create_plist().get_layout() == h5py.h5d.COMPACT
+            stored = (
+                ds.id.get_storage_size() > 0
+                or ds.id.get_create_plist().get_layout() == h5py.h5d.COMPACT
+            )
         else:
             expected = math.prod(-(-s // c) for s, c in zip(ds.shape, ds.chunks, strict=True))
             stored = ds.id.get_num_chunks() == expected
     except (OSError, RuntimeError, ValueError, TypeError) as exc:
-        return Problem("file.damaged", f"/{where} cannot be inspected ({first_line(exc)})", _DAMAGED_HINT)
+        return Problem(
+            "file.damaged", f"/{where} cannot be inspected ({first_line(exc)})", _DAMAGED_HINT
+        )
     if not stored:
-        return Problem("schema.not_stored", f"/{where} declares shape {ds.shape} but does not store it all",
-                       "the file was cut short or forged; write it again")
+        return Problem(
+            "schema.not_stored",
+            f"/{where} declares shape {ds.shape} but does not store it all",
+            "the file was cut short or forged; write it again",
+        )
     return None
 
 
@@ -100,15 +122,22 @@ def attrs_problem(obj, where: str) -> Problem | None:
     try:
         names = list(obj.attrs.keys())
         if len(names) > L.MAX_ATTRS:
-            return Problem("schema.attrs", f"{where} has {len(names)} attributes (at most {L.MAX_ATTRS})")
+            return Problem(
+                "schema.attrs", f"{where} has {len(names)} attributes (at most {L.MAX_ATTRS})"
+            )
         for n in names:
             size = obj.attrs.get_id(n).get_storage_size()
             if size > L.MAX_ATTR_BYTES:
-                return Problem("schema.attrs", f"{where} attribute {n!r} holds {size} bytes "
-                               f"(at most {L.MAX_ATTR_BYTES})")
+                return Problem(
+                    "schema.attrs",
+                    f"{where} attribute {n!r} holds {size} bytes (at most {L.MAX_ATTR_BYTES})",
+                )
     except (OSError, RuntimeError, ValueError, KeyError) as exc:
-        return Problem("file.damaged", f"the attributes of {where} cannot be read ({first_line(exc)})",
-                       _DAMAGED_HINT)
+        return Problem(
+            "file.damaged",
+            f"the attributes of {where} cannot be read ({first_line(exc)})",
+            _DAMAGED_HINT,
+        )
     return None
 
 
@@ -125,12 +154,25 @@ def array_problems(name: str, shape: tuple, dtype: np.dtype) -> list[Problem]:
     """Shape and dtype of a resampled array (from metadata or from the array itself)."""
     expected = S.KINESTHETIC_SHAPE if name == S.DS_KINESTHETIC else S.TACTILE_SHAPE
     if dtype.kind not in "biuf" or dtype.names:  # a string or a record: its shape says nothing
-        return [Problem(f"dtype.{name}", f"{name} is {_dtype_name(dtype)}, expected {S.RESAMPLED_DTYPE}")]
+        return [
+            Problem(
+                f"dtype.{name}", f"{name} is {_dtype_name(dtype)}, expected {S.RESAMPLED_DTYPE}"
+            )
+        ]
     if tuple(shape) != expected:
-        return [Problem(f"shape.{name}", f"{name} has shape {tuple(shape)}, expected {expected}",
-                        "the grasp was resampled or converted wrongly; record or import it again")]
+        return [
+            Problem(
+                f"shape.{name}",
+                f"{name} has shape {tuple(shape)}, expected {expected}",
+                "the grasp was resampled or converted wrongly; record or import it again",
+            )
+        ]
     if dtype != S.RESAMPLED_DTYPE:
-        return [Problem(f"dtype.{name}", f"{name} is {_dtype_name(dtype)}, expected {S.RESAMPLED_DTYPE}")]
+        return [
+            Problem(
+                f"dtype.{name}", f"{name} is {_dtype_name(dtype)}, expected {S.RESAMPLED_DTYPE}"
+            )
+        ]
     return []
 
 
@@ -138,12 +180,22 @@ def value_problems(name: str, arr: np.ndarray) -> list[Problem]:
     """The value errors of a resampled array of the right shape and dtype."""
     if not np.all(np.isfinite(arr)):
         bad = int(np.count_nonzero(~np.isfinite(arr)))
-        return [Problem("values.nonfinite", f"{name} holds {bad} NaN or Inf value(s)",
-                        "a sensor dropped out; record the grasp again")]
+        return [
+            Problem(
+                "values.nonfinite",
+                f"{name} holds {bad} NaN or Inf value(s)",
+                "a sensor dropped out; record the grasp again",
+            )
+        ]
     if name == S.DS_TACTILE and arr.size and (arr.min() < 0 or arr.max() > S.TACTILE_MAX):
-        return [Problem("tactile.range", f"tactile values span {arr.min():g}..{arr.max():g}, "
-                        f"outside 0..{S.TACTILE_MAX:g} raw units",
-                        "tactile must be stored in raw sensor units (0..255), not normalised")]
+        return [
+            Problem(
+                "tactile.range",
+                f"tactile values span {arr.min():g}..{arr.max():g}, "
+                f"outside 0..{S.TACTILE_MAX:g} raw units",
+                "tactile must be stored in raw sensor units (0..255), not normalised",
+            )
+        ]
     return []
 
 
@@ -151,15 +203,26 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
     """What validate calls an error in a decoded grasp's attributes and arrays."""
     out: list[Problem] = []
     if not g.label.strip():
-        out.append(Problem("label.missing", "the grasp has no object label",
-                           "set the label attribute (the object's name)"))
+        out.append(
+            Problem(
+                "label.missing",
+                "the grasp has no object label",
+                "set the label attribute (the object's name)",
+            )
+        )
     if g.source not in SOURCES:
-        out.append(Problem("source.unknown", f"source {g.source!r} is not one of {', '.join(SOURCES)}"))
+        out.append(
+            Problem("source.unknown", f"source {g.source!r} is not one of {', '.join(SOURCES)}")
+        )
     if not g.modalities:
-        out.append(Problem("modality.none", "the grasp holds neither kinesthetic nor tactile arrays"))
+        out.append(
+            Problem("modality.none", "the grasp holds neither kinesthetic nor tactile arrays")
+        )
     for name, arr in ((S.DS_KINESTHETIC, g.kinesthetic), (S.DS_TACTILE, g.tactile)):
         if arr is not None:
-            out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or value_problems(name, arr)
+            out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or value_problems(
+                name, arr
+            )
     return out
 
 
@@ -169,8 +232,11 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
 
     fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
     if fmt != kind:
-        hint = "not a haptic grasp file" if kind == S.FORMAT_GRASP else \
-            "give a dataset directory or a file made by 'haptic pack'"
+        hint = (
+            "not a haptic grasp file"
+            if kind == S.FORMAT_GRASP
+            else "give a dataset directory or a file made by 'haptic pack'"
+        )
         if kind == S.FORMAT_GRASP and fmt == S.FORMAT_PACKED:
             hint += "; a packed file goes outside the directory"
         return Problem("file.format", f"format attribute is {fmt[:80]!r}, not {kind!r}", hint)
@@ -185,10 +251,12 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
         return Problem("schema.invalid", f"schema_version is {str(raw)[:40]!r}, not an integer")
     if version not in S.KNOWN_SCHEMA_VERSIONS:
         newer = version > S.SCHEMA_VERSION
-        return Problem("schema.newer" if newer else "schema.unknown",
-                       f"schema version {version} is {'newer than' if newer else 'not one of'} the versions "
-                       f"this haptic reads ({', '.join(map(str, S.KNOWN_SCHEMA_VERSIONS))})",
-                       "upgrade haptic to read it" if newer else "")
+        return Problem(
+            "schema.newer" if newer else "schema.unknown",
+            f"schema version {version} is {'newer than' if newer else 'not one of'} the versions "
+            f"this haptic reads ({', '.join(map(str, S.KNOWN_SCHEMA_VERSIONS))})",
+            "upgrade haptic to read it" if newer else "",
+        )
     return None
 
 
@@ -205,7 +273,11 @@ def grasp_file_problems(f: h5py.File) -> list[Problem]:
     out: list[Problem] = []
     missing = [a for a in S.REQUIRED_ATTRS if a not in f.attrs]
     if missing:
-        out.append(Problem("schema.missing_attr", f"missing attribute(s): {', '.join(missing)}", fatal=False))
+        out.append(
+            Problem(
+                "schema.missing_attr", f"missing attribute(s): {', '.join(missing)}", fatal=False
+            )
+        )
     if S.GROUP_RESAMPLED not in f:
         return out + [Problem("schema.missing_node", f"no /{S.GROUP_RESAMPLED} group")]
     res, p = node(f, S.GROUP_RESAMPLED, S.GROUP_RESAMPLED, h5py.Group)
@@ -213,15 +285,22 @@ def grasp_file_problems(f: h5py.File) -> list[Problem]:
         return out + [p]
     for m in [m for m in _str_attr(f.attrs, S.ATTR_MODALITIES).split(",") if m]:
         if res.get(m, getlink=True) is None:
-            out.append(Problem("schema.missing_node", f"modalities says {m} but /{S.GROUP_RESAMPLED}/{m} "
-                               "is missing", fatal=False))
+            out.append(
+                Problem(
+                    "schema.missing_node",
+                    f"modalities says {m} but /{S.GROUP_RESAMPLED}/{m} is missing",
+                    fatal=False,
+                )
+            )
     for m in S.MODALITIES:
         if res.get(m, getlink=True) is None:
             continue
         where = f"{S.GROUP_RESAMPLED}/{m}"
         ds, p = node(res, m, where, h5py.Dataset)
         if p is None:
-            p = next(iter(array_problems(m, ds.shape, ds.dtype)), None) or storage_problem(ds, where)
+            p = next(iter(array_problems(m, ds.shape, ds.dtype)), None) or storage_problem(
+                ds, where
+            )
         if p is not None:
             out.append(p)
     # the raw layout is checked even where the raw streams will not be read: a file that
@@ -262,10 +341,14 @@ def _raw_dataset_problem(ds: h5py.Dataset, where: str) -> Problem | None:
     if ds.ndim == 0:
         return Problem("raw.layout", f"/{where} is a scalar, expected one value per sample")
     if ds.shape[0] > L.MAX_RAW_SAMPLES:
-        return Problem("raw.layout", f"/{where} declares {ds.shape[0]} samples (at most {L.MAX_RAW_SAMPLES})")
+        return Problem(
+            "raw.layout", f"/{where} declares {ds.shape[0]} samples (at most {L.MAX_RAW_SAMPLES})"
+        )
     if ds.size * dt.itemsize > L.MAX_RAW_DATASET_BYTES:
-        return Problem("raw.layout", f"/{where} declares {ds.size * dt.itemsize} bytes "
-                       f"(at most {L.MAX_RAW_DATASET_BYTES})")
+        return Problem(
+            "raw.layout",
+            f"/{where} declares {ds.size * dt.itemsize} bytes (at most {L.MAX_RAW_DATASET_BYTES})",
+        )
     return None
 
 
@@ -283,8 +366,9 @@ def decode_checked(f: h5py.File, where: str, *, raw: bool, values: bool = True) 
     except DatasetError:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-        raise Problem("file.damaged", f"the file cannot be read to the end ({first_line(exc)})",
-                      _DAMAGED_HINT).error(where) from None
+        raise Problem(
+            "file.damaged", f"the file cannot be read to the end ({first_line(exc)})", _DAMAGED_HINT
+        ).error(where) from None
     problems = grasp_value_problems(g) if values else []
     if problems:
         raise problems[0].error(where)
@@ -300,8 +384,10 @@ def open_h5(path: str | os.PathLike) -> h5py.File:
     except IsADirectoryError:
         raise DatasetError(f"{path}: is a directory, not a file") from None
     except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
-                           hint="the file is truncated, corrupt or of another kind") from None
+        raise DatasetError(
+            f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
+            hint="the file is truncated, corrupt or of another kind",
+        ) from None
 
 
 def read_grasp(path: str | os.PathLike, *, raw: bool = True, values: bool = False) -> Grasp:
@@ -311,13 +397,22 @@ def read_grasp(path: str | os.PathLike, *, raw: bool = True, values: bool = Fals
 
 
 # --------------------------------------------------------------------------- packed files
-_PACKED_STRINGS = (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES, S.PACKED_GROUPS,
-                   f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILES}", f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}",
-                   f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}")
+_PACKED_STRINGS = (
+    S.PACKED_GRASP_IDS,
+    S.PACKED_LABELS,
+    S.PACKED_SOURCES,
+    S.PACKED_GROUPS,
+    f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILES}",
+    f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}",
+    f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}",
+)
 _PACKED_BOOLS = (S.PACKED_HAS_KINESTHETIC, S.PACKED_HAS_TACTILE)
 _PACKED_ARRAYS = ((S.PACKED_KINESTHETIC, S.KINESTHETIC_SHAPE), (S.PACKED_TACTILE, S.TACTILE_SHAPE))
-PACKED_NODES = _PACKED_STRINGS[:4] + (S.PACKED_KINESTHETIC, S.PACKED_HAS_KINESTHETIC, S.PACKED_TACTILE,
-                                      S.PACKED_HAS_TACTILE) + _PACKED_STRINGS[4:]
+PACKED_NODES = (
+    _PACKED_STRINGS[:4]
+    + (S.PACKED_KINESTHETIC, S.PACKED_HAS_KINESTHETIC, S.PACKED_TACTILE, S.PACKED_HAS_TACTILE)
+    + _PACKED_STRINGS[4:]
+)
 
 
 def _packed_node(f: h5py.File, path: str) -> tuple[h5py.Dataset | None, Problem | None]:
@@ -326,8 +421,10 @@ def _packed_node(f: h5py.File, path: str) -> tuple[h5py.Dataset | None, Problem 
     for i, part in enumerate(parts):
         kind = h5py.Dataset if i == len(parts) - 1 else h5py.Group
         if parent.get(part, getlink=True) is None:
-            return None, Problem("schema.missing_node", f"missing dataset /{path}", "pack the dataset again")
-        obj, p = node(parent, part, "/".join(parts[:i + 1]), kind)
+            return None, Problem(
+                "schema.missing_node", f"missing dataset /{path}", "pack the dataset again"
+            )
+        obj, p = node(parent, part, "/".join(parts[: i + 1]), kind)
         if p is not None:
             return None, p
         parent = obj
@@ -351,27 +448,51 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
         return 0, out
     ids = nodes[S.PACKED_GRASP_IDS]
     if ids.ndim != 1:
-        return 0, [Problem("pack.shapes", f"/{S.PACKED_GRASP_IDS} has shape {ids.shape}, expected one id per row")]
+        return 0, [
+            Problem(
+                "pack.shapes",
+                f"/{S.PACKED_GRASP_IDS} has shape {ids.shape}, expected one id per row",
+            )
+        ]
     n = int(ids.shape[0])
     if n > L.MAX_PACK_ROWS:
-        return n, [Problem("pack.rows", f"the file declares {n} rows (this haptic reads at most "
-                           f"{L.MAX_PACK_ROWS})", "split the dataset into smaller packs")]
+        return n, [
+            Problem(
+                "pack.rows",
+                f"the file declares {n} rows (this haptic reads at most {L.MAX_PACK_ROWS})",
+                "split the dataset into smaller packs",
+            )
+        ]
     for path in _PACKED_STRINGS + _PACKED_BOOLS:
         ds = nodes[path]
         if ds.shape != (n,):
-            out.append(Problem("pack.shapes", f"/{path} has shape {ds.shape}, expected ({n},) like "
-                               f"/{S.PACKED_GRASP_IDS}", "pack the dataset again"))
+            out.append(
+                Problem(
+                    "pack.shapes",
+                    f"/{path} has shape {ds.shape}, expected ({n},) like /{S.PACKED_GRASP_IDS}",
+                    "pack the dataset again",
+                )
+            )
         elif path in _PACKED_STRINGS and _dtype_name(ds.dtype) != "string":
-            out.append(Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected strings"))
+            out.append(
+                Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected strings")
+            )
         elif path in _PACKED_BOOLS and ds.dtype.kind != "b":
             out.append(Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected bool"))
     for path, shape in _PACKED_ARRAYS:
         ds = nodes[path]
         if ds.shape != (n, *shape):
-            out.append(Problem("pack.shapes", f"/{path} has shape {ds.shape}, expected {(n, *shape)}",
-                               "pack the dataset again"))
+            out.append(
+                Problem(
+                    "pack.shapes",
+                    f"/{path} has shape {ds.shape}, expected {(n, *shape)}",
+                    "pack the dataset again",
+                )
+            )
         elif ds.dtype != S.RESAMPLED_DTYPE:
-            out.append(Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected float32"))
+            out.append(
+                Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected float32")
+            )
     if not out:
         for path, ds in nodes.items():
             p = storage_problem(ds, path)
@@ -387,7 +508,12 @@ def strings(ds: h5py.Dataset) -> list[str]:
 def packed_source_file(src: Path, name: str) -> Path | None:
     """The grasp file ``name`` of the pack's source directory, or None where the manifest's
     name would lead out of it (``..``, a path, a link elsewhere) or to a huge file."""
-    if not name or name != Path(name).name or name.startswith(".") or not name.endswith(S.GRASP_SUFFIX):
+    if (
+        not name
+        or name != Path(name).name
+        or name.startswith(".")
+        or not name.endswith(S.GRASP_SUFFIX)
+    ):
         return None
     p = src / name
     try:

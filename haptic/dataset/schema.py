@@ -68,8 +68,15 @@ JSON_ATTRS = {
     "provenance": "provenance_json",
     "notes": "notes_json",
 }
-REQUIRED_ATTRS = (ATTR_FORMAT, ATTR_SCHEMA_VERSION, ATTR_LABEL, ATTR_UUID, ATTR_SOURCE,
-                  ATTR_STARTED_UTC, ATTR_MODALITIES)
+REQUIRED_ATTRS = (
+    ATTR_FORMAT,
+    ATTR_SCHEMA_VERSION,
+    ATTR_LABEL,
+    ATTR_UUID,
+    ATTR_SOURCE,
+    ATTR_STARTED_UTC,
+    ATTR_MODALITIES,
+)
 
 # --- resampled arrays
 GROUP_RESAMPLED = "resampled"
@@ -89,16 +96,34 @@ MODALITIES = (DS_KINESTHETIC, DS_TACTILE)
 GROUP_RAW = "raw"
 RAW_STREAMS: dict[str, tuple[tuple[str, str], ...]] = {
     "commands": (("t_s", "float64"), ("pwm_frac", "float32")),
-    "servos": (("t_s", "float64"), ("seq", "int64"), ("position_deg", "float32"),
-               ("pwm_frac", "float32"), ("load_frac", "float32")),
-    "potentiometers": (("t_s", "float64"), ("t_device_us", "int64"), ("seq", "int64"),
-                       ("counts", "uint16"), ("angle_deg", "float32")),
-    "tactile": (("t_s", "float64"), ("t_device_s", "float64"), ("seq", "int64"),
-                ("frames", "uint8")),
+    "servos": (
+        ("t_s", "float64"),
+        ("seq", "int64"),
+        ("position_deg", "float32"),
+        ("pwm_frac", "float32"),
+        ("load_frac", "float32"),
+    ),
+    "potentiometers": (
+        ("t_s", "float64"),
+        ("t_device_us", "int64"),
+        ("seq", "int64"),
+        ("counts", "uint16"),
+        ("angle_deg", "float32"),
+    ),
+    "tactile": (
+        ("t_s", "float64"),
+        ("t_device_s", "float64"),
+        ("seq", "int64"),
+        ("frames", "uint8"),
+    ),
 }
 #: raw group name -> Grasp attribute
-RAW_GRASP_FIELD = {"commands": "commands", "servos": "servos",
-                   "potentiometers": "potentiometers", "tactile": "tactile_raw"}
+RAW_GRASP_FIELD = {
+    "commands": "commands",
+    "servos": "servos",
+    "potentiometers": "potentiometers",
+    "tactile": "tactile_raw",
+}
 
 # --- packed file (``haptic pack``): one row per grasp, sorted by grasp id
 PACKED_GRASP_IDS = "grasp_ids"

@@ -23,8 +23,16 @@ from ..writes import host_tag, temp_name, temp_writer
 from . import schema as S
 from .hdf5io import encode_grasp, read_grasp, write_grasp_file
 
-__all__ = ["DatasetStore", "read_grasp", "write_grasp_file", "fsync_dir", "durable_write_bytes",
-           "MAX_NAME_CHARS", "name_problem", "check_names"]
+__all__ = [
+    "DatasetStore",
+    "read_grasp",
+    "write_grasp_file",
+    "fsync_dir",
+    "durable_write_bytes",
+    "MAX_NAME_CHARS",
+    "name_problem",
+    "check_names",
+]
 
 #: Longest label, operator and session id, in characters. A grasp's file is named
 #: ``<label>--<uuid>.h5`` (41 characters beside the label) and most file systems refuse a
@@ -39,8 +47,10 @@ def name_problem(what: str, text: str) -> str | None:
     import unicodedata
 
     if len(text) > MAX_NAME_CHARS:
-        return (f"the {what} is {len(text)} characters long; at most {MAX_NAME_CHARS} "
-                f"(the label names each grasp's file)")
+        return (
+            f"the {what} is {len(text)} characters long; at most {MAX_NAME_CHARS} "
+            f"(the label names each grasp's file)"
+        )
     bad = next((c for c in text if unicodedata.category(c) in ("Cc", "Cs")), None)
     if bad is not None:
         return f"the {what} contains control character {bad!r}; use printable text"
@@ -52,8 +62,10 @@ def check_names(label: str, operator: str = "", session_id: str = "") -> None:
     for what, text in (("label", label), ("operator", operator), ("session id", session_id)):
         problem = name_problem(what, text)
         if problem:
-            raise DatasetError(f"{problem}: {text[:40]!r}{'...' if len(text) > 40 else ''}",
-                               hint="shorten it; nothing was recorded")
+            raise DatasetError(
+                f"{problem}: {text[:40]!r}{'...' if len(text) > 40 else ''}",
+                hint="shorten it; nothing was recorded",
+            )
 
 
 def fsync_dir(path: Path) -> None:
@@ -74,8 +86,9 @@ def _temp_name(uuid: str) -> str:
     return temp_name(uuid)
 
 
-def durable_write_bytes(final: Path, data: bytes, *, temp_name: str | None = None,
-                        overwrite: bool = False) -> Path:
+def durable_write_bytes(
+    final: Path, data: bytes, *, temp_name: str | None = None, overwrite: bool = False
+) -> Path:
     """Write ``data`` to ``final`` through a temporary file in the same directory."""
     final = Path(final)
     directory = final.parent
@@ -91,7 +104,9 @@ def durable_write_bytes(final: Path, data: bytes, *, temp_name: str | None = Non
         finally:
             os.close(fd)
         if not overwrite and final.exists():
-            raise DatasetError(f"{final} already exists", hint="a grasp with this uuid is already stored")
+            raise DatasetError(
+                f"{final} already exists", hint="a grasp with this uuid is already stored"
+            )
         os.replace(tmp, final)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -133,15 +148,19 @@ class DatasetStore:
     def __init__(self, path: str | os.PathLike, *, create: bool = True) -> None:
         self.path = Path(path)
         if self.path.exists() and not self.path.is_dir():
-            raise DatasetError(f"{self.path} is a file, not a dataset directory",
-                               hint="a packed dataset is read-only; write into a directory")
+            raise DatasetError(
+                f"{self.path} is a file, not a dataset directory",
+                hint="a packed dataset is read-only; write into a directory",
+            )
         if not self.path.exists():
             if not create:
                 raise DatasetError(f"dataset {self.path} does not exist")
             try:
                 self.path.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise DatasetError(f"cannot create dataset directory {self.path}: {exc.strerror}") from None
+                raise DatasetError(
+                    f"cannot create dataset directory {self.path}: {exc.strerror}"
+                ) from None
 
     def path_for(self, grasp: Grasp) -> Path:
         return self.path / S.grasp_file_name(grasp.label, grasp.uuid)
@@ -152,22 +171,32 @@ class DatasetStore:
         data = encode_grasp(grasp)
         final = self.path_for(grasp)
         if final.exists():
-            raise DatasetError(f"{final} already exists", hint="a grasp with this uuid is already stored")
+            raise DatasetError(
+                f"{final} already exists", hint="a grasp with this uuid is already stored"
+            )
         try:
             return durable_write_bytes(final, data, temp_name=_temp_name(grasp.uuid))
         except OSError as exc:
-            raise DatasetError(f"cannot write grasp {grasp.uuid} into {self.path}: {exc.strerror or exc}",
-                               hint="check free space and permissions") from None
+            raise DatasetError(
+                f"cannot write grasp {grasp.uuid} into {self.path}: {exc.strerror or exc}",
+                hint="check free space and permissions",
+            ) from None
 
     def grasp_paths(self) -> list[Path]:
         """The grasp files (``*.h5``, not temporaries), sorted by name."""
-        return sorted(p for p in self.path.iterdir()
-                      if p.name.endswith(S.GRASP_SUFFIX) and not p.name.startswith(".") and p.is_file())
+        return sorted(
+            p
+            for p in self.path.iterdir()
+            if p.name.endswith(S.GRASP_SUFFIX) and not p.name.startswith(".") and p.is_file()
+        )
 
     def other_files(self) -> list[Path]:
         """Files that are neither grasps nor temporaries (e.g. a stray desktop.ini)."""
-        return sorted(p for p in self.path.iterdir()
-                      if p.is_file() and not p.name.endswith(S.GRASP_SUFFIX) and not S.is_temp_name(p.name))
+        return sorted(
+            p
+            for p in self.path.iterdir()
+            if p.is_file() and not p.name.endswith(S.GRASP_SUFFIX) and not S.is_temp_name(p.name)
+        )
 
     def find(self, key: str | os.PathLike) -> Path:
         """A grasp by file name, path, uuid, or unique uuid prefix."""
@@ -177,15 +206,22 @@ class DatasetStore:
             return p
         if (self.path / key).is_file():
             return self.path / key
-        hits = [g for g in self.grasp_paths()
-                if (S.uuid_from_file_name(g.name) or "").startswith(key) or g.stem == key]
+        hits = [
+            g
+            for g in self.grasp_paths()
+            if (S.uuid_from_file_name(g.name) or "").startswith(key) or g.stem == key
+        ]
         if len(hits) == 1:
             return hits[0]
         if not hits:
-            raise DatasetError(f"no grasp {key!r} in {self.path}",
-                               hint="give a uuid, a unique uuid prefix, or a file name ('haptic info DATASET --grasps' lists them)")
-        raise DatasetError(f"{key!r} matches {len(hits)} grasps in {self.path}",
-                           hint="give more characters of the uuid")
+            raise DatasetError(
+                f"no grasp {key!r} in {self.path}",
+                hint="give a uuid, a unique uuid prefix, or a file name ('haptic info DATASET --grasps' lists them)",
+            )
+        raise DatasetError(
+            f"{key!r} matches {len(hits)} grasps in {self.path}",
+            hint="give more characters of the uuid",
+        )
 
     def read(self, path_or_uuid: str | os.PathLike, *, raw: bool = True) -> Grasp:
         return read_grasp(self.find(path_or_uuid), raw=raw)

@@ -45,8 +45,12 @@ DEAD_MIN_GRASPS = 3
 #: a joint whose resampled angle spans less than this (deg) did not move
 STUCK_RANGE_DEG = 0.05
 #: plausible range of every joint angle (deg); outside it the sensor or calibration is off
-JOINT_LIMITS_DEG = {"theta_2l": (-10.0, 150.0), "theta_2r": (-10.0, 150.0),
-                    "theta_al": (-10.0, 180.0), "theta_ar": (-10.0, 180.0)}
+JOINT_LIMITS_DEG = {
+    "theta_2l": (-10.0, 150.0),
+    "theta_2r": (-10.0, 150.0),
+    "theta_al": (-10.0, 180.0),
+    "theta_ar": (-10.0, 180.0),
+}
 #: the PWM command must span at least this (fraction of 885) for a squeeze
 SQUEEZE_MIN_PWM = 0.05
 #: and the actuated joints must close by at least this much (deg)
@@ -92,9 +96,13 @@ class ValidationReport:
 
     def to_dict(self) -> dict:
         return {
-            "path": self.path, "kind": self.kind, "grasps_checked": self.grasps_checked,
+            "path": self.path,
+            "kind": self.kind,
+            "grasps_checked": self.grasps_checked,
             "counts": {s: self.count(s) for s in SEVERITIES},
-            "files_with_errors": sorted({f.file for f in self.findings if f.severity == "error" and f.file}),
+            "files_with_errors": sorted(
+                {f.file for f in self.findings if f.severity == "error" and f.file}
+            ),
             "findings": [asdict(f) for f in self.findings],
         }
 
@@ -118,7 +126,9 @@ class _Collector:
     def __init__(self) -> None:
         self.findings: list[Finding] = []
 
-    def add(self, severity: str, code: str, message: str, file: str | None = None, hint: str = "") -> None:
+    def add(
+        self, severity: str, code: str, message: str, file: str | None = None, hint: str = ""
+    ) -> None:
         self.findings.append(Finding(severity, code, message, file, hint))
 
 
@@ -138,8 +148,9 @@ def _holes(t: np.ndarray) -> np.ndarray:
     return (frame == 0) & (nb > DEAD_NEIGHBOUR_MIN)
 
 
-def check_arrays(c: _Collector, file: str, label: str, kin: np.ndarray | None,
-                 tac: np.ndarray | None) -> _Row | None:
+def check_arrays(
+    c: _Collector, file: str, label: str, kin: np.ndarray | None, tac: np.ndarray | None
+) -> _Row | None:
     """Shape, dtype and value checks of the resampled arrays; the row for the dataset checks
     (None when the arrays are too broken to compare)."""
     ok = True
@@ -159,34 +170,64 @@ def check_arrays(c: _Collector, file: str, label: str, kin: np.ndarray | None,
         for k, ch in enumerate(KINESTHETIC_CHANNELS):
             lo, hi = JOINT_LIMITS_DEG[ch]
             if kin[:, k].min() < lo or kin[:, k].max() > hi:
-                c.add("warn", "joint.limits",
-                      f"{ch} reaches {kin[:, k].min():.1f}..{kin[:, k].max():.1f} deg, outside {lo}..{hi}",
-                      file, "check the calibration of this joint (haptic config show)")
+                c.add(
+                    "warn",
+                    "joint.limits",
+                    f"{ch} reaches {kin[:, k].min():.1f}..{kin[:, k].max():.1f} deg, outside {lo}..{hi}",
+                    file,
+                    "check the calibration of this joint (haptic config show)",
+                )
         stuck = [ch for k, ch in enumerate(KINESTHETIC_CHANNELS) if rng[k] < STUCK_RANGE_DEG]
         if stuck and len(stuck) < len(KINESTHETIC_CHANNELS):
-            c.add("warn", "joint.stuck", f"{', '.join(stuck)} did not move during the grasp "
-                  f"(range < {STUCK_RANGE_DEG} deg) while the others did", file,
-                  "a rigid object can stop a distal joint; otherwise check that sensor's wiring")
+            c.add(
+                "warn",
+                "joint.stuck",
+                f"{', '.join(stuck)} did not move during the grasp "
+                f"(range < {STUCK_RANGE_DEG} deg) while the others did",
+                file,
+                "a rigid object can stop a distal joint; otherwise check that sensor's wiring",
+            )
         elif stuck:
-            c.add("warn", "joint.stuck", "no joint moved during the grasp", file,
-                  "the gripper did not close: check the servos and the EP")
+            c.add(
+                "warn",
+                "joint.stuck",
+                "no joint moved during the grasp",
+                file,
+                "the gripper did not close: check the servos and the EP",
+            )
     holes = None
     if tac is not None:
         for p in value_problems(S.DS_TACTILE, tac):
             c.add("error", p.code, p.message, file, p.hint)
         sat = (tac >= S.TACTILE_MAX).reshape(tac.shape[0], -1).mean(axis=1)
         if sat.max() > SATURATED_FRACTION:
-            c.add("warn", "tactile.saturated", f"{sat.max():.0%} of the sensels are at full scale "
-                  f"in frame {int(sat.argmax())}", file, "lower the Tekscan sensitivity or the EP's pwm_max")
+            c.add(
+                "warn",
+                "tactile.saturated",
+                f"{sat.max():.0%} of the sensels are at full scale in frame {int(sat.argmax())}",
+                file,
+                "lower the Tekscan sensitivity or the EP's pwm_max",
+            )
         if tac.max() <= 0:
-            c.add("warn", "tactile.no_contact", "the tactile sensor saw no contact at all", file,
-                  "check the sensor connection and that the object touches the fixed finger")
+            c.add(
+                "warn",
+                "tactile.no_contact",
+                "the tactile sensor saw no contact at all",
+                file,
+                "check the sensor connection and that the object touches the fixed finger",
+            )
         holes = _holes(tac)
-    return _Row(file=file, uuid="", label=label, group="",
-                kin_hash=_array_hash(kin) if kin is not None else None,
-                tac_hash=_array_hash(tac) if tac is not None else None,
-                kin_fp=kin.ravel().astype(np.float32) if kin is not None else None,
-                tac_fp=_pool_tactile(tac) if tac is not None else None, holes=holes)
+    return _Row(
+        file=file,
+        uuid="",
+        label=label,
+        group="",
+        kin_hash=_array_hash(kin) if kin is not None else None,
+        tac_hash=_array_hash(tac) if tac is not None else None,
+        kin_fp=kin.ravel().astype(np.float32) if kin is not None else None,
+        tac_fp=_pool_tactile(tac) if tac is not None else None,
+        holes=holes,
+    )
 
 
 # --------------------------------------------------------------------------- raw streams
@@ -205,40 +246,74 @@ def _check_raw(c: _Collector, file: str, g: Grasp) -> None:
                 c.add("error", "raw.nonfinite", f"raw {group}.{fname} holds NaN or Inf", file)
         dt = np.diff(t)
         if np.any(dt <= 0):
-            c.add("error", "raw.time_not_increasing",
-                  f"raw {group} time stamps are not strictly increasing ({int(np.sum(dt <= 0))} step(s))",
-                  file, "the host clock must be time.monotonic()")
+            c.add(
+                "error",
+                "raw.time_not_increasing",
+                f"raw {group} time stamps are not strictly increasing ({int(np.sum(dt <= 0))} step(s))",
+                file,
+                "the host clock must be time.monotonic()",
+            )
         else:
             med = float(np.median(dt))
             gaps = dt > GAP_FACTOR * med
             if np.any(gaps):
-                c.add("warn", "raw.gap", f"raw {group} has {int(gaps.sum())} gap(s) in its sampling, "
-                      f"the longest {dt.max() * 1e3:.0f} ms (median interval {med * 1e3:.1f} ms)",
-                      file, "USB/TCP stalls or a busy host; check the cable and the load")
+                c.add(
+                    "warn",
+                    "raw.gap",
+                    f"raw {group} has {int(gaps.sum())} gap(s) in its sampling, "
+                    f"the longest {dt.max() * 1e3:.0f} ms (median interval {med * 1e3:.1f} ms)",
+                    file,
+                    "USB/TCP stalls or a busy host; check the cable and the load",
+                )
         seq = getattr(s, "seq", None)
         if seq is not None and len(seq) >= 2:
             ds = np.diff(np.asarray(seq, dtype=np.int64))
             if np.any(ds <= 0):
-                c.add("error", "raw.seq_not_increasing", f"raw {group} sequence numbers repeat or go back", file)
+                c.add(
+                    "error",
+                    "raw.seq_not_increasing",
+                    f"raw {group} sequence numbers repeat or go back",
+                    file,
+                )
             elif np.any(ds > 1):
-                c.add("warn", "raw.dropped", f"raw {group} lost {int((ds - 1).sum())} sample(s) "
-                      f"(sequence jumps)", file, "the device or the link dropped frames")
+                c.add(
+                    "warn",
+                    "raw.dropped",
+                    f"raw {group} lost {int((ds - 1).sum())} sample(s) (sequence jumps)",
+                    file,
+                    "the device or the link dropped frames",
+                )
     if g.servos is not None:
         pos = np.asarray(g.servos.position_deg, dtype=np.float64)
         if pos.ndim == 2 and pos.shape[0] >= 2:
             moved = pos.max(axis=0) - pos.min(axis=0)
             if np.all(moved < SQUEEZE_MIN_DEG):
-                c.add("warn", "ep.no_squeeze", f"the actuated joints moved only {moved.max():.2f} deg "
-                      "during the EP", file, "the fingers did not close on the object: check pwm_max and the servos")
+                c.add(
+                    "warn",
+                    "ep.no_squeeze",
+                    f"the actuated joints moved only {moved.max():.2f} deg during the EP",
+                    file,
+                    "the fingers did not close on the object: check pwm_max and the servos",
+                )
     if g.commands is not None:
         p = np.asarray(g.commands.pwm_frac, dtype=np.float64)
         if p.size and float(p.max() - p.min()) < SQUEEZE_MIN_PWM:
-            c.add("warn", "ep.no_squeeze", f"the PWM command spans only {p.max() - p.min():.3f} of 885",
-                  file, "the EP sent no squeeze; check ep.pwm_min and ep.pwm_max")
+            c.add(
+                "warn",
+                "ep.no_squeeze",
+                f"the PWM command spans only {p.max() - p.min():.3f} of 885",
+                file,
+                "the EP sent no squeeze; check ep.pwm_min and ep.pwm_max",
+            )
     ep = g.ep or {}
     if isinstance(ep.get("pwm_max"), (int, float)) and isinstance(ep.get("pwm_min"), (int, float)):
         if ep["pwm_max"] <= ep["pwm_min"]:
-            c.add("warn", "ep.no_squeeze", f"EP pwm_max {ep['pwm_max']} is not above pwm_min {ep['pwm_min']}", file)
+            c.add(
+                "warn",
+                "ep.no_squeeze",
+                f"EP pwm_max {ep['pwm_max']} is not above pwm_min {ep['pwm_min']}",
+                file,
+            )
 
 
 def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
@@ -251,27 +326,58 @@ def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
     try:
         res = resample_grasp(g)
     except Exception as exc:  # noqa: BLE001 -- any failure of re-derivation is a finding
-        c.add("error", "resample.failed", f"the raw streams cannot be resampled again: {exc}", file,
-              "the raw streams are incomplete or the stored resample parameters are wrong")
+        c.add(
+            "error",
+            "resample.failed",
+            f"the raw streams cannot be resampled again: {exc}",
+            file,
+            "the raw streams are incomplete or the stored resample parameters are wrong",
+        )
         return
     for name, stored, derived, atol, unit in (
-        ("kinesthetic", g.kinesthetic, res.kinesthetic if has_kin_raw else None, RESAMPLE_ATOL_DEG, "deg"),
-        ("tactile", g.tactile, res.tactile if has_tac_raw else None, RESAMPLE_ATOL_TACTILE, "units"),
+        (
+            "kinesthetic",
+            g.kinesthetic,
+            res.kinesthetic if has_kin_raw else None,
+            RESAMPLE_ATOL_DEG,
+            "deg",
+        ),
+        (
+            "tactile",
+            g.tactile,
+            res.tactile if has_tac_raw else None,
+            RESAMPLE_ATOL_TACTILE,
+            "units",
+        ),
     ):
         if derived is None:
             continue
         if stored is None:
-            c.add("warn", "resample.missing", f"raw streams give {name} but the grasp stores none", file)
+            c.add(
+                "warn",
+                "resample.missing",
+                f"raw streams give {name} but the grasp stores none",
+                file,
+            )
             continue
         if stored.shape != derived.shape:
-            c.add("error", "resample.mismatch", f"{name} is {stored.shape} but its raw streams give "
-                  f"{derived.shape}", file)
+            c.add(
+                "error",
+                "resample.mismatch",
+                f"{name} is {stored.shape} but its raw streams give {derived.shape}",
+                file,
+            )
             continue
         err = float(np.max(np.abs(stored.astype(np.float64) - derived)))
         if not err <= atol:
-            c.add("error", "resample.mismatch", f"stored {name} differs from the one its raw streams "
-                  f"give by up to {err:.3g} {unit} (tolerance {atol})", file,
-                  "the resampled arrays were edited or computed from other streams; resample again")
+            c.add(
+                "error",
+                "resample.mismatch",
+                f"stored {name} differs from the one its raw streams "
+                f"give by up to {err:.3g} {unit} (tolerance {atol})",
+                file,
+                "the resampled arrays were edited or computed from other streams; resample again",
+            )
 
 
 def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
@@ -280,20 +386,35 @@ def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
         p = shared["label.missing"]
         c.add("error", p.code, p.message, file, p.hint)
     elif g.label != g.label.strip() or g.label.endswith("_"):
-        c.add("warn", "label.odd", f"label {g.label!r} has leading/trailing spaces or a trailing '_'", file)
+        c.add(
+            "warn",
+            "label.odd",
+            f"label {g.label!r} has leading/trailing spaces or a trailing '_'",
+            file,
+        )
     if "source.unknown" in shared:
         c.add("error", "source.unknown", shared["source.unknown"].message, file)
     if g.started_utc:
         try:
             datetime.fromisoformat(g.started_utc)
         except ValueError:
-            c.add("warn", "started_utc.invalid", f"started_utc {g.started_utc!r} is not ISO 8601", file)
+            c.add(
+                "warn",
+                "started_utc.invalid",
+                f"started_utc {g.started_utc!r} is not ISO 8601",
+                file,
+            )
     elif g.source != "imported":
         c.add("warn", "started_utc.missing", "the grasp has no start time", file)
     uid = S.uuid_from_file_name(name)
     if uid is not None and uid != g.uuid:
-        c.add("warn", "uuid.file_name", f"file name says uuid {uid} but the file holds {g.uuid}", file,
-              "the file was renamed; rename it back to <label>--<uuid>.h5")
+        c.add(
+            "warn",
+            "uuid.file_name",
+            f"file name says uuid {uid} but the file holds {g.uuid}",
+            file,
+            "the file was renamed; rename it back to <label>--<uuid>.h5",
+        )
     if "modality.none" in shared:
         c.add("error", "modality.none", shared["modality.none"].message, file)
 
@@ -303,15 +424,25 @@ def check_grasp_file(c: _Collector, path: Path, name: str, *, resample: bool = T
     try:
         f = h5py.File(path, "r")
     except Exception as exc:  # noqa: BLE001 -- not HDF5, truncated, unreadable: a finding, never a crash
-        c.add("error", "file.unreadable", f"not a readable HDF5 file ({_first_line(exc)})", name,
-              "the file is truncated, corrupt or of another kind; move it out of the dataset")
+        c.add(
+            "error",
+            "file.unreadable",
+            f"not a readable HDF5 file ({_first_line(exc)})",
+            name,
+            "the file is truncated, corrupt or of another kind; move it out of the dataset",
+        )
         return None
     try:
         with f:
             return _check_open_file(c, f, name, resample=resample)
     except Exception as exc:  # noqa: BLE001
-        c.add("error", "file.damaged", f"the file cannot be read to the end ({_first_line(exc)})", name,
-              "the file is truncated or corrupt; record or import the grasp again")
+        c.add(
+            "error",
+            "file.damaged",
+            f"the file cannot be read to the end ({_first_line(exc)})",
+            name,
+            "the file is truncated or corrupt; record or import the grasp again",
+        )
         return None
 
 
@@ -349,24 +480,44 @@ def _check_dataset(c: _Collector, rows: list[_Row]) -> None:
     for uid, files in by_uuid.items():
         if len(files) > 1:
             for f in files:
-                c.add("error", "duplicate.uuid", f"grasp {uid} is stored {len(files)} times "
-                      f"({', '.join(files)})", f, "keep one copy")
+                c.add(
+                    "error",
+                    "duplicate.uuid",
+                    f"grasp {uid} is stored {len(files)} times ({', '.join(files)})",
+                    f,
+                    "keep one copy",
+                )
     counts: dict[str, int] = defaultdict(int)
     for r in rows:
         counts[r.label] += 1
     if len(counts) == 1:
-        c.add("info", "classes.single", f"one object only ({next(iter(counts))}); nothing to classify yet")
+        c.add(
+            "info",
+            "classes.single",
+            f"one object only ({next(iter(counts))}); nothing to classify yet",
+        )
     elif len(counts) > 1:
         lo, hi = min(counts.values()), max(counts.values())
         if hi > IMBALANCE_RATIO * lo:
             small = sorted(k for k, v in counts.items() if v == lo)
             big = sorted(k for k, v in counts.items() if v == hi)
-            c.add("warn", "classes.imbalance", f"class imbalance: {hi} grasps of {', '.join(big[:3])} but "
-                  f"{lo} of {', '.join(small[:3])}", None, "record more grasps of the small classes")
+            c.add(
+                "warn",
+                "classes.imbalance",
+                f"class imbalance: {hi} grasps of {', '.join(big[:3])} but "
+                f"{lo} of {', '.join(small[:3])}",
+                None,
+                "record more grasps of the small classes",
+            )
     for label, n in sorted(counts.items()):
         if n < FEW_GRASPS and len(counts) > 1:
-            c.add("warn", "classes.few", f"only {n} grasp(s) of {label}", None,
-                  f"at least {FEW_GRASPS} per object are needed to train and test")
+            c.add(
+                "warn",
+                "classes.few",
+                f"only {n} grasp(s) of {label}",
+                None,
+                f"at least {FEW_GRASPS} per object are needed to train and test",
+            )
     _check_duplicates(c, rows)
     _check_dead_sensels(c, rows)
 
@@ -386,22 +537,36 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
             names = ", ".join(r.group if r.group != r.uuid else r.file for r in dup[:8])
             more = f" and {len(dup) - 8} more" if len(dup) > 8 else ""
             if len(labels) > 1:
-                c.add("error", "duplicate.across_labels", f"{len(dup)} grasps labelled "
-                      f"{', '.join(labels)} have identical {modality} arrays ({names}{more})", dup[0].file,
-                      "one of the labels is wrong, or a file was copied")
+                c.add(
+                    "error",
+                    "duplicate.across_labels",
+                    f"{len(dup)} grasps labelled "
+                    f"{', '.join(labels)} have identical {modality} arrays ({names}{more})",
+                    dup[0].file,
+                    "one of the labels is wrong, or a file was copied",
+                )
             elif len(dup) == 2:
-                c.add("warn", "duplicate.data", f"2 grasps of {labels[0]} have identical "
-                      f"{modality} arrays ({names})", dup[0].file,
-                      "a grasp was stored twice; for training, group them (or drop the copy) so "
-                      "copies never sit on both sides of a train/test split")
+                c.add(
+                    "warn",
+                    "duplicate.data",
+                    f"2 grasps of {labels[0]} have identical {modality} arrays ({names})",
+                    dup[0].file,
+                    "a grasp was stored twice; for training, group them (or drop the copy) so "
+                    "copies never sit on both sides of a train/test split",
+                )
             else:
-                c.add("warn", "duplicate.data", f"{len(dup)} grasps of {labels[0]} have identical "
-                      f"{modality} arrays ({names}{more})", dup[0].file,
-                      f"three or more grasps sharing one {modality} array is no grasp stored twice: "
-                      f"the data repeats (one recording copied into many grasps, or a {modality} "
-                      "stream that never changed); their other modality may still differ. Check "
-                      "how they were made; a test grasp that shares its array with a training "
-                      "grasp is no unseen data")
+                c.add(
+                    "warn",
+                    "duplicate.data",
+                    f"{len(dup)} grasps of {labels[0]} have identical "
+                    f"{modality} arrays ({names}{more})",
+                    dup[0].file,
+                    f"three or more grasps sharing one {modality} array is no grasp stored twice: "
+                    f"the data repeats (one recording copied into many grasps, or a {modality} "
+                    "stream that never changed); their other modality may still differ. Check "
+                    "how they were made; a test grasp that shares its array with a training "
+                    "grasp is no unseen data",
+                )
     _check_near_duplicates(c, rows)
 
 
@@ -411,7 +576,10 @@ def _natural(text: str) -> tuple:
 
 def _check_near_duplicates(c: _Collector, rows: list[_Row]) -> None:
     """Per object, pairwise RMS distances of small fingerprints (one matrix product each)."""
-    for modality, fp_key, h_key in (("kinesthetic", "kin_fp", "kin_hash"), ("tactile", "tac_fp", "tac_hash")):
+    for modality, fp_key, h_key in (
+        ("kinesthetic", "kin_fp", "kin_hash"),
+        ("tactile", "tac_fp", "tac_hash"),
+    ):
         have = [r for r in rows if getattr(r, fp_key) is not None]
         if len(have) < 2:
             continue
@@ -438,9 +606,14 @@ def _check_near_duplicates(c: _Collector, rows: list[_Row]) -> None:
                     if i >= j:
                         continue
                     a, b = uniq[i], uniq[j]
-                    c.add("warn", "duplicate.near", f"{modality} of {a.file} and {b.file} ({label}) "
-                          f"are nearly identical (RMS distance {np.sqrt(d2[bi, j]):.3g}, spread {spread:.3g})",
-                          a.file, "the same grasp may have been stored twice with tiny changes")
+                    c.add(
+                        "warn",
+                        "duplicate.near",
+                        f"{modality} of {a.file} and {b.file} ({label}) "
+                        f"are nearly identical (RMS distance {np.sqrt(d2[bi, j]):.3g}, spread {spread:.3g})",
+                        a.file,
+                        "the same grasp may have been stored twice with tiny changes",
+                    )
 
 
 def _check_dead_sensels(c: _Collector, rows: list[_Row]) -> None:
@@ -452,14 +625,20 @@ def _check_dead_sensels(c: _Collector, rows: list[_Row]) -> None:
     dead = np.argwhere(count >= need)
     if dead.size:
         cells = ", ".join(f"(row {r}, col {k})" for r, k in dead[:10])
-        c.add("warn", "tactile.dead_sensels", f"{len(dead)} sensel(s) read 0 inside the contact in at "
-              f"least {need:.0f} of {len(holes)} tactile grasps: {cells}", None,
-              "a damaged sensor trace; check the Tekscan sensor and its handle")
+        c.add(
+            "warn",
+            "tactile.dead_sensels",
+            f"{len(dead)} sensel(s) read 0 inside the contact in at "
+            f"least {need:.0f} of {len(holes)} tactile grasps: {cells}",
+            None,
+            "a damaged sensor trace; check the Tekscan sensor and its handle",
+        )
 
 
 # --------------------------------------------------------------------------- entry points
-def validate_directory(path: Path, *, resample: bool = True,
-                       progress: Callable[[int, int], None] | None = None) -> ValidationReport:
+def validate_directory(
+    path: Path, *, resample: bool = True, progress: Callable[[int, int], None] | None = None
+) -> ValidationReport:
     store = DatasetStore(path, create=False)
     report = ValidationReport(path=str(path), kind="directory")
     c = _Collector()
@@ -473,8 +652,13 @@ def validate_directory(path: Path, *, resample: bool = True,
             progress(i + 1, len(paths))
     report.grasps_checked = len(paths)
     for t in store.temp_leftovers():
-        c.add("warn", "temp.leftover", "temporary file of an interrupted write", t.name,
-              f"remove it with 'haptic clean {path}' once no writer is running")
+        c.add(
+            "warn",
+            "temp.leftover",
+            "temporary file of an interrupted write",
+            t.name,
+            f"remove it with 'haptic clean {path}' once no writer is running",
+        )
     for o in store.other_files():
         c.add("info", "file.stray", "a file that is not a grasp (ignored)", o.name)
     _check_dataset(c, rows)
@@ -496,8 +680,13 @@ def validate_packed(path: Path) -> ValidationReport:
         with f:
             _check_packed(c, f, path, report)
     except Exception as exc:  # noqa: BLE001
-        c.add("error", "file.damaged", f"the packed file cannot be read to the end ({_first_line(exc)})", name,
-              "pack the dataset again")
+        c.add(
+            "error",
+            "file.damaged",
+            f"the packed file cannot be read to the end ({_first_line(exc)})",
+            name,
+            "pack the dataset again",
+        )
     report.findings = c.findings
     return report
 
@@ -514,7 +703,11 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
         for p in problems:
             c.add("error", p.code, p.message, name, p.hint)
         return
-    ids, labels, groups = _strs(f[S.PACKED_GRASP_IDS]), _strs(f[S.PACKED_LABELS]), _strs(f[S.PACKED_GROUPS])
+    ids, labels, groups = (
+        _strs(f[S.PACKED_GRASP_IDS]),
+        _strs(f[S.PACKED_LABELS]),
+        _strs(f[S.PACKED_GROUPS]),
+    )
     files = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILES])
     file_sha = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILE_SHA256])
     row_sha = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256])
@@ -522,16 +715,25 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
     n = len(ids)
     report.grasps_checked = n
     kd, td = f[S.PACKED_KINESTHETIC], f[S.PACKED_TACTILE]
-    if kd.shape != (n, *S.KINESTHETIC_SHAPE) or td.shape != (n, *S.TACTILE_SHAPE) or \
-            not all(len(x) == n for x in (labels, groups, files, file_sha, row_sha, has_k, has_t)):
-        c.add("error", "pack.shapes", f"the packed arrays do not all have {n} rows "
-              f"(kinesthetic {kd.shape}, tactile {td.shape})", name, "pack the dataset again")
+    if (
+        kd.shape != (n, *S.KINESTHETIC_SHAPE)
+        or td.shape != (n, *S.TACTILE_SHAPE)
+        or not all(len(x) == n for x in (labels, groups, files, file_sha, row_sha, has_k, has_t))
+    ):
+        c.add(
+            "error",
+            "pack.shapes",
+            f"the packed arrays do not all have {n} rows "
+            f"(kinesthetic {kd.shape}, tactile {td.shape})",
+            name,
+            "pack the dataset again",
+        )
         return
     rows: list[_Row] = []
     recomputed: list[str] = []
     step = 64
     for start in range(0, n, step):
-        kin_block, tac_block = kd[start:start + step], td[start:start + step]
+        kin_block, tac_block = kd[start : start + step], td[start : start + step]
         for j in range(kin_block.shape[0]):
             i = start + j
             kin = kin_block[j] if has_k[i] else None
@@ -540,16 +742,26 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
             digest = row_sha256(ids[i], labels[i], kin, tac)
             recomputed.append(digest)
             if digest != row_sha[i]:
-                c.add("error", "pack.hash_mismatch", f"row of grasp {ids[i]} does not match its manifest "
-                      "SHA-256", where, "the packed file is corrupt or was edited; pack it again")
+                c.add(
+                    "error",
+                    "pack.hash_mismatch",
+                    f"row of grasp {ids[i]} does not match its manifest SHA-256",
+                    where,
+                    "the packed file is corrupt or was edited; pack it again",
+                )
             row = check_arrays(c, where, labels[i], kin, tac)
             if row is not None:
                 row.uuid, row.group = ids[i], groups[i]
                 rows.append(row)
     fp = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
     if fp != fingerprint_of(recomputed):
-        c.add("error", "pack.fingerprint", "the fingerprint attribute does not match the rows", name,
-              "pack the dataset again")
+        c.add(
+            "error",
+            "pack.fingerprint",
+            "the fingerprint attribute does not match the rows",
+            name,
+            "pack the dataset again",
+        )
     src_text = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
     src = Path(src_text)
     if src_text and src.is_absolute() and src.is_dir():
@@ -557,14 +769,19 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
     _check_dataset(c, rows)
 
 
-def _check_against_source(c: _Collector, name: str, src: Path, files: list[str], file_sha: list[str]) -> None:
+def _check_against_source(
+    c: _Collector, name: str, src: Path, files: list[str], file_sha: list[str]
+) -> None:
     stale = []
     for fname, sha in zip(files, file_sha, strict=True):
         # the manifest's names are never followed out of the source directory
         p = packed_source_file(src, fname)
         if p is None:
-            stale.append(f"{fname[:60]} (gone)" if Path(fname).name == fname and not (src / fname).exists()
-                         else f"{fname[:60]!r} (not a grasp file of the source; not opened)")
+            stale.append(
+                f"{fname[:60]} (gone)"
+                if Path(fname).name == fname and not (src / fname).exists()
+                else f"{fname[:60]!r} (not a grasp file of the source; not opened)"
+            )
             continue
         try:
             with open(p, "rb") as fh:
@@ -576,14 +793,24 @@ def _check_against_source(c: _Collector, name: str, src: Path, files: list[str],
     current = {p.name for p in DatasetStore(src, create=False).grasp_paths()}
     new = sorted(current - set(files))
     if stale:
-        c.add("warn", "pack.stale", f"{len(stale)} grasp file(s) of the source {src} differ from the pack: "
-              f"{', '.join(stale[:5])}", name, "pack the dataset again")
+        c.add(
+            "warn",
+            "pack.stale",
+            f"{len(stale)} grasp file(s) of the source {src} differ from the pack: "
+            f"{', '.join(stale[:5])}",
+            name,
+            "pack the dataset again",
+        )
     if new:
         c.add("info", "pack.behind", f"{len(new)} grasp file(s) in {src} are not in the pack", name)
 
 
-def validate(path: str | os.PathLike, *, resample: bool = True,
-             progress: Callable[[int, int], None] | None = None) -> ValidationReport:
+def validate(
+    path: str | os.PathLike,
+    *,
+    resample: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> ValidationReport:
     """Validate a dataset directory or a packed file."""
     p = Path(path)
     if p.is_dir():
@@ -592,4 +819,6 @@ def validate(path: str | os.PathLike, *, resample: bool = True,
         return validate_packed(p)
     from ..errors import DatasetError
 
-    raise DatasetError(f"dataset {p} does not exist", hint="give a dataset directory or a packed .h5 file")
+    raise DatasetError(
+        f"dataset {p} does not exist", hint="give a dataset directory or a packed .h5 file"
+    )

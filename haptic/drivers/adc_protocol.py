@@ -38,8 +38,14 @@ MSG_NAK = 0x83
 COMMANDS = (CMD_IDENTIFY, CMD_START, CMD_STOP, CMD_SET_RATE)
 MESSAGES = (MSG_DATA, MSG_INFO, MSG_ACK, MSG_NAK)
 TYPE_NAMES = {
-    CMD_IDENTIFY: "IDENTIFY", CMD_START: "START", CMD_STOP: "STOP", CMD_SET_RATE: "SET_RATE",
-    MSG_DATA: "DATA", MSG_INFO: "INFO", MSG_ACK: "ACK", MSG_NAK: "NAK",
+    CMD_IDENTIFY: "IDENTIFY",
+    CMD_START: "START",
+    CMD_STOP: "STOP",
+    CMD_SET_RATE: "SET_RATE",
+    MSG_DATA: "DATA",
+    MSG_INFO: "INFO",
+    MSG_ACK: "ACK",
+    MSG_NAK: "NAK",
 }
 
 # NAK error codes.
@@ -54,7 +60,9 @@ ERROR_NAMES = {
 
 # Payload layouts (struct formats, little-endian).
 DATA_HEAD = struct.Struct("<HI")  #: seq u16, t_us u32; then one u16 count per channel
-INFO = struct.Struct("<BBBBBBIB")  #: protocol, fw major/minor/patch, channels, bits, rate_mhz, streaming
+INFO = struct.Struct(
+    "<BBBBBBIB"
+)  #: protocol, fw major/minor/patch, channels, bits, rate_mhz, streaming
 SET_RATE = struct.Struct("<I")  #: rate in millihertz
 ACK = struct.Struct("<B")  #: the acknowledged command type
 NAK = struct.Struct("<BB")  #: the refused command type, error code
@@ -128,11 +136,23 @@ def encode_command(cmd: int, rate_hz: float | None = None) -> bytes:
     return encode_packet(cmd)
 
 
-def encode_info(firmware_version: str, channels: int, resolution_bits: int, rate_hz: float,
-                streaming: bool) -> bytes:
+def encode_info(
+    firmware_version: str, channels: int, resolution_bits: int, rate_hz: float, streaming: bool
+) -> bytes:
     major, minor, patch = (int(p) for p in firmware_version.split("."))
-    return encode_packet(MSG_INFO, INFO.pack(PROTOCOL_VERSION, major, minor, patch, channels,
-                                             resolution_bits, rate_to_mhz(rate_hz), int(streaming)))
+    return encode_packet(
+        MSG_INFO,
+        INFO.pack(
+            PROTOCOL_VERSION,
+            major,
+            minor,
+            patch,
+            channels,
+            resolution_bits,
+            rate_to_mhz(rate_hz),
+            int(streaming),
+        ),
+    )
 
 
 def encode_ack(cmd: int) -> bytes:
@@ -155,8 +175,9 @@ def parse_info(payload: bytes) -> InfoPayload:
     if len(payload) < INFO.size:
         raise ValueError(f"INFO payload of {len(payload)} bytes, expected {INFO.size}")
     proto, major, minor, patch, channels, bits, rate_mhz, streaming = INFO.unpack_from(payload)
-    return InfoPayload(proto, f"{major}.{minor}.{patch}", channels, bits, rate_mhz / 1000.0,
-                       bool(streaming))
+    return InfoPayload(
+        proto, f"{major}.{minor}.{patch}", channels, bits, rate_mhz / 1000.0, bool(streaming)
+    )
 
 
 class FrameDecoder:
@@ -170,8 +191,13 @@ class FrameDecoder:
     stream is split into ``feed`` calls.
     """
 
-    def __init__(self, max_payload: int = MAX_PAYLOAD, max_messages: int = MAX_QUEUED_MESSAGES, *,
-                 any_type: bool = False) -> None:
+    def __init__(
+        self,
+        max_payload: int = MAX_PAYLOAD,
+        max_messages: int = MAX_QUEUED_MESSAGES,
+        *,
+        any_type: bool = False,
+    ) -> None:
         self.max_payload = max_payload
         #: board side: a packet of a type this codec does not know is still a packet, so the
         #: board can refuse it (NAK "unknown command") as the firmware does
@@ -213,8 +239,10 @@ class FrameDecoder:
                 break
             type_ = buf[i + 2]
             length = buf[i + 3]
-            if (type_ not in _TYPES and not self.any_type) or length > self.max_payload or (
-                type_ == MSG_DATA and (length < DATA_HEAD.size or length % 2)
+            if (
+                (type_ not in _TYPES and not self.any_type)
+                or length > self.max_payload
+                or (type_ == MSG_DATA and (length < DATA_HEAD.size or length % 2))
             ):
                 self._skip(1)  # a false sync: the real one, if any, comes later
                 pos = i + 1
@@ -223,7 +251,7 @@ class FrameDecoder:
             if n < end:
                 break
             crc = buf[end - 2] | (buf[end - 1] << 8)
-            if crc16(memoryview(buf)[i + 2:end - 2]) != crc:
+            if crc16(memoryview(buf)[i + 2 : end - 2]) != crc:
                 self.crc_errors += 1
                 self._skip(1)
                 pos = i + 1
@@ -240,7 +268,7 @@ class FrameDecoder:
             else:
                 if len(self.messages) == self.messages.maxlen:
                     self.messages_dropped += 1
-                self.messages.append(Message(type_, bytes(buf[start:start + length])))
+                self.messages.append(Message(type_, bytes(buf[start : start + length])))
             pos = end
         if pos:
             del buf[:pos]

@@ -24,8 +24,12 @@ OPERATING_MODE_VELOCITY = 1
 OPERATING_MODE_POSITION = 3
 OPERATING_MODE_EXTENDED_POSITION = 4
 OPERATING_MODE_PWM = 16
-OPERATING_MODES = (OPERATING_MODE_VELOCITY, OPERATING_MODE_POSITION,
-                   OPERATING_MODE_EXTENDED_POSITION, OPERATING_MODE_PWM)
+OPERATING_MODES = (
+    OPERATING_MODE_VELOCITY,
+    OPERATING_MODE_POSITION,
+    OPERATING_MODE_EXTENDED_POSITION,
+    OPERATING_MODE_PWM,
+)
 
 
 @dataclass(frozen=True)
@@ -59,7 +63,14 @@ MODEL_NUMBER = Register("Model Number", 0, 2, default=MODEL_NUMBER_XL430_W250)
 MODEL_INFORMATION = Register("Model Information", 2, 4)
 FIRMWARE_VERSION = Register("Firmware Version", 6, 1, default=46)
 ID = Register("ID", 7, 1, writable=True, default=1)
-BAUD_RATE = Register("Baud Rate", 8, 1, writable=True, default=1, unit="0:9600 1:57600 2:115200 3:1M 4:2M 5:3M 6:4M 7:4.5M")
+BAUD_RATE = Register(
+    "Baud Rate",
+    8,
+    1,
+    writable=True,
+    default=1,
+    unit="0:9600 1:57600 2:115200 3:1M 4:2M 5:3M 6:4M 7:4.5M",
+)
 RETURN_DELAY_TIME = Register("Return Delay Time", 9, 1, writable=True, default=250, unit="2 us")
 DRIVE_MODE = Register("Drive Mode", 10, 1, writable=True)
 OPERATING_MODE = Register("Operating Mode", 11, 1, writable=True, default=OPERATING_MODE_POSITION)
@@ -69,7 +80,9 @@ MAX_VOLTAGE_LIMIT = Register("Max Voltage Limit", 32, 2, writable=True, default=
 MIN_VOLTAGE_LIMIT = Register("Min Voltage Limit", 34, 2, writable=True, default=60, unit="0.1 V")
 PWM_LIMIT = Register("PWM Limit", 36, 2, writable=True, default=PWM_FULL_SCALE, unit="1/885")
 VELOCITY_LIMIT = Register("Velocity Limit", 44, 4, writable=True, default=265, unit="0.229 rpm")
-MAX_POSITION_LIMIT = Register("Max Position Limit", 48, 4, writable=True, default=4095, unit="pulse")
+MAX_POSITION_LIMIT = Register(
+    "Max Position Limit", 48, 4, writable=True, default=4095, unit="pulse"
+)
 MIN_POSITION_LIMIT = Register("Min Position Limit", 52, 4, writable=True, default=0, unit="pulse")
 SHUTDOWN = Register("Shutdown", 63, 1, writable=True, default=0b0011_0100, unit="error bits")
 TORQUE_ENABLE = Register("Torque Enable", 64, 1, writable=True)
@@ -77,7 +90,9 @@ LED = Register("LED", 65, 1, writable=True)
 STATUS_RETURN_LEVEL = Register("Status Return Level", 68, 1, writable=True, default=2)
 HARDWARE_ERROR_STATUS = Register("Hardware Error Status", 70, 1, unit="error bits")
 BUS_WATCHDOG = Register("Bus Watchdog", 98, 1, signed=True, writable=True, unit="20 ms")
-GOAL_PWM = Register("Goal PWM", 100, 2, signed=True, writable=True, default=PWM_FULL_SCALE, unit="1/885")
+GOAL_PWM = Register(
+    "Goal PWM", 100, 2, signed=True, writable=True, default=PWM_FULL_SCALE, unit="1/885"
+)
 GOAL_POSITION = Register("Goal Position", 116, 4, signed=True, writable=True, unit="pulse")
 PRESENT_PWM = Register("Present PWM", 124, 2, signed=True, unit="1/885")
 PRESENT_LOAD = Register("Present Load", 126, 2, signed=True, unit="0.1 %")
@@ -87,12 +102,36 @@ PRESENT_INPUT_VOLTAGE = Register("Present Input Voltage", 144, 2, unit="0.1 V")
 PRESENT_TEMPERATURE = Register("Present Temperature", 146, 1, unit="1 deg C")
 
 REGISTERS: tuple[Register, ...] = (
-    MODEL_NUMBER, MODEL_INFORMATION, FIRMWARE_VERSION, ID, BAUD_RATE, RETURN_DELAY_TIME,
-    DRIVE_MODE, OPERATING_MODE, PROTOCOL_TYPE, TEMPERATURE_LIMIT, MAX_VOLTAGE_LIMIT,
-    MIN_VOLTAGE_LIMIT, PWM_LIMIT, VELOCITY_LIMIT, MAX_POSITION_LIMIT, MIN_POSITION_LIMIT,
-    SHUTDOWN, TORQUE_ENABLE, LED, STATUS_RETURN_LEVEL, HARDWARE_ERROR_STATUS, BUS_WATCHDOG,
-    GOAL_PWM, GOAL_POSITION, PRESENT_PWM, PRESENT_LOAD, PRESENT_VELOCITY, PRESENT_POSITION,
-    PRESENT_INPUT_VOLTAGE, PRESENT_TEMPERATURE,
+    MODEL_NUMBER,
+    MODEL_INFORMATION,
+    FIRMWARE_VERSION,
+    ID,
+    BAUD_RATE,
+    RETURN_DELAY_TIME,
+    DRIVE_MODE,
+    OPERATING_MODE,
+    PROTOCOL_TYPE,
+    TEMPERATURE_LIMIT,
+    MAX_VOLTAGE_LIMIT,
+    MIN_VOLTAGE_LIMIT,
+    PWM_LIMIT,
+    VELOCITY_LIMIT,
+    MAX_POSITION_LIMIT,
+    MIN_POSITION_LIMIT,
+    SHUTDOWN,
+    TORQUE_ENABLE,
+    LED,
+    STATUS_RETURN_LEVEL,
+    HARDWARE_ERROR_STATUS,
+    BUS_WATCHDOG,
+    GOAL_PWM,
+    GOAL_POSITION,
+    PRESENT_PWM,
+    PRESENT_LOAD,
+    PRESENT_VELOCITY,
+    PRESENT_POSITION,
+    PRESENT_INPUT_VOLTAGE,
+    PRESENT_TEMPERATURE,
 )
 BY_ADDRESS: dict[int, Register] = {r.address: r for r in REGISTERS}
 
@@ -134,8 +173,16 @@ STATUS_ERRORS = {
 }
 
 #: Baud Rate register value -> bit/s
-BAUD_RATES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
-              6: 4_000_000, 7: 4_500_000}
+BAUD_RATES = {
+    0: 9600,
+    1: 57600,
+    2: 115200,
+    3: 1_000_000,
+    4: 2_000_000,
+    5: 3_000_000,
+    6: 4_000_000,
+    7: 4_500_000,
+}
 
 
 def hardware_error_names(bits: int) -> list[str]:

@@ -102,8 +102,9 @@ def _port_handler_class():
             # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
             # the module set that global to (the tests do, for their bare-SDK calls)
             self.packet_start_time = self.getCurrentTime()
-            self.packet_timeout = max((self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0,
-                                      self.min_packet_timeout_ms)
+            self.packet_timeout = max(
+                (self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0, self.min_packet_timeout_ms
+            )
 
         def setPacketTimeoutMillis(self, msec):
             super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
@@ -166,8 +167,11 @@ assert EP_BUS_WATCHDOG * reg.BUS_WATCHDOG_S_PER_UNIT <= 0.1
 #: the signals that end an EP (and a session) the way SIGTERM does: torque off, the grasp in
 #: flight not written, exit 128 + the signal. SIGHUP is a dropped SSH session, SIGQUIT is
 #: Ctrl-backslash, SIGUSR1/2 are what some process supervisors and job schedulers send.
-STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2")
-                     if hasattr(signal, n))
+STOP_SIGNALS = tuple(
+    getattr(signal, n)
+    for n in ("SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2")
+    if hasattr(signal, n)
+)
 
 
 class Terminated(SystemExit):
@@ -257,10 +261,18 @@ class ServoBus:
         """From the ``[servos]`` section (a whole RigConfig is accepted too)."""
         cfg = getattr(cfg, "servos", cfg)
         if cfg.port is None:
-            raise ConfigError("no servo port configured (servos.port)",
-                              hint='set port = "/dev/ttyUSB0" under [servos] in haptic.toml, or use --virtual')
-        return cls(cfg.port, baudrate=cfg.baudrate, ids=cfg.ids, pwm_limit=cfg.pwm_limit,
-                   retries=cfg.retries, zero_deg=(cfg.left_zero_deg, cfg.right_zero_deg))
+            raise ConfigError(
+                "no servo port configured (servos.port)",
+                hint='set port = "/dev/ttyUSB0" under [servos] in haptic.toml, or use --virtual',
+            )
+        return cls(
+            cfg.port,
+            baudrate=cfg.baudrate,
+            ids=cfg.ids,
+            pwm_limit=cfg.pwm_limit,
+            retries=cfg.retries,
+            zero_deg=(cfg.left_zero_deg, cfg.right_zero_deg),
+        )
 
     @property
     def where(self) -> str:
@@ -274,14 +286,21 @@ class ServoBus:
 
         if self._port is not None:
             return self.infos
-        self.virtual = self._virtual_arg if self._virtual_arg is not None else is_pseudo_terminal(self.port_name)
+        self.virtual = (
+            self._virtual_arg
+            if self._virtual_arg is not None
+            else is_pseudo_terminal(self.port_name)
+        )
         port = _port_handler_class()(self.port_name)
         floor = self.min_packet_timeout_ms
-        port.min_packet_timeout_ms = float(floor if floor is not None else
-                                           VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0)
+        port.min_packet_timeout_ms = float(
+            floor if floor is not None else VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0
+        )
         if port.getCFlagBaud(self.baudrate) <= 0:
-            raise ConfigError(f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
-                              hint="use 57600, 115200, 1000000, 2000000, 3000000 or 4000000")
+            raise ConfigError(
+                f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
+                hint="use 57600, 115200, 1000000, 2000000, 3000000 or 4000000",
+            )
         try:
             port.setBaudRate(self.baudrate)  # opens the port
         except Exception as exc:  # serial.SerialException, OSError
@@ -306,25 +325,34 @@ class ServoBus:
         text = str(exc)
         if code == errno.EACCES or "Permission denied" in text:
             return ServoCommunicationError(
-                f"permission denied opening {self.port_name}", port=self.port_name,
-                hint="add yourself to the dialout group: sudo usermod -aG dialout $USER, then log out and in")
+                f"permission denied opening {self.port_name}",
+                port=self.port_name,
+                hint="add yourself to the dialout group: sudo usermod -aG dialout $USER, then log out and in",
+            )
         if code == errno.ENOENT or "No such file" in text:
             return ServoCommunicationError(
-                f"no serial port {self.port_name}", port=self.port_name,
-                hint="is the U2D2 plugged in? ls /dev/ttyUSB* /dev/serial/by-id/, then set servos.port")
+                f"no serial port {self.port_name}",
+                port=self.port_name,
+                hint="is the U2D2 plugged in? ls /dev/ttyUSB* /dev/serial/by-id/, then set servos.port",
+            )
         if code == errno.EBUSY or "busy" in text.lower():
-            return ServoCommunicationError(f"{self.port_name} is in use by another program", port=self.port_name,
-                                           hint="close Dynamixel Wizard or any other program using it")
+            return ServoCommunicationError(
+                f"{self.port_name} is in use by another program",
+                port=self.port_name,
+                hint="close Dynamixel Wizard or any other program using it",
+            )
         return ServoCommunicationError(f"cannot open {self.port_name}: {text}", port=self.port_name)
 
     def _check_latency_timer(self) -> None:
         ms = self.latency_timer_ms()
         if ms is not None and ms > 1:
             tty = self._tty_name()
-            msg = (f"{self.port_name}: the USB-serial latency timer is {ms} ms, which caps the servo loop "
-                   f"at about {1000 / (2 * ms):.0f} Hz; set it to 1 ms: "
-                   f"echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/latency_timer "
-                   "(or install the udev rule in firmware_notes/servo_setup.md)")
+            msg = (
+                f"{self.port_name}: the USB-serial latency timer is {ms} ms, which caps the servo loop "
+                f"at about {1000 / (2 * ms):.0f} Hz; set it to 1 ms: "
+                f"echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/latency_timer "
+                "(or install the udev rule in firmware_notes/servo_setup.md)"
+            )
             self.warnings.append(msg)
             warnings.warn(LatencyTimerWarning(msg), stacklevel=3)
 
@@ -344,8 +372,11 @@ class ServoBus:
         if model != reg.MODEL_NUMBER_XL430_W250:
             raise ServoError(
                 f"servo {servo_id} on {self.port_name} is model number {model}, not an XL430-W250 "
-                f"({reg.MODEL_NUMBER_XL430_W250})", port=self.port_name, servo_id=servo_id,
-                hint="check servos.left_id / right_id: another Dynamixel answers on that id")
+                f"({reg.MODEL_NUMBER_XL430_W250})",
+                port=self.port_name,
+                servo_id=servo_id,
+                hint="check servos.left_id / right_id: another Dynamixel answers on that id",
+            )
         volts = self.read_register(servo_id, reg.PRESENT_INPUT_VOLTAGE) * reg.VOLT_PER_UNIT
         temp = float(self.read_register(servo_id, reg.PRESENT_TEMPERATURE))
         hw = self.read_register(servo_id, reg.HARDWARE_ERROR_STATUS)
@@ -386,8 +417,11 @@ class ServoBus:
 
     def _require_open(self) -> None:
         if self._port is None:
-            raise ServoError(f"servo bus on {self.port_name} is not open", port=self.port_name,
-                             hint="call open() or use the bus as a context manager")
+            raise ServoError(
+                f"servo bus on {self.port_name} is not open",
+                port=self.port_name,
+                hint="call open() or use the bus as a context manager",
+            )
 
     # -- transactions ----------------------------------------------------------------------
     def _count_failure(self, result: int) -> None:
@@ -400,16 +434,28 @@ class ServoBus:
         who = f"servo {servo_id}" if servo_id is not None else "the servos"
         if self.virtual and result not in (COMM_TX_FAIL, COMM_PORT_BUSY):
             # no servo, cable or supply to check: a program answers, and it did not in time
-            floor = self._port.min_packet_timeout_ms if self._port is not None else VIRTUAL_PACKET_TIMEOUT_MS
-            what_went = "corrupt replies from" if result == COMM_RX_CORRUPT else "no reply in time from"
+            floor = (
+                self._port.min_packet_timeout_ms
+                if self._port is not None
+                else VIRTUAL_PACKET_TIMEOUT_MS
+            )
+            what_went = (
+                "corrupt replies from" if result == COMM_RX_CORRUPT else "no reply in time from"
+            )
             vwho = f"virtual servo {servo_id}" if servo_id is not None else "the virtual servos"
-            msg = (f"{what_went} {vwho} on {self.port_name} (the virtual rig's pseudo-terminal; "
-                   f"{self.retries + 1} tries of {floor:g} ms at least, {what})")
-            hint = ("the machine is probably overloaded, or the virtual rig has stopped: retry when it is "
-                    "less busy, raise servos.retries, or check that 'haptic rig virtual' still runs")
+            msg = (
+                f"{what_went} {vwho} on {self.port_name} (the virtual rig's pseudo-terminal; "
+                f"{self.retries + 1} tries of {floor:g} ms at least, {what})"
+            )
+            hint = (
+                "the machine is probably overloaded, or the virtual rig has stopped: retry when it is "
+                "less busy, raise servos.retries, or check that 'haptic rig virtual' still runs"
+            )
             return ServoCommunicationError(msg, port=self.port_name, servo_id=servo_id, hint=hint)
         if result == COMM_RX_CORRUPT:
-            msg = f"corrupt replies from {who} on {self.port_name} ({what}, {self.retries + 1} tries)"
+            msg = (
+                f"corrupt replies from {who} on {self.port_name} ({what}, {self.retries + 1} tries)"
+            )
             hint = f"check the wiring and the baud rate ({self.baudrate})"
         elif result in (COMM_TX_FAIL, COMM_PORT_BUSY):
             msg = f"cannot send to {who} on {self.port_name} ({what})"
@@ -425,8 +471,15 @@ class ServoBus:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
-                log.info("%s: %s to servo %d failed (result %d), retry %d of %d", self.port_name, what,
-                         servo_id, result, attempt, self.retries)
+                log.info(
+                    "%s: %s to servo %d failed (result %d), retry %d of %d",
+                    self.port_name,
+                    what,
+                    servo_id,
+                    result,
+                    attempt,
+                    self.retries,
+                )
             self.stats.transactions += 1
             value, result, error = do()
             if result == COMM_SUCCESS:
@@ -438,7 +491,9 @@ class ServoBus:
                 if code:
                     raise ServoError(
                         f"servo {servo_id} on {self.port_name} refused {what}: {reg.status_error_name(error)}",
-                        port=self.port_name, servo_id=servo_id)
+                        port=self.port_name,
+                        servo_id=servo_id,
+                    )
                 return value, error
             if result == COMM_PORT_BUSY:
                 self._port.is_using = False
@@ -450,7 +505,9 @@ class ServoBus:
         self._require_open()
         ph, port = self._ph, self._port
         fn = {1: ph.read1ByteTxRx, 2: ph.read2ByteTxRx, 4: ph.read4ByteTxRx}[r.size]
-        value, _ = self._transact(servo_id, f"READ {r.name} ({r.address})", lambda: fn(port, servo_id, r.address))
+        value, _ = self._transact(
+            servo_id, f"READ {r.name} ({r.address})", lambda: fn(port, servo_id, r.address)
+        )
         return r.decode(value)
 
     def write_register(self, servo_id: int, r: reg.Register, value: int) -> None:
@@ -569,8 +626,13 @@ class ServoBus:
                 self._gsw.changeParam(i, [0, 0])
             self._gsw.txPacket()
             port.is_using = False
-            self._ph.syncWriteTxOnly(port, reg.TORQUE_ENABLE.address, 1,
-                                     [b for i in self.ids for b in (i, 0)], 2 * len(self.ids))
+            self._ph.syncWriteTxOnly(
+                port,
+                reg.TORQUE_ENABLE.address,
+                1,
+                [b for i in self.ids for b in (i, 0)],
+                2 * len(self.ids),
+            )
         except Exception:
             pass
         ok = True
@@ -598,8 +660,13 @@ class ServoBus:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
-                log.info("%s: SYNC WRITE Goal PWM failed (result %d), retry %d of %d", self.port_name, result,
-                         attempt, self.retries)
+                log.info(
+                    "%s: SYNC WRITE Goal PWM failed (result %d), retry %d of %d",
+                    self.port_name,
+                    result,
+                    attempt,
+                    self.retries,
+                )
             self.stats.transactions += 1
             result = gsw.txPacket()
             if result == COMM_SUCCESS:
@@ -618,8 +685,13 @@ class ServoBus:
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
-                log.info("%s: SYNC READ failed (result %d), retry %d of %d", self.port_name, result, attempt,
-                         self.retries)
+                log.info(
+                    "%s: SYNC READ failed (result %d), retry %d of %d",
+                    self.port_name,
+                    result,
+                    attempt,
+                    self.retries,
+                )
             self.stats.transactions += 1
             t0 = time.monotonic()
             result = gsr.txPacket()
@@ -635,7 +707,9 @@ class ServoBus:
             self._count_failure(result)
         else:
             # the SDK reads the replies in order and leaves the failed one's data empty
-            missing = next((i for i in self.ids if len(gsr.data_dict.get(i) or ()) < reg.SAMPLE_LENGTH), None)
+            missing = next(
+                (i for i in self.ids if len(gsr.data_dict.get(i) or ()) < reg.SAMPLE_LENGTH), None
+            )
             raise self._comm_error(missing, "SYNC READ Present PWM..Position", result)
         # one unpack per servo of the 12 bytes Present PWM, Load, Velocity, Position (signed);
         # plain floats then four small arrays: a third of the time of one (2, 4) array's maths
@@ -664,7 +738,11 @@ class ServoBus:
         and the bits.
         """
         self._require_open()
-        bad = [(i, bits) for i in self.ids if (bits := self.read_register(i, reg.HARDWARE_ERROR_STATUS))]
+        bad = [
+            (i, bits)
+            for i in self.ids
+            if (bits := self.read_register(i, reg.HARDWARE_ERROR_STATUS))
+        ]
         if not bad:
             tripped = self.watchdog_tripped()
             if tripped:
@@ -675,9 +753,11 @@ class ServoBus:
                 ms = EP_BUS_WATCHDOG * reg.BUS_WATCHDOG_S_PER_UNIT * 1e3
                 raise ServoWatchdogError(
                     f"servo {tripped[0]} on {self.port_name} stopped itself: its Bus Watchdog saw no "
-                    f"instruction for more than {ms:.0f} ms; torque is off", port=self.port_name,
+                    f"instruction for more than {ms:.0f} ms; torque is off",
+                    port=self.port_name,
                     servo_id=tripped[0],
-                    hint="the computer stalled or the bus dropped out; close other heavy programs and record again")
+                    hint="the computer stalled or the bus dropped out; close other heavy programs and record again",
+                )
             return
         self.stats.hardware_errors += len(bad)
         self._safe_stop()
@@ -691,11 +771,17 @@ class ServoBus:
             reg.HW_OVERHEATING: "let the servo cool down",
             reg.HW_INPUT_VOLTAGE: "check the supply voltage (XL430-W250: 6.5 to 12 V)",
         }.get(bits & -bits, "check the servo, its wiring and its supply")
-        others = "".join(f"; servo {i}: {', '.join(reg.hardware_error_names(b))}" for i, b in bad[1:])
+        others = "".join(
+            f"; servo {i}: {', '.join(reg.hardware_error_names(b))}" for i, b in bad[1:]
+        )
         raise ServoHardwareError(
             f"servo {servo_id} on {self.port_name} reported a hardware error: {names} (0x{bits:02x}){others}; "
-            "torque is off and the servo was rebooted", status=bits, port=self.port_name, servo_id=servo_id,
-            hint=hint)
+            "torque is off and the servo was rebooted",
+            status=bits,
+            port=self.port_name,
+            servo_id=servo_id,
+            hint=hint,
+        )
 
     def _reboot(self, servo_id: int) -> None:
         ph, port = self._ph, self._port
@@ -716,4 +802,7 @@ class ServoBus:
             if time.monotonic() > deadline:
                 raise ServoCommunicationError(
                     f"servo {servo_id} on {self.port_name} did not come back after REBOOT",
-                    port=self.port_name, servo_id=servo_id, hint="power-cycle the servos")
+                    port=self.port_name,
+                    servo_id=servo_id,
+                    hint="power-cycle the servos",
+                )

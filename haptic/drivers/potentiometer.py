@@ -81,10 +81,18 @@ class PotentiometerBoard:
     :class:`~haptic.errors.AdcError` naming the port.
     """
 
-    def __init__(self, port: str, *, baudrate: int = 115200,
-                 calibration: tuple[ChannelCalibration, ChannelCalibration] = (
-                     ChannelCalibration(), ChannelCalibration()),
-                 rate_hz: float = 200.0, timeout_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        port: str,
+        *,
+        baudrate: int = 115200,
+        calibration: tuple[ChannelCalibration, ChannelCalibration] = (
+            ChannelCalibration(),
+            ChannelCalibration(),
+        ),
+        rate_hz: float = 200.0,
+        timeout_s: float = 1.0,
+    ) -> None:
         self.port = port
         self.baudrate = baudrate
         self.calibration = tuple(calibration)
@@ -106,10 +114,17 @@ class PotentiometerBoard:
     @classmethod
     def from_config(cls, cfg: AdcConfig) -> PotentiometerBoard:
         if cfg.port is None:
-            raise ConfigError("adc.port is not set: the rig description names no ADC board",
-                              hint='add port = "/dev/ttyACM0" under [adc] in haptic.toml, or use --virtual')
-        return cls(cfg.port, baudrate=cfg.baudrate, calibration=(cfg.left, cfg.right),
-                   rate_hz=cfg.rate_hz, timeout_s=cfg.timeout_s)
+            raise ConfigError(
+                "adc.port is not set: the rig description names no ADC board",
+                hint='add port = "/dev/ttyACM0" under [adc] in haptic.toml, or use --virtual',
+            )
+        return cls(
+            cfg.port,
+            baudrate=cfg.baudrate,
+            calibration=(cfg.left, cfg.right),
+            rate_hz=cfg.rate_hz,
+            timeout_s=cfg.timeout_s,
+        )
 
     @property
     def where(self) -> str:
@@ -125,11 +140,15 @@ class PotentiometerBoard:
         try:
             # a path or any pyserial URL: spy:// hexdumps the traffic, socket:// and rfc2217://
             # reach a board on another host, loop:// talks to itself
-            self._ser = serial.serial_for_url(self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s)
+            self._ser = serial.serial_for_url(
+                self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s
+            )
         except serial.SerialException as exc:
             raise self._open_error(exc) from None
         except (OSError, ValueError) as exc:
-            raise AdcError(f"cannot open the ADC board port {self.port}: {exc}", port=self.port) from None
+            raise AdcError(
+                f"cannot open the ADC board port {self.port}: {exc}", port=self.port
+            ) from None
         try:
             self._ser.reset_input_buffer()
             # A previous session may have died with the board streaming: quiet it first so
@@ -139,18 +158,29 @@ class PotentiometerBoard:
             try:
                 info = proto.parse_info(msg.payload)
             except ValueError as exc:
-                raise AdcError(f"the ADC board on {self.port} sent a malformed INFO reply: {exc}",
-                               port=self.port, hint="update the board firmware (firmware_notes/adc_firmware)") from None
+                raise AdcError(
+                    f"the ADC board on {self.port} sent a malformed INFO reply: {exc}",
+                    port=self.port,
+                    hint="update the board firmware (firmware_notes/adc_firmware)",
+                ) from None
             if info.protocol_version != proto.PROTOCOL_VERSION:
-                raise AdcError(f"the ADC board on {self.port} speaks protocol {info.protocol_version}, "
-                               f"this driver {proto.PROTOCOL_VERSION}", port=self.port,
-                               hint="flash firmware_notes/adc_firmware/adc_firmware.ino")
+                raise AdcError(
+                    f"the ADC board on {self.port} speaks protocol {info.protocol_version}, "
+                    f"this driver {proto.PROTOCOL_VERSION}",
+                    port=self.port,
+                    hint="flash firmware_notes/adc_firmware/adc_firmware.ino",
+                )
             if info.channels < N_JOINTS:
-                raise AdcError(f"the ADC board on {self.port} has {info.channels} channel(s), "
-                               f"the gripper needs {N_JOINTS}", port=self.port,
-                               hint="check the firmware's NUM_CHANNELS")
+                raise AdcError(
+                    f"the ADC board on {self.port} has {info.channels} channel(s), "
+                    f"the gripper needs {N_JOINTS}",
+                    port=self.port,
+                    hint="check the firmware's NUM_CHANNELS",
+                )
             self._full_scale = (1 << info.resolution_bits) - 1
-            self.info = BoardInfo(info.firmware_version, info.channels, info.resolution_bits, info.rate_hz)
+            self.info = BoardInfo(
+                info.firmware_version, info.channels, info.resolution_bits, info.rate_hz
+            )
             self.streaming = False
             self._pending.clear()
             return self.info
@@ -163,16 +193,24 @@ class PotentiometerBoard:
         if rate_hz is not None:
             self.rate_hz = rate_hz
         self._require_open()
-        self._command(proto.CMD_SET_RATE, proto.MSG_ACK, f"set the rate to {self.rate_hz:g} Hz",
-                      rate_hz=self.rate_hz)
+        self._command(
+            proto.CMD_SET_RATE,
+            proto.MSG_ACK,
+            f"set the rate to {self.rate_hz:g} Hz",
+            rate_hz=self.rate_hz,
+        )
         self._last_seq = self._last_t = None
         self._seq_base = self._t_base = 0
         self._pending.clear()
         self._command(proto.CMD_START, proto.MSG_ACK, "start streaming")
         self.streaming = True
         if self.info is not None:
-            self.info = BoardInfo(self.info.firmware_version, self.info.channels,
-                                  self.info.resolution_bits, float(self.rate_hz))
+            self.info = BoardInfo(
+                self.info.firmware_version,
+                self.info.channels,
+                self.info.resolution_bits,
+                float(self.rate_hz),
+            )
 
     def stop(self) -> None:
         self._require_open()
@@ -215,7 +253,9 @@ class PotentiometerBoard:
         """
         if self._carry:
             out, self._carry = self._carry, []
-            return out + (self._samples(self._read_bytes(0, DRAIN_MAX_BYTES)) if self._ser is not None else [])
+            return out + (
+                self._samples(self._read_bytes(0, DRAIN_MAX_BYTES)) if self._ser is not None else []
+            )
         self._require_open()
         return self._samples(self._read_bytes(0, DRAIN_MAX_BYTES))
 
@@ -232,8 +272,10 @@ class PotentiometerBoard:
                 self._carry = out
                 raise AdcError(
                     f"the ADC board on {self.port} stopped streaming: no valid frame for {float(timeout_s)!r} s "
-                    f"({self._stats_text()})", port=self.port,
-                    hint="check the USB cable and the board's power; reset the board if it hung")
+                    f"({self._stats_text()})",
+                    port=self.port,
+                    hint="check the USB cable and the board's power; reset the board if it hung",
+                )
             try:
                 got = self._samples(self._read_bytes(left))
             except AdcError:
@@ -305,8 +347,10 @@ class PotentiometerBoard:
 
     def _stats_text(self) -> str:
         s = self.stats
-        return (f"{s.frames} frames, {s.dropped} dropped, {s.crc_errors} CRC errors, "
-                f"{s.garbage_bytes} garbage bytes")
+        return (
+            f"{s.frames} frames, {s.dropped} dropped, {s.crc_errors} CRC errors, "
+            f"{s.garbage_bytes} garbage bytes"
+        )
 
     def _read_bytes(self, timeout_s: float, max_bytes: int = 65536) -> bytes:
         """What is waiting (at most ``max_bytes``), or what arrives within ``timeout_s``
@@ -326,29 +370,42 @@ class PotentiometerBoard:
             return data
         except serial.SerialException as exc:
             self._close_port()
-            raise AdcError(f"the ADC board on {self.port} disconnected: {exc}", port=self.port,
-                           hint="check the USB cable; the board re-enumerates, so reopen the port") from None
+            raise AdcError(
+                f"the ADC board on {self.port} disconnected: {exc}",
+                port=self.port,
+                hint="check the USB cable; the board re-enumerates, so reopen the port",
+            ) from None
 
     def _write(self, data: bytes) -> None:
         assert self._ser is not None
         try:
             self._ser.write(data)
         except serial.SerialTimeoutException:
-            raise AdcError(f"writing to the ADC board on {self.port} timed out", port=self.port,
-                           hint="check the USB cable and that the firmware is flashed") from None
+            raise AdcError(
+                f"writing to the ADC board on {self.port} timed out",
+                port=self.port,
+                hint="check the USB cable and that the firmware is flashed",
+            ) from None
         except serial.SerialException as exc:
             self._close_port()
-            raise AdcError(f"the ADC board on {self.port} disconnected: {exc}", port=self.port,
-                           hint="check the USB cable") from None
+            raise AdcError(
+                f"the ADC board on {self.port} disconnected: {exc}",
+                port=self.port,
+                hint="check the USB cable",
+            ) from None
 
-    def _command(self, cmd: int, reply: int, what: str, rate_hz: float | None = None) -> proto.Message:
+    def _command(
+        self, cmd: int, reply: int, what: str, rate_hz: float | None = None
+    ) -> proto.Message:
         """Send ``cmd`` and wait for its reply; data frames arriving meanwhile are kept."""
         packet = proto.encode_command(cmd, rate_hz)
         msgs = self._decoder.messages
         start = time.monotonic()
         deadline = start + self.timeout_s
         # Popped from the end: the first send now, a resend part-way through the timeout.
-        resend_at = [start + self.timeout_s * k / _CMD_RETRIES for k in reversed(range(_CMD_RETRIES))]
+        resend_at = [
+            start + self.timeout_s * k / _CMD_RETRIES for k in reversed(range(_CMD_RETRIES))
+        ]
         while True:
             now = time.monotonic()
             if resend_at and now >= resend_at[-1]:
@@ -361,9 +418,12 @@ class PotentiometerBoard:
                     if refused == cmd:
                         raise AdcError(
                             f"the ADC board on {self.port} refused to {what}: "
-                            f"{proto.ERROR_NAMES.get(code, f'error {code}')}", port=self.port,
+                            f"{proto.ERROR_NAMES.get(code, f'error {code}')}",
+                            port=self.port,
                             hint="check adc.rate_hz in haptic.toml against the firmware's limits"
-                            if code == proto.ERR_RATE_OUT_OF_RANGE else "update the board firmware")
+                            if code == proto.ERR_RATE_OUT_OF_RANGE
+                            else "update the board firmware",
+                        )
                 elif m.type == reply and (reply != proto.MSG_ACK or m.payload[:1] == bytes((cmd,))):
                     return m
             left = deadline - now
@@ -372,7 +432,8 @@ class PotentiometerBoard:
                 raise AdcError(
                     f"no reply from the ADC board on {self.port} within {float(self.timeout_s)!r} s"
                     f"{asked}: check the USB cable and that the firmware is flashed",
-                    port=self.port)
+                    port=self.port,
+                )
             wait = min(left, (resend_at[-1] - now) if resend_at else left)
             data = self._read_bytes(max(wait, 0.001))
             if data:
@@ -382,8 +443,11 @@ class PotentiometerBoard:
 
     def _require_open(self) -> None:
         if self._ser is None:
-            raise AdcError(f"the ADC board on {self.port} is not open", port=self.port,
-                           hint="call open() first (a programming error)")
+            raise AdcError(
+                f"the ADC board on {self.port} is not open",
+                port=self.port,
+                hint="call open() first (a programming error)",
+            )
 
     def _close_port(self) -> None:
         ser, self._ser = self._ser, None
@@ -399,12 +463,21 @@ class PotentiometerBoard:
     def _open_error(self, exc: serial.SerialException) -> AdcError:
         code = getattr(exc, "errno", None)
         if code in (errno.EACCES, errno.EPERM):
-            return AdcError(f"permission denied opening the ADC board port {self.port}", port=self.port,
-                            hint="add yourself to the dialout group: sudo usermod -aG dialout $USER, then log in again")
+            return AdcError(
+                f"permission denied opening the ADC board port {self.port}",
+                port=self.port,
+                hint="add yourself to the dialout group: sudo usermod -aG dialout $USER, then log in again",
+            )
         if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
-            return AdcError(f"no such port {self.port} for the ADC board", port=self.port,
-                            hint="plug the board in and check adc.port in haptic.toml (ls /dev/ttyACM* /dev/ttyUSB*)")
+            return AdcError(
+                f"no such port {self.port} for the ADC board",
+                port=self.port,
+                hint="plug the board in and check adc.port in haptic.toml (ls /dev/ttyACM* /dev/ttyUSB*)",
+            )
         if code == errno.EBUSY:
-            return AdcError(f"the ADC board port {self.port} is busy", port=self.port,
-                            hint="another program (Arduino serial monitor?) holds it; close it")
+            return AdcError(
+                f"the ADC board port {self.port} is busy",
+                port=self.port,
+                hint="another program (Arduino serial monitor?) holds it; close it",
+            )
         return AdcError(f"cannot open the ADC board port {self.port}: {exc}", port=self.port)

@@ -39,28 +39,89 @@ from .tekscan import RAW_SATURATED, Frame
 
 #: keys Tekscan writes in the header; a COMMENTS: block ends at the first line that starts
 #: with one of these (or with CALIBRATION...), since the block itself has no terminator
-KNOWN_KEYS = frozenset({
-    "DATA_TYPE", "VERSION", "HARDWARE", "MAP_VERSION", "HW_TYPE", "FILENAME", "SENSOR_TYPE",
-    "ROWS", "COLS", "ROW_SPACING", "COL_SPACING", "SENSEL_AREA", "NOISE_THRESHOLD",
-    "SECONDS_PER_FRAME", "MICRO_SECOND", "TIME", "SENSITIVITY", "MAP_INDEX", "SUBMAP",
-    "START_FRAME", "END_FRAME", "UNITS", "MIRROR_ROW", "MIRROR_COL", "SATURATION_PRESSURE",
-    "SCALE_FACTOR", "EXPONENT", "ASCII_DATA", "COMMENTS", "EQUILIBRATION", "BODY_WEIGHT",
-})
+KNOWN_KEYS = frozenset(
+    {
+        "DATA_TYPE",
+        "VERSION",
+        "HARDWARE",
+        "MAP_VERSION",
+        "HW_TYPE",
+        "FILENAME",
+        "SENSOR_TYPE",
+        "ROWS",
+        "COLS",
+        "ROW_SPACING",
+        "COL_SPACING",
+        "SENSEL_AREA",
+        "NOISE_THRESHOLD",
+        "SECONDS_PER_FRAME",
+        "MICRO_SECOND",
+        "TIME",
+        "SENSITIVITY",
+        "MAP_INDEX",
+        "SUBMAP",
+        "START_FRAME",
+        "END_FRAME",
+        "UNITS",
+        "MIRROR_ROW",
+        "MIRROR_COL",
+        "SATURATION_PRESSURE",
+        "SCALE_FACTOR",
+        "EXPONENT",
+        "ASCII_DATA",
+        "COMMENTS",
+        "EQUILIBRATION",
+        "BODY_WEIGHT",
+    }
+)
 
 _PRESSURE_TO_KPA = {
-    "raw": None, "kpa": 1.0, "mpa": 1000.0, "pa": 0.001, "psi": 6.894757293168361,
-    "mmhg": 0.13332236842105263, "bar": 100.0, "atm": 101.325, "kg/cm2": 98.0665,
-    "g/cm2": 0.0980665, "n/cm2": 10.0, "n/mm2": 1000.0, "n/m2": 0.001,
+    "raw": None,
+    "kpa": 1.0,
+    "mpa": 1000.0,
+    "pa": 0.001,
+    "psi": 6.894757293168361,
+    "mmhg": 0.13332236842105263,
+    "bar": 100.0,
+    "atm": 101.325,
+    "kg/cm2": 98.0665,
+    "g/cm2": 0.0980665,
+    "n/cm2": 10.0,
+    "n/mm2": 1000.0,
+    "n/m2": 0.001,
 }
 _PRESSURE_NAMES = {
-    "raw": "raw", "kpa": "kPa", "mpa": "MPa", "pa": "Pa", "psi": "psi", "mmhg": "mmHg",
-    "bar": "bar", "atm": "atm", "kg/cm2": "kg/cm2", "g/cm2": "g/cm2", "n/cm2": "N/cm2",
-    "n/mm2": "N/mm2", "n/m2": "N/m2",
+    "raw": "raw",
+    "kpa": "kPa",
+    "mpa": "MPa",
+    "pa": "Pa",
+    "psi": "psi",
+    "mmhg": "mmHg",
+    "bar": "bar",
+    "atm": "atm",
+    "kg/cm2": "kg/cm2",
+    "g/cm2": "g/cm2",
+    "n/cm2": "N/cm2",
+    "n/mm2": "N/mm2",
+    "n/m2": "N/m2",
 }
 _LENGTH_TO_MM = {
-    "mm": 1.0, "millimeter": 1.0, "millimeters": 1.0, "millimetre": 1.0, "millimetres": 1.0,
-    "cm": 10.0, "centimeter": 10.0, "centimeters": 10.0, "centimetre": 10.0, "centimetres": 10.0,
-    "in": 25.4, "inch": 25.4, "inches": 25.4, "m": 1000.0, "meter": 1000.0, "meters": 1000.0,
+    "mm": 1.0,
+    "millimeter": 1.0,
+    "millimeters": 1.0,
+    "millimetre": 1.0,
+    "millimetres": 1.0,
+    "cm": 10.0,
+    "centimeter": 10.0,
+    "centimeters": 10.0,
+    "centimetre": 10.0,
+    "centimetres": 10.0,
+    "in": 25.4,
+    "inch": 25.4,
+    "inches": 25.4,
+    "m": 1000.0,
+    "meter": 1000.0,
+    "meters": 1000.0,
 }
 _AREA_TO_MM2 = {"mm2": 1.0, "cm2": 100.0, "in2": 645.16, "sqin": 645.16, "m2": 1e6}
 
@@ -180,7 +241,9 @@ class TekscanAsciiReader:
         return line.strip()
 
     def _error(self, message: str, line: int | None = None, hint: str | None = None) -> FormatError:
-        return FormatError(message, path=self.path, line=self._lineno if line is None else line, hint=hint)
+        return FormatError(
+            message, path=self.path, line=self._lineno if line is None else line, hint=hint
+        )
 
     # -- header ---------------------------------------------------------------------------
 
@@ -191,9 +254,11 @@ class TekscanAsciiReader:
         while True:
             text = self._next_line()
             if text is None:
-                raise self._error("file ends inside the header: expected 'ASCII_DATA @@'",
-                                  line=max(self._lineno, 1),
-                                  hint="is this a Tekscan ASCII export (Save ASCII, frame data)?")
+                raise self._error(
+                    "file ends inside the header: expected 'ASCII_DATA @@'",
+                    line=max(self._lineno, 1),
+                    hint="is this a Tekscan ASCII export (Save ASCII, frame data)?",
+                )
             bare = text.rstrip(",").strip()  # a spreadsheet round-trip pads lines with commas
             if in_comments:
                 first = bare.split(None, 1)[0].rstrip(":") if bare else ""
@@ -212,42 +277,58 @@ class TekscanAsciiReader:
                 continue
             m = _KEY_RE.match(bare)
             if not m:
-                raise self._error(f"expected a 'KEY value' header line or 'ASCII_DATA @@', found {_clip(text)!r}")
+                raise self._error(
+                    f"expected a 'KEY value' header line or 'ASCII_DATA @@', found {_clip(text)!r}"
+                )
             key, value = m.group(1), (m.group(3) or "").strip()
             if key == "Frame":
-                raise self._error("found a frame before 'ASCII_DATA @@' ended the header",
-                                  hint="the export lacks its 'ASCII_DATA @@' line")
+                raise self._error(
+                    "found a frame before 'ASCII_DATA @@' ended the header",
+                    hint="the export lacks its 'ASCII_DATA @@' line",
+                )
             if key == "ASCII_DATA":
                 if value != "@@":
                     raise self._error(f"expected 'ASCII_DATA @@', found {_clip(text)!r}")
                 return self._build_header(entries, comments, self._lineno)
             entries.append(HeaderEntry(key, value, self._lineno))
 
-    def _build_header(self, entries: list[HeaderEntry], comments: list[str], data_line: int) -> AsciiHeader:
+    def _build_header(
+        self, entries: list[HeaderEntry], comments: list[str], data_line: int
+    ) -> AsciiHeader:
         by_key: dict[str, HeaderEntry] = {}
         for e in entries:
             prev = by_key.get(e.key)
             if prev is not None and prev.value != e.value and e.key in _PARSED_KEYS:
-                raise self._error(f"{e.key} given twice ({prev.value!r} on line {prev.line}, {e.value!r} here)",
-                                  line=e.line)
+                raise self._error(
+                    f"{e.key} given twice ({prev.value!r} on line {prev.line}, {e.value!r} here)",
+                    line=e.line,
+                )
             by_key.setdefault(e.key, e)
 
         def need_int(key: str, lo: int, hi: int) -> int:
             e = by_key.get(key)
             if e is None:
-                raise self._error(f"header has no {key} line (needed to read the frames)", line=data_line)
+                raise self._error(
+                    f"header has no {key} line (needed to read the frames)", line=data_line
+                )
             return self._int(e, lo, hi)
 
         rows, cols = need_int("ROWS", 1, 4096), need_int("COLS", 1, 4096)
         start = self._int(by_key["START_FRAME"], 0, 2**31) if "START_FRAME" in by_key else None
         end = self._int(by_key["END_FRAME"], 0, 2**31) if "END_FRAME" in by_key else None
         if start is not None and end is not None and end < start:
-            raise self._error(f"END_FRAME {end} is before START_FRAME {start}", line=by_key["END_FRAME"].line)
+            raise self._error(
+                f"END_FRAME {end} is before START_FRAME {start}", line=by_key["END_FRAME"].line
+            )
         spf = None
         if "SECONDS_PER_FRAME" in by_key:
-            spf = self._quantity(by_key["SECONDS_PER_FRAME"], {"": 1.0, "s": 1.0, "sec": 1.0, "seconds": 1.0})
+            spf = self._quantity(
+                by_key["SECONDS_PER_FRAME"], {"": 1.0, "s": 1.0, "sec": 1.0, "seconds": 1.0}
+            )
             if not spf > 0:
-                raise self._error("SECONDS_PER_FRAME must be > 0", line=by_key["SECONDS_PER_FRAME"].line)
+                raise self._error(
+                    "SECONDS_PER_FRAME must be > 0", line=by_key["SECONDS_PER_FRAME"].line
+                )
 
         units, label = "raw", None
         if "UNITS" in by_key:
@@ -255,43 +336,84 @@ class TekscanAsciiReader:
             label = e.value
             norm = _unit_key(e.value)
             if norm not in _PRESSURE_NAMES:
-                raise self._error(f"UNITS {e.value!r} is not a unit this reader knows", line=e.line,
-                                  hint="known: " + ", ".join(_PRESSURE_NAMES.values()))
+                raise self._error(
+                    f"UNITS {e.value!r} is not a unit this reader knows",
+                    line=e.line,
+                    hint="known: " + ", ".join(_PRESSURE_NAMES.values()),
+                )
             units = _PRESSURE_NAMES[norm]
 
-        row_mm = self._quantity(by_key["ROW_SPACING"], _LENGTH_TO_MM) if "ROW_SPACING" in by_key else None
-        col_mm = self._quantity(by_key["COL_SPACING"], _LENGTH_TO_MM) if "COL_SPACING" in by_key else None
-        area = self._quantity(by_key["SENSEL_AREA"], _AREA_TO_MM2) if "SENSEL_AREA" in by_key else None
+        row_mm = (
+            self._quantity(by_key["ROW_SPACING"], _LENGTH_TO_MM)
+            if "ROW_SPACING" in by_key
+            else None
+        )
+        col_mm = (
+            self._quantity(by_key["COL_SPACING"], _LENGTH_TO_MM)
+            if "COL_SPACING" in by_key
+            else None
+        )
+        area = (
+            self._quantity(by_key["SENSEL_AREA"], _AREA_TO_MM2) if "SENSEL_AREA" in by_key else None
+        )
 
         sat = None
         if "SATURATION_PRESSURE" in by_key:
             sat = self._saturation(by_key["SATURATION_PRESSURE"], units)
 
-        calibration = {e.key: e.value for e in entries
-                       if e.key.upper().startswith(("CALIBRATION", "CAL_")) or e.key in ("SCALE_FACTOR", "EXPONENT")}
+        calibration = {
+            e.key: e.value
+            for e in entries
+            if e.key.upper().startswith(("CALIBRATION", "CAL_"))
+            or e.key in ("SCALE_FACTOR", "EXPONENT")
+        }
         sensor = by_key["SENSOR_TYPE"].value if "SENSOR_TYPE" in by_key else None
         return AsciiHeader(
-            path=self.path, entries=tuple(entries), rows=rows, cols=cols, units=units, units_label=label,
-            sensor_type=sensor or None, start_frame=start, end_frame=end, seconds_per_frame=spf,
-            row_spacing_mm=row_mm, col_spacing_mm=col_mm, sensel_area_mm2=area, saturation_pressure=sat,
-            comments="\n".join(comments).strip(), calibration=calibration, data_line=data_line,
+            path=self.path,
+            entries=tuple(entries),
+            rows=rows,
+            cols=cols,
+            units=units,
+            units_label=label,
+            sensor_type=sensor or None,
+            start_frame=start,
+            end_frame=end,
+            seconds_per_frame=spf,
+            row_spacing_mm=row_mm,
+            col_spacing_mm=col_mm,
+            sensel_area_mm2=area,
+            saturation_pressure=sat,
+            comments="\n".join(comments).strip(),
+            calibration=calibration,
+            data_line=data_line,
         )
 
     def _int(self, e: HeaderEntry, lo: int, hi: int) -> int:
         v = e.value.split()[0] if e.value.split() else ""
         # the length test first: int() of a 5000-digit string raises Python's own ValueError
-        if not (v.isascii() and v.isdigit()) or len(v) > _MAX_INT_DIGITS or not (lo <= int(v) <= hi):
-            raise self._error(f"{e.key} must be a whole number in {lo}..{hi}, found {_clip(e.value)!r}", line=e.line)
+        if (
+            not (v.isascii() and v.isdigit())
+            or len(v) > _MAX_INT_DIGITS
+            or not (lo <= int(v) <= hi)
+        ):
+            raise self._error(
+                f"{e.key} must be a whole number in {lo}..{hi}, found {_clip(e.value)!r}",
+                line=e.line,
+            )
         return int(v)
 
     def _quantity(self, e: HeaderEntry, units: dict[str, float]) -> float:
         m = _QUANTITY_RE.match(e.value)
         if not m:
-            raise self._error(f"{e.key}: expected a number and a unit, found {_clip(e.value)!r}", line=e.line)
+            raise self._error(
+                f"{e.key}: expected a number and a unit, found {_clip(e.value)!r}", line=e.line
+            )
         unit = _unit_key(m.group(2))
         if unit not in units:
             known = ", ".join(sorted(k for k in units if k))
-            raise self._error(f"{e.key}: unit {m.group(2)!r} is not known", line=e.line, hint=f"known: {known}")
+            raise self._error(
+                f"{e.key}: unit {m.group(2)!r} is not known", line=e.line, hint=f"known: {known}"
+            )
         value = float(m.group(1)) * units[unit]
         if not math.isfinite(value):
             raise self._error(f"{e.key}: {e.value!r} is not a finite number", line=e.line)
@@ -300,14 +422,21 @@ class TekscanAsciiReader:
     def _saturation(self, e: HeaderEntry, units: str) -> float | None:
         m = _QUANTITY_RE.match(e.value)
         if not m:
-            raise self._error(f"SATURATION_PRESSURE: expected a number (and unit), found {_clip(e.value)!r}", line=e.line)
+            raise self._error(
+                f"SATURATION_PRESSURE: expected a number (and unit), found {_clip(e.value)!r}",
+                line=e.line,
+            )
         value, unit = float(m.group(1)), _unit_key(m.group(2))
         if not math.isfinite(value):
-            raise self._error(f"SATURATION_PRESSURE {e.value!r} is not a finite number", line=e.line)
+            raise self._error(
+                f"SATURATION_PRESSURE {e.value!r} is not a finite number", line=e.line
+            )
         if not unit:
             return value  # in the file's own units
         if unit not in _PRESSURE_TO_KPA or unit == "raw":
-            raise self._error(f"SATURATION_PRESSURE: unit {m.group(2)!r} is not a pressure unit", line=e.line)
+            raise self._error(
+                f"SATURATION_PRESSURE: unit {m.group(2)!r} is not a pressure unit", line=e.line
+            )
         to_kpa = _PRESSURE_TO_KPA[_unit_key(units)]
         if to_kpa is None:
             return value * _PRESSURE_TO_KPA[unit]  # raw file: kept in kPa, only informative
@@ -324,9 +453,14 @@ class TekscanAsciiReader:
         while True:
             text = self._next_line()
             if text is None:
-                what = "'Frame N' or the closing '@@'" if prev_number is None else \
-                    f"the closing '@@' after frame {prev_number}"
-                raise self._error(f"file ends without {what} (truncated export?)", line=self._lineno + 1)
+                what = (
+                    "'Frame N' or the closing '@@'"
+                    if prev_number is None
+                    else f"the closing '@@' after frame {prev_number}"
+                )
+                raise self._error(
+                    f"file ends without {what} (truncated export?)", line=self._lineno + 1
+                )
             bare = text.rstrip(", \t")
             if not bare:
                 continue
@@ -335,16 +469,28 @@ class TekscanAsciiReader:
                 return
             m = _FRAME_RE.match(bare)
             if not m:
-                where = "after the header" if prev_number is None else f"after the {h.rows} rows of frame {prev_number}"
-                found = "a row of cells (too many rows?)" if _looks_like_row(text) else repr(_clip(text))
+                where = (
+                    "after the header"
+                    if prev_number is None
+                    else f"after the {h.rows} rows of frame {prev_number}"
+                )
+                found = (
+                    "a row of cells (too many rows?)"
+                    if _looks_like_row(text)
+                    else repr(_clip(text))
+                )
                 raise self._error(f"expected 'Frame N' or '@@' {where}, found {found}")
             if len(m.group(1)) > _MAX_INT_DIGITS:
-                raise self._error(f"frame number {_clip(m.group(1))!r} has more than {_MAX_INT_DIGITS} digits")
+                raise self._error(
+                    f"frame number {_clip(m.group(1))!r} has more than {_MAX_INT_DIGITS} digits"
+                )
             number = int(m.group(1))
             if prev_number is None and h.start_frame is not None and number != h.start_frame:
                 raise self._error(f"first frame is {number} but START_FRAME is {h.start_frame}")
             if prev_number is not None and number <= prev_number:
-                raise self._error(f"frame {number} follows frame {prev_number}: frame numbers must increase")
+                raise self._error(
+                    f"frame {number} follows frame {prev_number}: frame numbers must increase"
+                )
             if h.end_frame is not None and number > h.end_frame:
                 raise self._error(f"frame {number} is past END_FRAME {h.end_frame}")
             frame = self._read_frame(number, self._lineno, m.group(2))
@@ -355,7 +501,10 @@ class TekscanAsciiReader:
         h = self.header
         at = self._lineno
         if last is None:
-            raise self._error("the data holds no frame", hint="expected 'Frame N' lines between 'ASCII_DATA @@' and '@@'")
+            raise self._error(
+                "the data holds no frame",
+                hint="expected 'Frame N' lines between 'ASCII_DATA @@' and '@@'",
+            )
         if h.end_frame is not None and last != h.end_frame:
             raise self._error(f"data ends at frame {last} but END_FRAME is {h.end_frame}", line=at)
         while (text := self._next_line()) is not None:
@@ -373,18 +522,38 @@ class TekscanAsciiReader:
         if raw_sum is not None and h.units == "raw":
             ok = abs(total - raw_sum) <= 0.5
             if not ok and self.strict_raw_sum:
-                raise self._error(f"frame {number}: Raw Sum is {raw_sum:g} but the cells sum to {total:g}", line=line)
+                raise self._error(
+                    f"frame {number}: Raw Sum is {raw_sum:g} but the cells sum to {total:g}",
+                    line=line,
+                )
         if elapsed is not None:
             t_s = elapsed
         elif h.seconds_per_frame is not None:
-            base = h.start_frame if h.start_frame is not None else number if self._first_number is None else self._first_number
+            base = (
+                h.start_frame
+                if h.start_frame is not None
+                else number
+                if self._first_number is None
+                else self._first_number
+            )
             t_s = (number - base) * h.seconds_per_frame
         else:
-            raise self._error(f"frame {number} has no elapsed time and the header no SECONDS_PER_FRAME", line=line)
+            raise self._error(
+                f"frame {number} has no elapsed time and the header no SECONDS_PER_FRAME", line=line
+            )
         if self._first_number is None:
             self._first_number = number
-        return AsciiFrame(index=number, t_s=t_s, cells=values, mask=mask, line=line, elapsed_s=elapsed,
-                          abs_time=abs_time, raw_sum=raw_sum, raw_sum_ok=ok)
+        return AsciiFrame(
+            index=number,
+            t_s=t_s,
+            cells=values,
+            mask=mask,
+            line=line,
+            elapsed_s=elapsed,
+            abs_time=abs_time,
+            raw_sum=raw_sum,
+            raw_sum_ok=ok,
+        )
 
     def _read_cells(self, number: int) -> np.ndarray:
         """The ROWS lines of a frame as (rows, cols) float64, NaN for B cells."""
@@ -405,7 +574,11 @@ class TekscanAsciiReader:
                         values = np.fromstring(text, sep=",")
                     except ValueError:
                         values = None
-                if values is not None and values.size == h.rows * h.cols and not np.isinf(values).any():
+                if (
+                    values is not None
+                    and values.size == h.rows * h.cols
+                    and not np.isinf(values).any()
+                ):
                     self._lineno += h.rows
                     return values.reshape(h.rows, h.cols)
         return self._read_cells_slowly(number, lines, first)
@@ -418,18 +591,30 @@ class TekscanAsciiReader:
             self._lineno = first + r
             text = raw.strip()
             if not raw or not text.strip(",") or text.startswith(("@@", "Frame")):
-                found = "the end of the file" if not raw else repr(_clip(text)) if text else "a blank line"
-                raise self._error(f"frame {number}: expected row {r + 1} of {h.rows} ({h.cols} cells), found {found}")
+                found = (
+                    "the end of the file"
+                    if not raw
+                    else repr(_clip(text))
+                    if text
+                    else "a blank line"
+                )
+                raise self._error(
+                    f"frame {number}: expected row {r + 1} of {h.rows} ({h.cols} cells), found {found}"
+                )
             if text.endswith(","):
                 text = text.rstrip(", \t")
             n = text.count(",") + 1
             if n != h.cols:
-                raise self._error(f"frame {number}, row {r + 1}: expected {h.cols} cells, found {n}")
+                raise self._error(
+                    f"frame {number}, row {r + 1}: expected {h.cols} cells, found {n}"
+                )
             rows.append(text)
         joined = ",".join(rows)
         if not _BAD_CELL_CHAR.search(joined):
             try:
-                values = np.array(joined.replace("B", "nan").replace("b", "nan").split(","), dtype=np.float64)
+                values = np.array(
+                    joined.replace("B", "nan").replace("b", "nan").split(","), dtype=np.float64
+                )
                 if not np.isinf(values).any():
                     return values.reshape(h.rows, h.cols)
             except ValueError:
@@ -445,21 +630,27 @@ class TekscanAsciiReader:
         if fields[0]:
             m = _ELAPSED_RE.match(fields[0])
             if not m:
-                raise self._error(f"frame line: expected the elapsed time in seconds after 'Frame N,', "
-                                  f"found {_clip(fields[0])!r}")
+                raise self._error(
+                    f"frame line: expected the elapsed time in seconds after 'Frame N,', "
+                    f"found {_clip(fields[0])!r}"
+                )
             elapsed = float(m.group(1))
             if not math.isfinite(elapsed):
-                raise self._error(f"frame line: elapsed time {_clip(fields[0])!r} is not a finite number")
+                raise self._error(
+                    f"frame line: elapsed time {_clip(fields[0])!r} is not a finite number"
+                )
         abs_time = fields[2] if len(fields) > 2 and fields[2] else None
         raw_sum = None
         for i, f in enumerate(fields):
             if f.lower().replace(" ", "").startswith("rawsum"):
                 after = f.split("=", 1)[1].strip() if "=" in f else ""
                 if not after:
-                    after = next((g for g in fields[i + 1:] if g), "")
+                    after = next((g for g in fields[i + 1 :] if g), "")
                 if after:
                     if not _NUMBER_RE.match(after):
-                        raise self._error(f"frame line: Raw Sum must be a number, found {_clip(after)!r}")
+                        raise self._error(
+                            f"frame line: Raw Sum must be a number, found {_clip(after)!r}"
+                        )
                     raw_sum = float(after)
                 break
         return elapsed, abs_time, raw_sum
@@ -470,17 +661,41 @@ class TekscanAsciiReader:
                 t = tok.strip()
                 if t in ("B", "b") or (_NUMBER_RE.match(t) and math.isfinite(float(t))):
                     continue
-                raise self._error(f"frame {number}, row {r + 1}, cell {c + 1}: expected a number or B, "
-                                  f"found {_clip(tok)!r}", line=first_line + r)
-        raise self._error(f"frame {number}: a cell is not a number", line=first_line)  # pragma: no cover
+                raise self._error(
+                    f"frame {number}, row {r + 1}, cell {c + 1}: expected a number or B, "
+                    f"found {_clip(tok)!r}",
+                    line=first_line + r,
+                )
+        raise self._error(
+            f"frame {number}: a cell is not a number", line=first_line
+        )  # pragma: no cover
 
 
-_PARSED_KEYS = frozenset({"ROWS", "COLS", "START_FRAME", "END_FRAME", "SECONDS_PER_FRAME", "UNITS",
-                          "ROW_SPACING", "COL_SPACING", "SENSEL_AREA", "SATURATION_PRESSURE"})
+_PARSED_KEYS = frozenset(
+    {
+        "ROWS",
+        "COLS",
+        "START_FRAME",
+        "END_FRAME",
+        "SECONDS_PER_FRAME",
+        "UNITS",
+        "ROW_SPACING",
+        "COL_SPACING",
+        "SENSEL_AREA",
+        "SATURATION_PRESSURE",
+    }
+)
 
 
 def _unit_key(text: str) -> str:
-    return text.strip().lower().replace(" ", "").replace("^2", "2").replace("\u00b2", "2").replace(".", "")
+    return (
+        text.strip()
+        .lower()
+        .replace(" ", "")
+        .replace("^2", "2")
+        .replace("\u00b2", "2")
+        .replace(".", "")
+    )
 
 
 def _clip(text: str, n: int = 60) -> str:
@@ -524,7 +739,9 @@ def read_movie(path: str | os.PathLike) -> AsciiMovie:
         t_s=np.array([f.t_s for f in frames], dtype=np.float64),
         cells=np.stack([f.cells for f in frames]),
         mask=np.stack([f.mask for f in frames]),
-        raw_sums=np.array([np.nan if f.raw_sum is None else f.raw_sum for f in frames], dtype=np.float64),
+        raw_sums=np.array(
+            [np.nan if f.raw_sum is None else f.raw_sum for f in frames], dtype=np.float64
+        ),
     )
 
 
@@ -579,8 +796,11 @@ class AsciiSummary:
             "missing_frames": self.missing_frames,
             "seconds_per_frame": h.seconds_per_frame,
             "duration_s": self.duration_s,
-            "time_source": "elapsed" if self.frames_with_elapsed == self.frames and self.frames else
-                           "seconds_per_frame" if self.frames_with_elapsed == 0 else "mixed",
+            "time_source": "elapsed"
+            if self.frames_with_elapsed == self.frames and self.frames
+            else "seconds_per_frame"
+            if self.frames_with_elapsed == 0
+            else "mixed",
             "masked_cells": self.masked_cells,
             "mask_constant": self.mask_constant,
             "total": self.total,
@@ -617,7 +837,11 @@ def summarize(path: str | os.PathLike, *, frame: int | None = None) -> AsciiSumm
                 s.masked_cells = int(f.mask.size - f.mask.sum())
             elif s.last_frame is not None:
                 s.missing_frames += f.index - s.last_frame - 1
-            if first_mask is not None and s.mask_constant and not np.array_equal(first_mask, f.mask):
+            if (
+                first_mask is not None
+                and s.mask_constant
+                and not np.array_equal(first_mask, f.mask)
+            ):
                 s.mask_constant = False
             s.last_frame, s.last_t_s = f.index, f.t_s
             if f.elapsed_s is not None:
@@ -637,9 +861,22 @@ def summarize(path: str | os.PathLike, *, frame: int | None = None) -> AsciiSumm
             if frame is not None and f.index == frame:
                 s.shown = f
     if frame is not None and s.shown is None:
-        raise UsageError(f"{path} has no frame {frame} (its frames run {s.first_frame}..{s.last_frame})")
+        raise UsageError(
+            f"{path} has no frame {frame} (its frames run {s.first_frame}..{s.last_frame})"
+        )
     return s
 
 
-__all__ = ["AsciiFrame", "AsciiHeader", "AsciiMovie", "AsciiSummary", "HeaderEntry", "KNOWN_KEYS",
-           "TekscanAsciiReader", "iter_frames", "read_header", "read_movie", "summarize"]
+__all__ = [
+    "AsciiFrame",
+    "AsciiHeader",
+    "AsciiMovie",
+    "AsciiSummary",
+    "HeaderEntry",
+    "KNOWN_KEYS",
+    "TekscanAsciiReader",
+    "iter_frames",
+    "read_header",
+    "read_movie",
+    "summarize",
+]

@@ -44,14 +44,25 @@ MSG_FRAME = 2  #: bridge -> client: one tactile image
 MSG_START = 3  #: client -> bridge: start streaming frames
 MSG_STOP = 4  #: client -> bridge: stop streaming
 MSG_ERROR = 5  #: bridge -> client: UTF-8 text, the bridge cannot serve frames
-TYPE_NAMES = {MSG_HELLO: "HELLO", MSG_FRAME: "FRAME", MSG_START: "START", MSG_STOP: "STOP", MSG_ERROR: "ERROR"}
+TYPE_NAMES = {
+    MSG_HELLO: "HELLO",
+    MSG_FRAME: "FRAME",
+    MSG_START: "START",
+    MSG_STOP: "STOP",
+    MSG_ERROR: "ERROR",
+}
 
 HELLO_HEAD = struct.Struct("<HHf")  #: rows, cols, frame rate (Hz); then two u8-length UTF-8 strings
 FRAME_HEAD = struct.Struct("<HH")  #: rows, cols; then rows*cols uint8 cells, row-major
 MAX_SIDE = 1024
 #: the longest payload of each type; a longer length field is a false magic, not a message
-MAX_PAYLOAD = {MSG_HELLO: HELLO_HEAD.size + 2 * 256, MSG_FRAME: FRAME_HEAD.size + MAX_SIDE * MAX_SIDE,
-               MSG_START: 0, MSG_STOP: 0, MSG_ERROR: 4096}
+MAX_PAYLOAD = {
+    MSG_HELLO: HELLO_HEAD.size + 2 * 256,
+    MSG_FRAME: FRAME_HEAD.size + MAX_SIDE * MAX_SIDE,
+    MSG_START: 0,
+    MSG_STOP: 0,
+    MSG_ERROR: 4096,
+}
 SEQ_MODULO = 1 << 32
 
 #: the most bytes one :meth:`TekscanBridgeClient.read_available` takes off the socket, and
@@ -103,8 +114,11 @@ def _short_str(text: str) -> bytes:
 
 
 def encode_hello(hello: BridgeHello, *, t_us: int = 0) -> bytes:
-    payload = HELLO_HEAD.pack(hello.rows, hello.cols, hello.frame_rate_hz) + _short_str(hello.sensor_type) \
+    payload = (
+        HELLO_HEAD.pack(hello.rows, hello.cols, hello.frame_rate_hz)
+        + _short_str(hello.sensor_type)
         + _short_str(hello.bridge_version)
+    )
     return encode_message(MSG_HELLO, payload, t_us=t_us)
 
 
@@ -140,7 +154,7 @@ def parse_hello(payload: bytes) -> BridgeHello:
     strings = []
     for _ in range(2):
         n = payload[i]
-        strings.append(payload[i + 1:i + 1 + n].decode("utf-8", errors="replace"))
+        strings.append(payload[i + 1 : i + 1 + n].decode("utf-8", errors="replace"))
         if len(payload) < i + 1 + n:
             raise ValueError("HELLO string runs past the payload")
         i += 1 + n
@@ -192,7 +206,11 @@ class BridgeDecoder:
                 return out
             _, version, mtype, length, seq, t_us = HEADER.unpack_from(buf)
             limit = MAX_PAYLOAD.get(mtype, 4096 if version != PROTOCOL_VERSION else -1)
-            if mtype == MSG_FRAME and self.frame_payload is not None and version == PROTOCOL_VERSION:
+            if (
+                mtype == MSG_FRAME
+                and self.frame_payload is not None
+                and version == PROTOCOL_VERSION
+            ):
                 limit = self.frame_payload if length == self.frame_payload else -1
             if length > limit:
                 self._skip(buf)
@@ -242,7 +260,9 @@ class LiveFrame:
 @dataclass
 class BridgeStats:
     frames: int = 0  #: frames received
-    dropped: int = 0  #: frames missing from sequence gaps (lost at the bridge, corrupted, or while away)
+    dropped: int = (
+        0  #: frames missing from sequence gaps (lost at the bridge, corrupted, or while away)
+    )
     reconnects: int = 0  #: connections re-opened after a drop
     reconnect_attempts: int = 0  #: tries to re-open (successful or not), paced by the back-off
     corrupt: int = 0  #: messages that failed their CRC or layout
@@ -261,7 +281,9 @@ class TekscanBridgeClient:
     frame.
     """
 
-    def __init__(self, host: str, port: int, *, timeout_s: float = 2.0, reconnect: bool = True) -> None:
+    def __init__(
+        self, host: str, port: int, *, timeout_s: float = 2.0, reconnect: bool = True
+    ) -> None:
         self.host, self.port = host, int(port)
         self.timeout_s = float(timeout_s)
         self.reconnect = reconnect
@@ -341,10 +363,12 @@ class TekscanBridgeClient:
                 have, progress_at = len(self._ready), now
             remaining = progress_at + limit - now
             if remaining <= 0:
-                raise TekscanError(f"no frame from the Tekscan bridge at {self.where} for {limit:g} s",
-                                   port=self.where,
-                                   hint="is the sensor handle plugged in and the bridge streaming? "
-                                        "see firmware_notes/tekscan_bridge.md")
+                raise TekscanError(
+                    f"no frame from the Tekscan bridge at {self.where} for {limit:g} s",
+                    port=self.where,
+                    hint="is the sensor handle plugged in and the bridge streaming? "
+                    "see firmware_notes/tekscan_bridge.md",
+                )
             self._pump(remaining)
         out, self._ready = self._ready[:n], self._ready[n:]
         return out
@@ -353,35 +377,57 @@ class TekscanBridgeClient:
 
     def _require_open(self) -> None:
         if not self._opened:
-            raise TekscanError(f"the Tekscan bridge client for {self.where} is not open", port=self.where,
-                               hint="call open() or use it as a context manager")
+            raise TekscanError(
+                f"the Tekscan bridge client for {self.where} is not open",
+                port=self.where,
+                hint="call open() or use it as a context manager",
+            )
 
     def _connect(self, keep_lost: bool = False) -> None:
         try:
             sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
         except ConnectionRefusedError:
-            raise TekscanError(f"cannot connect to the Tekscan bridge at {self.where}: connection refused",
-                               port=self.where, hint=HINT_NOT_RUNNING) from None
+            raise TekscanError(
+                f"cannot connect to the Tekscan bridge at {self.where}: connection refused",
+                port=self.where,
+                hint=HINT_NOT_RUNNING,
+            ) from None
         except TimeoutError:
-            raise TekscanError(f"no answer from {self.where} within {self.timeout_s:g} s",
-                               port=self.where, hint=HINT_NOT_RUNNING + " (and the firewall lets the port in?)") from None
+            raise TekscanError(
+                f"no answer from {self.where} within {self.timeout_s:g} s",
+                port=self.where,
+                hint=HINT_NOT_RUNNING + " (and the firewall lets the port in?)",
+            ) from None
         except OSError as exc:
-            raise TekscanError(f"cannot connect to the Tekscan bridge at {self.where}: {exc.strerror or exc}",
-                               port=self.where, hint="check tekscan.host and tekscan.port in haptic.toml") from None
+            raise TekscanError(
+                f"cannot connect to the Tekscan bridge at {self.where}: {exc.strerror or exc}",
+                port=self.where,
+                hint="check tekscan.host and tekscan.port in haptic.toml",
+            ) from None
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             decoder = BridgeDecoder()
             hello = self._await_hello(sock, decoder)
-            if self.hello is not None and (hello.rows, hello.cols) != (self.hello.rows, self.hello.cols):
-                raise TekscanError(f"the Tekscan bridge at {self.where} came back with a {hello.rows}x{hello.cols} "
-                                   f"sensor instead of {self.hello.rows}x{self.hello.cols}", port=self.where)
+            if self.hello is not None and (hello.rows, hello.cols) != (
+                self.hello.rows,
+                self.hello.cols,
+            ):
+                raise TekscanError(
+                    f"the Tekscan bridge at {self.where} came back with a {hello.rows}x{hello.cols} "
+                    f"sensor instead of {self.hello.rows}x{self.hello.cols}",
+                    port=self.where,
+                )
             sock.settimeout(self.timeout_s)
             sock.sendall(encode_start())
             sock.setblocking(False)
         except OSError as exc:  # it hung up after its HELLO
             sock.close()
-            raise TekscanError(f"the Tekscan bridge at {self.where} dropped the connection after its HELLO: "
-                               f"{exc.strerror or exc}", port=self.where, hint=HINT_NOT_RUNNING) from None
+            raise TekscanError(
+                f"the Tekscan bridge at {self.where} dropped the connection after its HELLO: "
+                f"{exc.strerror or exc}",
+                port=self.where,
+                hint=HINT_NOT_RUNNING,
+            ) from None
         except BaseException:
             sock.close()
             raise
@@ -403,11 +449,18 @@ class TekscanBridgeClient:
             except TimeoutError:
                 break
             except OSError as exc:
-                raise TekscanError(f"the Tekscan bridge at {self.where} dropped the connection before its HELLO: "
-                                   f"{exc.strerror or exc}", port=self.where, hint=HINT_NOT_RUNNING) from None
+                raise TekscanError(
+                    f"the Tekscan bridge at {self.where} dropped the connection before its HELLO: "
+                    f"{exc.strerror or exc}",
+                    port=self.where,
+                    hint=HINT_NOT_RUNNING,
+                ) from None
             if not data:
-                raise TekscanError(f"{self.where} closed the connection before sending a HELLO",
-                                   port=self.where, hint="is that port the Tekscan bridge? " + HINT_NOT_RUNNING)
+                raise TekscanError(
+                    f"{self.where} closed the connection before sending a HELLO",
+                    port=self.where,
+                    hint="is that port the Tekscan bridge? " + HINT_NOT_RUNNING,
+                )
             for m in decoder.feed(data):
                 if m.type == MSG_ERROR:
                     raise self._bridge_error(m)
@@ -415,23 +468,34 @@ class TekscanBridgeClient:
                     try:
                         return parse_hello(m.payload)
                     except (ValueError, struct.error, IndexError):
-                        raise TekscanError(f"the Tekscan bridge at {self.where} sent a malformed HELLO",
-                                           port=self.where) from None
+                        raise TekscanError(
+                            f"the Tekscan bridge at {self.where} sent a malformed HELLO",
+                            port=self.where,
+                        ) from None
             self._check_version(decoder)
         self._check_version(decoder)
-        raise TekscanError(f"connected to {self.where} but no HELLO came within {self.timeout_s:g} s",
-                           port=self.where, hint="is that port the Tekscan bridge? " + HINT_NOT_RUNNING)
+        raise TekscanError(
+            f"connected to {self.where} but no HELLO came within {self.timeout_s:g} s",
+            port=self.where,
+            hint="is that port the Tekscan bridge? " + HINT_NOT_RUNNING,
+        )
 
     def _check_version(self, decoder: BridgeDecoder) -> None:
         if decoder.wrong_version is not None:
-            raise TekscanError(f"the Tekscan bridge at {self.where} speaks protocol version "
-                               f"{decoder.wrong_version}, this client version {PROTOCOL_VERSION}",
-                               port=self.where, hint="run the bridge from the same haptic version")
+            raise TekscanError(
+                f"the Tekscan bridge at {self.where} speaks protocol version "
+                f"{decoder.wrong_version}, this client version {PROTOCOL_VERSION}",
+                port=self.where,
+                hint="run the bridge from the same haptic version",
+            )
 
     def _bridge_error(self, m: Message) -> TekscanError:
         text = m.payload.decode("utf-8", errors="replace")
-        return TekscanError(f"the Tekscan bridge at {self.where} reports: {text}", port=self.where,
-                            hint="see the bridge's console on the Tekscan PC")
+        return TekscanError(
+            f"the Tekscan bridge at {self.where} reports: {text}",
+            port=self.where,
+            hint="see the bridge's console on the Tekscan PC",
+        )
 
     def _carry_decoder_counts(self) -> None:
         self.stats.corrupt += self._decoder.corrupt
@@ -486,8 +550,12 @@ class TekscanBridgeClient:
                         continue
                     self.stats.dropped += gap - 1
                 self._last_seq = m.seq
-                frame = Frame(index=m.seq, t_s=m.t_us / 1e6, cells=raw.astype(np.float64),
-                              mask=np.ones(raw.shape, dtype=bool))
+                frame = Frame(
+                    index=m.seq,
+                    t_s=m.t_us / 1e6,
+                    cells=raw.astype(np.float64),
+                    mask=np.ones(raw.shape, dtype=bool),
+                )
                 self._ready.append(LiveFrame(frame, now, raw))
                 self.stats.frames += 1
                 self._last_frame_host_s = now
@@ -503,12 +571,19 @@ class TekscanBridgeClient:
             self._sock.close()
         self._sock = None
         if not self.reconnect:
-            raise TekscanError(f"the Tekscan bridge at {self.where} closed the connection", port=self.where,
-                               hint=HINT_NOT_RUNNING)
+            raise TekscanError(
+                f"the Tekscan bridge at {self.where} closed the connection",
+                port=self.where,
+                hint=HINT_NOT_RUNNING,
+            )
         now = time.monotonic()
         if self._lost_at is None:
             self._lost_at = now
-            log.info("lost the Tekscan bridge at %s; reconnecting (back-off %.2f s)", self.where, self._backoff_s)
+            log.info(
+                "lost the Tekscan bridge at %s; reconnecting (back-off %.2f s)",
+                self.where,
+                self._backoff_s,
+            )
         # never straight back: a bridge that accepts and hangs up would be hammered
         self._next_attempt_s = max(self._next_attempt_s, now + self._backoff_s)
         self._try_reconnect(0.0)
@@ -517,13 +592,19 @@ class TekscanBridgeClient:
         lost_at = self._lost_at if self._lost_at is not None else time.monotonic()
         self._lost_at = lost_at
         if time.monotonic() - lost_at > self.timeout_s:
-            raise TekscanError(f"lost the Tekscan bridge at {self.where} and could not get a frame again "
-                               f"for {self.timeout_s:g} s ({self.stats.reconnect_attempts} reconnect attempts"
-                               f"{': ' + why if why else ''})", port=self.where, hint=HINT_NOT_RUNNING)
+            raise TekscanError(
+                f"lost the Tekscan bridge at {self.where} and could not get a frame again "
+                f"for {self.timeout_s:g} s ({self.stats.reconnect_attempts} reconnect attempts"
+                f"{': ' + why if why else ''})",
+                port=self.where,
+                hint=HINT_NOT_RUNNING,
+            )
 
     def _try_reconnect(self, wait_s: float) -> None:
         if not self.reconnect:
-            raise TekscanError(f"not connected to the Tekscan bridge at {self.where}", port=self.where)
+            raise TekscanError(
+                f"not connected to the Tekscan bridge at {self.where}", port=self.where
+            )
         self._give_up_if_lost_too_long("")
         now = time.monotonic()
         if now < self._next_attempt_s:
@@ -540,4 +621,8 @@ class TekscanBridgeClient:
             self._give_up_if_lost_too_long(exc.message)
             return
         self.stats.reconnects += 1
-        log.info("reconnected to the Tekscan bridge at %s (reconnect %d)", self.where, self.stats.reconnects)
+        log.info(
+            "reconnected to the Tekscan bridge at %s (reconnect %d)",
+            self.where,
+            self.stats.reconnects,
+        )

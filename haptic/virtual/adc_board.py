@@ -34,7 +34,7 @@ KNOWN_FAULTS = {
     "stuck": "=CH channel CH reads at the rail, like a wire off",
     "mute": " never answer (firmware not flashed, wrong baud rate)",
     "ack_flood": "[@T] from T s after streaming starts (no @: at START) send ACKs as fast as the port "
-                 "takes them and no frames, like firmware stuck in its reply loop",
+    "takes them and no frames, like firmware stuck in its reply loop",
 }
 #: ACKs written per loop pass of the ack_flood fault (6 bytes each)
 ACK_FLOOD_BURST = 512
@@ -42,7 +42,6 @@ ACK_FLOOD_BURST = 512
 #: sent in one burst; generous, so that a loaded test machine does not look like a lossy board
 MAX_CATCH_UP_S = 1.0
 _IDLE_POLL_S = 0.05
-
 
 
 def _pot_counts(angle_deg: float, cal) -> float:
@@ -101,11 +100,14 @@ class VirtualAdcBoard:
         self._thread: threading.Thread | None = None
         self._fault = {f.name: f for f in self.faults}
         stuck = self._fault.get("stuck")
-        self._stuck_channel = None if stuck is None else int(stuck.value if stuck.value is not None else 0)
+        self._stuck_channel = (
+            None if stuck is None else int(stuck.value if stuck.value is not None else 0)
+        )
 
     @classmethod
-    def from_config(cls, plant: Plant, cfg: RigConfig | AdcConfig, faults: Iterable[FaultSpec] = (),
-                    **kwargs) -> VirtualAdcBoard:
+    def from_config(
+        cls, plant: Plant, cfg: RigConfig | AdcConfig, faults: Iterable[FaultSpec] = (), **kwargs
+    ) -> VirtualAdcBoard:
         adc = cfg.adc if isinstance(cfg, RigConfig) else cfg
         return cls(plant, (adc.left, adc.right), faults, baudrate=adc.baudrate, **kwargs)
 
@@ -184,11 +186,20 @@ class VirtualAdcBoard:
     def _handle(self, msg: proto.Message) -> None:
         ep = self._endpoint
         if msg.type in (proto.CMD_IDENTIFY, proto.CMD_START, proto.CMD_STOP) and msg.payload:
-            ep.write(proto.encode_nak(msg.type, proto.ERR_BAD_LENGTH))  # as the firmware: LEN must be 0
+            ep.write(
+                proto.encode_nak(msg.type, proto.ERR_BAD_LENGTH)
+            )  # as the firmware: LEN must be 0
             return
         if msg.type == proto.CMD_IDENTIFY:
-            ep.write(proto.encode_info(self.firmware_version, self.channels, self.resolution_bits,
-                                       self.rate_hz, self._streaming))
+            ep.write(
+                proto.encode_info(
+                    self.firmware_version,
+                    self.channels,
+                    self.resolution_bits,
+                    self.rate_hz,
+                    self._streaming,
+                )
+            )
         elif msg.type == proto.CMD_SET_RATE:
             if len(msg.payload) != proto.SET_RATE.size:
                 ep.write(proto.encode_nak(msg.type, proto.ERR_BAD_LENGTH))
@@ -254,7 +265,9 @@ class VirtualAdcBoard:
             b[i] ^= 1 << int(rng.integers(0, 8))
             packet = bytes(b)
         if "garbage" in p and rng.random() < (p["garbage"].value or 0.0):
-            packet = rng.integers(0, 256, int(rng.integers(1, 33)), dtype=np.uint8).tobytes() + packet
+            packet = (
+                rng.integers(0, 256, int(rng.integers(1, 33)), dtype=np.uint8).tobytes() + packet
+            )
         return packet
 
     def _counts(self) -> list[int]:

@@ -61,7 +61,9 @@ REQUIREMENTS = (
     ("libelf-dev", "/usr/include/libelf.h"),
     ("make", "make"),
 )
-_UPDATE_S = 0.005  #: how often the plant's angles are turned into voltages (the board samples at 200 Hz)
+_UPDATE_S = (
+    0.005  #: how often the plant's angles are turned into voltages (the board samples at 200 Hz)
+)
 _START_TIMEOUT_S = 10.0
 
 
@@ -88,14 +90,18 @@ def build(quiet: bool = True) -> tuple[Path, Path]:
     """
     missing = missing_packages()
     if missing:
-        raise DeviceError("cannot build the simulated ADC firmware: missing " + ", ".join(missing),
-                          hint="sudo apt-get install gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev "
-                               "libelf-dev pkg-config")
+        raise DeviceError(
+            "cannot build the simulated ADC firmware: missing " + ", ".join(missing),
+            hint="sudo apt-get install gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev "
+            "libelf-dev pkg-config",
+        )
     proc = subprocess.run(["make", "-C", str(FIRMWARE_DIR), "-s"], capture_output=True, text=True)
     if proc.returncode != 0:
         lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
-        raise DeviceError(f"make -C {FIRMWARE_DIR} failed: {lines[-1] if lines else proc.returncode}",
-                          hint="run that make by hand to see the whole error")
+        raise DeviceError(
+            f"make -C {FIRMWARE_DIR} failed: {lines[-1] if lines else proc.returncode}",
+            hint="run that make by hand to see the whole error",
+        )
     return ELF, HARNESS
 
 
@@ -117,12 +123,20 @@ class FirmwareAdcBoard:
 
     name = DEVICE
 
-    def __init__(self, plant: Plant | None,
-                 calibration: Sequence[ChannelCalibration] = (ChannelCalibration(), ChannelCalibration()),
-                 faults: Iterable[FaultSpec] = (), *, baudrate: int = 115200, seed: int | None = None,
-                 elf: str | os.PathLike | None = None, harness: str | os.PathLike | None = None,
-                 trace: str | os.PathLike | None = None, throttle: bool = True,
-                 initial_counts: Sequence[float] | None = None) -> None:
+    def __init__(
+        self,
+        plant: Plant | None,
+        calibration: Sequence[ChannelCalibration] = (ChannelCalibration(), ChannelCalibration()),
+        faults: Iterable[FaultSpec] = (),
+        *,
+        baudrate: int = 115200,
+        seed: int | None = None,
+        elf: str | os.PathLike | None = None,
+        harness: str | os.PathLike | None = None,
+        trace: str | os.PathLike | None = None,
+        throttle: bool = True,
+        initial_counts: Sequence[float] | None = None,
+    ) -> None:
         self.plant = plant
         self.calibration = tuple(board_calibration(c) for c in calibration)
         self.faults = faults_for(DEVICE, list(faults), KNOWN_FAULTS)
@@ -142,8 +156,13 @@ class FirmwareAdcBoard:
         self._threads: list[threading.Thread] = []
 
     @classmethod
-    def from_config(cls, plant: Plant | None, cfg: RigConfig | AdcConfig, faults: Iterable[FaultSpec] = (),
-                    **kwargs) -> FirmwareAdcBoard:
+    def from_config(
+        cls,
+        plant: Plant | None,
+        cfg: RigConfig | AdcConfig,
+        faults: Iterable[FaultSpec] = (),
+        **kwargs,
+    ) -> FirmwareAdcBoard:
         adc = cfg.adc if isinstance(cfg, RigConfig) else cfg
         return cls(plant, (adc.left, adc.right), faults, baudrate=adc.baudrate, **kwargs)
 
@@ -159,7 +178,12 @@ class FirmwareAdcBoard:
             cmd += ["--trace", str(self.trace)]
         for ch, c in enumerate(self.initial_counts or ()):  # on the pins before the CPU starts
             cmd += ["--set", f"{ch}={counts_to_mv(c):.1f}"]
-        flags = {"garbage": "--garbage", "crc": "--crc", "stall": "--stall-after", "disconnect": "--disconnect-after"}
+        flags = {
+            "garbage": "--garbage",
+            "crc": "--crc",
+            "stall": "--stall-after",
+            "disconnect": "--disconnect-after",
+        }
         for f in self.faults:
             if f.name in ("garbage", "crc"):
                 cmd += [flags[f.name], f"{f.value or 0.0:g}"]
@@ -172,9 +196,13 @@ class FirmwareAdcBoard:
     def endpoint(self) -> dict:
         """What ``haptic rig virtual`` prints: the port, and the calibration for 10 bits."""
         left, right = self.calibration[:2]
-        return {"port": self.port, "baudrate": self.baudrate, "board": "firmware",
-                "resolution_bits": RESOLUTION_BITS,
-                "calibration": {"left": dataclasses.asdict(left), "right": dataclasses.asdict(right)}}
+        return {
+            "port": self.port,
+            "baudrate": self.baudrate,
+            "board": "firmware",
+            "resolution_bits": RESOLUTION_BITS,
+            "calibration": {"left": dataclasses.asdict(left), "right": dataclasses.asdict(right)},
+        }
 
     def start(self) -> dict:
         if self.proc is not None:
@@ -182,20 +210,25 @@ class FirmwareAdcBoard:
         elf, harness = self.elf or ELF, self.harness or HARNESS
         for path in (elf, harness):
             if not Path(path).exists():
-                raise DeviceError(f"the simulated ADC firmware is not built: no {path}",
-                                  hint=f"run 'make -C {FIRMWARE_DIR}' (Debian packages gcc-avr avr-libc "
-                                       "arduino-core-avr simavr libsimavr-dev libelf-dev)")
+                raise DeviceError(
+                    f"the simulated ADC firmware is not built: no {path}",
+                    hint=f"run 'make -C {FIRMWARE_DIR}' (Debian packages gcc-avr avr-libc "
+                    "arduino-core-avr simavr libsimavr-dev libelf-dev)",
+                )
         # Same process group as this one: the virtual rig's killpg takes the harness too.
-        self.proc = subprocess.Popen(self.command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE)
+        self.proc = subprocess.Popen(
+            self.command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )
         line = self._first_line()
         try:
             self.port = json.loads(line)["port"]
         except (json.JSONDecodeError, KeyError, TypeError):
             self.stop()
             tail = self._stderr[-1] if self._stderr else line[:200]
-            raise DeviceError(f"the ADC firmware simulator did not start: {tail.removeprefix('error: ')}",
-                              hint=f"run {harness} by hand to see why") from None
+            raise DeviceError(
+                f"the ADC firmware simulator did not start: {tail.removeprefix('error: ')}",
+                hint=f"run {harness} by hand to see why",
+            ) from None
         self._spawn(self._drain_stderr)
         for f in self.faults:
             if f.name == "stuck":
@@ -272,7 +305,9 @@ class FirmwareAdcBoard:
         self._threads.append(t)
 
     def _first_line(self) -> str:
-        assert self.proc is not None and self.proc.stdout is not None and self.proc.stderr is not None
+        assert (
+            self.proc is not None and self.proc.stdout is not None and self.proc.stderr is not None
+        )
         deadline = time.monotonic() + _START_TIMEOUT_S
         fd = self.proc.stdout.fileno()
         buf = b""
@@ -304,8 +339,10 @@ class FirmwareAdcBoard:
     def _push_angles(self, force: bool = False) -> None:
         assert self.plant is not None
         angles = self.plant.distal_deg()
-        mv = tuple(round(counts_to_mv(float(deg_to_counts(a, c))), 1)
-                   for a, c in zip(angles, self.calibration, strict=False))
+        mv = tuple(
+            round(counts_to_mv(float(deg_to_counts(a, c))), 1)
+            for a, c in zip(angles, self.calibration, strict=False)
+        )
         if force or mv != self._last_mv:
             self._last_mv = mv
             for ch, v in enumerate(mv):

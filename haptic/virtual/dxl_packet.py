@@ -82,7 +82,14 @@ def unstuff(body: bytes) -> bytes:
     while i < n:
         b = body[i]
         out.append(b)
-        if b == 0xFD and len(out) >= 3 and out[-2] == 0xFF and out[-3] == 0xFF and i + 1 < n and body[i + 1] == 0xFD:
+        if (
+            b == 0xFD
+            and len(out) >= 3
+            and out[-2] == 0xFF
+            and out[-3] == 0xFF
+            and i + 1 < n
+            and body[i + 1] == 0xFD
+        ):
             i += 1
         i += 1
     return bytes(out)
@@ -188,7 +195,9 @@ class PacketParser:
             length = buf[5] | (buf[6] << 8)
             if length < 3 or length > MAX_LENGTH:
                 del buf[:1]  # not a real header: resynchronise on the next one
-                raise PacketError(f"impossible packet length {length}", servo_id=servo_id, reason="length")
+                raise PacketError(
+                    f"impossible packet length {length}", servo_id=servo_id, reason="length"
+                )
             total = 7 + length
             if len(buf) < total:
                 return None
@@ -196,11 +205,15 @@ class PacketParser:
             del buf[:total]
             crc = raw[-2] | (raw[-1] << 8)
             if crc16(raw[:-2]) != crc:
-                raise PacketError(f"CRC mismatch in a packet for id {servo_id}", servo_id=servo_id, reason="crc")
+                raise PacketError(
+                    f"CRC mismatch in a packet for id {servo_id}", servo_id=servo_id, reason="crc"
+                )
             body = unstuff(raw[7:-2])
             instruction = body[0]
             if instruction == INST_STATUS:
                 if len(body) < 2:
-                    raise PacketError("status packet without an error byte", servo_id=servo_id, reason="length")
+                    raise PacketError(
+                        "status packet without an error byte", servo_id=servo_id, reason="length"
+                    )
                 return Packet(servo_id, instruction, body[2:], error=body[1])
             return Packet(servo_id, instruction, body[1:])

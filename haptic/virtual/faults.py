@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 from ..errors import UsageError, did_you_mean
 
-_SPEC = re.compile(r"^(?P<device>[a-z]+)\.(?P<name>[a-z_]+)(?:=(?P<value>[^@]+))?(?:@(?P<after>[0-9.]+))?$")
+_SPEC = re.compile(
+    r"^(?P<device>[a-z]+)\.(?P<name>[a-z_]+)(?:=(?P<value>[^@]+))?(?:@(?P<after>[0-9.]+))?$"
+)
 
 
 @dataclass(frozen=True)
@@ -35,8 +37,10 @@ class FaultSpec:
 def parse_fault(text: str) -> FaultSpec:
     m = _SPEC.match(text.strip())
     if not m:
-        raise UsageError(f"fault spec {text!r} is malformed",
-                         hint="expected DEVICE.FAULT[=VALUE][@AFTER_S], e.g. servos.drop_reply=0.2 or adc.stall@1.5")
+        raise UsageError(
+            f"fault spec {text!r} is malformed",
+            hint="expected DEVICE.FAULT[=VALUE][@AFTER_S], e.g. servos.drop_reply=0.2 or adc.stall@1.5",
+        )
     value = m["value"]
     try:
         v = float(value) if value is not None else None
@@ -52,12 +56,16 @@ def faults_for(device: str, specs: list[FaultSpec], known: dict[str, str]) -> li
     for f in mine:
         if f.name not in known:
             listing = "; ".join(f"{device}.{k}: {v}" for k, v in known.items())
-            raise UsageError(f"unknown fault {f} for the virtual {device}{did_you_mean(f.name, known)}",
-                             hint=f"known: {listing}")
+            raise UsageError(
+                f"unknown fault {f} for the virtual {device}{did_you_mean(f.name, known)}",
+                hint=f"known: {listing}",
+            )
     return mine
 
 
 def check_devices(specs: list[FaultSpec], devices: set[str]) -> None:
     for f in specs:
         if f.device not in devices:
-            raise UsageError(f"fault {f} names no virtual device", hint="devices: " + ", ".join(sorted(devices)))
+            raise UsageError(
+                f"fault {f} names no virtual device", hint="devices: " + ", ".join(sorted(devices))
+            )

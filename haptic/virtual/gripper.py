@@ -100,8 +100,12 @@ class _Finger:
     contact_deg: float = 60.0
     wrap_deg: float = 10.0
     rest_deg: float = DISTAL_REST_DEG
-    d_tab: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: total compression (mm) at F_tab
-    obj_tab: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: object's own compression at F_tab
+    d_tab: np.ndarray = field(
+        default_factory=lambda: np.zeros(2)
+    )  #: total compression (mm) at F_tab
+    obj_tab: np.ndarray = field(
+        default_factory=lambda: np.zeros(2)
+    )  #: object's own compression at F_tab
     force_n: float = 0.0
     load_nm: float = 0.0
     rested_s: float = 0.0  #: how long the joint has not moved
@@ -119,9 +123,14 @@ class _Pose:
 class VirtualGripper:
     """The :class:`~haptic.virtual.plant.Plant` of the virtual rig, for one catalog object."""
 
-    def __init__(self, obj: ObjectSpec | str = "sponge", seed: int | None = None, *,
-                 clock: Callable[[], float] = time.monotonic,
-                 servo_zero_deg: tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        obj: ObjectSpec | str = "sponge",
+        seed: int | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        servo_zero_deg: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         self.spec = get_object(obj) if isinstance(obj, str) else obj
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
@@ -142,7 +151,9 @@ class VirtualGripper:
     def _draw_pose(self) -> None:
         s, tr, rng = self.spec, self.spec.traits, self._rng
         c0 = contact_deg_for_size(s.size_mm)
-        common = float(np.clip(rng.normal(0, s.pose_sd_deg), -2.5 * s.pose_sd_deg, 2.5 * s.pose_sd_deg))
+        common = float(
+            np.clip(rng.normal(0, s.pose_sd_deg), -2.5 * s.pose_sd_deg, 2.5 * s.pose_sd_deg)
+        )
         diff = float(rng.normal(0, 0.35 * s.pose_sd_deg))
         k_factor = float(np.exp(rng.normal(0, 0.12))) if not s.rigid_distal else 1.0
         slips = []
@@ -157,7 +168,9 @@ class VirtualGripper:
             f.wrap_deg = float(np.clip(wrap, DISTAL_REST_DEG, 85.0))
             f.rest_deg = s.wrap_deg[i] if s.rigid_distal else DISTAL_REST_DEG
             f.peak_mm = 0.0
-            f.obj_tab, f.d_tab = self._compression_table(s, k_factor, slips, depth_incl if tr.inclusions else None)
+            f.obj_tab, f.d_tab = self._compression_table(
+                s, k_factor, slips, depth_incl if tr.inclusions else None
+            )
         pose = _Pose()
         pose.center = (14.0 + rng.normal(0, 2.0), 25.0 + rng.normal(0, 3.5))
         if tr.parts:
@@ -173,7 +186,8 @@ class VirtualGripper:
         if tr.texture > 0:
             coarse = rng.lognormal(0.0, 0.6 * tr.texture, (ROWS // 2 + 1, COLS // 2 + 1))
             pose.texture = np.kron(coarse, np.ones((2, 2)))[:ROWS, :COLS] * rng.lognormal(
-                0.0, 0.4 * tr.texture, (ROWS, COLS))
+                0.0, 0.4 * tr.texture, (ROWS, COLS)
+            )
         self._pose = pose
         self.poses_drawn += 1
 

@@ -53,21 +53,29 @@ def _servos(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> Virtual
 # ---- registered devices: one line each (engineers B: "adc", C: "tekscan") ------------------
 DEVICE_FACTORIES: dict[str, DeviceFactory] = {
     "servos": _servos,
-    "adc": lambda *args: __import__("haptic.virtual.adc_board", fromlist=["virtual_adc"]).virtual_adc(*args),
-    "tekscan": lambda *args: __import__("haptic.virtual.tekscan_bridge", fromlist=["make_virtual_bridge"]).make_virtual_bridge(*args),
+    "adc": lambda *args: __import__(
+        "haptic.virtual.adc_board", fromlist=["virtual_adc"]
+    ).virtual_adc(*args),
+    "tekscan": lambda *args: __import__(
+        "haptic.virtual.tekscan_bridge", fromlist=["make_virtual_bridge"]
+    ).make_virtual_bridge(*args),
 }
 # ---- end of registered devices ------------------------------------------------------------
 
 #: which board serves "adc": the Python twin, or the real firmware in simavr (adc_firmware.py)
 ADC_BOARDS: dict[str, DeviceFactory] = {
     "twin": DEVICE_FACTORIES["adc"],
-    "firmware": lambda *args: __import__("haptic.virtual.adc_firmware", fromlist=["firmware_adc"]).firmware_adc(*args),
+    "firmware": lambda *args: __import__(
+        "haptic.virtual.adc_firmware", fromlist=["firmware_adc"]
+    ).firmware_adc(*args),
 }
 
 
 def _factories(adc: str) -> dict[str, DeviceFactory]:
     if adc not in ADC_BOARDS:
-        raise UsageError(f"unknown ADC board {adc!r}", hint="choose one of: " + ", ".join(ADC_BOARDS))
+        raise UsageError(
+            f"unknown ADC board {adc!r}", hint="choose one of: " + ", ".join(ADC_BOARDS)
+        )
     return {**DEVICE_FACTORIES, "adc": ADC_BOARDS[adc]}
 
 
@@ -108,23 +116,34 @@ def endpoint_overrides(endpoints: dict) -> dict[str, dict]:
     out: dict[str, dict] = {}
     if "servos" in endpoints:
         e = endpoints["servos"]
-        out["servos"] = {"port": e["port"], **({"baudrate": e["baudrate"]} if "baudrate" in e else {})}
+        out["servos"] = {
+            "port": e["port"],
+            **({"baudrate": e["baudrate"]} if "baudrate" in e else {}),
+        }
     if "adc" in endpoints:
         e = endpoints["adc"]
         out["adc"] = {"port": e["port"], **({"baudrate": e["baudrate"]} if "baudrate" in e else {})}
         if "calibration" in e:  # a board with another resolution publishes the calibration it needs
             from ..config import ChannelCalibration
 
-            out["adc"].update({side: ChannelCalibration(**e["calibration"][side]) for side in ("left", "right")})
+            out["adc"].update(
+                {side: ChannelCalibration(**e["calibration"][side]) for side in ("left", "right")}
+            )
     if "tekscan" in endpoints:
         e = endpoints["tekscan"]
         out["tekscan"] = {"host": e.get("host", "127.0.0.1"), "port": e["port"]}
     return out
 
 
-def serve(object_name: str | None = None, seed: int | None = None, faults: list[str] | tuple = (),
-          config: RigConfig | None = None, plant: str = "gripper", parent_pid: int | None = None,
-          adc: str = "twin") -> int:
+def serve(
+    object_name: str | None = None,
+    seed: int | None = None,
+    faults: list[str] | tuple = (),
+    config: RigConfig | None = None,
+    plant: str = "gripper",
+    parent_pid: int | None = None,
+    adc: str = "twin",
+) -> int:
     """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop.
 
     With ``parent_pid``, also stop when that process is gone (re-parented away from it), so a
@@ -169,10 +188,16 @@ class VirtualRig:
     ...     cfg = rig.config()            # servos.port etc. point at the rig
     """
 
-    def __init__(self, object_name: str | None = None, seed: int | None = None,
-                 faults: list[str] | tuple = (), startup_timeout_s: float = 120,
-                 config_path: str | os.PathLike | None = None, plant: str = "gripper",
-                 adc: str = "twin") -> None:
+    def __init__(
+        self,
+        object_name: str | None = None,
+        seed: int | None = None,
+        faults: list[str] | tuple = (),
+        startup_timeout_s: float = 120,
+        config_path: str | os.PathLike | None = None,
+        plant: str = "gripper",
+        adc: str = "twin",
+    ) -> None:
         self.object_name = object_name
         self.seed = seed
         self.faults = [str(f) for f in faults]
@@ -203,12 +228,15 @@ class VirtualRig:
         return cmd
 
     def __enter__(self) -> VirtualRig:
-        if self.adc == "firmware":  # built here, not in the rig, so the build is not timed as start-up
+        if (
+            self.adc == "firmware"
+        ):  # built here, not in the rig, so the build is not timed as start-up
             from .adc_firmware import build
 
             build()
-        self.proc = subprocess.Popen(self.command(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            self.command(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+        )
         # drain stderr all along (a full pipe would block the rig), keeping the last lines
         self.stderr_tail: collections.deque[str] = collections.deque(maxlen=50)
         self._stderr_thread = threading.Thread(target=self._drain_stderr, daemon=True)
@@ -218,7 +246,9 @@ class VirtualRig:
             self.endpoints = json.loads(line)
         except json.JSONDecodeError:
             self._kill()
-            raise DeviceError(f"virtual rig printed {line[:200]!r} instead of its endpoints") from None
+            raise DeviceError(
+                f"virtual rig printed {line[:200]!r} instead of its endpoints"
+            ) from None
         return self
 
     def _drain_stderr(self) -> None:
@@ -235,8 +265,10 @@ class VirtualRig:
             left = deadline - time.monotonic()
             if left <= 0:
                 self._kill()
-                raise DeviceError(f"virtual rig did not start within {self.startup_timeout_s:g} s",
-                                  hint="run 'haptic rig virtual' by hand to see why")
+                raise DeviceError(
+                    f"virtual rig did not start within {self.startup_timeout_s:g} s",
+                    hint="run 'haptic rig virtual' by hand to see why",
+                )
             r, _, _ = select.select([fd], [], [], min(left, 0.5))
             if r:
                 chunk = os.read(fd, 4096)
@@ -283,19 +315,30 @@ class VirtualRig:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m haptic.virtual.rig", description="Serve the virtual rig.")
+    ap = argparse.ArgumentParser(
+        prog="python -m haptic.virtual.rig", description="Serve the virtual rig."
+    )
     ap.add_argument("--object", dest="object_name", default=None)
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--fault", action="append", default=[])
     ap.add_argument("--config", default=None)
     ap.add_argument("--plant", default="gripper", choices=PLANT_KINDS)
     ap.add_argument("--parent-pid", type=int, default=None, help="stop when this process is gone")
-    ap.add_argument("--adc", default="twin", choices=sorted(ADC_BOARDS), help="which board serves the ADC")
+    ap.add_argument(
+        "--adc", default="twin", choices=sorted(ADC_BOARDS), help="which board serves the ADC"
+    )
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config) if args.config else RigConfig()
-        return serve(args.object_name, args.seed, args.fault, cfg, plant=args.plant, parent_pid=args.parent_pid,
-                     adc=args.adc)
+        return serve(
+            args.object_name,
+            args.seed,
+            args.fault,
+            cfg,
+            plant=args.plant,
+            parent_pid=args.parent_pid,
+            adc=args.adc,
+        )
     except HapticError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return exc.exit_code

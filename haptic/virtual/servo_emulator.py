@@ -51,7 +51,7 @@ SERVO_FAULTS = {
     "drop_reply": "[=P][@T] drop each status packet with probability P (default 1)",
     "corrupt_crc": "[=P][@T] corrupt the CRC of each status packet with probability P (default 1)",
     "overload": "[=ID][@T] servo ID (default the left one) trips its overload protection: Hardware Error "
-                "Status bit 5, torque off, alert bit in every status, until REBOOT",
+    "Status bit 5, torque off, alert bit in every status, until REBOOT",
     "stall": "[=ID][@T] servo ID (default: every servo) stops answering, for good",
     "model": "=N the servos report model number N (a wrong servo on the bus; XL330-M288 is 1200)",
 }
@@ -60,7 +60,6 @@ SERVO_FAULTS = {
 INTER_BYTE_TIMEOUT_S = 0.05
 #: how long a servo stays deaf after REBOOT
 BOOT_S = 0.05
-
 
 
 # The servo's own conversions, written from the XL430 e-manual rather than taken from the
@@ -87,10 +86,10 @@ class Xl430:
 
     # -- table access ------------------------------------------------------------------
     def get(self, r: reg.Register) -> int:
-        return r.decode(bytes(self.mem[r.address: r.address + r.size]))
+        return r.decode(bytes(self.mem[r.address : r.address + r.size]))
 
     def set(self, r: reg.Register, value: int) -> None:
-        self.mem[r.address: r.address + r.size] = r.encode(value)
+        self.mem[r.address : r.address + r.size] = r.encode(value)
 
     @property
     def servo_id(self) -> int:
@@ -137,7 +136,11 @@ class Xl430:
         pwm = 0.0
         # a tripped watchdog stops the motor with torque on; Goal PWM keeps its value but is
         # read-only until Bus Watchdog is written 0
-        if on and not self.watchdog_tripped and self.get(reg.OPERATING_MODE) == reg.OPERATING_MODE_PWM:
+        if (
+            on
+            and not self.watchdog_tripped
+            and self.get(reg.OPERATING_MODE) == reg.OPERATING_MODE_PWM
+        ):
             pwm = self.get(reg.GOAL_PWM) / reg.PWM_FULL_SCALE
         self.plant.command(self.finger, pwm, on)
 
@@ -164,7 +167,7 @@ class Xl430:
         if address < 0 or length < 1 or address + length > reg.CONTROL_TABLE_SIZE:
             return reg.ERR_ACCESS, b""
         self._refresh_present()
-        return 0, bytes(self.mem[address: address + length])
+        return 0, bytes(self.mem[address : address + length])
 
     def write(self, address: int, data: bytes) -> int:
         """Apply a WRITE; the status error number (0: done). Nothing is written on error."""
@@ -179,7 +182,9 @@ class Xl430:
                 return reg.ERR_ACCESS
             if r.eeprom and self.torque_on:
                 return reg.ERR_ACCESS
-        values = {r: r.decode(data[r.address - address: r.address - address + r.size]) for r in touched}
+        values = {
+            r: r.decode(data[r.address - address : r.address - address + r.size]) for r in touched
+        }
         for r, v in values.items():
             err = self._check(r, v, values)
             if err:
@@ -286,8 +291,11 @@ class ServoBusEmulator:
         self._pty = PtyEndpoint()
         self._thread = threading.Thread(target=self._serve, name="servo-bus", daemon=True)
         self._thread.start()
-        return {"port": self._pty.path, "baudrate": self.config.servos.baudrate,
-                "ids": [sv.servo_id for sv in self.servos]}
+        return {
+            "port": self._pty.path,
+            "baudrate": self.config.servos.baudrate,
+            "ids": [sv.servo_id for sv in self.servos],
+        }
 
     def stop(self) -> None:
         self._stop.set()
@@ -460,7 +468,7 @@ class ServoBusEmulator:
         for i in range(0, len(block), step):
             sv = next((s for s in targets if s.servo_id == block[i]), None)
             if sv is not None:
-                sv.write(address, block[i + 1: i + step])
+                sv.write(address, block[i + 1 : i + step])
 
     # -- for tests -----------------------------------------------------------------------
     def peek(self, servo_id: int, r: reg.Register) -> int:

@@ -89,9 +89,18 @@ class VirtualTekscanBridge:
 
     name = "tekscan"
 
-    def __init__(self, plant: Plant, faults: list[FaultSpec] | tuple = (), config=None, *,
-                 host: str = "127.0.0.1", port: int = 0, frame_rate_hz: float = DEFAULT_FRAME_RATE_HZ,
-                 sensor_type: str = "6077", seed: int | None = None) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        faults: list[FaultSpec] | tuple = (),
+        config=None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        frame_rate_hz: float = DEFAULT_FRAME_RATE_HZ,
+        sensor_type: str = "6077",
+        seed: int | None = None,
+    ) -> None:
         if not frame_rate_hz > 0:
             raise UsageError(f"virtual Tekscan frame rate must be > 0 Hz, got {frame_rate_hz}")
         self.plant = plant
@@ -101,13 +110,19 @@ class VirtualTekscanBridge:
         self.faults = faults_for("tekscan", list(faults), KNOWN_FAULTS)
         self._f = {f.name: f for f in self.faults}
         for name in ("gap", "garbage"):
-            if name in self._f and not (self._f[name].value is not None and 0.0 <= self._f[name].value <= 1.0):
-                raise UsageError(f"fault {self._f[name]}: give a probability, e.g. tekscan.{name}=0.1")
+            if name in self._f and not (
+                self._f[name].value is not None and 0.0 <= self._f[name].value <= 1.0
+            ):
+                raise UsageError(
+                    f"fault {self._f[name]}: give a probability, e.g. tekscan.{name}=0.1"
+                )
         for name in ("saturate", "dead"):
             if name in self._f:
                 v = self._f[name].value
                 if v is None or v < 0 or v != int(v):
-                    raise UsageError(f"fault {self._f[name]}: give a sensel count, e.g. tekscan.{name}=3")
+                    raise UsageError(
+                        f"fault {self._f[name]}: give a sensel count, e.g. tekscan.{name}=3"
+                    )
         self._rng = random.Random(seed)
         self._np_rng = np.random.default_rng(seed)
         self._stop = threading.Event()
@@ -163,7 +178,9 @@ class VirtualTekscanBridge:
 
     @property
     def hello(self) -> BridgeHello:
-        return BridgeHello(self.rows, self.cols, self.frame_rate_hz, self.sensor_type, BRIDGE_VERSION)
+        return BridgeHello(
+            self.rows, self.cols, self.frame_rate_hz, self.sensor_type, BRIDGE_VERSION
+        )
 
     @property
     def clients(self) -> int:
@@ -187,8 +204,12 @@ class VirtualTekscanBridge:
                 self.refused += 1
                 try:
                     sock.settimeout(0.1)
-                    sock.sendall(encode_error(f"the bridge serves at most {MAX_CLIENTS} clients at a time",
-                                              t_us=self._t_us()))
+                    sock.sendall(
+                        encode_error(
+                            f"the bridge serves at most {MAX_CLIENTS} clients at a time",
+                            t_us=self._t_us(),
+                        )
+                    )
                 except OSError:
                     pass
                 sock.close()
@@ -204,7 +225,9 @@ class VirtualTekscanBridge:
                 self._flush(conn)
                 self._close(conn)
                 continue
-            t = threading.Thread(target=self._serve_conn, args=(conn,), name="tekscan-conn", daemon=True)
+            t = threading.Thread(
+                target=self._serve_conn, args=(conn,), name="tekscan-conn", daemon=True
+            )
             t.start()
 
     def _serve_conn(self, conn: _Conn) -> None:
@@ -258,12 +281,21 @@ class VirtualTekscanBridge:
         since = tick_t - (self._stream_t0 if self._stream_t0 is not None else tick_t)
         if "error" in self._f and since >= _after(self._f["error"]):
             for c in conns:
-                self._offer(c, encode_error("TekCaptureDataFrame failed (virtual fault tekscan.error)",
-                                            t_us=self._t_us()))
+                self._offer(
+                    c,
+                    encode_error(
+                        "TekCaptureDataFrame failed (virtual fault tekscan.error)",
+                        t_us=self._t_us(),
+                    ),
+                )
                 self._flush(c)
                 self._close(c)
             return
-        if "disconnect" in self._f and not self._disconnected_once and since >= _after(self._f["disconnect"]):
+        if (
+            "disconnect" in self._f
+            and not self._disconnected_once
+            and since >= _after(self._f["disconnect"])
+        ):
             self._disconnected_once = True
             for c in conns:
                 self._close(c)
@@ -272,7 +304,9 @@ class VirtualTekscanBridge:
             for c in conns:
                 if not c.flooding:
                     c.flooding = True
-                    threading.Thread(target=self._flood, args=(c,), name="tekscan-flood", daemon=True).start()
+                    threading.Thread(
+                        target=self._flood, args=(c,), name="tekscan-flood", daemon=True
+                    ).start()
             return
         if "stall" in self._f:
             f = self._f["stall"]
@@ -329,7 +363,9 @@ class VirtualTekscanBridge:
         n_sat = int(self._f["saturate"].value) if "saturate" in self._f else 0
         n_dead = int(self._f["dead"].value) if "dead" in self._f else 0
         if n_sat + n_dead > size:
-            raise UsageError(f"tekscan.saturate + tekscan.dead = {n_sat + n_dead} sensels, the sensor has {size}")
+            raise UsageError(
+                f"tekscan.saturate + tekscan.dead = {n_sat + n_dead} sensels, the sensor has {size}"
+            )
         idx = self._np_rng.choice(size, size=n_sat + n_dead, replace=False)
         values = np.array([255] * n_sat + [0] * n_dead, dtype=np.uint8)
         return idx, values

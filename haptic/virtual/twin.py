@@ -41,8 +41,13 @@ class _Twin:
     def open(self) -> Any:
         if self._rig is None:
             p = self._params
-            rig = VirtualRig(object_name=p.object_name, seed=p.seed, faults=list(p.faults),
-                             config_path=self._cfg.path, plant=p.plant)
+            rig = VirtualRig(
+                object_name=p.object_name,
+                seed=p.seed,
+                faults=list(p.faults),
+                config_path=self._cfg.path,
+                plant=p.plant,
+            )
             rig.__enter__()
             self._rig = rig
             try:
@@ -73,8 +78,15 @@ class VirtualServoBus(_Twin, ServoBus):
 
     def __init__(self, params, cfg: RigConfig, **options: Any) -> None:
         s = cfg.servos
-        super().__init__(PENDING, baudrate=s.baudrate, ids=s.ids, pwm_limit=s.pwm_limit, retries=s.retries,
-                         zero_deg=(s.left_zero_deg, s.right_zero_deg), **options)
+        super().__init__(
+            PENDING,
+            baudrate=s.baudrate,
+            ids=s.ids,
+            pwm_limit=s.pwm_limit,
+            retries=s.retries,
+            zero_deg=(s.left_zero_deg, s.right_zero_deg),
+            **options,
+        )
         self._twin_init(params, cfg)
 
     def _point_at(self, values: dict) -> None:
@@ -86,8 +98,14 @@ class VirtualPotentiometerBoard(_Twin, PotentiometerBoard):
 
     def __init__(self, params, cfg: RigConfig, **options: Any) -> None:
         a = cfg.adc
-        super().__init__(PENDING, baudrate=a.baudrate, calibration=(a.left, a.right), rate_hz=a.rate_hz,
-                         timeout_s=a.timeout_s, **options)
+        super().__init__(
+            PENDING,
+            baudrate=a.baudrate,
+            calibration=(a.left, a.right),
+            rate_hz=a.rate_hz,
+            timeout_s=a.timeout_s,
+            **options,
+        )
         self._twin_init(params, cfg)
 
     def _point_at(self, values: dict) -> None:
@@ -107,7 +125,11 @@ class VirtualTekscanClient(_Twin, TekscanBridgeClient):
         self.where = f"{self.host}:{self.port}"
 
 
-_TWINS = {"servos": VirtualServoBus, "adc": VirtualPotentiometerBoard, "tekscan": VirtualTekscanClient}
+_TWINS = {
+    "servos": VirtualServoBus,
+    "adc": VirtualPotentiometerBoard,
+    "tekscan": VirtualTekscanClient,
+}
 
 
 def make_twin(kind: str, params, cfg: RigConfig, **options: Any) -> Any:

@@ -45,6 +45,7 @@ _NUMBERED = re.compile(r"^(?P<stem>.+?)_?(?P<n>\d+)\.mat$", re.IGNORECASE)
 
 log = logging.getLogger(__name__)
 
+
 @dataclass
 class Skipped:
     path: str  #: relative to the source directory
@@ -67,12 +68,17 @@ class ImportReport:
 
     def to_dict(self) -> dict:
         return {
-            "source": self.source, "dest": self.dest, "imported": self.imported,
-            "with_tactile": self.with_tactile, "kinesthetic_only": self.kinesthetic_only,
-            "tactile_only": self.tactile_only, "already_present": self.already_present,
+            "source": self.source,
+            "dest": self.dest,
+            "imported": self.imported,
+            "with_tactile": self.with_tactile,
+            "kinesthetic_only": self.kinesthetic_only,
+            "tactile_only": self.tactile_only,
+            "already_present": self.already_present,
             "objects": dict(sorted(self.objects.items())),
             "skipped": [{"path": s.path, "reason": s.reason} for s in self.skipped],
-            "empty_folders": self.empty_folders, "not_imported_dirs": self.not_imported_dirs,
+            "empty_folders": self.empty_folders,
+            "not_imported_dirs": self.not_imported_dirs,
         }
 
 
@@ -87,7 +93,9 @@ def grasp_uuid(label: str, number: int) -> str:
 
 def tactile_from_mat(frames2: np.ndarray) -> np.ndarray:
     """(50, 28, 21) 0..1 -> (21, 28, 50) raw 0..255 float32: cells[t, r, c] = frames2[c, r, t]."""
-    return np.rint(np.transpose(np.asarray(frames2, dtype=np.float64), (2, 1, 0)) * 255.0).astype(np.float32)
+    return np.rint(np.transpose(np.asarray(frames2, dtype=np.float64), (2, 1, 0)) * 255.0).astype(
+        np.float32
+    )
 
 
 def kinesthetic_from_mat(datos2: np.ndarray) -> np.ndarray:
@@ -95,8 +103,12 @@ def kinesthetic_from_mat(datos2: np.ndarray) -> np.ndarray:
     return np.asarray(datos2, dtype=np.float64).T.astype(np.float32)
 
 
-def _scan(root: Path, sub: str, report: ImportReport, objects: set[str] | None,
-          ) -> dict[str, dict[int, Path]]:
+def _scan(
+    root: Path,
+    sub: str,
+    report: ImportReport,
+    objects: set[str] | None,
+) -> dict[str, dict[int, Path]]:
     """object folder -> grasp number -> file; everything else goes to ``report.skipped``."""
     out: dict[str, dict[int, Path]] = {}
     base = root / sub
@@ -118,7 +130,9 @@ def _scan(root: Path, sub: str, report: ImportReport, objects: set[str] | None,
                 report.skipped.append(Skipped(frel, "not a grasp file (<object>_<n>.mat)"))
                 continue
             if normalise_label(m.group("stem")) != label:
-                report.skipped.append(Skipped(frel, f"file name does not match its folder {entry.name}"))
+                report.skipped.append(
+                    Skipped(frel, f"file name does not match its folder {entry.name}")
+                )
                 continue
             grasps[int(m.group("n"))] = f
         if grasps:
@@ -144,24 +158,39 @@ def _load_var(path: Path, var: str, shape: tuple[int, ...], root: Path) -> np.nd
     # a file of the right shape but the wrong kind is not a grasp to skip quietly: the
     # import stops and names it (nothing is imported)
     if a.dtype.kind not in "biuf" or a.dtype.names:
-        raise DatasetError(f"{path}: {var} holds {_kind(a.dtype)} values, expected numbers",
-                           hint="the file is not from the published dataset; move it out and import again")
+        raise DatasetError(
+            f"{path}: {var} holds {_kind(a.dtype)} values, expected numbers",
+            hint="the file is not from the published dataset; move it out and import again",
+        )
     if not np.all(np.isfinite(a)):
         return f"{var} holds NaN or Inf"
     if var == TACTILE_VAR and (a.min() < 0 or a.max() > 1):
-        raise DatasetError(f"{path}: {var} values span {a.min():g}..{a.max():g}, expected 0..1 "
-                           "(raw / 255)", hint="the file is not from the published Tactile_Data_Norm; "
-                           "move it out and import again")
+        raise DatasetError(
+            f"{path}: {var} values span {a.min():g}..{a.max():g}, expected 0..1 (raw / 255)",
+            hint="the file is not from the published Tactile_Data_Norm; "
+            "move it out and import again",
+        )
     return a
 
 
 def _kind(dt: np.dtype) -> str:
-    return {"U": "character", "S": "character", "O": "object", "c": "complex", "V": "structured"}.get(dt.kind, str(dt))
+    return {
+        "U": "character",
+        "S": "character",
+        "O": "object",
+        "c": "complex",
+        "V": "structured",
+    }.get(dt.kind, str(dt))
 
 
-def import_lhf(src: str | os.PathLike, dest: str | os.PathLike, *, objects: list[str] | None = None,
-               max_objects: int | None = None,
-               progress: Callable[[int, int, str], None] | None = None) -> ImportReport:
+def import_lhf(
+    src: str | os.PathLike,
+    dest: str | os.PathLike,
+    *,
+    objects: list[str] | None = None,
+    max_objects: int | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> ImportReport:
     """Import the published dataset from ``src`` into the dataset directory ``dest``.
 
     ``objects`` limits the import to these labels, ``max_objects`` to the first n objects
@@ -169,8 +198,10 @@ def import_lhf(src: str | os.PathLike, dest: str | os.PathLike, *, objects: list
     """
     root = Path(src)
     if not (root / KINESTHETIC_DIR).is_dir() and not (root / TACTILE_DIR).is_dir():
-        raise DatasetError(f"{root} does not look like the LSTM-Haptic-Fusion dataset",
-                           hint=f"expected the folders {KINESTHETIC_DIR}/ and {TACTILE_DIR}/ inside it")
+        raise DatasetError(
+            f"{root} does not look like the LSTM-Haptic-Fusion dataset",
+            hint=f"expected the folders {KINESTHETIC_DIR}/ and {TACTILE_DIR}/ inside it",
+        )
     dest_path = Path(dest)
     existing = DatasetStore(dest_path, create=False) if dest_path.exists() else None
     # all or nothing: grasps go into a staging folder (a temporary name that 'haptic clean'
@@ -200,22 +231,32 @@ def import_lhf(src: str | os.PathLike, dest: str | os.PathLike, *, objects: list
     return report
 
 
-def _import_into(root: Path, store: DatasetStore, existing: DatasetStore | None, dest: Path,
-                 objects: list[str] | None, max_objects: int | None,
-                 progress: Callable[[int, int, str], None] | None) -> ImportReport:
+def _import_into(
+    root: Path,
+    store: DatasetStore,
+    existing: DatasetStore | None,
+    dest: Path,
+    objects: list[str] | None,
+    max_objects: int | None,
+    progress: Callable[[int, int, str], None] | None,
+) -> ImportReport:
     report = ImportReport(source=str(root), dest=str(dest))
     wanted = set(objects) if objects else None
     kin = _scan(root, KINESTHETIC_DIR, report, wanted)
     tac = _scan(root, TACTILE_DIR, report, wanted)
     if (root / KINESTHETIC_NORM_DIR).is_dir():
         report.not_imported_dirs[KINESTHETIC_NORM_DIR] = sum(
-            1 for _ in (root / KINESTHETIC_NORM_DIR).glob("*/*.mat"))
+            1 for _ in (root / KINESTHETIC_NORM_DIR).glob("*/*.mat")
+        )
     folders = sorted(set(kin) | set(tac))
     if max_objects is not None:
         folders = folders[:max_objects]
     present = {p.name for p in existing.grasp_paths()} if existing is not None else set()
-    todo = [(folder, n) for folder in folders
-            for n in sorted(set(kin.get(folder, {})) | set(tac.get(folder, {})))]
+    todo = [
+        (folder, n)
+        for folder in folders
+        for n in sorted(set(kin.get(folder, {})) | set(tac.get(folder, {})))
+    ]
     for i, (folder, n) in enumerate(todo):
         label = normalise_label(folder)
         if progress:
@@ -241,13 +282,21 @@ def _import_into(root: Path, store: DatasetStore, existing: DatasetStore | None,
         if k_arr is None and t_arr is None:
             continue
         grasp = Grasp(
-            label=label, uuid=uid, source="imported", started_utc="",
-            session_id=DATASET_NAME, kinesthetic=k_arr, tactile=t_arr,
+            label=label,
+            uuid=uid,
+            source="imported",
+            started_utc="",
+            session_id=DATASET_NAME,
+            kinesthetic=k_arr,
+            tactile=t_arr,
             provenance={
                 "dataset": DATASET_NAME,
                 "reference": "Pastor et al., IEEE RA-L 6(1), 2021, doi:10.1109/LRA.2020.3038377",
-                "object_folder": folder, "grasp_number": n, "group": f"{label}/{n}",
-                "files": files, "source_dir": str(root.resolve()),
+                "object_folder": folder,
+                "grasp_number": n,
+                "group": f"{label}/{n}",
+                "files": files,
+                "source_dir": str(root.resolve()),
                 "tactile_transform": "cells[t, r, c] = round(frames2[c, r, t] * 255)",
                 "kinesthetic_transform": "datos2.T as float32 degrees",
             },
