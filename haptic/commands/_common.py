@@ -26,6 +26,15 @@ device_option = click.option(
     "(tekscan) or virtual://. See docs/devices.md.",
 )
 
+adc_board_option = click.option(
+    "--adc",
+    "adc_board",
+    type=click.Choice(["twin", "firmware"]),
+    default="twin",
+    show_default=True,
+    help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
+    "(built with make -C firmware_notes/adc_firmware).",
+)
 json_option = click.option(
     "--json", "as_json", is_flag=True, help="Print one JSON object instead of tables."
 )

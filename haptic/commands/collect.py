@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from .. import devices
-from ._common import config_option, device_option, json_option, print_json
+from ._common import adc_board_option, config_option, device_option, json_option, print_json
 
 DEFAULT_OUT = "recordings"
 
@@ -77,15 +77,7 @@ def register(cli: click.Group) -> None:
     "a bundled model (lhf). Top 3 of the Bayesian fusion and of each modality are "
     "shown and kept in <out>/predictions/<grasp>.json.",
 )
-@click.option(
-    "--adc",
-    "adc_board",
-    type=click.Choice(["twin", "firmware"]),
-    default="twin",
-    show_default=True,
-    help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
-    "(built with make -C firmware_notes/adc_firmware).",
-)
+@adc_board_option
 @device_option
 @json_option
 def collect(

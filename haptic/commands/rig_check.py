@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from ._common import config_option, device_option, json_option, print_json
+from ._common import adc_board_option, config_option, device_option, json_option, print_json
 
 
 def register(cli: click.Group) -> None:
@@ -40,15 +40,7 @@ def register(cli: click.Group) -> None:
     show_default=True,
     help="How long each stream (ADC, Tekscan) is watched.",
 )
-@click.option(
-    "--adc",
-    "adc_board",
-    type=click.Choice(["twin", "firmware"]),
-    default="twin",
-    show_default=True,
-    help="With --virtual: the ADC board is the Python twin, or the real firmware run in simavr "
-    "(built with make -C firmware_notes/adc_firmware).",
-)
+@adc_board_option
 @device_option
 @json_option
 def check(
