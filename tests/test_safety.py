@@ -84,6 +84,13 @@ def standalone(tmp_path_factory):
     rig.close()
 
 
+def _default_signals() -> None:
+    """A shell starts a background job with SIGINT and SIGQUIT ignored, and an ignored signal
+    survives exec: collect runs here as a technician's foreground command would."""
+    for s in (signal.SIGINT, signal.SIGQUIT):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def _collect_until_mid_ep(cfg_file: Path, out: Path) -> subprocess.Popen:
     """``collect --grasps 1 --ep-seconds 30`` (the issue's command), returned mid-EP."""
     proc = subprocess.Popen(
@@ -105,6 +112,7 @@ def _collect_until_mid_ep(cfg_file: Path, out: Path) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_signals,
     )
     lines = []
     while True:  # the line each grasp prints as it begins (no terminal: no live view)

@@ -214,15 +214,19 @@ class VirtualAdcBoard:
             ep.write(proto.encode_ack(msg.type))
         elif msg.type == proto.CMD_START:
             ep.write(proto.encode_ack(msg.type))
+            # one reading of the clock for both: the first frame is stamped exactly
+            # clock_start_us, not a microsecond after it on a machine that was busy between
+            # two calls
+            now = time.monotonic()
             if self._started_at is None:
-                self._started_at = time.monotonic()
+                self._started_at = now
                 # the clock reads clock_start_us at the first START, not at construction: what
                 # a test sets (a counter about to wrap) must not depend on how long the host
                 # took to open and identify the board
-                self._t0 = self._started_at
+                self._t0 = now
             if not self._streaming:
                 self._streaming = True
-                self._next_tick = time.monotonic()
+                self._next_tick = now
         elif msg.type == proto.CMD_STOP:
             self._streaming = False
             ep.write(proto.encode_ack(msg.type))
