@@ -140,6 +140,65 @@ def _tactile_profiles(x: torch.Tensor, stats: dict) -> torch.Tensor:
 PROFILE_FEATURES = TACTILE_SHAPE[2] + TACTILE_SHAPE[1] + TACTILE_SHAPE[0] + PROFILE_BINS + 2
 
 
+#: tactile_contact: a sensel is in contact above this share of full scale
+CONTACT_THRESHOLD = 0.02
+
+
+def _tactile_contact_raw(x: torch.Tensor) -> torch.Tensor:
+    """Eight numbers that describe the contact patch of the peak-pressure image and do not
+    change when the object lands elsewhere on the sensor or turned: its two principal spreads
+    (sensels, from the pressure-weighted second moments) and their ratio, the total pressure,
+    the contact area, the peak pressure, and the 90th percentile and mean of the pressure in
+    contact. On the published data one object's placements differ in where the patch lies,
+    much less in its size, shape and firmness (issue 11)."""
+    u = x / TACTILE_FULL_SCALE
+    peak = u.amax(1)  # (n, 28, 50)
+    n, h, w = peak.shape
+    total = peak.sum((1, 2))
+    wgt = peak / total.clamp_min(1e-9)[:, None, None]
+    yy = torch.arange(h, dtype=peak.dtype)[None, :, None]
+    xx = torch.arange(w, dtype=peak.dtype)[None, None, :]
+    my = (wgt * yy).sum((1, 2))[:, None, None]
+    mx = (wgt * xx).sum((1, 2))[:, None, None]
+    cyy = (wgt * (yy - my) ** 2).sum((1, 2))
+    cxx = (wgt * (xx - mx) ** 2).sum((1, 2))
+    cxy = (wgt * (yy - my) * (xx - mx)).sum((1, 2))
+    mid, rad = (cyy + cxx) / 2, torch.sqrt(((cyy - cxx) / 2) ** 2 + cxy**2)
+    minor, major = (mid - rad).clamp_min(0).sqrt(), (mid + rad).clamp_min(0).sqrt()
+    contact = peak > CONTACT_THRESHOLD
+    p90, mean = torch.zeros(n), torch.zeros(n)
+    for i in range(n):  # quantiles of a ragged selection: one grasp at a time
+        vals = peak[i][contact[i]]
+        if len(vals):
+            p90[i], mean[i] = torch.quantile(vals, 0.9), vals.mean()
+    return torch.stack(
+        [
+            minor,
+            major,
+            minor / (major + 1e-9),
+            total / 100,
+            contact.sum((1, 2)) / 100,
+            peak.amax((1, 2)),
+            p90,
+            mean,
+        ],
+        1,
+    )
+
+
+def _tactile_contact_fit(raw: torch.Tensor) -> dict[str, torch.Tensor]:
+    f = _tactile_contact_raw(raw)
+    return {"mean": f.mean(0), "std": f.std(0).clamp_min(1e-6)}
+
+
+def _tactile_contact(x: torch.Tensor, stats: dict) -> torch.Tensor:
+    return (_tactile_contact_raw(x) - stats["mean"]) / stats["std"]
+
+
+#: length of the tactile_contact feature vector
+CONTACT_FEATURES = 8
+
+
 def _kin_minmax_fit(raw: torch.Tensor) -> dict[str, torch.Tensor]:
     lo = raw.amin((0, 1))
     hi = raw.amax((0, 1))
@@ -175,6 +234,7 @@ TRANSFORMS = {
     "tactile_unit": (_no_stats, _tactile_unit),
     "tactile_summary": (_tactile_summary_fit, _tactile_summary),
     "tactile_profiles": (_tactile_profiles_fit, _tactile_profiles),
+    "tactile_contact": (_tactile_contact_fit, _tactile_contact),
     "kinesthetic_minmax_joints": (_kin_minmax_fit, _kin_minmax_joints),
     "kinesthetic_angles_velocity": (_kin_velocity_fit, _kin_velocity),
 }

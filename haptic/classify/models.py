@@ -265,11 +265,15 @@ class TactileNearest(nn.Module):
     (buffers), a grasp's class score is the log mean of exp(-distance^2 / tau) over that
     class's grasps; only tau is learned. In training a grasp never matches its own array or a
     bit-identical copy (distance 0), so tau is fitted on how far *other* arrays of an object
-    lie, which is what a new grasp asks (issue 11: 1-2 distinct arrays per object)."""
+    lie, which is what a new grasp asks (issue 11: 1-2 distinct arrays per object). With
+    ``floor`` > 0 the class probabilities are mixed with the uniform distribution."""
 
-    def __init__(self, n_classes: int, in_features: int = 117) -> None:
+    def __init__(self, n_classes: int, in_features: int = 117, floor: float = 0.0) -> None:
         super().__init__()
+        if not 0.0 <= floor < 1.0:
+            raise TypeError(f"floor must be in [0, 1), got {floor}")
         self.n_classes = n_classes
+        self.floor = float(floor)
         self.register_buffer("memory", torch.zeros(0, in_features))
         self.register_buffer("memory_y", torch.zeros(0, dtype=torch.long))
         self.log_tau = nn.Parameter(torch.tensor([math.log(float(in_features))]))
@@ -298,7 +302,14 @@ class TactileNearest(nn.Module):
             ],
             1,
         )
-        return out.clamp_min(-1e4)
+        out = out.clamp_min(-1e4)
+        if self.floor:
+            # mixed with the uniform distribution: a new array that lies nearest another
+            # object's keeps some probability for the rest, so one overconfident miss cannot
+            # veto the kinesthetic evidence in a Bayesian product
+            mixed = (1 - self.floor) * out.softmax(1) + self.floor / self.n_classes
+            out = mixed.log()
+        return out
 
 
 #: architecture name -> network class; the names are stored in model bundles

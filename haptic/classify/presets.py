@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 
 from ..errors import UsageError, did_you_mean
-from .inputs import PROFILE_FEATURES
+from .inputs import CONTACT_FEATURES, PROFILE_FEATURES
 from .train import TrainConfig
 
 
@@ -159,7 +159,23 @@ NEAREST = replace(
     "temperature is learned; a grasp never matches its own array in training)",
 )
 
-PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT, NEAREST)}
+#: ``default`` with soft nearest neighbours over eight descriptors of the contact patch (its
+#: spreads, area and pressures), with probabilities floored for the Bayesian product
+CONTACT = replace(
+    DEFAULT,
+    name="contact",
+    tactile=NetworkSpec(
+        "tactile_nearest",
+        "tactile_contact",
+        TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
+        {"in_features": CONTACT_FEATURES, "floor": 0.05},
+    ),
+    description="default, with the tactile CNN replaced by soft nearest neighbours over the "
+    "contact patch's principal spreads, area and pressures (only the temperature is learned; "
+    "probabilities mixed 5 % with uniform)",
+)
+
+PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT, NEAREST, CONTACT)}
 
 
 def get_preset(name: str) -> Preset:

@@ -8,7 +8,13 @@ import click
 
 from ._common import json_option, print_json
 
-PRESET_NAMES = ("default", "paper", "invariant", "nearest")
+PRESET_NAMES = (
+    "default",
+    "paper",
+    "invariant",
+    "nearest",
+    "contact",
+)  # presets.PRESETS, without torch
 
 
 def _threads(n: int | None) -> None:

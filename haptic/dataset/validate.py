@@ -551,8 +551,8 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
                     "duplicate.data",
                     f"2 grasps of {labels[0]} have identical {modality} arrays ({names})",
                     dup[0].file,
-                    "a grasp was stored twice; for training, group them (or drop the copy) so "
-                    "copies never sit on both sides of a train/test split",
+                    "a grasp was stored twice; drop the copy, or keep both: `haptic evaluate` "
+                    "(its default --split grouped) keeps copies on one side of every split",
                 )
             else:
                 c.add(
@@ -565,7 +565,8 @@ def _check_duplicates(c: _Collector, rows: list[_Row]) -> None:
                     f"the data repeats (one recording copied into many grasps, or a {modality} "
                     "stream that never changed); their other modality may still differ. Check "
                     "how they were made; a test grasp that shares its array with a training "
-                    "grasp is no unseen data",
+                    "grasp is no unseen data (`haptic evaluate --split grouped`, the default, "
+                    "keeps them together and reports `leaked`)",
                 )
     _check_near_duplicates(c, rows)
 
