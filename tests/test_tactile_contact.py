@@ -1,5 +1,5 @@
 """The contact-patch descriptors (``tactile_contact``) and the floored nearest-neighbour
-network of the ``contact`` preset (issue 11: tactile recognition across placements)."""
+network of the ``default`` preset (issue 11: tactile recognition across placements)."""
 
 from __future__ import annotations
 
@@ -67,7 +67,7 @@ def test_the_floor_keeps_every_class_possible_and_ranks_as_before():
         TactileNearest(4, 8, floor=1.0)
 
 
-def test_the_contact_preset_recognises_a_patch_it_saw_elsewhere_on_the_sensor():
+def test_the_default_tactile_network_recognises_a_patch_it_saw_elsewhere_on_the_sensor():
     """Three objects told apart by the size and firmness of their patch, every grasp placed
     anywhere on the sensor: trained on some placements, tested on others."""
     from haptic.classify.presets import get_preset
@@ -85,7 +85,7 @@ def test_the_contact_preset_recognises_a_patch_it_saw_elsewhere_on_the_sensor():
             x.append(g)
             labels.append(name)
     x, labels = np.stack(x), np.array(labels)
-    spec = get_preset("contact").tactile
+    spec = get_preset("default").tactile
     clf = ModalityClassifier("tactile", spec.arch, spec.hparams, spec.transform, spec.config)
     train = np.arange(len(x)) % 8 < 5
     clf.fit(x[train], labels[train], seed=0)

@@ -60,8 +60,10 @@ PAPER = Preset(
     "200 epochs, Adam, batch 16, 20 % validation",
 )
 
-DEFAULT = Preset(
-    name="default",
+#: the default until issue 11: a tactile CNN over the max/mean images, which learns where the
+#: contact lies on the sensor (99 % when test grasps have copies in training, 42 % when not)
+CNN = Preset(
+    name="cnn",
     tactile=NetworkSpec(
         "tactile_cnn",
         "tactile_summary",
@@ -115,13 +117,14 @@ DEFAULT = Preset(
     neural_arm_ensemble=1,
     neural_arm_min_steps=0.0,
     description="per-channel normalisation, small CNNs, AdamW + one-cycle, left/right mirror "
-    "and time-shift augmentation; all training grasps train (fixed schedule)",
+    "and time-shift augmentation; all training grasps train (fixed schedule); the default "
+    "until issue 11",
 )
 
-#: ``default`` with a tactile network that generalises across distinct arrays: an MLP over
+#: ``cnn`` with a tactile network that generalises across distinct arrays: an MLP over
 #: features that do not move with the object's place on the sensor (issue 11, grouped split)
 INVARIANT = replace(
-    DEFAULT,
+    CNN,
     name="invariant",
     tactile=NetworkSpec(
         "tactile_mlp",
@@ -140,13 +143,13 @@ INVARIANT = replace(
         ),
         {"in_features": PROFILE_FEATURES, "hidden": 64, "dropout": 0.3},
     ),
-    description="default, with the tactile CNN replaced by an MLP over sorted row/column "
+    description="cnn, with the tactile CNN replaced by an MLP over sorted row/column "
     "profiles, pressure histogram and force over time of the tactile frames",
 )
 
-#: ``default`` with soft nearest neighbours over the same shift-invariant tactile features
+#: ``cnn`` with soft nearest neighbours over the same shift-invariant tactile features
 NEAREST = replace(
-    DEFAULT,
+    CNN,
     name="nearest",
     tactile=NetworkSpec(
         "tactile_nearest",
@@ -154,28 +157,31 @@ NEAREST = replace(
         TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
         {"in_features": PROFILE_FEATURES},
     ),
-    description="default, with the tactile CNN replaced by soft nearest neighbours over sorted "
+    description="cnn, with the tactile CNN replaced by soft nearest neighbours over sorted "
     "row/column profiles, pressure histogram and force over time (only the "
     "temperature is learned; a grasp never matches its own array in training)",
 )
 
-#: ``default`` with soft nearest neighbours over eight descriptors of the contact patch (its
-#: spreads, area and pressures), with probabilities floored for the Bayesian product
-CONTACT = replace(
-    DEFAULT,
-    name="contact",
+#: since issue 11: ``cnn`` with soft nearest neighbours over eight descriptors of the contact
+#: patch (its spreads, area and pressures), probabilities floored for the Bayesian product.
+#: Under the grouped split (arrays never seen in training) it recognises 66 % where the CNN
+#: recognises 36 % (tuning splits 100-101, docs/results.md)
+DEFAULT = replace(
+    CNN,
+    name="default",
     tactile=NetworkSpec(
         "tactile_nearest",
         "tactile_contact",
         TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
         {"in_features": CONTACT_FEATURES, "floor": 0.05},
     ),
-    description="default, with the tactile CNN replaced by soft nearest neighbours over the "
-    "contact patch's principal spreads, area and pressures (only the temperature is learned; "
-    "probabilities mixed 5 % with uniform)",
+    description="tactile: soft nearest neighbours over the contact patch's principal spreads, "
+    "area and pressures (only the temperature is learned; probabilities mixed 5 % with "
+    "uniform); kinesthetic: a small 1-D CNN with left/right mirror and time-shift "
+    "augmentation, AdamW + one-cycle; all training grasps train (fixed schedule)",
 )
 
-PRESETS = {p.name: p for p in (PAPER, DEFAULT, INVARIANT, NEAREST, CONTACT)}
+PRESETS = {p.name: p for p in (PAPER, DEFAULT, CNN, INVARIANT, NEAREST)}
 
 
 def get_preset(name: str) -> Preset:

@@ -8,13 +8,8 @@ import click
 
 from ._common import json_option, print_json
 
-PRESET_NAMES = (
-    "default",
-    "paper",
-    "invariant",
-    "nearest",
-    "contact",
-)  # presets.PRESETS, without torch
+# the names of presets.PRESETS, here so that `haptic --help` need not import torch
+PRESET_NAMES = ("default", "paper", "cnn", "invariant", "nearest")
 
 
 def _threads(n: int | None) -> None:
