@@ -147,16 +147,21 @@ INVARIANT = replace(
     "profiles, pressure histogram and force over time of the tactile frames",
 )
 
+def _nearest(transform: str, **hparams) -> NetworkSpec:
+    """Soft nearest neighbours over a feature transform: only the temperature trains."""
+    return NetworkSpec(
+        "tactile_nearest",
+        transform,
+        TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
+        hparams,
+    )
+
+
 #: ``cnn`` with soft nearest neighbours over the same shift-invariant tactile features
 NEAREST = replace(
     CNN,
     name="nearest",
-    tactile=NetworkSpec(
-        "tactile_nearest",
-        "tactile_profiles",
-        TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
-        {"in_features": PROFILE_FEATURES},
-    ),
+    tactile=_nearest("tactile_profiles", in_features=PROFILE_FEATURES),
     description="cnn, with the tactile CNN replaced by soft nearest neighbours over sorted "
     "row/column profiles, pressure histogram and force over time (only the "
     "temperature is learned; a grasp never matches its own array in training)",
@@ -169,12 +174,7 @@ NEAREST = replace(
 DEFAULT = replace(
     CNN,
     name="default",
-    tactile=NetworkSpec(
-        "tactile_nearest",
-        "tactile_contact",
-        TrainConfig(lr=0.05, epochs=5, batch_size=64, optimizer="adam", ensemble=1),
-        {"in_features": CONTACT_FEATURES, "floor": 0.05},
-    ),
+    tactile=_nearest("tactile_contact", in_features=CONTACT_FEATURES, floor=0.05),
     description="tactile: soft nearest neighbours over the contact patch's principal spreads, "
     "area and pressures (only the temperature is learned; probabilities mixed 5 % with "
     "uniform); kinesthetic: a small 1-D CNN with left/right mirror and time-shift "
