@@ -124,7 +124,13 @@ def test_evaluate_grouped_reports_leaks_and_inner_split():
     }
     assert d["train_only"] == ["obj1"] and d["split"]["split"] == "grouped"
     assert d["split"]["groups_per_object"]["obj1"] == 1
+    from haptic.classify.report import _title
+
+    # a figure's title says that the train-only object was never tested
+    k = len(ev.mean_confusion("tactile")[0])
+    assert f"of {k} objects tested" in _title(ev, "tactile", ev.summary())
     ev = evaluate(a, toy, repeats=1, seed=0, train_per_class=5)  # the library default: paper
+    assert f"({k} objects)" in _title(ev, "tactile", ev.summary())
     assert ev.leaked()["tactile"] > 0 and ev.split["split"] == "paper"
 
 

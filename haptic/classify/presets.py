@@ -147,6 +147,7 @@ INVARIANT = replace(
     "profiles, pressure histogram and force over time of the tactile frames",
 )
 
+
 def _nearest(transform: str, **hparams) -> NetworkSpec:
     """Soft nearest neighbours over a feature transform: only the temperature trains."""
     return NetworkSpec(

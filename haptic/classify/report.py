@@ -110,7 +110,10 @@ def _matrix(ax, classes: list[str], m: np.ndarray, *, numbers: bool, ylabels: bo
 
 def _title(ev: Evaluation, name: str, summary: dict) -> str:
     k = len(ev.mean_confusion(name)[0])
-    return f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} % ({k} objects)"
+    tested = summary[name].get("n_classes", k)
+    # under the grouped split, objects with a single group are trained on but never tested
+    objects = f"{k} objects" if tested == k else f"{tested} of {k} objects tested"
+    return f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} % ({objects})"
 
 
 def write_report(
