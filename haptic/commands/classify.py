@@ -10,6 +10,13 @@ from ._common import json_option, print_json
 
 # the names of presets.PRESETS, here so that `haptic --help` need not import torch
 PRESET_NAMES = ("default", "paper", "cnn", "invariant", "nearest")
+PRESET_HELP = (
+    "Training recipe. default: tactile nearest neighbours over the contact patch's shape and "
+    "pressures, kinesthetic 1-D CNN (seconds per network); paper: the published ConvLSTM and "
+    "LSTM (over an hour per repetition); cnn: the default before issue 11 (a tactile CNN that "
+    "learns where the contact lies); invariant, nearest: other tactile networks. Figures of "
+    "each: docs/results.md."
+)
 
 
 def _threads(n: int | None) -> None:
@@ -201,7 +208,13 @@ def _pct(x) -> str:
 
 @click.command("evaluate")
 @click.argument("dataset", type=click.Path())
-@click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
+@click.option(
+    "--preset",
+    type=click.Choice(PRESET_NAMES),
+    default="default",
+    show_default=True,
+    help=PRESET_HELP,
+)
 @click.option(
     "--repeats",
     type=click.IntRange(1),
@@ -414,7 +427,13 @@ def evaluate_cmd(
     required=True,
     help="The model bundle to write.",
 )
-@click.option("--preset", type=click.Choice(PRESET_NAMES), default="default", show_default=True)
+@click.option(
+    "--preset",
+    type=click.Choice(PRESET_NAMES),
+    default="default",
+    show_default=True,
+    help=PRESET_HELP,
+)
 @click.option(
     "--train-per-class",
     type=click.IntRange(1),
