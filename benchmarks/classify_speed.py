@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -107,6 +108,14 @@ def main() -> None:
     ap.add_argument("--latency-trials", type=int, default=205)
     ap.add_argument("--out", default=None, help="also write the JSON here")
     ap.add_argument("--report", default=None, help="write the default evaluation's report here")
+    ap.add_argument(
+        "--latency-only",
+        nargs="+",
+        metavar="PRESET",
+        default=None,
+        help="only the one-grasp latency of these presets (e.g. default cnn), measured in "
+        "turns so that each sees the same machine",
+    )
     args = ap.parse_args()
 
     import numpy as np
@@ -128,6 +137,24 @@ def main() -> None:
         "dataset_fingerprint": arrays.fingerprint,
         "train_per_class": args.train_per_class,
     }
+
+    if args.latency_only:
+        split = stratified_split(arrays.labels, arrays.groups, args.train_per_class, args.seed)
+        test_both = np.intersect1d(split.test, both)
+        sets = {
+            p: fit_set(arrays, split.train, get_preset(p), args.seed) for p in args.latency_only
+        }
+        runs: dict[str, list[float]] = {p: [] for p in sets}
+        for _ in range(5):  # turns of trials/5 grasps each: drift of a shared machine hits all
+            for p, ts in sets.items():
+                runs[p].append(
+                    latency_ms(ts, arrays, test_both, args.latency_trials // 5 + 5)["median_ms"]
+                )
+        out["latency_median_ms"] = {p: statistics.median(v) for p, v in runs.items()}
+        out["latency_turn_medians_ms"] = runs
+        out["load_average"] = list(os.getloadavg())
+        print(json.dumps(out))
+        return
 
     # baseline first: the paper preset, same protocol and data
     if args.paper_scale < 1:
