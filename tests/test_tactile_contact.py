@@ -101,3 +101,21 @@ def test_the_cli_offers_every_preset():
     from haptic.commands.classify import PRESET_NAMES
 
     assert set(PRESET_NAMES) == set(PRESETS)
+
+
+def test_max_pooling_lets_the_nearest_placement_decide():
+    # class 0 was seen in four placements far apart, class 1 in one near the query: the mean
+    # over class 0's grasps is dragged down by the far placements, its nearest grasp is not
+    mem = torch.tensor([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0], [0.0, 1.2]])
+    y = torch.tensor([0, 0, 0, 0, 1])
+    q = torch.tensor([[0.0, 0.1]])
+    got = {}
+    for pool in ("mean", "max"):
+        net = TactileNearest(2, 2, pool=pool)
+        net.memorise(mem, y)
+        net.log_tau.data.fill_(0.0)
+        net.eval()
+        got[pool] = int(net(q).argmax(1))
+    assert got == {"mean": 1, "max": 0}
+    with pytest.raises(TypeError, match="pool"):
+        TactileNearest(2, 2, pool="median")

@@ -266,14 +266,21 @@ class TactileNearest(nn.Module):
     class's grasps; only tau is learned. In training a grasp never matches its own array or a
     bit-identical copy (distance 0), so tau is fitted on how far *other* arrays of an object
     lie, which is what a new grasp asks (issue 11: 1-2 distinct arrays per object). With
-    ``floor`` > 0 the class probabilities are mixed with the uniform distribution."""
+    ``floor`` > 0 the class probabilities are mixed with the uniform distribution; with
+    ``pool="max"`` a class scores by its nearest grasp instead of the mean over its grasps,
+    so an object placed several ways is not penalised for the placements a grasp is not."""
 
-    def __init__(self, n_classes: int, in_features: int = 117, floor: float = 0.0) -> None:
+    def __init__(
+        self, n_classes: int, in_features: int = 117, floor: float = 0.0, pool: str = "mean"
+    ) -> None:
         super().__init__()
         if not 0.0 <= floor < 1.0:
             raise TypeError(f"floor must be in [0, 1), got {floor}")
+        if pool not in ("mean", "max"):
+            raise TypeError(f"pool must be 'mean' or 'max', got {pool!r}")
         self.n_classes = n_classes
         self.floor = float(floor)
+        self.pool = pool
         self.register_buffer("memory", torch.zeros(0, in_features))
         self.register_buffer("memory_y", torch.zeros(0, dtype=torch.long))
         self.log_tau = nn.Parameter(torch.tensor([math.log(float(in_features))]))
@@ -295,13 +302,18 @@ class TactileNearest(nn.Module):
             s = s.masked_fill(d.detach() < 1e-6, -1e4)
         onehot = F.one_hot(self.memory_y, self.n_classes).T.bool()  # (classes, memory)
         counts = onehot.sum(1).clamp_min(1).log()
-        out = torch.stack(
-            [
-                torch.logsumexp(s.masked_fill(~onehot[c], -1e4), 1) - counts[c]
-                for c in range(self.n_classes)
-            ],
-            1,
-        )
+        if self.pool == "max":  # the class's nearest grasp: one placement of many decides
+            out = torch.stack(
+                [s.masked_fill(~onehot[c], -1e4).amax(1) for c in range(self.n_classes)], 1
+            )
+        else:
+            out = torch.stack(
+                [
+                    torch.logsumexp(s.masked_fill(~onehot[c], -1e4), 1) - counts[c]
+                    for c in range(self.n_classes)
+                ],
+                1,
+            )
         out = out.clamp_min(-1e4)
         if self.floor:
             # mixed with the uniform distribution: a new array that lies nearest another

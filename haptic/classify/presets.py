@@ -175,10 +175,10 @@ NEAREST = replace(
 DEFAULT = replace(
     CNN,
     name="default",
-    tactile=_nearest("tactile_contact", in_features=CONTACT_FEATURES, floor=0.05),
+    tactile=_nearest("tactile_contact", in_features=CONTACT_FEATURES, floor=0.05, pool="max"),
     description="tactile: soft nearest neighbours over the contact patch's principal spreads, "
-    "area and pressures (only the temperature is learned; probabilities mixed 5 % with "
-    "uniform); kinesthetic: a small 1-D CNN with left/right mirror and time-shift "
+    "area and pressures (a class scores by its nearest training grasp; only the temperature "
+    "is learned; probabilities mixed 5 % with uniform); kinesthetic: a small 1-D CNN with left/right mirror and time-shift "
     "augmentation, AdamW + one-cycle; all training grasps train (fixed schedule)",
 )
 
