@@ -339,8 +339,16 @@ BUNDLE_CASES = {
     "net_tensor_shape": lambda p, st: __import__("torch").save(
         _retouch(
             st,
+            # the first tensor with more than one row, cut to one (a 1-element tensor, such as
+            # the nearest-neighbour network's temperature, would not change)
             lambda s: _first_classifier(s, "tactile")["nets"][0].update(
-                {k: v[:1] for k, v in list(_first_classifier(s, "tactile")["nets"][0].items())[:1]}
+                [
+                    next(
+                        (k, v[:1])
+                        for k, v in _first_classifier(s, "tactile")["nets"][0].items()
+                        if v.dim() and len(v) > 1
+                    )
+                ]
             ),
         ),
         p,

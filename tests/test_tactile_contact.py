@@ -119,3 +119,20 @@ def test_max_pooling_lets_the_nearest_placement_decide():
     assert got == {"mean": 1, "max": 0}
     with pytest.raises(TypeError, match="pool"):
         TactileNearest(2, 2, pool="median")
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda sd: sd.update(memory=sd["memory"][:, :3]), "memory has shape"),
+        (lambda sd: sd.update(memory_y=sd["memory_y"][:2]), "memory_y has shape"),
+        (lambda sd: sd.update(memory_y=sd["memory_y"] + 7), "labels outside"),
+    ],
+)
+def test_a_damaged_memory_is_refused_on_load(damage, match):
+    net = TactileNearest(4, 8)
+    net.memorise(torch.randn(12, 8), torch.arange(12) % 4)
+    sd = {k: v.clone() for k, v in net.state_dict().items()}
+    damage(sd)
+    with pytest.raises(RuntimeError, match=match):
+        TactileNearest(4, 8).load_state_dict(sd)

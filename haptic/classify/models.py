@@ -290,9 +290,25 @@ class TactileNearest(nn.Module):
         self.memory_y = y.detach().clone().long()
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        # the memory's size is the training set's, not known when the network is built
-        self.memory = state_dict["memory"].clone()
-        self.memory_y = state_dict["memory_y"].clone()
+        # the memory's size is the training set's, not known when the network is built; so
+        # its shape is checked here, where torch checks every other tensor's
+        memory, memory_y = state_dict["memory"], state_dict["memory_y"]
+        features = self.memory.shape[1]
+        if memory.dim() != 2 or memory.shape[1] != features or not len(memory):
+            raise RuntimeError(
+                f"memory has shape {tuple(memory.shape)}, expected (n, {features}) with n >= 1"
+            )
+        if memory_y.shape != (len(memory),):
+            raise RuntimeError(
+                f"memory_y has shape {tuple(memory_y.shape)}, expected ({len(memory)},)"
+            )
+        if (
+            memory_y.dtype.is_floating_point
+            or not ((memory_y >= 0) & (memory_y < self.n_classes)).all()
+        ):
+            raise RuntimeError(f"memory_y holds labels outside 0..{self.n_classes - 1}")
+        self.memory = memory.clone().float()
+        self.memory_y = memory_y.clone().long()
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
