@@ -345,3 +345,71 @@ def test_one_stalled_servo_is_named():
                         bus.read_sample()
             assert exc.value.servo_id == 2
             assert bus.read_register(1, reg.TORQUE_ENABLE) == 0  # the healthy finger was stopped
+
+
+# -- late replies: a status packet that missed the timeout and lands in a later transaction ------
+
+
+def test_late_replies_at_open_are_never_taken_for_another_register():
+    # servos.late_reply=3: the first three status packets each come one instruction late. The
+    # first PING times out; its retry gets the first PING's reply; the retry's own reply lands
+    # in READ Firmware Version (whose reply lands in READ Present Input Voltage). Taken as
+    # data, that read firmware 36 (the model number's low byte) and 4689.4 V (a status
+    # packet's CRC), the reading seen on a loaded machine.
+    with VirtualRig(faults=["servos.late_reply=3"], plant="simple") as rig:
+        with _bus(rig) as bus:
+            infos = bus.infos
+        assert [(i.model_number, i.firmware_version) for i in infos] == [(1060, 46)] * 2
+        assert [i.input_voltage_v for i in infos] == [pytest.approx(11.1)] * 2
+        assert [i.temperature_c for i in infos] == [pytest.approx(31.0)] * 2
+        # every late reply was recognised and thrown away, none was data
+        assert bus.stats.stale_replies >= 1 and bus.stats.resyncs >= 1
+        assert bus.stats.rx_timeouts >= 1
+
+
+def test_late_replies_in_an_ep_are_never_taken_for_another_register():
+    # from the first Torque Enable: servo 2's torque-on ack comes late, its retry's ack lands
+    # in the next READ, whose reply lands in the one after: a voltage read as the ack's CRC
+    # and a temperature read as the voltage's low byte, unless the driver resynchronises
+    with VirtualRig(faults=["servos.late_reply=3@0"], plant="simple") as rig:
+        port = rig.endpoints["servos"]["port"]
+        with _bus(rig) as bus:
+            with bus.ep_session():
+                volts = bus.read_register(2, reg.PRESENT_INPUT_VOLTAGE)
+                temp_c = bus.read_register(2, reg.PRESENT_TEMPERATURE)
+                hw = bus.read_register(2, reg.HARDWARE_ERROR_STATUS)
+                wd = bus.read_register(2, reg.BUS_WATCHDOG)
+                bus.check_hardware_errors()
+        assert (volts, hw, wd) == (111, 0, dynamixel.EP_BUS_WATCHDOG)
+        assert temp_c == _sdk_read(port, 2, reg.PRESENT_TEMPERATURE)
+        assert bus.stats.stale_replies >= 1 and bus.stats.resyncs >= 1
+        for i in (1, 2):  # the safety paths ran through the same checks: torque off, disarmed
+            assert _sdk_read(port, i, reg.TORQUE_ENABLE) == 0
+            assert _sdk_read(port, i, reg.BUS_WATCHDOG) == 0
+
+
+def test_late_replies_in_the_control_loop_are_retried_not_data():
+    # N late replies from 0.1 s into the EP hit whatever the loop is doing (a sync read, the
+    # hardware/watchdog poll, a sync write): each is caught and counted, the samples stay
+    # the servos' own, and the session ends with torque off
+    with VirtualRig(faults=["servos.late_reply=4@0.1"], plant="simple") as rig:
+        port = rig.endpoints["servos"]["port"]
+        with _bus(rig, retries=4) as bus:
+            with bus.ep_session():
+                deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
+                samples = []
+                while bus.stats.stale_replies == 0 and time.monotonic() < deadline:
+                    bus.write_pwm((0.1, 0.1))
+                    samples.append(bus.read_sample())
+                    bus.check_hardware_errors()
+                for _ in range(5):
+                    bus.write_pwm((0.1, 0.1))
+                    samples.append(bus.read_sample())
+                    bus.check_hardware_errors()
+            assert bus.stats.stale_replies >= 1 and bus.stats.resyncs >= 1
+        pwm = round(0.1 * 885) / 885
+        # Present PWM follows Goal PWM in the simple plant: a sample made of another
+        # register's bytes would not read 88/885
+        assert all(s.pwm_frac == pytest.approx([pwm, pwm]) for s in samples[1:])
+        for i in (1, 2):
+            assert _sdk_read(port, i, reg.TORQUE_ENABLE) == 0

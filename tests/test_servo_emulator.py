@@ -17,6 +17,7 @@ from dynamixel_sdk import (
 
 from haptic.config import RigConfig
 from haptic.drivers import dxl_registers as reg
+from haptic.errors import UsageError
 from haptic.virtual import dxl_packet as dp
 from haptic.virtual.faults import parse_fault
 from haptic.virtual.rig import VirtualRig
@@ -236,6 +237,26 @@ def test_sync_read_answers_in_request_order_and_skips_absent_ids():
     )
     ids = [pkt[4] for pkt in bus._pty.sent]
     assert ids == [2, 1]
+
+
+def test_late_reply_fault_sends_each_reply_one_instruction_late():
+    bus = _bus(["servos.late_reply=2"])
+    for sv in bus.servos:
+        sv.set(reg.RETURN_DELAY_TIME, 0)
+    ping = dp.Packet(1, dp.INST_PING, b"")
+    read_fw = dp.Packet(1, dp.INST_READ, bytes([reg.FIRMWARE_VERSION.address, 0, 1, 0]))
+    pong = dp.encode_status(1, 0, bytes([1060 & 0xFF, 1060 >> 8, 46]))
+    bus._on_packet(ping, time.monotonic())
+    assert bus._pty.sent == []  # held: the host times out
+    bus._on_packet(ping, time.monotonic())
+    assert bus._pty.sent == [pong]  # the first reply, in the retry; the retry's own is held
+    bus._on_packet(read_fw, time.monotonic())
+    # the retry's PONG lands in the READ, ahead of the READ's own reply, in one write
+    assert bus._pty.sent[1:] == [pong + dp.encode_status(1, 0, bytes([46]))]
+    bus._on_packet(ping, time.monotonic())  # two were late: the bus is healthy again
+    assert bus._pty.sent[2:] == [pong] and bus.late_replies == 2
+    with pytest.raises(UsageError, match="count of replies"):
+        _bus(["servos.late_reply=0.5"])
 
 
 def test_overload_fault_latches_until_reboot():

@@ -54,6 +54,9 @@ SERVO_FAULTS = {
     "Status bit 5, torque off, alert bit in every status, until REBOOT",
     "stall": "[=ID][@T] servo ID (default: every servo) stops answering, for good",
     "model": "=N the servos report model number N (a wrong servo on the bus; XL330-M288 is 1200)",
+    "late_reply": "[=N][@T] N status packets in a row (default 1) come late: each is held until the host's "
+    "next instruction packet has arrived, then sent ahead of that packet's own reply (a reply that "
+    "missed the driver's timeout and lands in its next transaction)",
 }
 
 #: a partial packet older than this is dropped, like the servo's own receive timeout
@@ -269,6 +272,13 @@ class ServoBusEmulator:
         self._torque_t0: float | None = None
         self._deaf_until: dict[int, float] = {}
         self._overload_done = False
+        #: late_reply: status packets still to hold back, and those held (in order, bytes)
+        self._late_left = next(
+            (int(f.value or 1) for f in self.faults if f.name == "late_reply"), 0
+        )
+        self._held: list[bytes] = []
+        self._late = b""  #: released late replies not yet written
+        self.late_replies = 0  #: status packets sent late (late_reply), for tests
         self.watchdog_trips = 0  #: Bus Watchdog trips on this bus (any servo), for tests
         self.lock = threading.Lock()  # held while a packet is handled (tests peek at tables)
 
@@ -279,6 +289,8 @@ class ServoBusEmulator:
             bad = None
             if f.name in ("drop_reply", "corrupt_crc") and v is not None and not 0.0 <= v <= 1.0:
                 bad = "a probability from 0 to 1"
+            elif f.name == "late_reply" and v is not None and (v != int(v) or not 1 <= v <= 1000):
+                bad = "a count of replies from 1 to 1000"
             elif f.name in ("overload", "stall") and v is not None and v not in ids:
                 bad = "one of the servo ids " + ", ".join(map(str, ids))
             elif f.name == "model" and (v is None or v != int(v) or not 0 <= v <= 0xFFFF):
@@ -373,8 +385,14 @@ class ServoBusEmulator:
                         # e-manual: "the communication is defined as all the Instruction
                         # Packet"; garbage bytes and bad CRCs do not feed the watchdog
                         last_rx = now
-                    self._handle(pkt, time.monotonic())
+                    self._on_packet(pkt, time.monotonic())
                 self._tick(time.monotonic(), last_rx)
+
+    def _on_packet(self, pkt: Packet, now: float) -> None:
+        if pkt.instruction != INST_STATUS:
+            self._release_held()
+        self._handle(pkt, now)
+        self._flush_late()
 
     def _stalled(self, sv: Xl430, now: float) -> bool:
         f = self._active("stall", now)
@@ -396,10 +414,33 @@ class ServoBusEmulator:
         f = self._active("corrupt_crc", now)
         if f is not None and self._rng.random() < (1.0 if f.value is None else f.value):
             pkt[-1] ^= 0x5A
+        if self._late_left and self._active("late_reply", now) is not None:
+            # held, not lost: it goes out once the host has moved on to its next packet, after
+            # the SDK's clearPort, which is exactly what a reply later than the timeout does
+            self._late_left -= 1
+            self._held.append(bytes(pkt))
+            return
         if sv.return_delay_s:
             time.sleep(sv.return_delay_s)
         assert self._pty is not None
-        self._pty.write(bytes(pkt))
+        late, self._late = self._late, b""
+        self._pty.write(late + bytes(pkt))
+
+    def _release_held(self) -> None:
+        """The held late replies (late_reply) go out with the new packet's own reply, ahead of
+        it and in ONE write, so that the host always finds both together (a deterministic
+        test, whatever the load)."""
+        if self._held:
+            self.late_replies += len(self._held)
+            self._late += b"".join(self._held)
+            self._held.clear()
+
+    def _flush_late(self) -> None:
+        """Late replies the new packet gave no reply to carry (a broadcast write, or its own
+        reply held as well): sent now."""
+        if self._late and self._pty is not None:
+            late, self._late = self._late, b""
+            self._pty.write(late)
 
     def _handle(self, pkt: Packet, now: float) -> None:
         if pkt.instruction == INST_STATUS:
