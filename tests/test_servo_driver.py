@@ -357,7 +357,9 @@ def test_late_replies_at_open_are_never_taken_for_another_register():
     # data, that read firmware 36 (the model number's low byte) and 4689.4 V (a status
     # packet's CRC), the reading seen on a loaded machine.
     with VirtualRig(faults=["servos.late_reply=3"], plant="simple") as rig:
-        with _bus(rig) as bus:
+        # each late reply costs the fixed driver one try (a timeout, then a resync): room
+        # for them and for a loaded machine's own late replies
+        with _bus(rig, retries=8) as bus:
             infos = bus.infos
         assert [(i.model_number, i.firmware_version) for i in infos] == [(1060, 46)] * 2
         assert [i.input_voltage_v for i in infos] == [pytest.approx(11.1)] * 2
@@ -373,7 +375,7 @@ def test_late_replies_in_an_ep_are_never_taken_for_another_register():
     # and a temperature read as the voltage's low byte, unless the driver resynchronises
     with VirtualRig(faults=["servos.late_reply=3@0"], plant="simple") as rig:
         port = rig.endpoints["servos"]["port"]
-        with _bus(rig) as bus:
+        with _bus(rig, retries=8) as bus:
             with bus.ep_session():
                 volts = bus.read_register(2, reg.PRESENT_INPUT_VOLTAGE)
                 temp_c = bus.read_register(2, reg.PRESENT_TEMPERATURE)
@@ -394,7 +396,7 @@ def test_late_replies_in_the_control_loop_are_retried_not_data():
     # the servos' own, and the session ends with torque off
     with VirtualRig(faults=["servos.late_reply=4@0.1"], plant="simple") as rig:
         port = rig.endpoints["servos"]["port"]
-        with _bus(rig, retries=4) as bus:
+        with _bus(rig, retries=8) as bus:
             with bus.ep_session():
                 deadline = time.monotonic() + 60  # until the fault hits; a bound for a hang only
                 samples = []
@@ -413,3 +415,38 @@ def test_late_replies_in_the_control_loop_are_retried_not_data():
         assert all(s.pwm_frac == pytest.approx([pwm, pwm]) for s in samples[1:])
         for i in (1, 2):
             assert _sdk_read(port, i, reg.TORQUE_ENABLE) == 0
+
+
+def test_a_wait_cut_short_leaves_the_servo_resynchronised_before_its_next_transaction(rig):
+    # Ctrl-C (or a stop signal) inside the SDK's wait: the reply is still in flight, so the
+    # torque-off that follows must not take it for its acknowledgement
+    with _bus(rig) as bus:
+        ph = bus._ph
+        real = ph.rxPacket
+        calls = []
+
+        def interrupted(port, fast_option):
+            calls.append(1)
+            if len(calls) == 1:
+                raise KeyboardInterrupt
+            return real(port, fast_option)
+
+        resyncs = bus.stats.resyncs
+        ph.rxPacket = interrupted
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                bus.read_register(2, reg.PRESENT_INPUT_VOLTAGE)
+            assert 2 in bus._unsynced
+            assert bus.read_register(2, reg.MODEL_NUMBER) == 1060
+        finally:
+            ph.rxPacket = real
+        assert bus.stats.resyncs == resyncs + 1 and 2 not in bus._unsynced
+        with pytest.raises(KeyboardInterrupt):
+            ph.rxPacket = interrupted
+            calls.clear()
+            try:
+                bus.read_sample()
+            finally:
+                ph.rxPacket = real
+        assert bus._unsynced == {1, 2}
+        assert bus.read_register(1, reg.MODEL_NUMBER) == 1060

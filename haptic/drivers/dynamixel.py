@@ -4,14 +4,19 @@ Built on the unmodified low-level ``dynamixel_sdk`` API (PortHandler, PacketHand
 GroupSyncWrite, GroupSyncRead). Per control step the exploratory procedure costs one
 GroupSyncWrite of Goal PWM and one GroupSyncRead of Present PWM/Load/Velocity/Position for
 both servos. Hardware errors must be polled (:meth:`ServoBus.check_hardware_errors`): the
-SDK's GroupSyncRead drops each servo's status error byte, so an overload is otherwise
-invisible.
+sync read, like the SDK's GroupSyncRead, drops each servo's status error byte, so an
+overload is otherwise invisible.
 
 Torque is never left on: :meth:`ServoBus.ep_session` turns it off on return, exception,
 Ctrl-C and SIGTERM/SIGHUP/SIGQUIT/SIGUSR1/SIGUSR2, and :meth:`ServoBus.close` does it again,
 best effort. For the ways out no handler sees (SIGKILL, a dead host, an unplugged U2D2) the
 EP arms each servo's own Bus Watchdog (:data:`EP_BUS_WATCHDOG`): silence on the bus for
 longer than that stops the servos without the host.
+
+A reply is taken only from the servo asked and with the parameter count asked; after any
+failed try the servo is resynchronised (a marker READ, everything before its reply thrown
+away) before its next transaction, so a reply later than its timeout is a retry, never a
+reading of another register (see "Late replies" in firmware_notes/servo_setup.md).
 
 Set-up writes two EEPROM registers when (and only when) they differ: Operating Mode 16
 (PWM) and PWM Limit; it also sets Return Delay Time to 0, which every loop-rate-minded
@@ -31,7 +36,7 @@ import struct
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -59,6 +64,24 @@ COMM_PORT_BUSY = -1000
 COMM_TX_FAIL = -1001
 COMM_RX_TIMEOUT = -3001
 COMM_RX_CORRUPT = -3002
+#: ours, not the SDK's: a status packet that is not the answer asked for (a late reply of an
+#: earlier transaction: another length, or another servo's where one servo was asked)
+COMM_RX_STALE = -3900
+
+# Protocol 2.0 instructions and packet offsets (dynamixel_sdk's robotis_def and
+# protocol2_packet_handler), for the transactions the driver frames itself
+_INST_PING, _INST_READ, _INST_WRITE, _INST_REBOOT = 1, 2, 3, 8
+_PKT_ID, _PKT_LENGTH_L, _PKT_LENGTH_H, _PKT_INSTRUCTION, _PKT_ERROR = 4, 5, 6, 7, 8
+#: a status packet's LENGTH field counts instruction, error and CRC besides the parameters
+_STATUS_OVERHEAD = 4
+#: the lengths of the resynchronising READ (from address 0: Model Number .. Drive Mode, so
+#: the ID register at 7 is in it), used in turn: no other transaction's reply has 8..11
+#: parameters (register reads 1, 2 or 4, PING 3, the sample 12, acknowledgements 0), and two
+#: resyncs in a row never wait for the same length
+_MARKER_LENGTHS = (8, 9, 10, 11)
+#: at most this many status packets are read (and thrown away) while waiting for one reply:
+#: the wait is bounded by its timeout anyway; this bounds it against a babbling bus too
+_MAX_PACKETS_PER_WAIT = 16
 
 #: Present PWM (124, int16), Load (126, int16), Velocity (128, int32), Position (132, int32)
 _SAMPLE = struct.Struct("<hhii")
@@ -154,6 +177,10 @@ class BusStats:
     corrupt_packets: int = 0
     hardware_errors: int = 0
     reboots: int = 0
+    #: status packets thrown away as late replies of earlier transactions (never data)
+    stale_replies: int = 0
+    #: resynchronising READs sent after a failed transaction (:meth:`ServoBus._resync`)
+    resyncs: int = 0
 
 
 #: Bus Watchdog armed for the EP, in its units of 20 ms: 5 = 100 ms. The EP sends an
@@ -255,6 +282,10 @@ class ServoBus:
         self._gsw = None
         self._gsr = None
         self._pwm_max_frac = self.pwm_limit / reg.PWM_FULL_SCALE
+        #: servos whose replies may be out of step with our requests (a transaction of theirs
+        #: failed, so its reply may still come): each is resynchronised before its next one
+        self._unsynced: set[int] = set()
+        self._marker_turn = 0
 
     @classmethod
     def from_config(cls, cfg: ServoConfig) -> ServoBus:
@@ -312,6 +343,9 @@ class ServoBus:
         for i in self.ids:
             self._gsw.addParam(i, [0, 0])
             self._gsr.addParam(i)
+        # whatever used the bus before us (a crashed run, Dynamixel Wizard) may have left a
+        # reply in flight: every servo is resynchronised once before its first transaction
+        self._unsynced = set(self.ids)
         try:
             self._check_latency_timer()
             self.infos = [self._identify(i) for i in self.ids]
@@ -383,13 +417,8 @@ class ServoBus:
         return ServoInfo(servo_id, model, fw, round(volts, 1), temp, hw)
 
     def _ping(self, servo_id: int) -> tuple[int, int]:
-        ph, port = self._ph, self._port
-
-        def do():
-            model, result, error = ph.ping(port, servo_id)
-            return model, result, error
-
-        model, _ = self._transact(servo_id, "PING", do)
+        data, _ = self._transact(servo_id, "PING", _INST_PING, b"", 3)
+        model = data[0] | data[1] << 8
         fw = self.read_register(servo_id, reg.FIRMWARE_VERSION)
         return model, fw
 
@@ -425,6 +454,7 @@ class ServoBus:
 
     # -- transactions ----------------------------------------------------------------------
     def _count_failure(self, result: int) -> None:
+        # a stale reply was counted where it was seen (stale_replies), one per packet
         if result == COMM_RX_TIMEOUT:
             self.stats.rx_timeouts += 1
         elif result == COMM_RX_CORRUPT:
@@ -439,9 +469,10 @@ class ServoBus:
                 if self._port is not None
                 else VIRTUAL_PACKET_TIMEOUT_MS
             )
-            what_went = (
-                "corrupt replies from" if result == COMM_RX_CORRUPT else "no reply in time from"
-            )
+            what_went = {
+                COMM_RX_CORRUPT: "corrupt replies from",
+                COMM_RX_STALE: "only late replies of earlier requests from",
+            }.get(result, "no reply in time from")
             vwho = f"virtual servo {servo_id}" if servo_id is not None else "the virtual servos"
             msg = (
                 f"{what_went} {vwho} on {self.port_name} (the virtual rig's pseudo-terminal; "
@@ -457,6 +488,12 @@ class ServoBus:
                 f"corrupt replies from {who} on {self.port_name} ({what}, {self.retries + 1} tries)"
             )
             hint = f"check the wiring and the baud rate ({self.baudrate})"
+        elif result == COMM_RX_STALE:
+            msg = (
+                f"replies out of step from {who} on {self.port_name} ({what}, {self.retries + 1} "
+                "tries: each answer was a late reply of an earlier request)"
+            )
+            hint = "another program may be using the bus, or two servos share an id"
         elif result in (COMM_TX_FAIL, COMM_PORT_BUSY):
             msg = f"cannot send to {who} on {self.port_name} ({what})"
             hint = "the adapter may have been unplugged"
@@ -465,9 +502,117 @@ class ServoBus:
             hint = f"{what}, {self.retries + 1} tries"
         return ServoCommunicationError(msg, port=self.port_name, servo_id=servo_id, hint=hint)
 
-    def _transact(self, servo_id: int, what: str, do: Callable[[], tuple]) -> tuple:
-        """Run one SDK transaction with bounded retries; (value, error byte)."""
+    # A status packet says which servo sent it but not which request it answers, and the SDK
+    # takes whatever parses next. A reply later than its timeout therefore lands in the next
+    # transaction, and the one after, each taking the previous one's answer (a PING's model
+    # number read as firmware, a CRC as a voltage). So the driver frames its own unicast
+    # transactions on the SDK's txPacket/rxPacket and (1) takes a reply only from the servo
+    # asked and with exactly the parameter length asked; (2) after any failure, counts that
+    # servo out of step, since the lost reply may still come, and before its next
+    # transaction sends a READ whose length nothing else uses and throws away every packet
+    # until that READ's own reply: the bus is FIFO, so nothing older can follow it. No quiet
+    # gap can tell a late reply from none (behind a pty a reply can come after any gap);
+    # the marker can, and costs nothing until a transaction fails. Every wait is bounded by
+    # the reply timeout and _MAX_PACKETS_PER_WAIT.
+
+    def _send(self, servo_id: int, instruction: int, params: bytes) -> int:
+        """One instruction packet, framed (CRC, stuffing) and sent by the SDK's txPacket."""
+        n = len(params) + 3  # instruction + CRC
+        pkt = [0] * (n + 7)
+        pkt[_PKT_ID] = servo_id
+        pkt[_PKT_LENGTH_L], pkt[_PKT_LENGTH_H] = n & 0xFF, n >> 8
+        pkt[_PKT_INSTRUCTION] = instruction
+        pkt[8 : 8 + len(params)] = params
+        return self._ph.txPacket(self._port, pkt)
+
+    def _stale(self, servo_id: int) -> None:
+        log.info("%s: a late reply of servo %d thrown away", self.port_name, servo_id)
+        self.stats.stale_replies += 1
+        if servo_id in self.ids:
+            self._unsynced.add(servo_id)
+
+    def _receive(
+        self, servo_id: int, n_params: int, later: tuple[int, ...] = ()
+    ) -> tuple[int, int, list]:
+        """The status packet of ``servo_id`` with ``n_params`` parameters: (result, error,
+        parameters). Another servo's packet is skipped, and counted stale unless that servo
+        is in ``later`` (it answers after this one in the same sync read: this one's reply
+        was lost, and the wait times out, as the SDK's does); this servo's packet of another
+        length is a late reply, :data:`COMM_RX_STALE`."""
+        ph, port = self._ph, self._port
+        want = n_params + _STATUS_OVERHEAD
+        for _ in range(_MAX_PACKETS_PER_WAIT):
+            rx, result = ph.rxPacket(port, False)
+            if result != COMM_SUCCESS:
+                return result, 0, []
+            rid = rx[_PKT_ID]
+            if rid == servo_id:
+                if rx[_PKT_LENGTH_L] | rx[_PKT_LENGTH_H] << 8 == want:
+                    return (
+                        COMM_SUCCESS,
+                        rx[_PKT_ERROR],
+                        rx[_PKT_ERROR + 1 : _PKT_ERROR + 1 + n_params],
+                    )
+                self._stale(rid)
+                return COMM_RX_STALE, 0, []
+            if rid not in later:
+                self._stale(rid)
+        self._unsynced.add(servo_id)
+        return COMM_RX_STALE, 0, []
+
+    def _resync(self, servo_id: int) -> int:
+        """Bring ``servo_id``'s replies back in step with our requests: a READ of a length no
+        other transaction uses, every packet before its reply thrown away (and counted)."""
+        self.stats.resyncs += 1
+        n = _MARKER_LENGTHS[self._marker_turn % len(_MARKER_LENGTHS)]
+        self._marker_turn += 1
+        result = self._send(servo_id, _INST_READ, bytes((0, 0, n, 0)))
+        if result != COMM_SUCCESS:
+            return result
+        port = self._port
+        port.setPacketTimeout(n + 11)
+        want = n + _STATUS_OVERHEAD
+        for _ in range(_MAX_PACKETS_PER_WAIT):
+            rx, result = self._ph.rxPacket(port, False)
+            if result != COMM_SUCCESS:
+                return result
+            rid = rx[_PKT_ID]
+            if (
+                rid == servo_id
+                and rx[_PKT_LENGTH_L] | rx[_PKT_LENGTH_H] << 8 == want
+                and rx[_PKT_ERROR + 1 + reg.ID.address] == servo_id
+            ):
+                self._unsynced.discard(servo_id)
+                return COMM_SUCCESS
+            self._stale(rid)
+        return COMM_RX_STALE
+
+    def _transact(
+        self, servo_id: int, what: str, instruction: int, params: bytes, n_reply: int
+    ) -> tuple[list, int]:
+        """One unicast transaction with bounded retries: (reply parameters, error byte).
+
+        Each try first resynchronises the servo if it is out of step (:meth:`_resync`); a
+        try that fails (no reply, a corrupt or a stale one, a failed resync) counts one
+        failure and leaves the servo out of step."""
+        try:
+            return self._tries(servo_id, what, instruction, params, n_reply)
+        except ServoError:
+            raise
+        except BaseException:
+            # interrupted mid-wait (Ctrl-C, a stop signal, an unplugged adapter): the reply
+            # may still come, and must not be the answer to the torque-off that follows;
+            # and the SDK's busy flag, left set, would refuse that torque-off
+            self._unsynced.add(servo_id)
+            if self._port is not None:
+                self._port.is_using = False
+            raise
+
+    def _tries(
+        self, servo_id: int, what: str, instruction: int, params: bytes, n_reply: int
+    ) -> tuple[list, int]:
         result = COMM_RX_TIMEOUT
+        port = self._port
         for attempt in range(self.retries + 1):
             if attempt:
                 self.stats.retries += 1
@@ -480,8 +625,18 @@ class ServoBus:
                     attempt,
                     self.retries,
                 )
+            if servo_id in self._unsynced:
+                result = self._resync(servo_id)
+                if result != COMM_SUCCESS:
+                    if result == COMM_PORT_BUSY:
+                        port.is_using = False
+                    self._count_failure(result)
+                    continue
             self.stats.transactions += 1
-            value, result, error = do()
+            result = self._send(servo_id, instruction, params)
+            if result == COMM_SUCCESS:
+                port.setPacketTimeout(n_reply + 11)
+                result, error, data = self._receive(servo_id, n_reply)
             if result == COMM_SUCCESS:
                 code = error & ~reg.ERR_ALERT
                 if code == reg.ERR_CRC:  # the servo saw our packet garbled: send it again
@@ -494,34 +649,39 @@ class ServoBus:
                         port=self.port_name,
                         servo_id=servo_id,
                     )
-                return value, error
+                return data, error
             if result == COMM_PORT_BUSY:
-                self._port.is_using = False
+                port.is_using = False  # nothing was sent: still in step
+            else:
+                self._unsynced.add(servo_id)
             self._count_failure(result)
         raise self._comm_error(servo_id, what, result)
 
     def read_register(self, servo_id: int, r: reg.Register) -> int:
         """One register of one servo, decoded (signed where the register is)."""
         self._require_open()
-        ph, port = self._ph, self._port
-        fn = {1: ph.read1ByteTxRx, 2: ph.read2ByteTxRx, 4: ph.read4ByteTxRx}[r.size]
-        value, _ = self._transact(
-            servo_id, f"READ {r.name} ({r.address})", lambda: fn(port, servo_id, r.address)
+        a = r.address
+        data, _ = self._transact(
+            servo_id,
+            f"READ {r.name} ({a})",
+            _INST_READ,
+            bytes((a & 0xFF, a >> 8, r.size, 0)),
+            r.size,
         )
-        return r.decode(value)
+        return r.decode(bytes(data))
 
     def write_register(self, servo_id: int, r: reg.Register, value: int) -> None:
         """One register of one servo, written and acknowledged."""
         self._require_open()
-        ph, port = self._ph, self._port
-        fn = {1: ph.write1ByteTxRx, 2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[r.size]
-        raw = int(value) & ((1 << (8 * r.size)) - 1)
-
-        def do():
-            result, error = fn(port, servo_id, r.address, raw)
-            return None, result, error
-
-        self._transact(servo_id, f"WRITE {r.name} ({r.address}) = {value}", do)
+        a = r.address
+        raw = (int(value) & ((1 << (8 * r.size)) - 1)).to_bytes(r.size, "little")
+        self._transact(
+            servo_id,
+            f"WRITE {r.name} ({a}) = {value}",
+            _INST_WRITE,
+            bytes((a & 0xFF, a >> 8)) + raw,
+            0,
+        )
 
     # -- the EP --------------------------------------------------------------------------------
     @contextlib.contextmanager
@@ -682,41 +842,69 @@ class ServoBus:
             self._require_open()
         timeout = self.packet_timeout_ms
         result = COMM_RX_TIMEOUT
-        for attempt in range(self.retries + 1):
-            if attempt:
-                self.stats.retries += 1
-                log.info(
-                    "%s: SYNC READ failed (result %d), retry %d of %d",
-                    self.port_name,
-                    result,
-                    attempt,
-                    self.retries,
-                )
-            self.stats.transactions += 1
-            t0 = time.monotonic()
-            result = gsr.txPacket()
-            if result == COMM_SUCCESS:
-                if timeout is not None:
-                    port.setPacketTimeoutMillis(timeout)
-                result = gsr.rxPacket()
-            if result == COMM_SUCCESS:
-                t1 = time.monotonic()
-                break
-            if result == COMM_PORT_BUSY:
-                port.is_using = False
-            self._count_failure(result)
-        else:
-            # the SDK reads the replies in order and leaves the failed one's data empty
-            missing = next(
-                (i for i in self.ids if len(gsr.data_dict.get(i) or ()) < reg.SAMPLE_LENGTH), None
-            )
-            raise self._comm_error(missing, "SYNC READ Present PWM..Position", result)
+        left, right = self.ids
+        n = reg.SAMPLE_LENGTH
+        culprit: int | None = None
+        try:
+            for attempt in range(self.retries + 1):
+                if attempt:
+                    self.stats.retries += 1
+                    log.info(
+                        "%s: SYNC READ failed (result %d), retry %d of %d",
+                        self.port_name,
+                        result,
+                        attempt,
+                        self.retries,
+                    )
+                if self._unsynced:
+                    # after a failed read either reply may still come: both are brought
+                    # back in step (each waits for its own marker) before the next one
+                    result = COMM_SUCCESS
+                    for i in self.ids:
+                        if i in self._unsynced:
+                            result = self._resync(i)
+                            if result != COMM_SUCCESS:
+                                culprit = i
+                                break
+                    if result != COMM_SUCCESS:
+                        if result == COMM_PORT_BUSY:
+                            port.is_using = False
+                        self._count_failure(result)
+                        continue
+                self.stats.transactions += 1
+                t0 = time.monotonic()
+                result = gsr.txPacket()
+                if result == COMM_SUCCESS:
+                    if timeout is not None:
+                        port.setPacketTimeoutMillis(timeout)
+                    # the replies come in the order of the request; the SDK's
+                    # GroupSyncRead would take any packet of the right id, whatever its
+                    # length: ours checks both
+                    culprit = left
+                    result, _, d0 = self._receive(left, n, (right,))
+                    if result == COMM_SUCCESS:
+                        culprit = right
+                        result, _, d1 = self._receive(right, n)
+                if result == COMM_SUCCESS:
+                    t1 = time.monotonic()
+                    break
+                if result == COMM_PORT_BUSY:
+                    port.is_using = False
+                else:
+                    self._unsynced.update(self.ids)
+                self._count_failure(result)
+            else:
+                raise self._comm_error(culprit, "SYNC READ Present PWM..Position", result)
+        except BaseException:
+            # failed, or interrupted mid-wait (Ctrl-C, a stop signal): both replies may
+            # still come, and must not be the answer to the torque-off that follows
+            self._unsynced.update(self.ids)
+            port.is_using = False
+            raise
         # one unpack per servo of the 12 bytes Present PWM, Load, Velocity, Position (signed);
         # plain floats then four small arrays: a third of the time of one (2, 4) array's maths
-        left, right = self.ids
-        data = gsr.data_dict
-        p0, l0, v0, x0 = _SAMPLE.unpack(bytes(data[left]))
-        p1, l1, v1, x1 = _SAMPLE.unpack(bytes(data[right]))
+        p0, l0, v0, x0 = _SAMPLE.unpack(bytes(d0))
+        p1, l1, v1, x1 = _SAMPLE.unpack(bytes(d1))
         z0, z1 = self._zero
         return ServoSample(
             t_s=(t0 + t1) / 2,
@@ -784,21 +972,22 @@ class ServoBus:
         )
 
     def _reboot(self, servo_id: int) -> None:
-        ph, port = self._ph, self._port
-
-        def do():
-            result, error = ph.reboot(port, servo_id)
-            return None, result, error & ~reg.ERR_ALERT
-
-        self._transact(servo_id, "REBOOT", do)
+        port = self._port
+        self._transact(servo_id, "REBOOT", _INST_REBOOT, b"", 0)
         self.stats.reboots += 1
         deadline = time.monotonic() + REBOOT_WAIT_S
         while True:
             time.sleep(0.02)
             port.is_using = False
-            _, result, _ = ph.ping(port, servo_id)
+            # a PING unanswered while the servo boots may still be answered later: any
+            # failure leaves it out of step, resynchronised before its next transaction
+            result = self._send(servo_id, _INST_PING, b"")
+            if result == COMM_SUCCESS:
+                port.setPacketTimeout(3 + 11)
+                result, _, _ = self._receive(servo_id, 3)
             if result == COMM_SUCCESS:
                 return
+            self._unsynced.add(servo_id)
             if time.monotonic() > deadline:
                 raise ServoCommunicationError(
                     f"servo {servo_id} on {self.port_name} did not come back after REBOOT",
