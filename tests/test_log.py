@@ -30,7 +30,8 @@ def test_servo_retries_are_logged(caplog):
         with ServoBus(cfg.port, baudrate=cfg.baudrate, ids=cfg.ids, retries=10) as bus:
             for _ in range(40):
                 bus.read_sample()
-            retries = bus.stats.retries
+        # after close: its torque-off writes may retry too, and log it
+        retries = bus.stats.retries
     assert retries > 0
     logged = [
         r
