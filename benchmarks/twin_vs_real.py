@@ -33,12 +33,16 @@ def main() -> None:
     real, virt = load_arrays(args.real), load_arrays(args.virtual)
     out = predict_dataset(load_bundle(resolve_model(args.model)), virt, top=3)
     objects = sorted(set(virt.labels.tolist()))
+    knows = {m: set(c) for m, c in out["model"]["classes"].items()}
+    # the Bayesian product is over the objects both networks know
+    knows["bayesian"] = knows.get("tactile", set()) & knows.get("kinesthetic", set())
     per_object: dict[str, dict] = {}
     for obj in objects:
         gs = [g for g in out["grasps"] if g["label"] == obj]
         row = {"n": len(gs)}
         for name in ("bayesian", "tactile", "kinesthetic"):
-            got = [g[name][0][0] for g in gs if name in g]
+            # an object a classifier was not trained on has no top-1 to count
+            got = [g[name][0][0] for g in gs if name in g and obj in knows.get(name, ())]
             if got:
                 row[name] = sum(x == obj for x in got) / len(got)
                 row[f"{name}_predicted"] = sorted(set(got))
