@@ -112,8 +112,10 @@ def _title(ev: Evaluation, name: str, summary: dict) -> str:
     k = len(ev.mean_confusion(name)[0])
     tested = summary[name].get("n_classes", k)
     # under the grouped split, objects with a single group are trained on but never tested
-    objects = f"{k} objects" if tested == k else f"{tested} of {k} objects tested"
-    return f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} % ({objects})"
+    head = f"{TITLES.get(name, name)}: {summary[name]['mean'] * 100:.1f} %"
+    if tested == k:
+        return f"{head} ({k} objects)"
+    return f"{head}\n({tested} of {k} objects tested)"  # two lines: panels sit side by side
 
 
 def write_report(
