@@ -16,11 +16,16 @@ import json
 import os
 
 import numpy as np
+import torch
 
 from haptic.classify.bundle import load_bundle, resolve_model
 from haptic.classify.deploy import predict_dataset
+from haptic.classify.inputs import _tactile_contact_raw
 from haptic.dataset.arrays import load_arrays
 from haptic.grasp import KINESTHETIC_CHANNELS
+
+#: the eight descriptors of ``tactile_contact``, in its order
+CONTACT_NAMES = ("minor_spread", "major_spread", "ratio", "total", "area", "peak", "p90", "mean")
 
 
 def main() -> None:
@@ -61,6 +66,20 @@ def main() -> None:
         row["virtual_final_deg"] = dict(
             zip(KINESTHETIC_CHANNELS, v.mean(0)[-1].round(1).tolist(), strict=True)
         )
+        rt = real.tactile[(real.labels == obj) & real.has_tactile]
+        vt = virt.tactile[(virt.labels == obj) & virt.has_tactile]
+        if len(rt) and len(vt):
+            # the default tactile network's own inputs: how far the twin's contact patch is
+            # from the real one, descriptor by descriptor (virtual / real of the means)
+            cr = _tactile_contact_raw(torch.as_tensor(rt)).numpy().mean(0)
+            cv = _tactile_contact_raw(torch.as_tensor(vt)).numpy().mean(0)
+            row["contact_virtual_over_real"] = dict(
+                zip(
+                    CONTACT_NAMES,
+                    np.round((cv / np.maximum(cr, 1e-9)).astype(float), 2).tolist(),
+                    strict=True,
+                )
+            )
         per_object[obj] = row
     if args.png:
         import matplotlib
@@ -106,6 +125,16 @@ def main() -> None:
         n: float(np.mean([per_object[o][n] for o in objects if n in per_object[o]]))
         for n in ("bayesian", "tactile", "kinesthetic")
     }
+    ratios = [
+        per_object[o]["contact_virtual_over_real"]
+        for o in objects
+        if "contact_virtual_over_real" in per_object[o]
+    ]
+    contact_median = (
+        {k: round(float(np.median([r[k] for r in ratios])), 2) for k in CONTACT_NAMES}
+        if ratios
+        else {}
+    )
     print(
         json.dumps(
             {
@@ -113,6 +142,7 @@ def main() -> None:
                 "objects": len(objects),
                 "virtual_grasps": len(virt),
                 "top1_mean_over_objects": total,
+                "contact_virtual_over_real_median": contact_median,
                 "accuracy_over_grasps": out["accuracy"],
                 "per_object": per_object,
                 "png": args.png,
