@@ -17,6 +17,13 @@ PRESET_HELP = (
     "learns where the contact lies); invariant, nearest: other tactile networks. Figures of "
     "each: docs/results.md."
 )
+preset_option = click.option(
+    "--preset",
+    type=click.Choice(PRESET_NAMES),
+    default="default",
+    show_default=True,
+    help=PRESET_HELP,
+)
 
 
 def _threads(n: int | None) -> None:
@@ -208,13 +215,7 @@ def _pct(x) -> str:
 
 @click.command("evaluate")
 @click.argument("dataset", type=click.Path())
-@click.option(
-    "--preset",
-    type=click.Choice(PRESET_NAMES),
-    default="default",
-    show_default=True,
-    help=PRESET_HELP,
-)
+@preset_option
 @click.option(
     "--repeats",
     type=click.IntRange(1),
@@ -427,13 +428,7 @@ def evaluate_cmd(
     required=True,
     help="The model bundle to write.",
 )
-@click.option(
-    "--preset",
-    type=click.Choice(PRESET_NAMES),
-    default="default",
-    show_default=True,
-    help=PRESET_HELP,
-)
+@preset_option
 @click.option(
     "--train-per-class",
     type=click.IntRange(1),
