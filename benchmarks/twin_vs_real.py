@@ -119,7 +119,7 @@ def main() -> None:
             "joint angles over the squeeze: real (solid, published grasps) vs virtual "
             "(dashed, haptic collect --virtual); band 10-90 %"
         )
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0, 1, 0.985))  # room for the suptitle
         fig.savefig(args.png, dpi=80)
     total = {
         n: float(np.mean([per_object[o][n] for o in objects if n in per_object[o]]))
