@@ -451,6 +451,8 @@ def run_all(work: Path) -> dict:
         r["train"] = _invoke(["train", d, "-o", out / f"{name}.pt"])
         r["evaluate"] = _invoke(["evaluate", d, *quick])
         r["predict"] = _invoke(["predict", good_bundle, d])
+        r["predict_file"] = _invoke(["predict", good_bundle, d / bad])
+        r["predict_skip"] = _invoke(["predict", good_bundle, d, "--skip-invalid", "--json"])
         r["left_behind"] = sorted(
             p.name
             for p in out.iterdir()

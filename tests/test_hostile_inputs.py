@@ -79,6 +79,12 @@ def test_bad_grasp_file(results, case):
     ):
         line = _one_line_naming(r[cmd], bad)
         assert f"[{code}]" in line, (cmd, line, finding)  # the same words as validate's
+    # predict on the bad file alone, as a technician checks one grasp
+    assert f"[{code}]" in _one_line_naming(r["predict_file"], bad), (r["predict_file"], finding)
+    skip = r["predict_skip"]
+    assert skip["code"] == 0, skip
+    assert json.loads(skip["stdout"])["n"] == 2 * H.GOOD_PER_CLASS
+    assert any(bad in ln and ln.startswith("skipped ") for ln in skip["stderr"].splitlines())
     if case in H.SHOW_READS:
         assert r["show"]["code"] == 0, r["show"]
     info = json.loads(r["info"]["stdout"])

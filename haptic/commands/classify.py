@@ -191,8 +191,8 @@ def split_options(f):
     return f
 
 
-def _load_any(path: str):
-    """A dataset directory, a packed file, or one grasp file."""
+def _load_any(path: str, skip_invalid: bool = False):
+    """A dataset directory, a packed file, or one grasp file; all through the checked reader."""
     from pathlib import Path
 
     from ..dataset.arrays import arrays_from_grasps
@@ -200,13 +200,21 @@ def _load_any(path: str):
     p = Path(path)
     if p.is_file():
         from ..dataset import schema as S
-        from ..dataset.hdf5io import _str_attr, open_h5, read_grasp
+        from ..dataset.hdf5io import _str_attr
+        from ..dataset.reader import attrs_problem, open_h5, read_grasp
 
         with open_h5(p) as f:
-            kind = _str_attr(f.attrs, S.ATTR_FORMAT)
+            # the file's own attributes are checked before one is read to tell its kind
+            problem = attrs_problem(f, "/")
+            if problem is not None:
+                raise problem.error(str(p))
+            try:
+                kind = _str_attr(f.attrs, S.ATTR_FORMAT)
+            except (OSError, TypeError, ValueError, KeyError):
+                kind = S.FORMAT_GRASP  # the checked reader names what is wrong with it
         if kind == S.FORMAT_GRASP:
-            return arrays_from_grasps([read_grasp(p, raw=False)])
-    return _load(path)
+            return arrays_from_grasps([read_grasp(p, raw=False, values=True)])
+    return _load(path, skip_invalid)
 
 
 def _pct(x) -> str:
@@ -513,9 +521,10 @@ def train_cmd(
 @click.option(
     "--jsonl", is_flag=True, help="One JSON object per grasp and line, then one summary line."
 )
+@skip_invalid_option
 @device_option
 @json_option
-def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
+def predict_cmd(model_path, dataset, top, only_unseen, jsonl, skip_invalid, device, as_json):
     """Recognise the objects of grasps with a trained model.
 
     MODEL is a bundle from 'haptic train' or a bundled model's name (lhf: trained on the
@@ -531,7 +540,7 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, device, as_json):
     from ..classify.deploy import predict_dataset
 
     bundle = load_bundle(resolve_model(model_path))
-    arrays = _load_any(dataset)
+    arrays = _load_any(dataset, skip_invalid)
     out = predict_dataset(bundle, arrays, top=top, only_unseen=only_unseen)
     if jsonl:
         for g in out["grasps"]:
