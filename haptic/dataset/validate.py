@@ -301,7 +301,8 @@ def _check_raw(c: _Collector, file: str, g: Grasp) -> None:
             c.add(
                 "warn",
                 "ep.no_squeeze",
-                f"the PWM command spans only {p.max() - p.min():.3f} of 885",
+                f"the PWM command spans only {100 * float(p.max() - p.min()):.1f} % of full "
+                f"scale, less than the {100 * SQUEEZE_MIN_PWM:.0f} % a squeeze needs",
                 file,
                 "the EP sent no squeeze; check ep.pwm_min and ep.pwm_max",
             )
