@@ -192,29 +192,10 @@ def split_options(f):
 
 
 def _load_any(path: str, skip_invalid: bool = False):
-    """A dataset directory, a packed file, or one grasp file; all through the checked reader."""
-    from pathlib import Path
+    """A dataset directory, a packed file, or one grasp file."""
+    from ..dataset.arrays import is_grasp_file, read_one_grasp
 
-    from ..dataset.arrays import arrays_from_grasps
-
-    p = Path(path)
-    if p.is_file():
-        from ..dataset import schema as S
-        from ..dataset.hdf5io import _str_attr
-        from ..dataset.reader import attrs_problem, open_h5, read_grasp
-
-        with open_h5(p) as f:
-            # the file's own attributes are checked before one is read to tell its kind
-            problem = attrs_problem(f, "/")
-            if problem is not None:
-                raise problem.error(str(p))
-            try:
-                kind = _str_attr(f.attrs, S.ATTR_FORMAT)
-            except (OSError, TypeError, ValueError, KeyError):
-                kind = S.FORMAT_GRASP  # the checked reader names what is wrong with it
-        if kind == S.FORMAT_GRASP:
-            return arrays_from_grasps([read_grasp(p, raw=False, values=True)])
-    return _load(path, skip_invalid)
+    return read_one_grasp(path) if is_grasp_file(path) else _load(path, skip_invalid)
 
 
 def _pct(x) -> str:

@@ -119,6 +119,33 @@ def is_packed(path: str | os.PathLike) -> bool:
     return Path(path).is_file()
 
 
+def is_grasp_file(path: str | os.PathLike) -> bool:
+    """True for a file that says it is one grasp (a packed file says otherwise), or whose
+    kind cannot be told: then :func:`read_one_grasp` names what is wrong with it. The
+    file's attributes are checked before one is read."""
+    from .hdf5io import _str_attr
+    from .reader import attrs_problem, open_h5
+
+    p = Path(path)
+    if not p.is_file():
+        return False
+    with open_h5(p) as f:
+        problem = attrs_problem(f, "/")
+        if problem is not None:
+            raise problem.error(str(p))
+        try:
+            return _str_attr(f.attrs, S.ATTR_FORMAT) == S.FORMAT_GRASP
+        except (OSError, TypeError, ValueError, KeyError):
+            return True
+
+
+def read_one_grasp(path: str | os.PathLike) -> GraspArrays:
+    """The arrays of a single grasp file, through the checked reader."""
+    from .reader import read_grasp
+
+    return arrays_from_grasps([read_grasp(path, raw=False, values=True)])
+
+
 def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
     """The arrays of a packed file, checked from its metadata before reading and, with
     ``verify``, every row hashed while loading and compared with the manifest and the
