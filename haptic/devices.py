@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 from urllib.parse import parse_qs, quote, urlsplit
@@ -220,6 +221,20 @@ class VirtualParams:
         )
         return f"virtual://{quote(self.object_name or '', safe='')}" + (
             "?" + "&".join(q) if q else ""
+        )
+
+    def rig(self, config_path: str | os.PathLike | None = None):
+        """The virtual rig these parameters ask for (not started): the one place that turns
+        a URL's parameters into the rig process's, so no caller can leave one out."""
+        from .virtual.rig import VirtualRig
+
+        return VirtualRig(
+            object_name=self.object_name,
+            seed=self.seed,
+            faults=list(self.faults),
+            config_path=config_path,
+            plant=self.plant,
+            adc=self.adc,
         )
 
 
@@ -424,21 +439,14 @@ def served(cfg: RigConfig, *, what: str = "haptic rig check") -> Iterator[Served
         yield ServedRig(cfg, frozenset(KINDS), "real", {})
         return
     params = _merge([parse_virtual(url_of(cfg, k)) for k in kinds])
-    from .virtual.rig import VirtualRig, endpoint_overrides
+    from .virtual.rig import endpoint_overrides
 
     if params.object_name is not None:
         from .virtual.objects import get_object
 
         get_object(params.object_name)  # an unknown name lists the catalog before anything starts
     log.info("starting a virtual rig for %s (%s)", ", ".join(kinds), params.url())
-    with VirtualRig(
-        object_name=params.object_name,
-        seed=params.seed,
-        faults=list(params.faults),
-        config_path=cfg.path,
-        plant=params.plant,
-        adc=params.adc,
-    ) as rig:
+    with params.rig(cfg.path) as rig:
         overrides = {k: v for k, v in endpoint_overrides(rig.endpoints).items() if k in kinds}
         log.info("virtual rig endpoints: %s", rig.endpoints)
         available = (set(KINDS) - set(kinds)) | set(overrides)

@@ -122,3 +122,15 @@ def test_collect_records_the_plant_through_the_firmware(tmp_path):
     assert np.all(np.abs(distal[0]) < 2.0)
     assert np.all(distal[-1] > 10.0) and np.all(distal < 90.0)
     assert np.all(np.diff(distal[len(distal) // 2 :], axis=0) > -1.0)  # closing, not jumping about
+
+
+def test_a_lone_virtual_url_asking_for_the_firmware_serves_it():
+    from haptic import devices
+    from haptic.config import AdcConfig, RigConfig
+
+    board = devices.make("adc", RigConfig(adc=AdcConfig(port="virtual://sponge?adc=firmware")))
+    try:
+        info = board.open()
+    finally:
+        board.close()
+    assert info.resolution_bits == 10  # the Uno's ADC; the Python twin has 12 bits

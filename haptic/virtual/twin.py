@@ -40,14 +40,7 @@ class _Twin:
 
     def open(self) -> Any:
         if self._rig is None:
-            p = self._params
-            rig = VirtualRig(
-                object_name=p.object_name,
-                seed=p.seed,
-                faults=list(p.faults),
-                config_path=self._cfg.path,
-                plant=p.plant,
-            )
+            rig = self._params.rig(self._cfg.path)
             rig.__enter__()
             self._rig = rig
             try:
