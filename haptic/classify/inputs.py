@@ -150,7 +150,7 @@ def _tactile_contact_raw(x: torch.Tensor) -> torch.Tensor:
     (sensels, from the pressure-weighted second moments) and their ratio, the total pressure,
     the contact area, the peak pressure, and the 90th percentile and mean of the pressure in
     contact. On the published data one object's placements differ in where the patch lies,
-    much less in its size, shape and firmness (issue 11)."""
+    much less in its size, shape and firmness."""
     u = x / TACTILE_FULL_SCALE
     peak = u.amax(1)  # (n, 28, 50)
     n, h, w = peak.shape

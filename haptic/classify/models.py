@@ -265,7 +265,7 @@ class TactileNearest(nn.Module):
     (buffers), a grasp's class score is the log mean of exp(-distance^2 / tau) over that
     class's grasps; only tau is learned. In training a grasp never matches its own array or a
     bit-identical copy (distance 0), so tau is fitted on how far *other* arrays of an object
-    lie, which is what a new grasp asks (issue 11: 1-2 distinct arrays per object). With
+    lie, which is what a new grasp asks (1-2 distinct arrays per object on the published data). With
     ``floor`` > 0 the class probabilities are mixed with the uniform distribution; with
     ``pool="max"`` a class scores by its nearest grasp instead of the mean over its grasps,
     so an object placed several ways is not penalised for the placements a grasp is not."""

@@ -60,7 +60,7 @@ PAPER = Preset(
     "200 epochs, Adam, batch 16, 20 % validation",
 )
 
-#: the default until issue 11: a tactile CNN over the max/mean images, which learns where the
+#: a tactile CNN over the max/mean images, which learns where the
 #: contact lies on the sensor (99 % when test grasps have copies in training, 42 % when not)
 CNN = Preset(
     name="cnn",
@@ -117,12 +117,11 @@ CNN = Preset(
     neural_arm_ensemble=1,
     neural_arm_min_steps=0.0,
     description="per-channel normalisation, small CNNs, AdamW + one-cycle, left/right mirror "
-    "and time-shift augmentation; all training grasps train (fixed schedule); the default "
-    "until issue 11",
+    "and time-shift augmentation; all training grasps train (fixed schedule)",
 )
 
 #: ``cnn`` with a tactile network that generalises across distinct arrays: an MLP over
-#: features that do not move with the object's place on the sensor (issue 11, grouped split)
+#: features that do not move with the object's place on the sensor (for the grouped split)
 INVARIANT = replace(
     CNN,
     name="invariant",
@@ -168,7 +167,7 @@ NEAREST = replace(
     "temperature is learned; a grasp never matches its own array in training)",
 )
 
-#: since issue 11: ``cnn`` with soft nearest neighbours over eight descriptors of the contact
+#: ``cnn`` with soft nearest neighbours over eight descriptors of the contact
 #: patch (its spreads, area and pressures), probabilities floored for the Bayesian product.
 #: Under the grouped split (arrays never seen in training) it recognises 66 % where the CNN
 #: recognises 36 % (tuning splits 100-101, docs/results.md)

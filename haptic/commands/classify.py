@@ -13,7 +13,7 @@ PRESET_NAMES = ("default", "paper", "cnn", "invariant", "nearest")
 PRESET_HELP = (
     "Training recipe. default: tactile nearest neighbours over the contact patch's shape and "
     "pressures, kinesthetic 1-D CNN (seconds per network); paper: the published ConvLSTM and "
-    "LSTM (over an hour per repetition); cnn: the default before issue 11 (a tactile CNN that "
+    "LSTM (over an hour per repetition); cnn: the earlier default (a tactile CNN that "
     "learns where the contact lies); invariant, nearest: other tactile networks. Figures of "
     "each: docs/results.md."
 )
