@@ -75,7 +75,7 @@ def test_process_pool_matches_serial(toy, serial):
 
 
 def test_ray_matches_serial(toy, serial):
-    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'haptic[ray]')")
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'haptic-toolkit[ray]')")
     assert not ray.is_initialized()
     par = evaluate(
         toy, _small_preset(), repeats=2, train_per_class=4, seed=5, jobs=2, backend="ray"
@@ -143,4 +143,4 @@ def test_ray_missing_is_one_line(toy, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
     with pytest.raises(ParallelError, match="needs Ray") as exc:
         evaluate(toy, _small_preset(), repeats=1, train_per_class=4, backend="ray")
-    assert "haptic[ray]" in exc.value.hint
+    assert "haptic-toolkit[ray]" in exc.value.hint

@@ -187,7 +187,7 @@ def run_ray(
     except ImportError:
         raise ParallelError(
             "--backend ray needs Ray, which is not installed",
-            hint="pip install 'haptic[ray]', or use --backend local",
+            hint="pip install 'haptic-toolkit[ray]', or use --backend local",
         ) from None
     started = False
     if not ray.is_initialized():

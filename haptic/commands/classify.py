@@ -249,7 +249,7 @@ def _pct(x) -> str:
     type=click.Choice(("local", "ray")),
     default="local",
     show_default=True,
-    help="local: a process pool on this machine; ray: Ray tasks (pip install 'haptic[ray]').",
+    help="local: a process pool on this machine; ray: Ray tasks (pip install 'haptic-toolkit[ray]').",
 )
 @click.option(
     "--address",
