@@ -56,6 +56,23 @@ class DeviceError(HapticError):
         self.port = port
 
 
+class DeviceInUseError(DeviceError):
+    """Another session or program holds the device; nothing was sent to it."""
+
+
+class DeviceLostError(DeviceError):
+    """A device disappeared while in use (unplugged, or the program behind it was killed).
+
+    ``remedy`` says what brings it back ("plug it back in"); the session that meets one
+    ends, since nothing it would record without the device is worth keeping."""
+
+    def __init__(
+        self, message: str, *, port: str | None = None, remedy: str = "plug it back in"
+    ) -> None:
+        super().__init__(message, port=port, hint=f"{remedy}, then start again")
+        self.remedy = remedy
+
+
 class ServoError(DeviceError):
     """A Dynamixel servo (or its bus) failed."""
 

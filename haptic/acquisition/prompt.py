@@ -27,11 +27,18 @@ def _tty_fd(stream) -> int | None:
     return fd if os.isatty(fd) else None
 
 
+def _key_names(keys: tuple[str, ...]) -> str:
+    names = ["Enter" if k == ENTER else k for k in keys]
+    return ", ".join(names[:-1]) + " or " + names[-1] if len(names) > 1 else names[0]
+
+
 def read_key(console, text: str, keys: tuple[str, ...] = (ENTER, "r", "q"), *, stream=None) -> str:
     """Show ``text`` and return the answer: ``""`` for Enter, else the key, lowercased.
 
-    A key not in ``keys`` is ignored on a terminal (the prompt waits on); end of input
-    (Ctrl-D, a closed pipe) raises EOFError, as ``input()`` does.
+    A key not in ``keys`` on a terminal gets a reminder of the keys there are (once per
+    prompt) and the prompt waits on; end of input (Ctrl-D, a closed pipe) raises EOFError,
+    as ``input()`` does. From a pipe the line is returned as it came: the caller refuses
+    what it does not take.
     """
     stream = stream if stream is not None else sys.stdin
     fd = _tty_fd(stream)
@@ -46,6 +53,7 @@ def read_key(console, text: str, keys: tuple[str, ...] = (ENTER, "r", "q"), *, s
     try:
         termios.tcsetattr(fd, termios.TCSAFLUSH, cbreak)  # FLUSH: drop keys typed during the EP
         console.print(text, end="")
+        reminded = False
         while True:
             b = os.read(fd, 1)
             if not b or b == _EOF_BYTE:
@@ -55,5 +63,8 @@ def read_key(console, text: str, keys: tuple[str, ...] = (ENTER, "r", "q"), *, s
             if key in keys:
                 console.print(key or "", highlight=False)
                 return key
+            if not reminded:
+                reminded = True
+                console.print(f"(press {_key_names(keys)}) ", end="", highlight=False)
     finally:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)

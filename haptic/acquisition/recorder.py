@@ -413,6 +413,9 @@ def run_ep(
                         "control step %d late by %.1f ms", k, (after - (t0 + k * period)) * 1e3
                     )
                     k = int((after - t0) / period) + 1
+            # one more poll: a trip in the last interval, or while the host was frozen past the
+            # planned end, is the servos' doing, and must be named so, not by the short streams
+            bus.check_hardware_errors()
             # the streams run on for a moment after the release, so they cover its end
             stats["ep_end_s"] = time.monotonic()
         stats["ep_overrun_s"] = time.monotonic() - (t0 + profile.duration_s)  # torque is off now

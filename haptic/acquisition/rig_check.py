@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import devices
 from ..config import RigConfig
-from ..errors import HapticError
+from ..errors import DeviceInUseError, HapticError
 from .streams import ADC, TEKSCAN, StreamAdapter
 
 Status = Literal["pass", "warn", "fail"]
@@ -120,6 +120,8 @@ def check_rig(
 
 
 def _error_result(device: str, check: str, exc: HapticError, default_hint: str) -> CheckResult:
+    if isinstance(exc, DeviceInUseError):  # nothing was sent: what the device is like is unknown
+        return CheckResult(device, "in use", FAIL, exc.message, exc.hint or "")
     return CheckResult(device, check, FAIL, exc.message, exc.hint or default_hint)
 
 
@@ -165,7 +167,11 @@ def check_servos(cfg: RigConfig) -> list[CheckResult]:
             infos = bus.open()
     except HapticError as exc:
         servo_id = getattr(exc, "servo_id", None)
-        device = f"servo {servo_id}" if servo_id is not None else "servos"
+        if servo_id is None:
+            # the port itself failed (absent, in use, not a serial port): its own advice, as
+            # no servo was asked anything
+            return [_error_result("servos", "open", exc, "check servos.port in haptic.toml")]
+        device = f"servo {servo_id}"
         hint = "check the servo power (11.1 V), servos.baudrate and the ids"
         return [
             CheckResult(

@@ -18,13 +18,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import RigConfig
-from ..errors import HapticError
+from ..errors import DeviceLostError, HapticError
 from .profile import EpProfile
 from .recorder import GraspAborted, RigDevices, record_grasp
 
 #: this many failed grasps in a row stop the session: something needs a person
 MAX_CONSECUTIVE_FAILURES = 3
 RERECORDED_DIR = "rerecorded"
+#: the answers a prompt takes (a terminal's keys, a pipe's lines): Enter records, r records
+#: the last grasp again, q stops; anything else from a pipe stops the session, since a
+#: script that says "quit" or "no" must not start the fingers
+ANSWERS = ("", "r", "q")
+#: each device a stream failure names, for the line that ends a session
+DEVICE_NAMES = {"adc": "the ADC board", "tekscan": "the Tekscan bridge"}
 
 
 @dataclass
@@ -36,6 +42,9 @@ class SessionSummary:
     rejected: list[tuple[int, str, str]] = field(default_factory=list)  #: (attempt, cause, message)
     rerecorded: list[Path] = field(default_factory=list)
     stopped: str = ""  #: why the session ended early ("" when it recorded every grasp)
+    #: the session ended on an error (a device lost or not reopened, failures in a row, an
+    #: answer it does not take), not as planned or by the operator's q
+    error: bool = False
     #: per written grasp (collect --model), the recognition line shown after it was written
     recognitions: list[tuple[str, str]] = field(default_factory=list)  #: (file name, line)
 
@@ -48,6 +57,7 @@ class SessionSummary:
             "rejected": [{"attempt": a, "cause": c, "message": m} for a, c, m in self.rejected],
             "rerecorded": [str(p) for p in self.rerecorded],
             "stopped": self.stopped,
+            "error": self.error,
             **(
                 {"recognitions": [{"grasp": f, "recognition": r} for f, r in self.recognitions]}
                 if self.recognitions
@@ -181,6 +191,13 @@ def _loop(
                 except EOFError:  # stdin closed: nobody there to place the object
                     answer = "q"
                 answer = answer.strip().lower()
+                if answer not in ANSWERS:
+                    summary.stopped = (
+                        f"the answer {answer[:40]!r} is not one the prompt takes (an empty line records, "
+                        "r records the last grasp again, q stops): stopped, nothing recorded for it"
+                    )
+                    summary.error = True
+                    break
                 if answer == "q":
                     summary.stopped = "stopped by the operator"
                     break
@@ -231,6 +248,15 @@ def _loop(
                         session_id=summary.session_id,
                         notes=notes,
                     )
+            except DeviceLostError as exc:
+                # nothing to reopen: the grasp in flight is lost, the servos are off where the
+                # bus still answers (ep_session), and the operator must bring the device back
+                summary.stopped = (
+                    f"{exc.message}: {exc.remedy} and run collect again; "
+                    "the grasp in flight was not written"
+                )
+                summary.error = True
+                break
             except GraspAborted as exc:
                 failures += 1
                 summary.rejected.append((attempt, exc.cause, str(exc)))
@@ -240,11 +266,13 @@ def _loop(
                 stop = _recover(devices, cfg, exc, console)
                 if stop:
                     summary.stopped = stop
+                    summary.error = True
                     break
                 if failures >= MAX_CONSECUTIVE_FAILURES:
                     summary.stopped = (
                         f"{failures} grasps in a row failed; check the rig ('haptic rig check')"
                     )
+                    summary.error = True
                     break
                 continue
             failures = 0
@@ -284,8 +312,15 @@ def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) ->
             devices.reopen_adc(cfg)
         elif exc.cause == "tekscan":
             devices.reopen_tekscan(cfg)
+            # a bridge that says HELLO and nothing more is not back: the fingers must not
+            # squeeze again until a frame has come
+            devices.tekscan.read(1)
     except HapticError as again:
-        return f"the {exc.cause} device cannot be reopened: {again}"
+        name = DEVICE_NAMES.get(exc.cause, f"the {exc.cause} device")
+        return (
+            f"{name} failed and cannot be reopened: {again}; "
+            "plug it back in (or restart it) and run collect again"
+        )
     return ""
 
 

@@ -143,6 +143,9 @@ def collect(
         rig_cfg = rig.config
         console.print("checking the rig ...")
         results = check_rig(rig_cfg, stream_s=0.5, not_served=set(devices.KINDS) - rig.available)
+        busy = next((r for r in results if r.check == "in use"), None)
+        if busy is not None:  # another session: one line, and nothing was sent to its devices
+            raise AcquisitionError(f"{busy.value}; nothing was recorded", hint=busy.hint or None)
         if not passed(results):
             from ._render import print_check_table
 
@@ -188,6 +191,12 @@ def collect(
                 pass
     if as_json:
         print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
+    if summary.error:
+        # a script must tell "stopped on an error" from "done": exit 1, with the count
+        raise AcquisitionError(
+            f"stopped on an error after writing {len(summary.written)} of {grasps} grasp(s): "
+            f"{summary.stopped}"
+        )
     if not summary.written:
         raise SystemExit(1)
 

@@ -45,6 +45,8 @@ import numpy as np
 
 from ..errors import (
     ConfigError,
+    DeviceInUseError,
+    DeviceLostError,
     ServoCommunicationError,
     ServoError,
     ServoHardwareError,
@@ -116,10 +118,70 @@ def _port_handler_class():
     that sleeps in select() instead of spinning: the SDK polls a non-blocking read in a busy
     loop, which on a small machine takes a whole core from the device (or emulator) that
     must answer. Same bytes, same timeouts otherwise."""
+    import termios
+
     import dynamixel_sdk as sdk
+    import serial
+
+    from . import exclusive
+
+    #: what a port that vanished under the driver raises: the adapter unplugged, or the
+    #: virtual rig behind a pty killed (EIO from tcdrain, "readiness to read but no data")
+    gone = (serial.SerialException, OSError, termios.error)
 
     class PortHandler(sdk.PortHandler):
         min_packet_timeout_ms = 0.0
+        #: for the message when the port vanishes (set by ServoBus.open)
+        device_name = "the servo adapter"
+        remedy = "plug it back in"
+        _hold = None
+
+        def setupPort(self, cflag_baud):
+            # the SDK's own, with the port locked for this session (before it is configured)
+            if self.is_open:
+                self.closePort()
+            self.ser = serial.Serial(
+                port=self.port_name,
+                baudrate=self.baudrate,
+                bytesize=serial.EIGHTBITS,
+                timeout=0,
+                exclusive=True,
+            )
+            self.is_open = True
+            self._hold = exclusive.hold(self.port_name)
+            self.ser.reset_input_buffer()
+            self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
+            return True
+
+        def closePort(self):
+            try:
+                super().closePort()
+            finally:
+                if self._hold is not None:
+                    self._hold.release()
+                    self._hold = None
+
+        def lost(self, exc) -> DeviceLostError:
+            why = getattr(exc, "strerror", None) or (exc.args[-1] if exc.args else exc)
+            if "returned no data" in str(why):  # pyserial's words for a hung-up port
+                why = "the port hung up"
+            return DeviceLostError(
+                f"{self.device_name} on {self.port_name} disappeared ({why})",
+                port=self.port_name,
+                remedy=self.remedy,
+            )
+
+        def clearPort(self):
+            try:
+                super().clearPort()
+            except gone as exc:
+                raise self.lost(exc) from None
+
+        def writePort(self, packet):
+            try:
+                return super().writePort(packet)
+            except gone as exc:
+                raise self.lost(exc) from None
 
         def setPacketTimeout(self, packet_length):
             # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
@@ -133,7 +195,10 @@ def _port_handler_class():
             super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
 
         def readPort(self, length):
-            data = self.ser.read(length)
+            try:
+                data = self.ser.read(length)
+            except gone as exc:
+                raise self.lost(exc) from None
             if not data and self.packet_timeout:
                 # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
                 # timeout check still runs often
@@ -327,6 +392,9 @@ class ServoBus:
         port.min_packet_timeout_ms = float(
             floor if floor is not None else VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0
         )
+        if self.virtual:
+            port.device_name = "the virtual rig's servo bus"
+            port.remedy = "start 'haptic rig virtual' again"
         if port.getCFlagBaud(self.baudrate) <= 0:
             raise ConfigError(
                 f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
@@ -354,9 +422,23 @@ class ServoBus:
             raise
         return self.infos
 
-    def _open_error(self, exc: Exception) -> ServoError:
+    def _open_error(self, exc: Exception) -> ServoError | DeviceInUseError:
+        from . import exclusive
+
         code = getattr(exc, "errno", None)
         text = str(exc)
+        if exclusive.is_lock_refusal(exc):
+            return DeviceInUseError(
+                "the servo bus on " + exclusive.in_use_message(self.port_name),
+                port=self.port_name,
+                hint="one session per rig: wait for it to end, or stop it",
+            )
+        if code == errno.ENOTTY or "Inappropriate ioctl" in text:
+            return ServoCommunicationError(
+                f"{self.port_name} is not a serial port (no tty settings)",
+                port=self.port_name,
+                hint="set servos.port to the U2D2's port: ls /dev/ttyUSB* /dev/serial/by-id/",
+            )
         if code == errno.EACCES or "Permission denied" in text:
             return ServoCommunicationError(
                 f"permission denied opening {self.port_name}",

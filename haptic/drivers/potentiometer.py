@@ -17,8 +17,9 @@ import numpy as np
 import serial
 
 from ..config import ChannelCalibration
-from ..errors import AdcError, ConfigError
+from ..errors import AdcError, ConfigError, DeviceInUseError
 from . import adc_protocol as proto
+from . import exclusive
 
 if TYPE_CHECKING:
     from ..config import AdcConfig
@@ -102,6 +103,7 @@ class PotentiometerBoard:
         self.stats = AdcStats()
         self.streaming = False
         self._ser: serial.Serial | None = None
+        self._hold: exclusive.Hold | None = None
         self._decoder = proto.FrameDecoder()
         self._pending: list[proto.AdcFrame] = []  #: frames decoded while awaiting a reply
         self._carry: list[PotSample] = []  #: samples of a read() that then failed
@@ -140,9 +142,11 @@ class PotentiometerBoard:
         try:
             # a path or any pyserial URL: spy:// hexdumps the traffic, socket:// and rfc2217://
             # reach a board on another host, loop:// talks to itself
+            # exclusive: locked for this session before anything is configured or sent
             self._ser = serial.serial_for_url(
-                self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s
+                self.port, self.baudrate, timeout=0, write_timeout=self.timeout_s, exclusive=True
             )
+            self._hold = exclusive.hold(self.port)
         except serial.SerialException as exc:
             raise self._open_error(exc) from None
         except (OSError, ValueError) as exc:
@@ -456,12 +460,27 @@ class PotentiometerBoard:
                 ser.close()
             except (OSError, serial.SerialException):
                 pass
+        hold, self._hold = self._hold, None
+        if hold is not None:
+            hold.release()
         self._decoder.reset()
         self._decoder.messages.clear()
         self._pending.clear()
 
-    def _open_error(self, exc: serial.SerialException) -> AdcError:
+    def _open_error(self, exc: serial.SerialException) -> AdcError | DeviceInUseError:
         code = getattr(exc, "errno", None)
+        if exclusive.is_lock_refusal(exc):
+            return DeviceInUseError(
+                "the ADC board on " + exclusive.in_use_message(self.port),
+                port=self.port,
+                hint="one session per rig: wait for it to end, or stop it",
+            )
+        if code == errno.ENOTTY or "Inappropriate ioctl" in str(exc):
+            return AdcError(
+                f"{self.port} is not a serial port (no tty settings)",
+                port=self.port,
+                hint="set adc.port to the board's port: ls /dev/ttyACM* /dev/ttyUSB*",
+            )
         if code in (errno.EACCES, errno.EPERM):
             return AdcError(
                 f"permission denied opening the ADC board port {self.port}",

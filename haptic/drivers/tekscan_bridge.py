@@ -22,13 +22,14 @@ import logging
 import select
 import socket
 import struct
+import sys
 import time
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import TekscanError
+from ..errors import DeviceInUseError, TekscanError
 from .tekscan import Frame
 
 log = logging.getLogger(__name__)
@@ -44,12 +45,16 @@ MSG_FRAME = 2  #: bridge -> client: one tactile image
 MSG_START = 3  #: client -> bridge: start streaming frames
 MSG_STOP = 4  #: client -> bridge: stop streaming
 MSG_ERROR = 5  #: bridge -> client: UTF-8 text, the bridge cannot serve frames
+MSG_BUSY = 6  #: bridge -> client, instead of HELLO: UTF-8 text, who holds the sensor
+MSG_CLIENT = 7  #: client -> bridge, after HELLO: UTF-8 text, who this client is
 TYPE_NAMES = {
     MSG_HELLO: "HELLO",
     MSG_FRAME: "FRAME",
     MSG_START: "START",
     MSG_STOP: "STOP",
     MSG_ERROR: "ERROR",
+    MSG_BUSY: "BUSY",
+    MSG_CLIENT: "CLIENT",
 }
 
 HELLO_HEAD = struct.Struct("<HHf")  #: rows, cols, frame rate (Hz); then two u8-length UTF-8 strings
@@ -62,6 +67,8 @@ MAX_PAYLOAD = {
     MSG_START: 0,
     MSG_STOP: 0,
     MSG_ERROR: 4096,
+    MSG_BUSY: 4096,
+    MSG_CLIENT: 255,
 }
 SEQ_MODULO = 1 << 32
 
@@ -145,6 +152,23 @@ def encode_stop() -> bytes:
 
 def encode_error(text: str, *, t_us: int = 0) -> bytes:
     return encode_message(MSG_ERROR, text.encode("utf-8")[: MAX_PAYLOAD[MSG_ERROR]], t_us=t_us)
+
+
+def encode_busy(text: str, *, t_us: int = 0) -> bytes:
+    return encode_message(MSG_BUSY, text.encode("utf-8")[: MAX_PAYLOAD[MSG_BUSY]], t_us=t_us)
+
+
+def encode_client(text: str) -> bytes:
+    return encode_message(MSG_CLIENT, text.encode("utf-8")[: MAX_PAYLOAD[MSG_CLIENT]])
+
+
+def client_identity() -> str:
+    """What this client tells the bridge about itself (named to a second client it refuses)."""
+    import os
+
+    from .exclusive import command_name
+
+    return f"{command_name(sys.argv)}, pid {os.getpid()} on {socket.gethostname()}"
 
 
 def parse_hello(payload: bytes) -> BridgeHello:
@@ -418,7 +442,7 @@ class TekscanBridgeClient:
                     port=self.where,
                 )
             sock.settimeout(self.timeout_s)
-            sock.sendall(encode_start())
+            sock.sendall(encode_client(client_identity()) + encode_start())
             sock.setblocking(False)
         except OSError as exc:  # it hung up after its HELLO
             sock.close()
@@ -464,6 +488,14 @@ class TekscanBridgeClient:
             for m in decoder.feed(data):
                 if m.type == MSG_ERROR:
                     raise self._bridge_error(m)
+                if m.type == MSG_BUSY:
+                    text = m.payload.decode("utf-8", errors="replace")
+                    raise DeviceInUseError(
+                        f"the Tekscan bridge at {self.where} is in use by {text}",
+                        port=self.where,
+                        hint="the bridge serves one client per sensor: wait for that session "
+                        "to end, or stop it",
+                    )
                 if m.type == MSG_HELLO:
                     try:
                         return parse_hello(m.payload)

@@ -23,8 +23,10 @@ Faults (``tekscan.NAME[=VALUE][@AFTER_S]``; AFTER_S counts from the first START)
   wrong, as fast as the client takes them (a bridge gone bad that never stops sending);
 - ``hangup``: on every connection send the HELLO and hang up at once.
 
-It serves at most :data:`MAX_CLIENTS` connections at a time (one thread each); one more
-gets an ERROR message saying so and is closed.
+It serves one client at a time, as the real bridge does (one sensor, one session): a
+second connection gets a BUSY message naming the client that holds the sensor (what it
+said about itself in its CLIENT message, its address, since when) and is closed, with no
+thread spent on it.
 """
 
 from __future__ import annotations
@@ -39,10 +41,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..drivers.tekscan_bridge import (
+    MSG_CLIENT,
     MSG_START,
     MSG_STOP,
     BridgeDecoder,
     BridgeHello,
+    encode_busy,
     encode_error,
     encode_frame,
     encode_hello,
@@ -57,8 +61,12 @@ DEFAULT_FRAME_RATE_HZ = 100.0
 BRIDGE_VERSION = "virtual-bridge 1.0"
 #: what may queue for one client before new frames are dropped (a client that stops reading)
 MAX_PENDING_BYTES = 256 * 1024
-#: connections served at once; the toolkit opens one, a check or a second tool one more
-MAX_CLIENTS = 8
+#: clients served at once: one sensor, one session
+MAX_CLIENTS = 1
+#: how long a new connection waits for the holder's connection to go away before it is
+#: refused: a client that closes and connects again at once (a reopen) would otherwise race
+#: the thread that notices the close
+HOLDER_GONE_WAIT_S = 1.0
 
 KNOWN_FAULTS = {
     "gap": "=P skip each frame with probability P (sequence numbers still advance)",
@@ -77,6 +85,8 @@ KNOWN_FAULTS = {
 class _Conn:
     sock: socket.socket
     peer: str
+    since_s: float = field(default_factory=time.time)
+    who: str = ""  #: what the client said about itself (its CLIENT message)
     pending: bytearray = field(default_factory=bytearray)
     streaming: bool = False
     closed: bool = False
@@ -197,19 +207,14 @@ class VirtualTekscanBridge:
                 continue
             except OSError:
                 return
-            with self._lock:
-                full = sum(1 for c in self._conns if not c.closed) >= MAX_CLIENTS
-            if full:
-                # no thread for it: say why and close, so a client in a loop cannot exhaust us
+            holders = self._holders()
+            if holders:
+                # no thread for it: say who holds the sensor and close, so a client in a
+                # loop cannot exhaust us
                 self.refused += 1
                 try:
                     sock.settimeout(0.1)
-                    sock.sendall(
-                        encode_error(
-                            f"the bridge serves at most {MAX_CLIENTS} clients at a time",
-                            t_us=self._t_us(),
-                        )
-                    )
+                    sock.sendall(encode_busy(_describe(holders[0]), t_us=self._t_us()))
                 except OSError:
                     pass
                 sock.close()
@@ -229,6 +234,17 @@ class VirtualTekscanBridge:
                 target=self._serve_conn, args=(conn,), name="tekscan-conn", daemon=True
             )
             t.start()
+
+    def _holders(self) -> list[_Conn]:
+        """The connections that hold the sensor, after waiting a moment for a holder that is
+        going away (closed at its end, not yet noticed here)."""
+        deadline = time.monotonic() + HOLDER_GONE_WAIT_S
+        while True:
+            with self._lock:
+                held = [c for c in self._conns if not c.closed]
+            if len(held) < MAX_CLIENTS or time.monotonic() > deadline or self._stop.is_set():
+                return held if len(held) >= MAX_CLIENTS else []
+            self._stop.wait(0.01)
 
     def _serve_conn(self, conn: _Conn) -> None:
         decoder = BridgeDecoder()
@@ -254,6 +270,8 @@ class VirtualTekscanBridge:
                     conn.streaming = True
                 elif m.type == MSG_STOP:
                     conn.streaming = False
+                elif m.type == MSG_CLIENT:
+                    conn.who = m.payload.decode("utf-8", errors="replace")
         self._close(conn)
 
     def _produce_loop(self) -> None:
@@ -417,6 +435,13 @@ class VirtualTekscanBridge:
         with self._lock:
             if conn in self._conns:
                 self._conns.remove(conn)
+
+
+def _describe(conn: _Conn) -> str:
+    """``haptic collect, pid 4242 on labpc (127.0.0.1:50412), since 14:03``."""
+    since = time.strftime("%H:%M", time.localtime(conn.since_s))
+    who = f"{conn.who} ({conn.peer})" if conn.who else conn.peer
+    return f"{who}, since {since}"
 
 
 def _after(f: FaultSpec) -> float:
