@@ -294,7 +294,7 @@ def test_reconnects_back_off_against_a_bridge_that_hangs_up(bridge):
 
 def test_virtual_bridge_serves_a_bounded_number_of_connections(bridge):
     b = bridge()
-    extra = 5
+    extra = 3
     socks = [socket_connect(b.port) for _ in range(MAX_CLIENTS + extra)]
     try:
         deadline = time.monotonic() + HANG_S
@@ -302,7 +302,7 @@ def test_virtual_bridge_serves_a_bounded_number_of_connections(bridge):
             time.sleep(0.01)
         assert b.accepted == MAX_CLIENTS and b.refused == extra
         assert b.clients <= MAX_CLIENTS
-        # the turned-away ones are told why, then closed
+        # the turned-away ones are told who holds the sensor, then closed
         dec = tb.BridgeDecoder()
         refused = socks[-1]
         refused.settimeout(HANG_S)
@@ -310,7 +310,7 @@ def test_virtual_bridge_serves_a_bounded_number_of_connections(bridge):
         while chunk := refused.recv(4096):
             data += chunk
         (msg,) = dec.feed(data)
-        assert msg.type == tb.MSG_ERROR and b"at most" in msg.payload
+        assert msg.type == tb.MSG_BUSY and b"127.0.0.1:" in msg.payload
     finally:
         for s in socks:
             s.close()

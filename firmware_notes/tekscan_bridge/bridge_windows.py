@@ -38,10 +38,12 @@ import numpy as np
 # Import the codec from this checkout (two folders up), installed or not.
 sys.path.insert(0, os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..")))
 from haptic.drivers.tekscan_bridge import (  # noqa: E402
+    MSG_CLIENT,
     MSG_START,
     MSG_STOP,
     BridgeDecoder,
     BridgeHello,
+    encode_busy,
     encode_error,
     encode_frame,
     encode_hello,
@@ -50,6 +52,8 @@ from haptic.drivers.tekscan_bridge import (  # noqa: E402
 BRIDGE_VERSION = "haptic-bridge-windows 1.0"
 SEND_TIMEOUT_S = 0.5  #: a client that does not read for this long is dropped
 MAX_CAPTURE_ERRORS = 20  #: consecutive failed captures before clients are told and cut off
+#: a new client waits this long for the one holding the sensor to go (a reopen) before BUSY
+HOLDER_GONE_WAIT_S = 1.0
 
 
 class TekApiSensor:
@@ -130,6 +134,8 @@ class Bridge:
         self.listener.settimeout(0.2)
         self.port = self.listener.getsockname()[1]
         self.clients: dict[socket.socket, bool] = {}  # socket -> streaming
+        #: who holds the sensor: what its CLIENT message said, its address, since when
+        self.holder: dict[socket.socket, list] = {}
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.t0_ns = time.perf_counter_ns()
@@ -172,6 +178,7 @@ class Bridge:
                 for s in list(self.clients):
                     s.close()
                 self.clients.clear()
+                self.holder.clear()
 
     def _broadcast(self, msg: bytes, everyone: bool = False) -> None:
         with self.lock:
@@ -185,6 +192,7 @@ class Bridge:
     def _drop(self, s: socket.socket) -> None:
         with self.lock:
             self.clients.pop(s, None)
+            self.holder.pop(s, None)
         s.close()
 
     def _accept_loop(self) -> None:
@@ -197,6 +205,22 @@ class Bridge:
                 return
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             s.settimeout(SEND_TIMEOUT_S)
+            deadline = time.monotonic() + HOLDER_GONE_WAIT_S
+            while self.clients and time.monotonic() < deadline:
+                time.sleep(0.01)
+            with self.lock:
+                held = next(iter(self.holder.values()), None) if self.clients else None
+            if held is not None:  # one sensor, one session: say who has it and hang up
+                who, peer, since = held
+                text = f"{who} ({peer})" if who else peer
+                text += ", since " + time.strftime("%H:%M", time.localtime(since))
+                print(f"client {addr[0]}:{addr[1]} refused: in use by {text}", flush=True)
+                try:
+                    s.sendall(encode_busy(text, t_us=self.t_us()))
+                except OSError:
+                    pass
+                s.close()
+                continue
             print(f"client {addr[0]}:{addr[1]} connected", flush=True)
             try:
                 s.sendall(encode_hello(self.hello, t_us=self.t_us()))
@@ -205,6 +229,7 @@ class Bridge:
                 continue
             with self.lock:
                 self.clients[s] = False
+                self.holder[s] = ["", f"{addr[0]}:{addr[1]}", time.time()]
             threading.Thread(target=self._client_loop, args=(s,), daemon=True).start()
 
     def _client_loop(self, s: socket.socket) -> None:
@@ -224,6 +249,10 @@ class Bridge:
                     with self.lock:
                         if s in self.clients:
                             self.clients[s] = m.type == MSG_START
+                elif m.type == MSG_CLIENT:
+                    with self.lock:
+                        if s in self.holder:
+                            self.holder[s][0] = m.payload.decode("utf-8", errors="replace")
         self._drop(s)
 
 
