@@ -124,3 +124,49 @@ def test_a_second_collect_on_a_rig_in_use_is_one_line_and_the_first_grasp_is_goo
     assert len(_grasp_files(first_out)) == 1
     v = _validate(first_out)
     assert v.returncode == 0, v.stdout + v.stderr
+
+
+@pytest.mark.parametrize("when", ["mid-EP", "between grasps"])
+@pytest.mark.parametrize("device", ["adc", "tekscan"])
+def test_a_stream_device_that_vanishes_stops_the_session_with_one_line(tmp_path, device, when):
+    """The ADC board (its pty closed) or the Tekscan bridge (its socket reset) alone: served
+    by a second rig process, which is killed; the servos of the first stay and end limp."""
+    from test_safety import sdk_read
+
+    from haptic.config import RigConfig, with_overrides
+    from haptic.drivers import dxl_registers as reg
+    from haptic.virtual.rig import _endpoints_overrides
+
+    main_rig = StandaloneRig("--object", "sponge", "--seed", "2")
+    other = StandaloneRig("--object", "sponge", "--seed", "2")
+    try:
+        ends = _endpoints_overrides(main_rig.endpoints)
+        ends[device] = _endpoints_overrides(other.endpoints)[device]
+        cfg = with_overrides(RigConfig(), "two rigs", **ends)
+        cfg_file = tmp_path / "rig.toml"
+        cfg_file.write_text(dump_toml(cfg))
+        out = tmp_path / "out"
+        if when == "mid-EP":
+            proc = _collect(cfg_file, out, grasps=2, ep_seconds=30)
+            _wait_for(proc, "recording (30 s EP)")
+            time.sleep(5.0)
+        else:
+            proc = _collect(cfg_file, out, grasps=3, ep_seconds=2)
+            _wait_for(proc, "grasp 1/3 written")
+        os.killpg(other.proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=HANG_S)
+        assert proc.returncode == 1, stdout + stderr
+        line = _one_error_line(stderr)
+        name = {"adc": "the ADC board", "tekscan": "the Tekscan bridge"}[device]
+        assert f"{name} failed and cannot be reopened" in line and "run collect again" in line
+        written = 0 if when == "mid-EP" else 1
+        assert f"after writing {written} of" in line
+        assert len(_grasp_files(out)) == written
+        v = _validate(out)
+        assert v.returncode == 0, v.stdout + v.stderr
+        servo_port = cfg.servos.port
+        for i in cfg.servos.ids:
+            assert sdk_read(servo_port, i, reg.TORQUE_ENABLE) == 0
+    finally:
+        other.close()
+        main_rig.close()

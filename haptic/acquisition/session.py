@@ -318,7 +318,7 @@ def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) ->
     except HapticError as again:
         name = DEVICE_NAMES.get(exc.cause, f"the {exc.cause} device")
         return (
-            f"{name} failed and cannot be reopened: {again}; "
+            f"{name} failed and cannot be reopened ({again.message}): "
             "plug it back in (or restart it) and run collect again"
         )
     return ""
