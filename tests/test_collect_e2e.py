@@ -21,7 +21,6 @@ from haptic.config import dump_toml
 from haptic.dataset.store import DatasetStore
 from haptic.drivers import dxl_registers as reg
 from haptic.drivers.dynamixel import ServoBus
-from haptic.drivers.tekscan_bridge import TekscanBridgeClient
 from haptic.virtual.rig import VirtualRig
 
 HAPTIC = [sys.executable, "-m", "haptic"]
@@ -52,12 +51,6 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-#: the virtual Tekscan sensor's resting noise peaks at ~41 raw; a squeeze of the sponge at ~70
-REST_PEAK, SQUEEZE_PEAK = 45, 55
-#: at most this many frames (0.2 s of the bridge's 100 Hz) in one read: the newest is recent
-FRESH_FRAMES = 20
-
-
 def _default_signals() -> None:
     """In the child before exec: the default action for the signals the test sends. A shell
     starts a background job (``pytest &``, nohup, some CI runners) with SIGINT ignored, which
@@ -66,24 +59,22 @@ def _default_signals() -> None:
         signal.signal(s, signal.SIG_DFL)
 
 
-def _wait_for_squeeze(witness: TekscanBridgeClient, proc: subprocess.Popen) -> None:
-    """Until the fingers open (tactile peak at rest) and then squeeze again: then the next EP
-    is running. Read from the rig's own sensor by a second bridge client, so that what the
-    test waits for is the EP's state, not a guess of how long the steps before it take."""
+def _wait_for_ep(proc: subprocess.Popen, n: int) -> None:
+    """Until the n-th EP is under way. The devices cannot tell (each is held by collect
+    alone), so from collect's own line as the EP begins: then the fingers open (at most
+    OPEN_WAIT_S = 3 s) and the EP runs, far longer than what is waited here."""
     deadline = time.monotonic() + HANG_S
-    rested = False
+    seen = 0
     while time.monotonic() < deadline:
-        frames = witness.read_available()
-        for f in frames:
-            rested = rested or int(f.raw.max()) <= REST_PEAK
-        # judge the squeeze on fresh frames only: a big batch means this test was descheduled
-        # and the frames are old news (that EP may be over), so wait for the next batch
-        if rested and 0 < len(frames) <= FRESH_FRAMES and int(frames[-1].raw.max()) >= SQUEEZE_PEAK:
-            return
-        if proc.poll() is not None:
+        line = proc.stdout.readline()
+        if not line:
             raise AssertionError(f"collect ended early: {proc.communicate()}")
-        time.sleep(0.01)
-    raise AssertionError(f"no squeeze seen within {HANG_S:g} s")
+        seen += "recording (" in line
+        if seen == n:
+            time.sleep(4.0)
+            assert proc.poll() is None
+            return
+    raise AssertionError(f"no EP {n} within {HANG_S:g} s")
 
 
 def _wait_for_grasps(d: Path, n: int, proc: subprocess.Popen, timeout: float = HANG_S) -> None:
@@ -227,7 +218,7 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
                 "--grasps",
                 "5",
                 "--ep-seconds",
-                "5",
+                "8",
                 "--yes",
                 "--out",
                 str(d),
@@ -238,11 +229,8 @@ def test_signal_mid_ep_turns_torque_off_and_keeps_earlier_grasps(tmp_path, sig, 
             preexec_fn=_default_signals,
         )
         try:
-            with TekscanBridgeClient(
-                cfg.tekscan.host, cfg.tekscan.port, timeout_s=HANG_S
-            ) as witness:
-                _wait_for_grasps(d, 1, proc)
-                _wait_for_squeeze(witness, proc)  # inside the second EP, whatever the load
+            _wait_for_grasps(d, 1, proc)
+            _wait_for_ep(proc, 2)  # inside the second EP
             proc.send_signal(sig)
             _, err = proc.communicate(timeout=HANG_S)
         finally:
@@ -302,7 +290,8 @@ def test_each_device_fault_aborts_the_grasp_cleanly(tmp_path, fault, cause):
     assert len(written) == len(summary["written"]) <= 2
     if written:
         assert _validate(d).get("ok", True)
-    assert r.returncode == (0 if written else 1)
+    # exit 0 only for a session that ended as planned: one stopped on an error says so (1)
+    assert r.returncode == (0 if written and not summary["error"] else 1)
 
 
 def test_prompts_rerecord_and_quit(tmp_path):
