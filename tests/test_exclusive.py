@@ -182,3 +182,16 @@ def test_the_reference_windows_bridge_serves_one_client_too():
     finally:
         bridge.stop.set()
         t.join(2.0)
+
+
+def test_rig_check_takes_the_same_locks_and_says_in_use(rig):
+    from haptic.acquisition.rig_check import check_adc, check_servos
+
+    cfg = rig.config()
+    a = cfg.adc
+    with _bus(rig), PotentiometerBoard(a.port, baudrate=a.baudrate):
+        (servos,) = check_servos(cfg)
+        (adc,) = check_adc(cfg, stream_s=0.2)
+    for res in (servos, adc):
+        assert (res.check, res.status) == ("in use", "fail")
+        assert f"pid {os.getpid()}" in res.value and "servo power" not in res.hint
