@@ -195,3 +195,18 @@ def test_rig_check_takes_the_same_locks_and_says_in_use(rig):
     for res in (servos, adc):
         assert (res.check, res.status) == ("in use", "fail")
         assert f"pid {os.getpid()}" in res.value and "servo power" not in res.hint
+
+
+def test_calibrate_on_a_rig_in_use_is_one_line(rig, tmp_path):
+    from click.testing import CliRunner
+
+    from haptic.cli import cli
+    from haptic.config import dump_toml
+
+    cfg_file = tmp_path / "rig.toml"
+    cfg_file.write_text(dump_toml(rig.config()))
+    with _bus(rig) as held:
+        r = CliRunner().invoke(cli, ["calibrate", "--config", str(cfg_file), "--yes", "--dry-run"])
+    assert r.exit_code == 1 and "Traceback" not in r.output, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and f"{held.port_name} is in use by" in lines[0], r.output
