@@ -29,7 +29,6 @@ import contextlib
 import errno
 import logging
 import os
-import select
 import signal
 import stat
 import struct
@@ -46,13 +45,13 @@ import numpy as np
 from ..errors import (
     ConfigError,
     DeviceInUseError,
-    DeviceLostError,
     ServoCommunicationError,
     ServoError,
     ServoHardwareError,
     ServoWatchdogError,
 )
 from . import dxl_registers as reg
+from .dxl_port import port_handler_class
 
 log = logging.getLogger(__name__)
 
@@ -111,104 +110,6 @@ def is_pseudo_terminal(port: str) -> bool:
     except OSError:
         return False
     return stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in _PTY_SLAVE_MAJORS
-
-
-def _port_handler_class():
-    """dynamixel-sdk's PortHandler with a floor under every reply timeout, and a reply wait
-    that sleeps in select() instead of spinning: the SDK polls a non-blocking read in a busy
-    loop, which on a small machine takes a whole core from the device (or emulator) that
-    must answer. Same bytes, same timeouts otherwise."""
-    import termios
-
-    import dynamixel_sdk as sdk
-    import serial
-
-    from . import exclusive
-
-    #: what a port that vanished under the driver raises: the adapter unplugged, or the
-    #: virtual rig behind a pty killed (EIO from tcdrain, "readiness to read but no data")
-    gone = (serial.SerialException, OSError, termios.error)
-
-    class PortHandler(sdk.PortHandler):
-        min_packet_timeout_ms = 0.0
-        #: for the message when the port vanishes (set by ServoBus.open)
-        device_name = "the servo adapter"
-        remedy = "plug it back in"
-        _hold = None
-
-        def setupPort(self, cflag_baud):
-            # the SDK's own, with the port locked for this session (before it is configured)
-            if self.is_open:
-                self.closePort()
-            self.ser = serial.Serial(
-                port=self.port_name,
-                baudrate=self.baudrate,
-                bytesize=serial.EIGHTBITS,
-                timeout=0,
-                exclusive=True,
-            )
-            self.is_open = True
-            self._hold = exclusive.hold(self.port_name)
-            self.ser.reset_input_buffer()
-            self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
-            return True
-
-        def closePort(self):
-            try:
-                super().closePort()
-            finally:
-                if self._hold is not None:
-                    self._hold.release()
-                    self._hold = None
-
-        def lost(self, exc) -> DeviceLostError:
-            why = getattr(exc, "strerror", None) or (exc.args[-1] if exc.args else exc)
-            if "returned no data" in str(why):  # pyserial's words for a hung-up port
-                why = "the port hung up"
-            return DeviceLostError(
-                f"{self.device_name} on {self.port_name} disappeared ({why})",
-                port=self.port_name,
-                remedy=self.remedy,
-            )
-
-        def clearPort(self):
-            try:
-                super().clearPort()
-            except gone as exc:
-                raise self.lost(exc) from None
-
-        def writePort(self, packet):
-            try:
-                return super().writePort(packet)
-            except gone as exc:
-                raise self.lost(exc) from None
-
-        def setPacketTimeout(self, packet_length):
-            # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
-            # the module set that global to (the tests do, for their bare-SDK calls)
-            self.packet_start_time = self.getCurrentTime()
-            self.packet_timeout = max(
-                (self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0, self.min_packet_timeout_ms
-            )
-
-        def setPacketTimeoutMillis(self, msec):
-            super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
-
-        def readPort(self, length):
-            try:
-                data = self.ser.read(length)
-            except gone as exc:
-                raise self.lost(exc) from None
-            if not data and self.packet_timeout:
-                # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
-                # timeout check still runs often
-                try:
-                    select.select([self.ser.fileno()], [], [], 0.001)
-                except (OSError, ValueError, AttributeError):  # closed, or no fileno (Windows)
-                    pass
-            return data
-
-    return PortHandler
 
 
 class LatencyTimerWarning(UserWarning):
@@ -387,7 +288,7 @@ class ServoBus:
             if self._virtual_arg is not None
             else is_pseudo_terminal(self.port_name)
         )
-        port = _port_handler_class()(self.port_name)
+        port = port_handler_class()(self.port_name)
         floor = self.min_packet_timeout_ms
         port.min_packet_timeout_ms = float(
             floor if floor is not None else VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0
