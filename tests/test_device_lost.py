@@ -104,8 +104,8 @@ def test_a_second_collect_on_a_rig_in_use_is_one_line_and_the_first_grasp_is_goo
 ):
     rig, cfg_file = rig_and_config
     first_out, second_out = tmp_path / "first", tmp_path / "second"
-    first = _collect(cfg_file, first_out, grasps=1, ep_seconds=8)
-    _wait_for(first, "recording (8 s EP)")
+    first = _collect(cfg_file, first_out, grasps=1, ep_seconds=20)
+    _wait_for(first, "recording (20 s EP)")
     second = subprocess.run(
         HAPTIC
         + ["collect", "--object", "sponge", "--config", str(cfg_file), "--grasps", "1"]
