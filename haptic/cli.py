@@ -12,6 +12,7 @@ import click
 
 from . import __version__
 from .errors import HapticError
+from .text import one_line
 
 #: modules of haptic.commands, each with a ``register(group)`` function
 COMMAND_MODULES = ("config_cmd", "rig", "rig_check", "tekscan", "dataset", "collect", "classify")
@@ -26,9 +27,14 @@ class HapticGroup(click.Group):
         except HapticError as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            # one line whatever the message holds (a library's text can carry newlines)
-            click.echo("error: " + " ".join(str(exc).split()), err=True)
+            # one line whatever the message holds (a library's text can carry newlines), and
+            # a file name or label in it never reaches the terminal as control characters
+            click.echo("error: " + one_line(str(exc)), err=True)
             ctx.exit(exc.exit_code)
+        except click.ClickException as exc:
+            # click's own usage errors quote command-line values; click prints them
+            exc.message = one_line(exc.message)
+            raise
         except KeyboardInterrupt:
             # click would turn it into "Aborted!" and exit 1; a shell expects 128 + SIGINT
             click.echo("interrupted", err=True)

@@ -8,6 +8,7 @@ nothing but that assignment.
 
 from __future__ import annotations
 
+from ..text import markup
 from .profile import EpProfile
 from .recorder import Live
 
@@ -83,5 +84,7 @@ class LiveView:
         )
         frac = s.t_rel_s / s.duration_s if s.duration_s else 0.0
         return Group(
-            f"[bold]{self.title}[/]", t, ProgressBar(total=1.0, completed=min(1.0, frac), width=60)
+            f"[bold]{markup(self.title)}[/]",
+            t,
+            ProgressBar(total=1.0, completed=min(1.0, frac), width=60),
         )

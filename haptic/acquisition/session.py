@@ -19,6 +19,7 @@ from pathlib import Path
 
 from ..config import RigConfig
 from ..errors import HapticError
+from ..text import markup, markup_message
 from .profile import EpProfile
 from .recorder import GraspAborted, RigDevices, record_grasp
 
@@ -175,7 +176,8 @@ def _loop(
             if not yes:
                 try:
                     answer = ask(
-                        f"Place [bold]{label}[/] in the gripper; Enter records grasp {n}/{grasps}"
+                        f"Place [bold]{markup(label)}[/] in the gripper; Enter records grasp "
+                        f"{n}/{grasps}"
                         f"{', r records the last one again' if summary.written else ''}, q stops: "
                     )
                 except EOFError:  # stdin closed: nobody there to place the object
@@ -192,7 +194,8 @@ def _loop(
                     shutil.move(str(last), str(moved))
                     summary.rerecorded.append(moved)
                     console.print(
-                        f"moved {last.name} to {RERECORDED_DIR}/; recording grasp {n - 1} again"
+                        f"moved {markup(last.name)} to {RERECORDED_DIR}/; "
+                        f"recording grasp {n - 1} again"
                     )
                     n -= 1
             attempt += 1
@@ -215,7 +218,7 @@ def _loop(
                         )
                 else:
                     # no live view: one line, so a log (or a script) sees each EP begin
-                    from rich.markup import escape
+                    from ..text import markup_message as escape
 
                     console.print(
                         f"{escape(title)}: recording ({profile.duration_s:g} s EP) ...",
@@ -235,7 +238,8 @@ def _loop(
                 failures += 1
                 summary.rejected.append((attempt, exc.cause, str(exc)))
                 console.print(
-                    f"[bold red]grasp {n} rejected[/] ({exc.cause}): {exc}", highlight=False
+                    f"[bold red]grasp {n} rejected[/] ({exc.cause}): {markup_message(exc)}",
+                    highlight=False,
                 )
                 stop = _recover(devices, cfg, exc, console)
                 if stop:
@@ -251,7 +255,8 @@ def _loop(
             path = store.write(g)
             summary.written.append(path)
             console.print(
-                f"[green]grasp {n}/{grasps} written[/] {path.name}: {_result_line(g)}",
+                f"[green]grasp {n}/{grasps} written[/] {markup(path.name)}: "
+                f"{markup_message(_result_line(g))}",
                 highlight=False,
             )
             if on_written is not None:
@@ -260,7 +265,7 @@ def _loop(
 
 def _after_write(hook, g, path: Path, summary: SessionSummary, console) -> None:
     """The grasp is on disk already; nothing here may stop the session."""
-    from rich.markup import escape
+    from ..text import markup_message as escape
 
     try:
         line = str(hook(g, path))
@@ -290,8 +295,9 @@ def _recover(devices: RigDevices, cfg: RigConfig, exc: GraspAborted, console) ->
 
 
 def print_summary(console, s: SessionSummary, out: Path) -> None:
-    from rich.markup import escape
     from rich.table import Table
+
+    from ..text import markup_message as escape
 
     console.print(
         f"[bold]session {s.session_id}[/]: {escape(s.label)} into {escape(str(out))}",

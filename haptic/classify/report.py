@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HapticError
+from ..text import figure_text
 from ..writes import temp_name, write_error
 from .evaluate import Evaluation
 
@@ -87,8 +88,9 @@ def _matrix(ax, classes: list[str], m: np.ndarray, *, numbers: bool, ylabels: bo
     """One mean confusion matrix, object names as written (no underscore rewriting)."""
     im = ax.imshow(m * 100, vmin=0, vmax=100, cmap="Blues", interpolation="nearest")
     k = len(classes)
-    ax.set_xticks(range(k), classes, rotation=90)
-    ax.set_yticks(range(k), classes if ylabels else [])
+    names = [figure_text(c, 40) for c in classes]  # a dataset's labels: never mathtext
+    ax.set_xticks(range(k), names, rotation=90)
+    ax.set_yticks(range(k), names if ylabels else [])
     ax.tick_params(length=1.5, width=0.4, pad=1)
     for sp in ax.spines.values():
         sp.set_linewidth(0.4)

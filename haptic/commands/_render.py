@@ -8,8 +8,12 @@ _STYLE = {"pass": "green", "warn": "yellow", "fail": "bold red"}
 def print_check_table(title: str, results, ok: bool) -> None:
     """The rig check's results as a table, then one unwrapped line per failure."""
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
+
+    from ..text import MAX_MESSAGE_CHARS, markup
+
+    def escape(text) -> str:  # a device's answers and the checks' advice, shown as they are
+        return markup(text, MAX_MESSAGE_CHARS)
 
     table = Table(title=escape(f"haptic rig check: {title}"), title_justify="left")
     for col in ("device", "check", "status", "value", "what to do"):

@@ -6,6 +6,7 @@ import contextlib
 
 import click
 
+from ..text import clean, markup, one_line
 from ._common import json_option, print_json
 
 # the names of presets.PRESETS, here so that `haptic --help` need not import torch
@@ -65,7 +66,7 @@ def _progress(enabled: bool = True):
 
     console = Console(stderr=True)
     prog = Progress(
-        TextColumn("{task.description:<52}"),
+        TextColumn("{task.description:<52}", markup=False),
         BarColumn(bar_width=24),
         MofNCompleteColumn(),
         TextColumn("elapsed"),
@@ -143,9 +144,9 @@ def _load(dataset: str, skip_invalid: bool = False):
     skipped: list = []
     arrays = load_arrays(dataset, skip_invalid=skip_invalid, skipped=skipped)
     for s in skipped:
-        click.echo(f"skipped {s.reason}", err=True)
+        click.echo(f"skipped {one_line(s.reason)}", err=True)
     if skipped:
-        click.echo(f"skipped {len(skipped)} invalid grasp file(s) of {dataset}", err=True)
+        click.echo(f"skipped {len(skipped)} invalid grasp file(s) of {clean(dataset)}", err=True)
     return arrays
 
 
@@ -398,13 +399,17 @@ def evaluate_cmd(
     )
     if ev.train_only():
         console.print(
-            f"train only (one group, never tested): {', '.join(ev.train_only())}", highlight=False
+            f"train only (one group, never tested): {', '.join(map(markup, ev.train_only()))}",
+            highlight=False,
         )
     for name, s in summary.items():
         worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
-        console.print(f"{name}: lowest recall " + ", ".join(f"{c} {_pct(r)} %" for c, r in worst))
+        console.print(
+            f"{name}: lowest recall " + ", ".join(f"{markup(c)} {_pct(r)} %" for c, r in worst),
+            highlight=False,
+        )
     for k, p in paths.items():
-        click.echo(f"{k}: {p}")
+        click.echo(f"{k}: {clean(p)}")
 
 
 @click.command("train")
@@ -477,7 +482,7 @@ def train_cmd(
         print_json(info)
     else:
         click.echo(
-            f"wrote {model_path}: preset {preset}, {info['n_train']} training grasps, "
+            f"wrote {clean(model_path)}: preset {preset}, {info['n_train']} training grasps, "
             + ", ".join(f"{m} {n} objects" for m, n in info["classes"].items())
             + (f", fusers {', '.join(info['fusers'])}" if info["fusers"] else "")
         )
@@ -554,11 +559,11 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, skip_invalid, devi
     for n in names:
         table.add_column(n, overflow="fold")
     for g in out["grasps"]:
-        obj = g["label"] if g["known"] else f"{g['label']} (unknown)"
+        obj = markup(g["label"]) + ("" if g["known"] else " (unknown)")
         table.add_row(
-            g["grasp_id"][:8],
+            markup(g["grasp_id"][:8]),
             obj,
-            *[f"{g[n][0][0]} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names],
+            *[f"{markup(g[n][0][0])} {100 * g[n][0][1]:.0f}%" if n in g else "-" for n in names],
         )
     console.print(table)
     for n in names:
@@ -570,7 +575,7 @@ def predict_cmd(model_path, dataset, top, only_unseen, jsonl, skip_invalid, devi
             )
     if out["unknown_objects"]:
         console.print(
-            f"unknown to the model (not scored): {', '.join(out['unknown_objects'])}",
+            f"unknown to the model (not scored): {', '.join(map(markup, out['unknown_objects']))}",
             highlight=False,
         )
 
@@ -592,33 +597,9 @@ def model_info_cmd(model_path, as_json):
     if as_json:
         print_json(card)
         return
-    from rich.console import Console
+    from ._model_card import print_model_card
 
-    console = Console()
-    console.print(
-        f"[bold]{card['model']}[/] ({card['file']}, {card['size_bytes'] / 1e6:.1f} MB)",
-        highlight=False,
-    )
-    console.print(
-        f"preset {card['preset']}, seed {card['seed']}, {card['n_train']} training "
-        f"grasps, made by haptic {card['haptic_version']}",
-        highlight=False,
-    )
-    console.print(
-        f"training data: dataset fingerprint {card['dataset_fingerprint'][:12]}..., "
-        f"training fingerprint {card['train_fingerprint'][:12]}...",
-        highlight=False,
-    )
-    if card.get("recipe"):
-        console.print("made with: " + " && ".join(card["recipe"]["commands"]), highlight=False)
-    for m, cl in card["classes"].items():
-        console.print(f"{m} ({len(cl)} objects): {', '.join(cl)}", highlight=False)
-    for split, rates in (card.get("evaluated") or {}).items():
-        console.print(
-            f"evaluated, {split}: "
-            + ", ".join(f"{k} {v:.2f} %" for k, v in rates.items() if isinstance(v, (int, float))),
-            highlight=False,
-        )
+    print_model_card(card)
 
 
 def register(cli: click.Group) -> None:

@@ -197,7 +197,9 @@ def _recognition_hook(model: str, out: Path, console):
     from ..classify.recognise import Recogniser, describe, write_prediction
 
     rec = Recogniser(model)
-    console.print(f"recognising with {rec.name}: {len(rec.known)} objects")
+    from ..text import markup
+
+    console.print(f"recognising with {markup(rec.name)}: {len(rec.known)} objects")
 
     def hook(grasp, path: Path) -> str:
         r = rec.recognise(grasp)
@@ -268,11 +270,11 @@ def calibrate(
     --write PATH, or to the config file if you answer y at the prompt.
     """
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
 
     from ..acquisition.calibrate import calibrate as run_calibration
     from ..config import load_config
+    from ..text import markup_message as escape
 
     cfg = load_config(config_path)
     console = Console(stderr=as_json)
@@ -326,7 +328,7 @@ def calibrate(
         )
     )
     if not as_json:
-        table = Table(title=f"calibration ({rig.title})", title_justify="left")
+        table = Table(title=escape(f"calibration ({rig.title})"), title_justify="left")
         for col in ("key", "before", "after"):
             table.add_column(col)
         for k, b, a in rows:
@@ -408,7 +410,7 @@ def _write_config(target: Path, old_text: str | None, new_text: str) -> None:
 
 
 def _print_diff(console, diff: str) -> None:
-    from rich.markup import escape
+    from ..text import markup_message as escape
 
     for line in diff.splitlines():
         style = (
@@ -429,7 +431,7 @@ def _print_diff(console, diff: str) -> None:
 
 def _ask_yes_no(console, question: str, *, default: bool) -> bool:
     """y or n at the prompt; Enter takes ``default``; no one there (stdin closed) means no."""
-    from rich.markup import escape
+    from ..text import markup_message as escape
 
     try:
         answer = console.input(escape(question)).strip().lower()

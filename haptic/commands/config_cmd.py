@@ -41,18 +41,19 @@ def show(config_path: str | None, as_json: bool) -> None:
         )
         return
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
 
+    from ..text import markup
+
     console = Console()
-    console.print(escape(f"config file: {cfg.path if cfg.path else 'none found (all defaults)'}"))
+    console.print("config file: " + (markup(cfg.path) if cfg.path else "none found (all defaults)"))
     table = Table(show_header=True, header_style="bold")
     table.add_column("key")
     table.add_column("value")
     table.add_column("from")
     for k, v in values.items():
         table.add_row(
-            k, "-" if v is None else escape(str(v)), escape(cfg.origins.get(k, "default"))
+            markup(k), "-" if v is None else markup(v), markup(cfg.origins.get(k, "default"))
         )
     console.print(table)
 

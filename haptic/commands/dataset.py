@@ -7,6 +7,7 @@ import sys
 import click
 
 from ..errors import DatasetError
+from ..text import clean, markup, one_line
 from ._common import json_option, print_json
 
 _DATASET = click.Path(exists=True, file_okay=True, dir_okay=True)
@@ -27,16 +28,17 @@ def _progress(console_stderr: bool = True, *, transient: bool = False):
     )
 
     console = Console(stderr=console_stderr)
-    # off where stderr is not a terminal: a bar drawn into a log leaves blank lines there
+    # off where stderr is not a terminal: a bar drawn into a log leaves blank lines there;
+    # no markup: the item is a file's or an object's name
     return Progress(
-        TextColumn("{task.description}"),
+        TextColumn("{task.description}", markup=False),
         BarColumn(),
         MofNCompleteColumn(),
         TextColumn("elapsed"),
         TimeElapsedColumn(),
         TextColumn("left"),
         TimeRemainingColumn(),
-        TextColumn("{task.fields[item]}"),
+        TextColumn("{task.fields[item]}", markup=False),
         console=console,
         transient=transient,
         disable=not console.is_terminal,
@@ -81,28 +83,29 @@ def import_lhf_cmd(
         task = prog.add_task("importing grasps", total=None, item="")
 
         def tick(done: int, total: int, item: str) -> None:
-            prog.update(task, completed=done, total=total, item=item)
+            prog.update(task, completed=done, total=total, item=clean(item, 60))
 
         report = import_lhf(src, dest, objects=wanted, max_objects=max_objects, progress=tick)
     if as_json:
         print_json(report.to_dict())
         return
     click.echo(
-        f"imported {report.imported} grasps of {len(report.objects)} objects into {report.dest} "
+        f"imported {report.imported} grasps of {len(report.objects)} objects into "
+        f"{clean(report.dest)} "
         f"({report.with_tactile} with tactile, {report.kinesthetic_only} kinesthetic only, "
         f"{report.tactile_only} tactile only); {report.already_present} already there"
     )
     for folder in report.empty_folders:
-        click.echo(f"ignored empty folder {folder} (no grasps)")
+        click.echo(f"ignored empty folder {clean(folder)} (no grasps)")
     for d, n in report.not_imported_dirs.items():
         click.echo(
-            f"not imported: {d}/ ({n} files; the same grasps scaled to 0..1, raw degrees kept instead)"
+            f"not imported: {clean(d)}/ ({n} files; the same grasps scaled to 0..1, raw degrees kept instead)"
         )
     reasons: dict[str, int] = {}
     for s in report.skipped:
         reasons[s.reason] = reasons.get(s.reason, 0) + 1
     for reason, n in sorted(reasons.items()):
-        click.echo(f"skipped {n} file(s): {reason}")
+        click.echo(f"skipped {n} file(s): {one_line(reason)}")
 
 
 @click.command("validate")
@@ -164,7 +167,7 @@ def validate_cmd(
         _print_findings(report, show_info, mode or "grouped")
         verdict = "FAILED" if failed else "ok"
         click.echo(
-            f"{verdict}: {report.grasps_checked} grasp file(s) checked in {report.path}; "
+            f"{verdict}: {report.grasps_checked} grasp file(s) checked in {clean(report.path)}; "
             f"{report.count('error')} error(s), {report.count('warn')} warning(s), "
             f"{report.count('info')} note(s)"
         )
@@ -182,11 +185,11 @@ def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
     for (severity, code), found in kinds.items():
         if mode == "all" or (mode == "grouped" and len(found) <= _GROUP_OVER):
             for f in found:
-                click.echo(f"{f.severity:5} {f.file or '(dataset)'}: [{f.code}] {f.message}")
+                click.echo(f"{f.severity:5} {_where(f)}: [{f.code}] {one_line(f.message)}")
                 if f.hint:
-                    click.echo(f"      hint: {f.hint}")
+                    click.echo(f"      hint: {one_line(f.hint)}")
             continue
-        files = [f.file or "(dataset)" for f in found]
+        files = [_where(f) for f in found]
         examples = ", ".join(files[:_EXAMPLES]) + (
             f" and {len(files) - _EXAMPLES} more" if len(files) > _EXAMPLES else ""
         )
@@ -197,11 +200,15 @@ def _print_findings(report, show_info: bool, mode: str = "grouped") -> None:
         for f in found:
             by_hint.setdefault(f.hint, f)
         for f in list(by_hint.values())[:_EXAMPLES]:
-            click.echo(f"      e.g. {f.message}")
+            click.echo(f"      e.g. {one_line(f.message)}")
             if f.hint:
-                click.echo(f"      hint: {f.hint}")
+                click.echo(f"      hint: {one_line(f.hint)}")
     if mode == "grouped" and any(len(v) > _GROUP_OVER for v in kinds.values()):
         click.echo("(repeated kinds are grouped; --all lists every finding, --json gives them all)")
+
+
+def _where(finding) -> str:
+    return clean(finding.file) if finding.file else "(dataset)"
 
 
 @click.command("info")
@@ -223,16 +230,16 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
 
     con = Console()
     con.print(
-        f"[bold]{info['path']}[/] ({info['kind']}): {info['grasps']} grasps of "
+        f"[bold]{markup(info['path'])}[/] ({info['kind']}): {info['grasps']} grasps of "
         f"{info['object_count']} objects, schema {', '.join(info['schema_versions']) or '-'}"
     )
     table = Table("object", "grasps", "with tactile")
     for label, n in info["objects"].items():
-        table.add_row(label, str(n), str(info["tactile_per_object"].get(label, 0)))
+        table.add_row(markup(label), str(n), str(info["tactile_per_object"].get(label, 0)))
     con.print(table)
     for key in ("sources", "sessions", "modalities"):
         if key in info:
-            con.print(f"{key}: " + ", ".join(f"{k} {v}" for k, v in info[key].items()))
+            con.print(f"{key}: " + ", ".join(f"{markup(k)} {v}" for k, v in info[key].items()))
     con.print(
         "shapes: "
         + "; ".join(
@@ -256,12 +263,14 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
         con.print(f"[red]{len(info['unreadable'])} unreadable file(s)[/]: run 'haptic validate'")
     if info.get("temp_leftovers"):
         con.print(
-            f"[yellow]{info['temp_leftovers']} temporary leftover(s)[/]: 'haptic clean {info['path']}'"
+            f"[yellow]{info['temp_leftovers']} temporary leftover(s)[/]: "
+            f"'haptic clean {markup(info['path'])}'"
         )
     if list_grasps:
         for g in info["grasp_list"]:
             con.print(
-                f"{g['uuid']}  {g['label']}  {','.join(g['modalities'])}  {g.get('file', '')}"
+                f"{markup(g['uuid'])}  {markup(g['label'])}  {','.join(g['modalities'])}  "
+                f"{markup(g.get('file', ''))}"
             )
 
 
@@ -309,7 +318,7 @@ def pack_cmd(dataset: str, output: str, raw: bool, skip_invalid: bool, as_json: 
             skipped=skipped,
         )
     for _, reason in skipped:
-        click.echo(f"skipped {reason}", err=True)
+        click.echo(f"skipped {one_line(reason)}", err=True)
     out = {
         "path": str(res.path),
         "grasps": res.grasps,
@@ -321,7 +330,7 @@ def pack_cmd(dataset: str, output: str, raw: bool, skip_invalid: bool, as_json: 
         print_json(out)
     else:
         click.echo(
-            f"packed {res.grasps} grasps into {res.path} ({res.bytes / 1e6:.1f} MB), "
+            f"packed {res.grasps} grasps into {clean(res.path)} ({res.bytes / 1e6:.1f} MB), "
             f"fingerprint {res.fingerprint[:16]}"
             + (f"; raw streams of {res.raw_grasps} grasp(s) kept" if raw else "")
         )
@@ -360,7 +369,7 @@ def show_cmd(dataset: str, grasp: str | None, output: str) -> None:
                 raise DatasetError(f"{dataset} holds no grasps", hint="record or import some first")
             grasp = paths[0].name
         g = store.read(grasp, raw=False)
-    click.echo(f"wrote {grasp_figure(g, output)} ({g.label}, {g.uuid})")
+    click.echo(f"wrote {clean(grasp_figure(g, output))} ({clean(g.label)}, {clean(g.uuid)})")
 
 
 def _grasp_from_packed(path: str, key: str):
@@ -421,13 +430,15 @@ def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
         res = export_lhf(
             dataset,
             output,
-            progress=lambda d, t, item: prog.update(task, completed=d, total=t, item=item),
+            progress=lambda d, t, item: prog.update(
+                task, completed=d, total=t, item=clean(item, 60)
+            ),
         )
     if as_json:
         print_json(res.to_dict())
         return
     click.echo(
-        f"exported {res.grasps} grasps of {len(res.objects)} objects to {res.dest} "
+        f"exported {res.grasps} grasps of {len(res.objects)} objects to {clean(res.dest)} "
         f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
         + (
             f"; {res.renumbered} numbered by file order (no imported grasp number)"
@@ -467,9 +478,9 @@ def clean_cmd(dataset: str, dry_run: bool, include_live: bool, as_json: bool) ->
         return
     verb = "would remove" if dry_run else "removed"
     for p in paths:
-        click.echo(f"{verb} {p.name}")
+        click.echo(f"{verb} {clean(p.name)}")
     click.echo(
-        f"{verb} {len(paths)} temporary file(s) from {dataset}"
+        f"{verb} {len(paths)} temporary file(s) from {clean(dataset)}"
         + (
             f"; kept {len(kept)} of writers still running (--include-live removes them)"
             if kept

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from ..text import markup
 from ._common import json_option, print_json
 
 #: darkest to brightest; a masked (B) cell prints as a dim dot
@@ -65,23 +66,25 @@ def _print_summary(s) -> None:
     h = s.header
     d = s.to_dict()
     console = Console()
-    table = Table(show_header=False, title=f"Tekscan export {h.path}", title_justify="left")
+    # every value is the export's own text: shown as it is, never as markup or terminal control
+    table = Table(show_header=False, title=f"Tekscan export {markup(h.path)}", title_justify="left")
     table.add_column("what", style="bold")
     table.add_column("value")
 
     def row(label: str, value) -> None:
-        table.add_row(label, "-" if value is None else str(value))
+        table.add_row(label, "-" if value is None else value)
 
     row(
         "sensor",
-        f"{h.sensor_type or '?'}: {h.rows} rows x {h.cols} cols"
+        f"{markup(h.sensor_type or '?')}: {h.rows} rows x {h.cols} cols"
         + (
             f", spacing {h.row_spacing_mm:g} x {h.col_spacing_mm:g} mm"
             if h.row_spacing_mm is not None and h.col_spacing_mm is not None
             else ""
         ),
     )
-    row("units", h.units + ("" if h.units_label is not None else " (no UNITS line; raw assumed)"))
+    units = markup(h.units, 40)
+    row("units", units + ("" if h.units_label is not None else " (no UNITS line; raw assumed)"))
     row(
         "frames",
         f"{s.frames} (numbers {s.first_frame}..{s.last_frame}"
@@ -101,15 +104,15 @@ def _print_summary(s) -> None:
         f"{s.masked_cells} per frame (B, outside the sensor map)"
         + ("" if s.mask_constant else "; the mask changes between frames"),
     )
-    row("total", f"{s.total:g} {h.units} (every cell of every frame)")
-    row("max cell", f"{s.max_cell:g} {h.units}")
+    row("total", f"{s.total:g} {units} (every cell of every frame)")
+    row("max cell", f"{s.max_cell:g} {units}")
     if h.saturation is not None:
-        row("saturated", f"{s.saturated_cells} cell readings at >= {h.saturation:g} {h.units}")
+        row("saturated", f"{s.saturated_cells} cell readings at >= {h.saturation:g} {units}")
     if s.raw_sum_ok is None:
         why = (
             "no Raw Sum in the file"
             if s.raw_sums_given == 0
-            else f"{s.raw_sums_given} Raw Sums given, not checkable in {h.units} units"
+            else f"{s.raw_sums_given} Raw Sums given, not checkable in {units} units"
         )
         row("Raw Sum", why)
     elif s.raw_sum_ok:
@@ -124,16 +127,16 @@ def _print_summary(s) -> None:
             ),
         )
     if h.calibration:
-        row("calibration", "; ".join(f"{k} {v}" for k, v in h.calibration.items()))
+        row("calibration", markup("; ".join(f"{k} {v}" for k, v in h.calibration.items()), 1000))
     if h.comments:
-        row("comments", h.comments)
+        row("comments", markup(h.comments, 1000))
     console.print(table)
 
     f = s.shown if s.shown is not None else s.peak
     if f is None:
         return
     label = "frame" if s.shown is not None else "peak frame"
-    console.print(f"{label} {f.index} at t = {f.t_s:.3f} s, total {f.total:g} {h.units}:")
+    console.print(f"{label} {f.index} at t = {f.t_s:.3f} s, total {f.total:g} {units}:")
     console.print(_picture(f))
 
 

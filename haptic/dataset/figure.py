@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..grasp import KINESTHETIC_CHANNELS, Grasp
+from ..text import figure_text
 from ..writes import output_path
 
 #: tactile frames shown in the strip (of the 21 resampled ones)
@@ -47,11 +48,12 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
         height_ratios=rows,
         width_ratios=[1] * max(n_strip, 1) + ([0.08] if has_t else []),
     )
-    title = f"{grasp.label}  |  grasp {grasp.uuid}"
+    # the file's own text, shortened: a label of 500,000 characters stalls the layout
+    title = f"{figure_text(grasp.label)}  |  grasp {figure_text(grasp.uuid)}"
     sub = (
-        f"source: {grasp.source}"
-        + (f", {group}" if group else "")
-        + (f", session {grasp.session_id}" if grasp.session_id else "")
+        f"source: {figure_text(grasp.source)}"
+        + (f", {figure_text(group)}" if group else "")
+        + (f", session {figure_text(grasp.session_id)}" if grasp.session_id else "")
     )
     fig.suptitle(f"{title}\n{sub}", fontsize=11)
     row = 0

@@ -28,6 +28,7 @@ from typing import Protocol
 
 from ..config import RigConfig, load_config, with_overrides
 from ..errors import DeviceError, HapticError, UsageError
+from ..text import one_line
 from .faults import FaultSpec, check_devices, parse_fault
 from .plant import Plant
 
@@ -175,7 +176,7 @@ def serve(
             try:
                 dev.stop()
             except Exception as exc:  # a device failing to stop must not keep the others up
-                print(f"warning: stopping virtual {dev.name}: {exc}", file=sys.stderr)
+                print(f"warning: stopping virtual {dev.name}: {one_line(exc)}", file=sys.stderr)
         for s, h in previous.items():
             signal.signal(s, h)
     return 0
@@ -340,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
             adc=args.adc,
         )
     except HapticError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
+        print(f"error: {one_line(exc)}", file=sys.stderr, flush=True)
         return exc.exit_code
 
 
