@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..grasp import SOURCES, Grasp
+from ..text import unsafe_char
 from . import limits as L
 from . import schema as S
 
@@ -199,6 +200,20 @@ def value_problems(name: str, arr: np.ndarray) -> list[Problem]:
     return []
 
 
+def name_control_problem(what: str, text: str) -> Problem | None:
+    """A label, operator or session id holding a control character (NUL, ESC, a bidi
+    override): collect never writes one (the label names the grasp's file) and no screen
+    should receive it."""
+    bad = unsafe_char(text)
+    if bad is None:
+        return None
+    return Problem(
+        "name.control",
+        f"the {what} contains control character {bad!r}",
+        f"rewrite the {what} attribute in printable text",
+    )
+
+
 def grasp_value_problems(g: Grasp) -> list[Problem]:
     """What validate calls an error in a decoded grasp's attributes and arrays."""
     out: list[Problem] = []
@@ -210,6 +225,10 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
                 "set the label attribute (the object's name)",
             )
         )
+    for what, text in (("label", g.label), ("operator", g.operator), ("session id", g.session_id)):
+        problem = name_control_problem(what, text)
+        if problem:
+            out.append(problem)
     if g.source not in SOURCES:
         out.append(
             Problem("source.unknown", f"source {g.source!r} is not one of {', '.join(SOURCES)}")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from ..errors import DatasetError
 from ..grasp import Grasp
+from ..text import unsafe_char
 from ..writes import host_tag, temp_name, temp_writer
 from . import schema as S
 from .hdf5io import encode_grasp, read_grasp, write_grasp_file
@@ -44,14 +45,12 @@ MAX_NAME_CHARS = 100
 
 def name_problem(what: str, text: str) -> str | None:
     """Why ``text`` cannot be a grasp's ``what`` (label, operator, session id); None when it can."""
-    import unicodedata
-
     if len(text) > MAX_NAME_CHARS:
         return (
             f"the {what} is {len(text)} characters long; at most {MAX_NAME_CHARS} "
             f"(the label names each grasp's file)"
         )
-    bad = next((c for c in text if unicodedata.category(c) in ("Cc", "Cs")), None)
+    bad = unsafe_char(text)  # the one rule for what text may reach a screen as it is
     if bad is not None:
         return f"the {what} contains control character {bad!r}; use printable text"
     return None

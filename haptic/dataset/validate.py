@@ -395,6 +395,9 @@ def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
         )
     if "source.unknown" in shared:
         c.add("error", "source.unknown", shared["source.unknown"].message, file)
+    for p in grasp_value_problems(g):
+        if p.code == "name.control":  # one per attribute: label, operator, session id
+            c.add("error", p.code, p.message, file, p.hint)
     if g.started_utc:
         try:
             datetime.fromisoformat(g.started_utc)
