@@ -20,6 +20,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue as queue_mod
+import sys
 import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -68,7 +69,20 @@ def rep_label(index: int, total: int, stage: str) -> str:
 _WORKER: dict = {}
 
 
+def _stdout_to_stderr() -> None:
+    """A worker's fd 1 is the parent's stdout, where ``--json`` prints its one object: a line
+    that a worker, torch or any library in it prints there lands in that output. The
+    worker's stdout, Python's and the file descriptor's, goes to stderr instead."""
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        pass
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+
+
 def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None:
+    _stdout_to_stderr()
     import torch
 
     from .train import set_device
@@ -116,6 +130,12 @@ def run_local(
     # spawn, not fork: a forked child inherits torch's thread pool in whatever state the
     # parent left it, which can deadlock; spawn costs one torch import per worker
     ctx = mp.get_context("spawn")
+    # nothing the parent has buffered may be written twice or after a worker's output
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
     events = ctx.Queue()
     stop = threading.Event()
     drainer = threading.Thread(target=_drain, args=(events, progress, stop), daemon=True)

@@ -31,7 +31,7 @@ def print_model_card(card: dict) -> None:
         console.print("made with: " + markup(commands, 1000), highlight=False)
     for m, cl in card["classes"].items():
         console.print(
-            f"{markup(m)} ({len(cl)} objects): {markup(', '.join(map(str, cl)), 4000)}",
+            f"{markup(m)} ({len(cl)} objects): {_names(cl)}",
             highlight=False,
         )
     for split, rates in (card.get("evaluated") or {}).items():
@@ -42,3 +42,13 @@ def print_model_card(card: dict) -> None:
             ),
             highlight=False,
         )
+
+
+#: class names listed per classifier; a forged bundle may hold any number
+_MAX_NAMES = 200
+
+
+def _names(classes) -> str:
+    shown = ", ".join(markup(c) for c in classes[:_MAX_NAMES])
+    more = len(classes) - _MAX_NAMES
+    return shown + (f" and {more} more" if more > 0 else "")
