@@ -168,14 +168,26 @@ def test_show_draws_a_long_markup_label(hostile, tmp_path):
     assert "\\x1b[2J" in out
 
 
-def test_figure_titles_are_shortened_and_not_mathtext(tmp_path):
+def test_figure_titles_are_shortened_and_not_mathtext(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
     from haptic.dataset.figure import grasp_figure
     from haptic.dataset.synthetic import synthetic_grasp
 
+    titles = []
+    suptitle = Figure.suptitle
+
+    def recorded(self, t, **kw):
+        titles.append(t)
+        return suptitle(self, t, **kw)
+
+    monkeypatch.setattr(Figure, "suptitle", recorded)
     g = synthetic_grasp("obj", seed=0, ep_s=1.0)
-    g.label = r"$\frac" + "z" * 500_000  # mathtext that does not parse, and very long
+    g.label = r"$\frac{$" + "z" * 500_000  # mathtext that does not parse, and very long
     g.session_id = ESC
     assert grasp_figure(g, tmp_path / "f.png").stat().st_size > 0
+    (title,) = titles
+    assert len(title) < 400 and "(500008 characters)" in title and "\\x1b[2J" in title
 
 
 def test_pack_export_and_clean_print_plain_lines(hostile, tmp_path):
