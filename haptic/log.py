@@ -50,6 +50,18 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
+class _PlainFormatter(logging.Formatter):
+    """A message names files, labels and what devices sent: shown escaped, on one line."""
+
+    def formatMessage(self, record: logging.LogRecord) -> str:  # noqa: N802 - logging's name
+        from .text import MAX_MESSAGE_CHARS, clean
+
+        safe = logging.makeLogRecord(
+            {**record.__dict__, "message": clean(record.message, MAX_MESSAGE_CHARS)}
+        )
+        return super().formatMessage(safe)
+
+
 def setup(verbose: int = 0) -> None:
     """Send the ``haptic`` loggers to stderr at the level asked for (idempotent)."""
     level = level_from(verbose)
@@ -59,7 +71,7 @@ def setup(verbose: int = 0) -> None:
     root.setLevel(level)
     if not any(getattr(h, "_haptic", False) for h in root.handlers):
         handler = _StderrHandler()
-        handler.setFormatter(logging.Formatter("haptic: %(levelname)s %(name)s: %(message)s"))
+        handler.setFormatter(_PlainFormatter("haptic: %(levelname)s %(name)s: %(message)s"))
         handler._haptic = True  # type: ignore[attr-defined]
         root.addHandler(handler)
     if verbose:  # the virtual rig's process and other children log alike

@@ -310,6 +310,26 @@ def test_rig_check_table_and_live_view_show_device_text_literally():
     _clean_output(text)
 
 
+def test_log_lines_show_file_text_escaped(monkeypatch, capsys):
+    import logging
+
+    from haptic.log import setup
+
+    monkeypatch.setenv("HAPTIC_LOG", "")
+    root = logging.getLogger("haptic")
+    before, level = list(root.handlers), root.level
+    try:
+        setup(1)
+        logging.getLogger("haptic.test").info("skipped %s: %s", ESC + "[/]", "line\r\nend")
+    finally:
+        for h in [h for h in root.handlers if h not in before]:
+            root.removeHandler(h)
+        root.setLevel(level)
+    err = capsys.readouterr().err
+    assert "skipped \\x1b[2J[/]: line\\r\\nend" in err
+    _clean_output(err)
+
+
 # --------------------------------------------------------------------------- a real terminal
 def test_a_real_process_never_writes_control_characters(hostile):
     """Outside click's runner: the bytes that reach the terminal (here, pipes)."""
