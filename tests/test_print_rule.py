@@ -195,6 +195,13 @@ def test_pack_export_and_clean_print_plain_lines(hostile, tmp_path):
     assert "name.control" in out
     out = _run(["pack", hostile["ctl"], "-o", tmp_path / "c.h5", "--skip-invalid"], code=1)
     _run(["clean", hostile["dir"]])
+    out = _run(["export", hostile["dir"], "-o", tmp_path / "e"], code=1)  # not a folder name
+    assert "[/]" in out or "[bold]x" in out
+    src = tmp_path / "lhf"
+    (src / "Kinesthetic-Data" / f"a{ESC}[bold]_").mkdir(parents=True)
+    (src / "Tactile_Data_Norm").mkdir()
+    out = _run(["import", "lhf", src, "-o", tmp_path / "imported"])
+    assert "a\\x1b[2J[bold]_" in out
 
 
 # --------------------------------------------------------------------------- classify commands
