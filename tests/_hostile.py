@@ -292,13 +292,19 @@ def _zip_bomb(p: Path, inflated: int = 256 * 2**20) -> None:
 
 
 def _code_pickle(p: Path) -> None:
-    import torch
 
     class Evil:
         def __reduce__(self):
             return (os.system, ("echo pwned > pwned.txt",))
 
-    torch.save({"format": "haptic-model-bundle", "x": Evil()}, p)
+    _save_sealed({"format": "haptic-model-bundle", "x": Evil()}, p)
+
+
+def _save_sealed(obj, p: Path) -> None:
+    # sealed, so that each case reaches the check it is about, past the integrity seal
+    from _sealed import torch_save_sealed
+
+    torch_save_sealed(obj, p)
 
 
 def _first_classifier(st, key="kinesthetic"):
@@ -310,11 +316,11 @@ BUNDLE_CASES = {
     "empty": lambda p, st: p.write_bytes(b""),
     "zip_bomb": lambda p, st: _zip_bomb(p),
     "pickled_code": lambda p, st: _code_pickle(p),
-    "not_a_bundle": lambda p, st: __import__("torch").save({"a": 1}, p),
-    "transform_state_empty": lambda p, st: __import__("torch").save(
+    "not_a_bundle": lambda p, st: _save_sealed({"a": 1}, p),
+    "transform_state_empty": lambda p, st: _save_sealed(
         _retouch(st, lambda s: _first_classifier(s)["transform_state"].clear()), p
     ),
-    "transform_state_shape": lambda p, st: __import__("torch").save(
+    "transform_state_shape": lambda p, st: _save_sealed(
         _retouch(
             st,
             lambda s: _first_classifier(s)["transform_state"].update(
@@ -326,17 +332,17 @@ BUNDLE_CASES = {
         ),
         p,
     ),
-    "train_grasp_ids_int": lambda p, st: __import__("torch").save(
+    "train_grasp_ids_int": lambda p, st: _save_sealed(
         _retouch(st, lambda s: s.__setitem__("train_grasp_ids", [1, 2, 3])), p
     ),
-    "loglinear_weights_3": lambda p, st: __import__("torch").save(
+    "loglinear_weights_3": lambda p, st: _save_sealed(
         _retouch(
             st,
             lambda s: s["fusion"]["loglinear"].__setitem__("weights", __import__("torch").ones(3)),
         ),
         p,
     ),
-    "net_tensor_shape": lambda p, st: __import__("torch").save(
+    "net_tensor_shape": lambda p, st: _save_sealed(
         _retouch(
             st,
             # the first tensor with more than one row, cut to one (a 1-element tensor, such as
@@ -353,7 +359,7 @@ BUNDLE_CASES = {
         ),
         p,
     ),
-    "classes_not_list": lambda p, st: __import__("torch").save(
+    "classes_not_list": lambda p, st: _save_sealed(
         _retouch(st, lambda s: _first_classifier(s).__setitem__("classes", 7)), p
     ),
     "truncated": lambda p, st: p.write_bytes(p.with_name("good.pt").read_bytes()[:4000]),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _sealed import torch_save_sealed
 
 from haptic.classify.bundle import BUNDLED_MODELS, ModelBundle, load_bundle, save_bundle
 from haptic.errors import ModelError
@@ -42,6 +43,6 @@ def test_load_gives_the_dataclass_and_saving_gives_the_same_dict_back(shipped, t
 )
 def test_a_scalar_of_the_wrong_type_is_a_damaged_bundle(shipped, tmp_path, key, value):
     p = tmp_path / "bad.pt"
-    torch.save({**shipped, key: value}, p)
+    torch_save_sealed({**shipped, key: value}, p)
     with pytest.raises(ModelError, match=f"damaged \\({key} is not"):
         load_bundle(p)

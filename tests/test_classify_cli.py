@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from _classify_toy import toy_arrays, write_dataset
+from _sealed import torch_save_sealed
 from click.testing import CliRunner
 
 from haptic.classify.bundle import load_bundle
@@ -73,7 +74,7 @@ def test_bundle_of_another_version_is_refused(trained, tmp_path):
     d, _ = trained
     st = torch.load(d / "model.pt", weights_only=True)
     st["bundle_version"] = 99
-    torch.save(st, tmp_path / "future.pt")
+    torch_save_sealed(st, tmp_path / "future.pt")
     code, out = run("predict", tmp_path / "future.pt", d / "other")
     assert code == 1 and "version 99" in out and "Traceback" not in out
 
@@ -84,7 +85,7 @@ class Evil:
 
 
 def test_bundle_with_objects_is_not_unpickled(tmp_path):
-    torch.save({"format": "haptic-model-bundle", "x": Evil()}, tmp_path / "evil.pt")
+    torch_save_sealed({"format": "haptic-model-bundle", "x": Evil()}, tmp_path / "evil.pt")
     with pytest.raises(ModelError, match="not a loadable"):
         load_bundle(tmp_path / "evil.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a zip")

@@ -31,6 +31,7 @@ import torch
 from .. import __version__
 from ..errors import ModelError
 from ..writes import output_path
+from .bundle_integrity import ZIP_ERRORS, check_crcs, is_sealed, seal, verify
 from .fusion import BayesianFusion, LogLinearFusion, NeuralFusion
 from .models import FusionMLP
 from .pipeline import TrainedSet
@@ -159,9 +160,10 @@ def save_bundle(path: str | os.PathLike, bundle: ModelBundle) -> None:
     # RuntimeError; the bytes are made in memory and written with plain writes instead
     buf = io.BytesIO()
     torch.save(bundle.to_dict(), buf)
+    sealed = seal(buf.getvalue())
     with output_path(p, ModelError, "the model bundle") as tmp:
         with open(tmp, "xb") as fh:
-            fh.write(buf.getbuffer())
+            fh.write(sealed)
 
 
 def check_archive(p: Path) -> None:
@@ -179,7 +181,7 @@ def check_archive(p: Path) -> None:
     try:
         with zipfile.ZipFile(p) as z:
             infos = z.infolist()
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError):
+    except ZIP_ERRORS:  # a flipped version field gives NotImplementedError, for one
         raise ModelError(
             f"{p}: not a loadable haptic model bundle (not a zip archive)",
             hint="make one with 'haptic train'",
@@ -227,14 +229,21 @@ def _load_error(p: Path, exc: BaseException) -> ModelError:
     )
 
 
-def load_bundle(path: str | os.PathLike) -> ModelBundle:
+def load_bundle(path: str | os.PathLike, *, unsealed_ok: bool = False) -> ModelBundle:
     """The bundle, checked before and after loading (no code runs while
-    loading): the archive (:func:`check_archive`), then format, version, the types of the
-    state, and a dry run of every classifier and fuser on one all-zero grasp."""
+    loading): the archive (:func:`check_archive`), its integrity seal (every entry's CRC-32
+    and SHA-256, and the whole file's, :mod:`.bundle_integrity`), then format, version, the
+    sizes and types of the state, and a dry run of every classifier and fuser on one
+    all-zero grasp. ``unsealed_ok`` lets a bundle without a seal through on its CRC-32s
+    alone (``haptic model resave``); a bundle with a seal that fails is refused always."""
     p = Path(path)
     if not p.is_file():
         raise ModelError(f"model bundle {p} does not exist", hint="make one with 'haptic train'")
     check_archive(p)
+    if unsealed_ok and not is_sealed(p):
+        check_crcs(p)
+    else:
+        verify(p)
     try:
         st = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 -- any failure to unpickle a stranger's file is that file's fault
@@ -249,8 +258,63 @@ def load_bundle(path: str | os.PathLike) -> ModelBundle:
             hint=f"retrain with this version (the bundle was made by haptic "
             f"{str(st.get('haptic_version', '?'))[:20]})",
         )
+    _check_sizes(p, st)
     _check_state(p, st)
     return ModelBundle.from_dict(st)
+
+
+def resave_bundle(src: str | os.PathLike, dst: str | os.PathLike) -> ModelBundle:
+    """A bundle re-saved with this haptic's seal: every check of :func:`load_bundle`, with an
+    unsealed bundle (from an earlier haptic) checked on its zip CRC-32s. The weights and
+    every value are kept as they are; nothing is retrained."""
+    bundle = load_bundle(src, unsealed_ok=True)
+    save_bundle(dst, bundle)
+    return bundle
+
+
+def _check_sizes(p: Path, st) -> None:
+    """Every string, list and table of the loaded state within the limits of
+    haptic.dataset.limits, before anything reads or prints them; tensors are sized by
+    the archive's limits already."""
+    from ..dataset import limits as L
+
+    nodes = 0
+    stack = [(st, "the bundle", 0)]
+    while stack:
+        x, where, depth = stack.pop()
+        nodes += 1
+        if nodes > L.MAX_BUNDLE_VALUES:
+            raise ModelError(
+                f"{p}: the model bundle holds more than {L.MAX_BUNDLE_VALUES} values "
+                "besides its tensors; haptic train writes a few thousand",
+                hint="not a bundle made by 'haptic train'",
+            )
+        if depth > L.MAX_BUNDLE_DEPTH:
+            raise ModelError(
+                f"{p}: the model bundle nests deeper than {L.MAX_BUNDLE_DEPTH} levels at {where}",
+                hint="not a bundle made by 'haptic train'",
+            )
+        if isinstance(x, str):
+            if len(x) > L.MAX_BUNDLE_STR_CHARS:
+                raise ModelError(
+                    f"{p}: {where} of the model bundle is a string of {len(x)} characters "
+                    f"(at most {L.MAX_BUNDLE_STR_CHARS})",
+                    hint="not a bundle made by 'haptic train'",
+                )
+        elif isinstance(x, (list, tuple, dict)):
+            if len(x) > L.MAX_BUNDLE_LIST_ITEMS:
+                raise ModelError(
+                    f"{p}: {where} of the model bundle holds {len(x)} items "
+                    f"(at most {L.MAX_BUNDLE_LIST_ITEMS})",
+                    hint="not a bundle made by 'haptic train'",
+                )
+            if isinstance(x, dict):
+                for k, v in x.items():
+                    name = str(k)[:40] if isinstance(k, str) else type(k).__name__
+                    stack.append((k, f"a key in {where}", depth + 1))
+                    stack.append((v, name if depth == 0 else f"{where}.{name}", depth + 1))
+            else:
+                stack.extend((v, f"an item of {where}", depth + 1) for v in x)
 
 
 def _check_state(p: Path, st: dict) -> None:

@@ -621,6 +621,20 @@ def model_info_cmd(model_path, as_json):
         )
 
 
+@model_group.command("resave")
+@click.argument("model_path", metavar="MODEL", type=click.Path(dir_okay=False))
+@click.option("-o", "--out", "out_path", required=True, type=click.Path(dir_okay=False))
+def model_resave_cmd(model_path, out_path):
+    """Re-save MODEL with this haptic's integrity seal, weights unchanged.
+
+    For a bundle saved by an earlier haptic (no seal; checked on its zip CRC-32s and
+    every other load check); a bundle whose seal does not match is refused."""
+    from ..classify.bundle import resave_bundle
+
+    resave_bundle(model_path, out_path)
+    click.echo(f"wrote {out_path}")
+
+
 def register(cli: click.Group) -> None:
     for cmd in (evaluate_cmd, train_cmd, predict_cmd, model_group):
         cli.add_command(cmd)

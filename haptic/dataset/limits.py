@@ -27,3 +27,11 @@ MAX_GRASP_FILE_BYTES = 512 * 2**20
 MAX_BUNDLE_BYTES = 512 * 2**20
 MAX_BUNDLE_ENTRIES = 10_000
 MAX_BUNDLE_PICKLE_BYTES = 64 * 2**20
+#: what the bundle's index holds besides tensors (the shipped lhf.pt: 2716 values, strings
+#: of at most 357 characters, lists of at most 1800 items, 5 levels): a string's characters
+#: (names, versions, fingerprints), a list's or table's items (grasp ids), the values in all
+#: and how deep they nest; checked right after loading, before anything reads them
+MAX_BUNDLE_STR_CHARS = 4096
+MAX_BUNDLE_LIST_ITEMS = 1_000_000
+MAX_BUNDLE_VALUES = 2_000_000
+MAX_BUNDLE_DEPTH = 32
