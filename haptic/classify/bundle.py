@@ -11,6 +11,9 @@ stranger cannot run code. Layout (all keys plain):
 hyperparameters, input-transform statistics, class names, network tensors), ``fusion``
 (fuser name -> class lists and tensors).
 
+The archive carries an integrity seal (:mod:`.bundle_integrity`, docs/bundles.md): a
+SHA-256 of every entry and of the whole file, checked before ``torch.load`` reads anything.
+
 In memory a bundle is a :class:`ModelBundle`; the dict above exists only at the
 save/load boundary (:meth:`ModelBundle.to_dict`, :meth:`ModelBundle.from_dict`), so the
 files, the shipped ``lhf.pt`` included, keep their layout.

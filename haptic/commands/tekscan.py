@@ -8,6 +8,8 @@ from ._common import json_option, print_json
 
 #: darkest to brightest; a masked (B) cell prints as a dim dot
 _RAMP = " .:-=+*#%@"
+#: the largest picture drawn, in characters (a frame larger is shown in blocks)
+_PICTURE_ROWS, _PICTURE_COLS = 48, 76
 
 
 def register(cli: click.Group) -> None:
@@ -138,11 +140,26 @@ def _print_summary(s) -> None:
 
 
 def _picture(frame):
+    """The frame as characters, at most _PICTURE_ROWS x _PICTURE_COLS: a larger frame is
+    shown in blocks, each character the largest cell of its block (so time and memory stay
+    bounded by the picture, not by the sensor)."""
+    import numpy as np
     from rich.text import Text
 
     cells, mask = frame.cells, frame.mask
     top = float(cells[mask].max()) if mask.any() else 0.0
+    rows, cols = cells.shape
+    r_step, c_step = -(-rows // _PICTURE_ROWS), -(-cols // _PICTURE_COLS)
+    if r_step > 1 or c_step > 1:
+        pr, pc = -(-rows // r_step) * r_step, -(-cols // c_step) * c_step
+        v = np.full((pr, pc), -np.inf)
+        v[:rows, :cols] = np.where(mask, cells, -np.inf)
+        v = v.reshape(pr // r_step, r_step, pc // c_step, c_step).max(axis=(1, 3))
+        mask = np.isfinite(v)
+        cells = np.where(mask, v, 0.0)
     text = Text()
+    if r_step > 1 or c_step > 1:
+        text.append(f"(each character the largest cell of {r_step} x {c_step} sensels)\n")
     for r in range(cells.shape[0]):
         for c in range(cells.shape[1]):
             if not mask[r, c]:

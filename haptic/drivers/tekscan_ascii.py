@@ -125,9 +125,21 @@ _LENGTH_TO_MM = {
 }
 _AREA_TO_MM2 = {"mm2": 1.0, "cm2": 100.0, "in2": 645.16, "sqin": 645.16, "m2": 1e6}
 
-_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+# Every pattern here is unambiguous: at each character at most one way to go on, so a
+# failed match backtracks at most once per character (linear time). "\d+\.?\d*" was not:
+# on a run of n digits and no match it tried every split of the run, n^2 steps.
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
 #: header and frame numbers longer than this are refused before int() sees them
 _MAX_INT_DIGITS = 12
+#: a number in the header or a frame line (and a cell named in an error) longer than this is
+#: refused before any pattern or float() sees it; Tekscan writes at most ~20 characters
+MAX_NUMBER_CHARS = 64
+#: the largest frame read: rows and columns each, and sensels in all. Tekscan's grid sensors
+#: hold a few thousand sensels (the 6077 of this rig 28 x 50 = 1400, I-Scan 5051 44 x 44 =
+#: 1936); tiled walkways and mats reach tens of thousands. 2^18 sensels is ~100 times a
+#: 5051 and costs ~3 MB a frame (cells, mask) and ~20 MB while a frame is parsed.
+MAX_ROWS = MAX_COLS = 2048
+MAX_SENSELS = 2**18
 _NUMBER_RE = re.compile(rf"^{_NUMBER}$", re.ASCII)
 _QUANTITY_RE = re.compile(rf"^({_NUMBER})\s*(.*)$", re.ASCII)
 _KEY_RE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)(:?)(?:\s+(.*))?$", re.ASCII)
@@ -313,7 +325,13 @@ class TekscanAsciiReader:
                 )
             return self._int(e, lo, hi)
 
-        rows, cols = need_int("ROWS", 1, 4096), need_int("COLS", 1, 4096)
+        rows, cols = need_int("ROWS", 1, MAX_ROWS), need_int("COLS", 1, MAX_COLS)
+        if rows * cols > MAX_SENSELS:
+            raise self._error(
+                f"ROWS {rows} x COLS {cols} is {rows * cols} sensels a frame, more than this "
+                f"reader takes ({MAX_SENSELS}; Tekscan sensors hold a few thousand)",
+                line=by_key["COLS"].line,
+            )
         start = self._int(by_key["START_FRAME"], 0, 2**31) if "START_FRAME" in by_key else None
         end = self._int(by_key["END_FRAME"], 0, 2**31) if "END_FRAME" in by_key else None
         if start is not None and end is not None and end < start:
@@ -402,8 +420,17 @@ class TekscanAsciiReader:
             )
         return int(v)
 
-    def _quantity(self, e: HeaderEntry, units: dict[str, float]) -> float:
+    def _quantity_match(self, e: HeaderEntry) -> re.Match | None:
         m = _QUANTITY_RE.match(e.value)
+        if m and len(m.group(1)) > MAX_NUMBER_CHARS:
+            raise self._error(
+                f"{e.key}: a number of {len(m.group(1))} characters (at most {MAX_NUMBER_CHARS})",
+                line=e.line,
+            )
+        return m
+
+    def _quantity(self, e: HeaderEntry, units: dict[str, float]) -> float:
+        m = self._quantity_match(e)
         if not m:
             raise self._error(
                 f"{e.key}: expected a number and a unit, found {_clip(e.value)!r}", line=e.line
@@ -420,7 +447,7 @@ class TekscanAsciiReader:
         return value
 
     def _saturation(self, e: HeaderEntry, units: str) -> float | None:
-        m = _QUANTITY_RE.match(e.value)
+        m = self._quantity_match(e)
         if not m:
             raise self._error(
                 f"SATURATION_PRESSURE: expected a number (and unit), found {_clip(e.value)!r}",
@@ -628,6 +655,11 @@ class TekscanAsciiReader:
         fields = [f.strip() for f in text.split(",")]
         elapsed = None
         if fields[0]:
+            if len(fields[0]) > MAX_NUMBER_CHARS:
+                raise self._error(
+                    f"frame line: the elapsed time field has {len(fields[0])} characters "
+                    f"(at most {MAX_NUMBER_CHARS})"
+                )
             m = _ELAPSED_RE.match(fields[0])
             if not m:
                 raise self._error(
@@ -647,7 +679,7 @@ class TekscanAsciiReader:
                 if not after:
                     after = next((g for g in fields[i + 1 :] if g), "")
                 if after:
-                    if not _NUMBER_RE.match(after):
+                    if len(after) > MAX_NUMBER_CHARS or not _NUMBER_RE.match(after):
                         raise self._error(
                             f"frame line: Raw Sum must be a number, found {_clip(after)!r}"
                         )
@@ -659,7 +691,9 @@ class TekscanAsciiReader:
         for r, row in enumerate(rows):
             for c, tok in enumerate(row.split(",")):
                 t = tok.strip()
-                if t in ("B", "b") or (_NUMBER_RE.match(t) and math.isfinite(float(t))):
+                if t in ("B", "b") or (
+                    len(t) <= MAX_NUMBER_CHARS and _NUMBER_RE.match(t) and math.isfinite(float(t))
+                ):
                     continue
                 raise self._error(
                     f"frame {number}, row {r + 1}, cell {c + 1}: expected a number or B, "
