@@ -542,11 +542,12 @@ class TekscanAsciiReader:
         h = self.header
         elapsed, abs_time, raw_sum = self._frame_fields(fields_text)
         values = self._read_cells(number)
-        mask = ~np.isnan(values)
-        values[~mask] = 0.0
-        total = float(values.sum())
+        masked = np.isnan(values)
+        values[masked] = 0.0
+        mask = ~masked
         ok = None
         if raw_sum is not None and h.units == "raw":
+            total = float(values.sum())
             ok = abs(total - raw_sum) <= 0.5
             if not ok and self.strict_raw_sum:
                 raise self._error(
@@ -595,12 +596,7 @@ class TekscanAsciiReader:
             joined = "".join(lines)
             if not _BAD_FAST_CHAR.search(joined):
                 text = joined.replace("\n", ",").replace("B", "nan").replace("b", "nan")
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", DeprecationWarning)  # numpy: "unmatched data"
-                    try:
-                        values = np.fromstring(text, sep=",")
-                    except ValueError:
-                        values = None
+                values = _parse_cells(text, h.rows * h.cols)
                 if (
                     values is not None
                     and values.size == h.rows * h.cols
@@ -719,6 +715,28 @@ _PARSED_KEYS = frozenset(
         "SATURATION_PRESSURE",
     }
 )
+
+
+#: frames of at most this many cells are parsed from a list of tokens: for them the
+#: per-frame cost (the warnings context fromstring needs) outweighs numpy's fast parse,
+#: and a file of tiny frames holds the most frames per byte
+_SMALL_FRAME_CELLS = 64
+
+
+def _parse_cells(text: str, n_cells: int) -> np.ndarray | None:
+    """The comma-separated cells of a frame (NaN for B), or None where numpy cannot read
+    them all (the caller then reads row by row and names the fault)."""
+    if n_cells <= _SMALL_FRAME_CELLS:
+        try:
+            return np.array(text.removesuffix(",").split(","), dtype=np.float64)
+        except ValueError:
+            return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # numpy: "unmatched data"
+        try:
+            return np.fromstring(text, sep=",")
+        except ValueError:
+            return None
 
 
 def _unit_key(text: str) -> str:
@@ -861,21 +879,17 @@ def summarize(path: str | os.PathLike, *, frame: int | None = None) -> AsciiSumm
     with TekscanAsciiReader(path) as r:
         s = AsciiSummary(header=r.header)
         sat = r.header.saturation
-        first_mask: np.ndarray | None = None
+        first_mask: bytes | None = None
         peak_total = -math.inf
         for f in r:
             s.frames += 1
             if s.first_frame is None:
                 s.first_frame, s.first_t_s = f.index, f.t_s
-                first_mask = f.mask
+                first_mask = f.mask.tobytes()  # every frame has the header's shape
                 s.masked_cells = int(f.mask.size - f.mask.sum())
             elif s.last_frame is not None:
                 s.missing_frames += f.index - s.last_frame - 1
-            if (
-                first_mask is not None
-                and s.mask_constant
-                and not np.array_equal(first_mask, f.mask)
-            ):
+            if s.mask_constant and first_mask != f.mask.tobytes():
                 s.mask_constant = False
             s.last_frame, s.last_t_s = f.index, f.t_s
             if f.elapsed_s is not None:
