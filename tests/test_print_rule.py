@@ -10,6 +10,7 @@ every printing command must exit as documented, print no traceback, show the tex
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -94,22 +95,34 @@ def bundle(hostile, tiny_preset):
     """A bundle trained on the markup labels, and a copy whose preset and haptic version are
     hostile text (10 MB of it)."""
     import torch
+    from _sealed import torch_save_sealed
 
     from haptic.classify import presets
 
     mp = pytest.MonkeyPatch()
     mp.setattr(presets, "get_preset", lambda name: tiny_preset)
+    # a bundle holds names of at most 4096 characters: the long label is cut for this one
+    src = hostile["root"] / "bundle-data"
+    shutil.copytree(hostile["dir"], src)
+    for p in src.glob("*.h5"):
+        with h5py.File(p, "r") as f:
+            long = len(str(f.attrs["label"])) > 4096
+        if long:
+            _set_attrs(p, label=LONG[:4000])
     try:
         good = hostile["root"] / "m.pt"
-        _run(["train", hostile["dir"], "-o", good])
+        _run(["train", src, "-o", good])
     finally:
         mp.undo()
     st = torch.load(good, weights_only=True)
     st["preset"] = "[/]" + ESC
-    st["haptic_version"] = ESC + "[bold]" + "9" * 10_000_000
+    st["haptic_version"] = ESC + "[bold]" + "9" * 4000  # just under the load limit
     forged = hostile["root"] / "forged.pt"
-    torch.save(st, forged)
-    return good, forged
+    torch_save_sealed(st, forged)
+    st["haptic_version"] = "9" * 10_000_000  # over it: refused before anything prints it
+    huge = hostile["root"] / "huge.pt"
+    torch_save_sealed(st, huge)
+    return good, forged, huge
 
 
 # --------------------------------------------------------------------------- the helper
@@ -216,12 +229,20 @@ def test_predict_shows_labels_and_class_names_literally(hostile, bundle):
 
 
 def test_model_info_shows_the_bundle_text_literally_and_quickly(bundle):
-    good, forged = bundle
+    good, forged, huge = bundle
     out = _run(["model", "info", good])
-    assert MARKUP[0] in out and MARKUP[1] in out and "(10000 characters)" in out
+    assert MARKUP[0] in out and MARKUP[1] in out and "(4000 characters)" in out
     out = _run(["model", "info", forged])
-    assert "[/]\\x1b[2J" in out and "(10000010 characters)" in out
-    assert len(out) < 5000  # 10 MB of version string are not printed, nor wrapped
+    assert "[/]\\x1b[2J" in out and "(4010 characters)" in out
+    assert len(out) < 5000  # the long version string is shortened, not printed whole
+    out = _run(["model", "info", huge], code=1)
+    assert len(out.strip().splitlines()) == 1 and "haptic_version" in out
+
+
+def test_train_refuses_a_label_longer_than_a_bundle_holds(hostile, tmp_path):
+    out = _run(["train", hostile["dir"], "-o", tmp_path / "m.pt"], code=1)
+    assert len(out.strip().splitlines()) == 1 and "4096" in out
+    assert not (tmp_path / "m.pt").exists()
 
 
 def test_evaluate_prints_labels_literally(hostile, tiny_preset, monkeypatch):

@@ -161,8 +161,16 @@ def save_bundle(path: str | os.PathLike, bundle: ModelBundle) -> None:
     p = Path(path)
     # torch.save writes through its own C++ writer, which reports a full disk as a
     # RuntimeError; the bytes are made in memory and written with plain writes instead
+    state = bundle.to_dict()
+    try:
+        _check_sizes(p, state)  # never write a bundle that loading would refuse
+    except ModelError as exc:
+        raise ModelError(
+            f"{p}: cannot write the model bundle: {exc.message.split(': ', 1)[-1]}",
+            hint="shorten the labels (or names) that are this long, and train again",
+        ) from None
     buf = io.BytesIO()
-    torch.save(bundle.to_dict(), buf)
+    torch.save(state, buf)
     sealed = seal(buf.getvalue())
     with output_path(p, ModelError, "the model bundle") as tmp:
         with open(tmp, "xb") as fh:
