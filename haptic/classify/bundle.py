@@ -97,19 +97,9 @@ class ModelBundle:
 
 def training_fingerprint(arrays, rows: np.ndarray) -> str:
     """SHA-256 over the training rows, the same row hashing as the dataset fingerprint."""
-    from ..dataset.arrays import fingerprint_of, row_sha256
+    from ..dataset.arrays import fingerprint_of, row_hashes
 
-    return fingerprint_of(
-        [
-            row_sha256(
-                str(arrays.grasp_ids[i]),
-                str(arrays.labels[i]),
-                arrays.kinesthetic[i] if arrays.has_kinesthetic[i] else None,
-                arrays.tactile[i] if arrays.has_tactile[i] else None,
-            )
-            for i in rows
-        ]
-    )
+    return fingerprint_of(row_hashes(arrays, rows))
 
 
 def _fuser_state(f) -> dict:

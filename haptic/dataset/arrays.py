@@ -28,7 +28,7 @@ class GraspArrays:
     has_tactile: np.ndarray  #: (n,) bool
     sources: np.ndarray  #: (n,) str
     groups: np.ndarray  #: (n,) str: "object/grasp number" for imported grasps, else the uuid
-    fingerprint: str  #: SHA-256 over ids, labels and arrays
+    fingerprint: str  #: SHA-256 over the row hashes (see row_sha256)
     #: (n,) str recording session per grasp, "" where unknown (imported grasps, packed files);
     #: not part of the fingerprint: it groups grasps for splits, it is not data
     sessions: np.ndarray | None = None
@@ -49,39 +49,81 @@ def grasp_session(grasp: Grasp) -> str:
     return str(grasp.session_id or "")
 
 
-def row_sha256(
-    grasp_id: str, label: str, kinesthetic: np.ndarray | None, tactile: np.ndarray | None
-) -> str:
-    """The hash of one row as packed: id, label and the float32 arrays (absent = no bytes)."""
-    h = hashlib.sha256()
-    for part in (grasp_id, label):
-        b = part.encode("utf-8")
-        h.update(len(b).to_bytes(4, "little") + b)
+def text_digest(text: str) -> bytes:
+    return hashlib.sha256(str(text).encode("utf-8", "surrogatepass")).digest()
+
+
+def flag_digest(flag: bool) -> bytes:
+    return hashlib.sha256(b"\x01" if flag else b"\x00").digest()
+
+
+def array_digest(arr: np.ndarray, shape: tuple[int, ...]) -> bytes:
+    return hashlib.sha256(np.ascontiguousarray(arr, dtype="<f4").reshape(shape).tobytes()).digest()
+
+
+_ZERO_DIGESTS = {}
+
+
+def _zeros_digest(shape: tuple[int, ...]) -> bytes:
+    if shape not in _ZERO_DIGESTS:
+        _ZERO_DIGESTS[shape] = array_digest(np.zeros(shape, dtype="<f4"), shape)
+    return _ZERO_DIGESTS[shape]
+
+
+def data_field_digests(
+    grasp_id: str,
+    label: str,
+    source: str,
+    group: str,
+    kinesthetic: np.ndarray | None,
+    tactile: np.ndarray | None,
+) -> list[bytes]:
+    """The SHA-256 of each field of schema.PACKED_DATA_FIELDS, in that order. An absent
+    modality is a False flag and an array of zeros, as the training arrays store it."""
+    out = [text_digest(x) for x in (grasp_id, label, source, group)]
     for arr, shape in ((kinesthetic, S.KINESTHETIC_SHAPE), (tactile, S.TACTILE_SHAPE)):
-        if arr is None:
-            h.update(b"\x00")
-        else:
-            a = np.ascontiguousarray(arr, dtype="<f4").reshape(shape)
-            h.update(b"\x01" + a.tobytes())
-    return h.hexdigest()
+        out.append(flag_digest(arr is not None))
+        out.append(_zeros_digest(shape) if arr is None else array_digest(arr, shape))
+    return out
+
+
+def row_sha256_of(digests: list[bytes], kind: bytes = b"haptic-row-v2") -> str:
+    return hashlib.sha256(kind + b"".join(digests)).hexdigest()
+
+
+def row_sha256(
+    grasp_id: str,
+    label: str,
+    source: str,
+    group: str,
+    kinesthetic: np.ndarray | None,
+    tactile: np.ndarray | None,
+) -> str:
+    """The hash of one row's data: every field that changes a result (id, label, source,
+    group -- which decides the grouped and paper splits -- the modality flags and the
+    float32 arrays). A dataset directory and the file packed from it hash alike."""
+    return row_sha256_of(data_field_digests(grasp_id, label, source, group, kinesthetic, tactile))
 
 
 def fingerprint_of(row_hashes: list[str] | np.ndarray) -> str:
-    h = hashlib.sha256(b"haptic-arrays-v1")
+    h = hashlib.sha256(b"haptic-arrays-v2")
     for r in row_hashes:
         h.update(bytes.fromhex(str(r)))
     return h.hexdigest()
 
 
-def row_hashes(a: GraspArrays) -> list[str]:
+def row_hashes(a: GraspArrays, rows=None) -> list[str]:
+    """The row hashes of ``rows`` (every row by default), in that order."""
     return [
         row_sha256(
             str(a.grasp_ids[i]),
             str(a.labels[i]),
+            str(a.sources[i]),
+            str(a.groups[i]),
             a.kinesthetic[i] if a.has_kinesthetic[i] else None,
             a.tactile[i] if a.has_tactile[i] else None,
         )
-        for i in range(len(a))
+        for i in (range(len(a)) if rows is None else rows)
     ]
 
 
@@ -146,12 +188,14 @@ def read_one_grasp(path: str | os.PathLike) -> GraspArrays:
     return arrays_from_grasps([read_grasp(path, raw=False, values=True)])
 
 
-def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
-    """The arrays of a packed file, checked from its metadata before reading and, with
-    ``verify``, every row hashed while loading and compared with the manifest and the
-    fingerprint (the rows are in memory anyway: 0.5 s per 1000 rows on the shared 2-core VM at load 22)."""
+def load_packed(path: str | os.PathLike) -> GraspArrays:
+    """The arrays of a packed file, checked from its metadata before reading, then every
+    stored field of every row (the arrays, ids, labels, sources, groups, flags, manifest
+    and raw streams) compared with its SHA-256 in the manifest, and the rows with the
+    fingerprint (:mod:`haptic.dataset.packcheck`); a pack that fails any is refused."""
     from .hdf5io import _str_attr
-    from .reader import Problem, first_line, open_h5, packed_file_problems, strings
+    from .packcheck import damaged, verify_loaded
+    from .reader import open_h5, packed_file_problems, value_problems
 
     where = str(path)
     with open_h5(path) as f:
@@ -159,52 +203,27 @@ def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
         if problems:
             raise problems[0].error(where)
         try:
-            out = GraspArrays(
-                grasp_ids=np.array(strings(f[S.PACKED_GRASP_IDS]), dtype=str),
-                labels=np.array(strings(f[S.PACKED_LABELS]), dtype=str),
-                kinesthetic=f[S.PACKED_KINESTHETIC][()],
-                has_kinesthetic=f[S.PACKED_HAS_KINESTHETIC][()].astype(bool),
-                tactile=f[S.PACKED_TACTILE][()],
-                has_tactile=f[S.PACKED_HAS_TACTILE][()].astype(bool),
-                sources=np.array(strings(f[S.PACKED_SOURCES]), dtype=str),
-                groups=np.array(strings(f[S.PACKED_GROUPS]), dtype=str),
-                fingerprint=_str_attr(f.attrs, S.ATTR_FINGERPRINT),
-            )
-            manifest = strings(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256]) if verify else []
+            fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
+            kin, tac = f[S.PACKED_KINESTHETIC][()], f[S.PACKED_TACTILE][()]
         except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
-            raise Problem(
-                "file.damaged",
-                f"the packed file cannot be read to the end ({first_line(exc)})",
-                "pack the dataset again",
-            ).error(where) from None
-    if verify:
-        _verify_packed(out, manifest, where)
-    return out
-
-
-def _verify_packed(a: GraspArrays, manifest: list[str], where: str) -> None:
-    from .reader import Problem, value_problems
-
-    for name, arr in ((S.DS_KINESTHETIC, a.kinesthetic), (S.DS_TACTILE, a.tactile)):
-        # absent rows are zeros, so the whole array can be checked without a copy
+            raise damaged(exc).error(where) from None
+        c = verify_loaded(f, where, fingerprint, kin, tac)
+    for name, arr in ((S.DS_KINESTHETIC, kin), (S.DS_TACTILE, tac)):
+        # absent rows are zeros (their digests say so), so the whole array is checked
         p = next(iter(value_problems(name, arr)), None)
         if p is not None:
             raise p.error(where)
-    hashes = row_hashes(a)
-    bad = [i for i, (h, m) in enumerate(zip(hashes, manifest, strict=True)) if h != m]
-    if bad:
-        raise Problem(
-            "pack.hash_mismatch",
-            f"{len(bad)} row(s) do not match their manifest SHA-256 "
-            f"(first: grasp {a.grasp_ids[bad[0]]})",
-            "the packed file is corrupt or was edited; pack it again",
-        ).error(where)
-    if fingerprint_of(hashes) != a.fingerprint:
-        raise Problem(
-            "pack.fingerprint",
-            "the fingerprint attribute does not match the rows",
-            "pack the dataset again",
-        ).error(where)
+    return GraspArrays(
+        grasp_ids=np.array(c.ids, dtype=str),
+        labels=np.array(c.labels, dtype=str),
+        kinesthetic=kin,
+        has_kinesthetic=c.has_k.astype(bool),
+        tactile=tac,
+        has_tactile=c.has_t.astype(bool),
+        sources=np.array(c.sources, dtype=str),
+        groups=np.array(c.groups, dtype=str),
+        fingerprint=fingerprint,
+    )
 
 
 @dataclass

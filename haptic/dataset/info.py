@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import DatasetError
 from . import schema as S
 from .hdf5io import _str_attr
-from .reader import Problem, first_line, grasp_file_problems, open_h5, packed_file_problems, strings
+from .reader import grasp_file_problems, open_h5, packed_file_problems
 from .store import DatasetStore
 
 
@@ -156,7 +156,10 @@ def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
 
 
 def _packed_info(p: Path, list_grasps: bool) -> dict:
-    """From the metadata and the small per-row datasets only: the arrays are never read."""
+    """Every row checked against its digests (block by block: a few MB at a time), so
+    what info describes is what the other commands would read."""
+    from .packcheck import damaged, verify_packed_file
+
     with open_h5(p) as f:
         n, problems = packed_file_problems(f)
         if problems:
@@ -166,17 +169,11 @@ def _packed_info(p: Path, list_grasps: bool) -> dict:
             created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
             source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
             fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
-            ids, labels, sources = (
-                strings(f[k]) for k in (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES)
-            )
-            has_k = f[S.PACKED_HAS_KINESTHETIC][()].astype(bool)
-            has_t = f[S.PACKED_HAS_TACTILE][()].astype(bool)
         except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
-            raise Problem(
-                "file.damaged",
-                f"the packed file cannot be read ({first_line(exc)})",
-                "pack the dataset again",
-            ).error(p) from None
+            raise damaged(exc).error(p) from None
+        c = verify_packed_file(f, str(p), fingerprint)
+    ids, labels, sources = c.ids, c.labels, c.sources
+    has_k, has_t = c.has_k.astype(bool), c.has_t.astype(bool)
     records = []
     for i in range(n):
         mods = [m for m, has in (("kinesthetic", has_k[i]), ("tactile", has_t[i])) if has]

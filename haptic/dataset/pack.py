@@ -2,7 +2,8 @@
 
 The packed file holds the rows of :class:`~haptic.dataset.arrays.GraspArrays` (sorted by
 grasp id) and a manifest: for each row the grasp file it came from, that file's SHA-256,
-and the SHA-256 of the row itself, which ``validate`` recomputes.
+the SHA-256 of each stored field of the row and of the row itself, which every reader
+recomputes (:mod:`haptic.dataset.packcheck`).
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ import numpy as np
 from ..errors import DatasetError
 from ..writes import output_path
 from . import schema as S
-from .arrays import arrays_from_grasps, row_hashes
-from .reader import decode_checked, first_line
+from .arrays import arrays_from_grasps, data_field_digests, grasp_group
+from .packcheck import hex_digests, pack_field_digests, pack_row_sha256, raw_digest
+from .reader import decode_checked, first_line, text_problem
 from .store import DatasetStore, fsync_dir
 
 #: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache
@@ -48,6 +50,11 @@ def _read_one(path: Path):
     try:
         with h5py.File(io.BytesIO(data), "r") as f:
             grasp = decode_checked(f, str(path), raw=False)
+            # what an HDF5 string cannot hold (a NUL) must stop here, not in the write
+            for what, text in (("source", grasp.source), ("group", grasp_group(grasp))):
+                p = text_problem(what, text)
+                if p is not None:
+                    raise p.error(path)
     except OSError as exc:
         raise DatasetError(
             f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
@@ -118,7 +125,6 @@ def pack_dataset(
             hint="run 'haptic validate' on it",
         )
     arr = arrays_from_grasps(grasps)
-    hashes = row_hashes(arr)
     out = Path(out)
     n = len(arr)
     # HDF5 writes into memory, never onto the disk: after a failed write (ENOSPC) HDF5
@@ -127,7 +133,7 @@ def pack_dataset(
     buf = io.BytesIO()
     with h5py.File(buf, "w") as f:
         f.attrs[S.ATTR_FORMAT] = S.FORMAT_PACKED
-        f.attrs[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION
+        f.attrs[S.ATTR_SCHEMA_VERSION] = S.PACKED_SCHEMA_VERSION
         f.attrs[S.ATTR_FINGERPRINT] = arr.fingerprint
         f.attrs[S.ATTR_CREATED_UTC] = datetime.now(UTC).isoformat(timespec="seconds")
         f.attrs[S.ATTR_SOURCE_PATH] = str(Path(src).resolve())
@@ -158,12 +164,25 @@ def pack_dataset(
         f[S.PACKED_TACTILE].attrs[S.ATTR_AXES] = "grasp," + S.TACTILE_AXES
         f.create_dataset(S.PACKED_HAS_KINESTHETIC, data=arr.has_kinesthetic)
         f.create_dataset(S.PACKED_HAS_TACTILE, data=arr.has_tactile)
+        f.attrs[S.ATTR_PACKED_RAW] = bool(raw)
+        raw_grasps = _copy_raw(f, paths, file_of) if raw else 0
+        field_sha, row_sha = [], []
+        for i, uid in enumerate(arr.grasp_ids):
+            digests = data_field_digests(
+                str(uid),
+                str(arr.labels[i]),
+                str(arr.sources[i]),
+                str(arr.groups[i]),
+                arr.kinesthetic[i] if arr.has_kinesthetic[i] else None,
+                arr.tactile[i] if arr.has_tactile[i] else None,
+            ) + pack_field_digests(file_of[uid], sha_of[uid], raw_digest(f, str(uid), str(out)))
+            field_sha.append(hex_digests(digests))
+            row_sha.append(pack_row_sha256(digests))
         m = f.create_group(S.GROUP_MANIFEST)
         m.create_dataset(S.MANIFEST_FILES, data=_vlen(file_of[u] for u in arr.grasp_ids))
         m.create_dataset(S.MANIFEST_FILE_SHA256, data=_vlen(sha_of[u] for u in arr.grasp_ids))
-        m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(hashes))
-        f.attrs[S.ATTR_PACKED_RAW] = bool(raw)
-        raw_grasps = _copy_raw(f, paths, file_of) if raw else 0
+        m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(row_sha))
+        m.create_dataset(S.MANIFEST_FIELD_SHA256, data=np.stack(field_sha))
     with output_path(out, DatasetError, "the packed file") as tmp:
         with open(tmp, "xb") as fh:
             fh.write(buf.getbuffer())

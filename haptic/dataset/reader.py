@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -218,6 +219,7 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
         out.append(
             Problem("modality.none", "the grasp holds neither kinesthetic nor tactile arrays")
         )
+    out += [p for p in (text_problem("label", g.label), text_problem("uuid", g.uuid)) if p]
     for name, arr in ((S.DS_KINESTHETIC, g.kinesthetic), (S.DS_TACTILE, g.tactile)):
         if arr is not None:
             out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or value_problems(
@@ -227,7 +229,12 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
 
 
 # --------------------------------------------------------------------------- grasp files
-def _version_problem(f: h5py.File, kind: str) -> Problem | None:
+def _version_problem(
+    f: h5py.File,
+    kind: str,
+    known: tuple[int, ...] = S.KNOWN_SCHEMA_VERSIONS,
+    current: int = S.SCHEMA_VERSION,
+) -> Problem | None:
     from .hdf5io import _str_attr
 
     fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
@@ -249,12 +256,12 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
         version = int(raw)
     except (TypeError, ValueError, OverflowError):
         return Problem("schema.invalid", f"schema_version is {str(raw)[:40]!r}, not an integer")
-    if version not in S.KNOWN_SCHEMA_VERSIONS:
-        newer = version > S.SCHEMA_VERSION
+    if version not in known:
+        newer = version > current
         return Problem(
             "schema.newer" if newer else "schema.unknown",
             f"schema version {version} is {'newer than' if newer else 'not one of'} the versions "
-            f"this haptic reads ({', '.join(map(str, S.KNOWN_SCHEMA_VERSIONS))})",
+            f"this haptic reads ({', '.join(map(str, known))})",
             "upgrade haptic to read it" if newer else "",
         )
     return None
@@ -406,12 +413,14 @@ _PACKED_STRINGS = (
     f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}",
     f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}",
 )
+_PACKED_FIELD_SHA = f"{S.GROUP_MANIFEST}/{S.MANIFEST_FIELD_SHA256}"
 _PACKED_BOOLS = (S.PACKED_HAS_KINESTHETIC, S.PACKED_HAS_TACTILE)
 _PACKED_ARRAYS = ((S.PACKED_KINESTHETIC, S.KINESTHETIC_SHAPE), (S.PACKED_TACTILE, S.TACTILE_SHAPE))
 PACKED_NODES = (
     _PACKED_STRINGS[:4]
     + (S.PACKED_KINESTHETIC, S.PACKED_HAS_KINESTHETIC, S.PACKED_TACTILE, S.PACKED_HAS_TACTILE)
     + _PACKED_STRINGS[4:]
+    + (_PACKED_FIELD_SHA,)
 )
 
 
@@ -433,7 +442,7 @@ def _packed_node(f: h5py.File, path: str) -> tuple[h5py.Dataset | None, Problem 
 
 def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
     """(rows, problems) of an open packed file, from its metadata only."""
-    p = attrs_problem(f, "the file") or _version_problem(f, S.FORMAT_PACKED)
+    p = attrs_problem(f, "the file") or _packed_version_problem(f)
     if p is not None:
         return 0, [p]
     nodes: dict[str, h5py.Dataset] = {}
@@ -479,6 +488,23 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
             )
         elif path in _PACKED_BOOLS and ds.dtype.kind != "b":
             out.append(Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected bool"))
+    fs = nodes[_PACKED_FIELD_SHA]
+    if fs.shape != (n, len(S.PACKED_ROW_FIELDS)):
+        out.append(
+            Problem(
+                "pack.shapes",
+                f"/{_PACKED_FIELD_SHA} has shape {fs.shape}, "
+                f"expected {(n, len(S.PACKED_ROW_FIELDS))} (one digest per row and field)",
+                "pack the dataset again",
+            )
+        )
+    elif fs.dtype != np.dtype("S64"):
+        out.append(
+            Problem("pack.dtype", f"/{_PACKED_FIELD_SHA} is {fs.dtype}, expected 64-byte hex")
+        )
+    p = _packed_count_problem(f, n)
+    if p is not None:
+        out.append(p)
     for path, shape in _PACKED_ARRAYS:
         ds = nodes[path]
         if ds.shape != (n, *shape):
@@ -499,6 +525,61 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
             if p is not None:
                 out.append(p)
     return n, out
+
+
+def _packed_version_problem(f: h5py.File) -> Problem | None:
+    p = _version_problem(f, S.FORMAT_PACKED, S.KNOWN_PACKED_SCHEMA_VERSIONS, S.PACKED_SCHEMA_VERSION)
+    if p is not None and p.code == "schema.unknown":
+        version = int(f.attrs[S.ATTR_SCHEMA_VERSION])  # an integer: _version_problem said so
+        return Problem(
+            "schema.old_pack",
+            f"packed by an older haptic (pack schema version {version}, this haptic reads "
+            f"{S.PACKED_SCHEMA_VERSION}): its row hashes leave out groups, sources and the "
+            "manifest, so its contents cannot be verified",
+            "pack the dataset directory again: haptic pack DIR -o FILE",
+        )
+    return p
+
+
+def _packed_count_problem(f: h5py.File, n: int) -> Problem | None:
+    """The root attributes that describe the rows must agree with them."""
+    try:
+        grasps = f.attrs.get(S.ATTR_GRASPS)
+        raw_flag = f.attrs.get(S.ATTR_PACKED_RAW)
+        has_raw = f.get(S.PACKED_RAW, getlink=True) is not None
+    except (OSError, RuntimeError, ValueError, TypeError, KeyError) as exc:
+        return Problem(
+            "file.damaged",
+            f"the attributes of the file cannot be read ({first_line(exc)})",
+            _DAMAGED_HINT,
+        )
+    if not isinstance(grasps, (int, np.integer)) or int(grasps) != n:
+        return Problem(
+            "pack.rows",
+            f"the grasps attribute is {str(grasps)[:40]!r}, but the file holds {n} rows",
+            "pack the dataset again",
+        )
+    if not isinstance(raw_flag, (bool, np.bool_)) or bool(raw_flag) != has_raw:
+        return Problem(
+            "pack.raw",
+            f"the {S.ATTR_PACKED_RAW} attribute is {str(raw_flag)[:40]!r} but the file "
+            f"{'holds' if has_raw else 'has no'} /{S.PACKED_RAW} group",
+            "pack the dataset again",
+        )
+    return None
+
+
+def text_problem(what: str, text: str) -> Problem | None:
+    """A label, id, source or group must be printable text: a NUL cannot be stored in an
+    HDF5 string and a control character (escape, carriage return) rewrites a terminal."""
+    bad = next((c for c in text if unicodedata.category(c) == "Cc"), None)
+    if bad is None:
+        return None
+    return Problem(
+        "text.control",
+        f"the {what} {text[:40]!r} holds the control character {bad!r}",
+        f"set the {what} to printable text",
+    )
 
 
 def strings(ds: h5py.Dataset) -> list[str]:

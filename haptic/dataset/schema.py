@@ -38,6 +38,11 @@ from ..grasp import (  # noqa: F401 (the shapes are part of this module's names)
 #: bump on any change a reader of the previous version cannot read correctly
 SCHEMA_VERSION = 1
 KNOWN_SCHEMA_VERSIONS = (1,)
+#: packed files have their own version: 2 added ``manifest/field_sha256`` and row hashes over
+#: every stored field; a version 1 pack (whose hashes left out groups, sources, the manifest
+#: and the raw streams) is refused with a hint to pack it again
+PACKED_SCHEMA_VERSION = 2
+KNOWN_PACKED_SCHEMA_VERSIONS = (2,)
 
 FORMAT_GRASP = "haptic-grasp"
 FORMAT_PACKED = "haptic-packed"
@@ -141,7 +146,22 @@ PACKED_RAW = "raw"
 ATTR_PACKED_RAW = "raw_streams_included"
 MANIFEST_FILES = "file_name"  #: the grasp file each row came from
 MANIFEST_FILE_SHA256 = "file_sha256"  #: SHA-256 of that file's bytes when packed
-MANIFEST_ROW_SHA256 = "row_sha256"  #: SHA-256 of the row (see arrays.row_sha256)
+MANIFEST_ROW_SHA256 = "row_sha256"  #: SHA-256 of the row's field digests (packcheck)
+#: (rows, len(PACKED_ROW_FIELDS)) hex SHA-256 of each stored field of each row, in that order
+MANIFEST_FIELD_SHA256 = "field_sha256"
+#: the fields of a row that the dataset fingerprint covers (a directory has them too)
+PACKED_DATA_FIELDS = (
+    PACKED_GRASP_IDS,
+    PACKED_LABELS,
+    PACKED_SOURCES,
+    PACKED_GROUPS,
+    PACKED_HAS_KINESTHETIC,
+    PACKED_KINESTHETIC,
+    PACKED_HAS_TACTILE,
+    PACKED_TACTILE,
+)
+#: every stored field of a packed row: the data, then what only the pack holds
+PACKED_ROW_FIELDS = (*PACKED_DATA_FIELDS, MANIFEST_FILES, MANIFEST_FILE_SHA256, PACKED_RAW)
 ATTR_FINGERPRINT = "fingerprint"
 ATTR_CREATED_UTC = "created_utc"
 ATTR_SOURCE_PATH = "source_path"

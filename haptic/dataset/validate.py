@@ -21,7 +21,6 @@ import numpy as np
 
 from ..grasp import KINESTHETIC_CHANNELS, Grasp
 from . import schema as S
-from .arrays import fingerprint_of, row_sha256
 from .hdf5io import _str_attr, decode_grasp
 from .reader import (
     array_problems,
@@ -693,10 +692,6 @@ def validate_packed(path: Path) -> ValidationReport:
     return report
 
 
-def _strs(ds) -> list[str]:
-    return [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in ds[()]]
-
-
 def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationReport) -> None:
     name = path.name
     n, problems = packed_file_problems(f)
@@ -705,69 +700,55 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
         for p in problems:
             c.add("error", p.code, p.message, name, p.hint)
         return
-    ids, labels, groups = (
-        _strs(f[S.PACKED_GRASP_IDS]),
-        _strs(f[S.PACKED_LABELS]),
-        _strs(f[S.PACKED_GROUPS]),
+    from ..errors import DatasetError
+    from .packcheck import (
+        array_blocks,
+        check_row,
+        column_problems,
+        fingerprint_problem,
+        raw_digest,
+        raw_owner_problem,
+        read_columns,
     )
-    files = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILES])
-    file_sha = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_FILE_SHA256])
-    row_sha = _strs(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256])
-    has_k, has_t = f[S.PACKED_HAS_KINESTHETIC][()], f[S.PACKED_HAS_TACTILE][()]
-    n = len(ids)
+
+    cols = read_columns(f)
+    ids, labels, groups, files = cols.ids, cols.labels, cols.groups, cols.files
     report.grasps_checked = n
-    kd, td = f[S.PACKED_KINESTHETIC], f[S.PACKED_TACTILE]
-    if (
-        kd.shape != (n, *S.KINESTHETIC_SHAPE)
-        or td.shape != (n, *S.TACTILE_SHAPE)
-        or not all(len(x) == n for x in (labels, groups, files, file_sha, row_sha, has_k, has_t))
-    ):
-        c.add(
-            "error",
-            "pack.shapes",
-            f"the packed arrays do not all have {n} rows "
-            f"(kinesthetic {kd.shape}, tactile {td.shape})",
-            name,
-            "pack the dataset again",
-        )
+    # the dataset check below names every copy of a duplicated grasp id
+    problems = [p for p in column_problems(cols) if p.code != "duplicate.uuid"]
+    owner = raw_owner_problem(f, ids)
+    for p in problems + ([owner] if owner is not None else []):
+        c.add("error", p.code, p.message, name, p.hint)
+    if problems:
         return
     rows: list[_Row] = []
     recomputed: list[str] = []
-    step = 64
-    for start in range(0, n, step):
-        kin_block, tac_block = kd[start : start + step], td[start : start + step]
+    for start, kin_block, tac_block in array_blocks(f, n):
         for j in range(kin_block.shape[0]):
             i = start + j
-            kin = kin_block[j] if has_k[i] else None
-            tac = tac_block[j] if has_t[i] else None
             where = f"{name}[{i}] {files[i]}"
-            digest = row_sha256(ids[i], labels[i], kin, tac)
+            try:
+                raw = raw_digest(f, ids[i], where)
+            except DatasetError as exc:
+                c.add("error", "pack.raw", exc.message, where, exc.hint or "")
+                raw = b""
+            digest, p = check_row(cols, i, kin_block[j], tac_block[j], raw)
             recomputed.append(digest)
-            if digest != row_sha[i]:
-                c.add(
-                    "error",
-                    "pack.hash_mismatch",
-                    f"row of grasp {ids[i]} does not match its manifest SHA-256",
-                    where,
-                    "the packed file is corrupt or was edited; pack it again",
-                )
+            if p is not None:
+                c.add("error", p.code, p.message, where, p.hint)
+            kin = kin_block[j] if cols.has_k[i] else None
+            tac = tac_block[j] if cols.has_t[i] else None
             row = check_arrays(c, where, labels[i], kin, tac)
             if row is not None:
                 row.uuid, row.group = ids[i], groups[i]
                 rows.append(row)
-    fp = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
-    if fp != fingerprint_of(recomputed):
-        c.add(
-            "error",
-            "pack.fingerprint",
-            "the fingerprint attribute does not match the rows",
-            name,
-            "pack the dataset again",
-        )
+    p = fingerprint_problem(_str_attr(f.attrs, S.ATTR_FINGERPRINT), recomputed)
+    if p is not None:
+        c.add("error", p.code, p.message, name, p.hint)
     src_text = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
     src = Path(src_text)
     if src_text and src.is_absolute() and src.is_dir():
-        _check_against_source(c, name, src, files, file_sha)
+        _check_against_source(c, name, src, files, cols.file_sha)
     _check_dataset(c, rows)
 
 
