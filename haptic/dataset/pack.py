@@ -23,7 +23,13 @@ from ..errors import DatasetError
 from ..writes import output_path
 from . import schema as S
 from .arrays import arrays_from_grasps, data_field_digests, grasp_group
-from .packcheck import hex_digests, pack_field_digests, pack_row_sha256, raw_digest
+from .packcheck import (
+    header_sha256,
+    hex_digests,
+    pack_field_digests,
+    pack_row_sha256,
+    raw_digest,
+)
 from .reader import decode_checked, first_line, text_problem
 from .store import DatasetStore, fsync_dir
 
@@ -183,6 +189,7 @@ def pack_dataset(
         m.create_dataset(S.MANIFEST_FILE_SHA256, data=_vlen(sha_of[u] for u in arr.grasp_ids))
         m.create_dataset(S.MANIFEST_ROW_SHA256, data=_vlen(row_sha))
         m.create_dataset(S.MANIFEST_FIELD_SHA256, data=np.stack(field_sha))
+        f.attrs[S.ATTR_HEADER_SHA256] = header_sha256(f)
     with output_path(out, DatasetError, "the packed file") as tmp:
         with open(tmp, "xb") as fh:
             fh.write(buf.getbuffer())

@@ -184,6 +184,43 @@ def raw_owner_problem(f: h5py.File, ids: list[str]) -> Problem | None:
     return None
 
 
+def header_sha256(f: h5py.File) -> str:
+    """SHA-256 over what describes the rows: the root attributes and the arrays' units and
+    axes (a changed source path or creation time is an edited file too)."""
+    from .hdf5io import _str_attr
+
+    h = hashlib.sha256(b"haptic-pack-header-v2")
+    parts = [
+        (name, _str_attr(f.attrs, name))
+        for name in (
+            S.ATTR_FORMAT,
+            S.ATTR_SCHEMA_VERSION,
+            S.ATTR_FINGERPRINT,
+            S.ATTR_CREATED_UTC,
+            S.ATTR_SOURCE_PATH,
+            S.ATTR_GRASPS,
+            S.ATTR_PACKED_RAW,
+        )
+    ]
+    for ds in (S.PACKED_KINESTHETIC, S.PACKED_TACTILE):
+        parts += [(f"{ds}.{a}", _str_attr(f[ds].attrs, a)) for a in (S.ATTR_UNITS, S.ATTR_AXES)]
+    for name, value in parts:
+        h.update(text_digest(name) + text_digest(value))
+    return h.hexdigest()
+
+
+def header_problem(f: h5py.File) -> Problem | None:
+    from .hdf5io import _str_attr
+
+    if _str_attr(f.attrs, S.ATTR_HEADER_SHA256) != header_sha256(f):
+        return Problem(
+            "pack.hash_mismatch",
+            f"the file's attributes do not match its {S.ATTR_HEADER_SHA256} attribute",
+            _EDITED,
+        )
+    return None
+
+
 def pack_field_digests(file_name: str, file_sha256: str, raw: bytes) -> list[bytes]:
     """The digests of the fields only a pack holds, after the data's (PACKED_ROW_FIELDS)."""
     return [text_digest(file_name), text_digest(file_sha256), raw]
@@ -287,7 +324,11 @@ def _columns_checked(f: h5py.File, where: str) -> PackColumns:
         c = read_columns(f)
     except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
         raise damaged(exc).error(where) from None
-    problems = column_problems(c)
+    try:
+        problems = [header_problem(f)] + column_problems(c)
+    except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
+        raise damaged(exc).error(where) from None
+    problems = [p for p in problems if p is not None]
     p = problems[0] if problems else raw_owner_problem(f, c.ids)
     if p is not None:
         raise p.error(where)

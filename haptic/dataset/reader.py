@@ -528,7 +528,9 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
 
 
 def _packed_version_problem(f: h5py.File) -> Problem | None:
-    p = _version_problem(f, S.FORMAT_PACKED, S.KNOWN_PACKED_SCHEMA_VERSIONS, S.PACKED_SCHEMA_VERSION)
+    p = _version_problem(
+        f, S.FORMAT_PACKED, S.KNOWN_PACKED_SCHEMA_VERSIONS, S.PACKED_SCHEMA_VERSION
+    )
     if p is not None and p.code == "schema.unknown":
         version = int(f.attrs[S.ATTR_SCHEMA_VERSION])  # an integer: _version_problem said so
         return Problem(

@@ -166,6 +166,8 @@ ATTR_FINGERPRINT = "fingerprint"
 ATTR_CREATED_UTC = "created_utc"
 ATTR_SOURCE_PATH = "source_path"
 ATTR_GRASPS = "grasps"
+#: SHA-256 over the root attributes above and the arrays' units and axes (packcheck)
+ATTR_HEADER_SHA256 = "header_sha256"
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.+-]+")
 
