@@ -8,12 +8,17 @@ predict, train and evaluate on each, in-process.
 
 from __future__ import annotations
 
+import json
+import struct
+import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+import scipy.io
 from click.testing import CliRunner
 
 from haptic.cli import cli
@@ -351,3 +356,106 @@ def test_pack_refuses_a_nul_in_a_group_in_one_line(work):
     bad = store.write(g)
     line = _refused(["pack", str(d), "-o", str(work / "nul-group.h5")], bad.name)
     assert "text.control" in line and "group" in line, line
+
+
+# --------------------------------------------------------------------------- import lhf budget
+def _tag(mdtype: int, nbytes: int) -> bytes:
+    return struct.pack("<II", mdtype, nbytes)
+
+
+def _pad8(b: bytes) -> bytes:
+    return b + bytes(-len(b) % 8)
+
+
+def _mat_v5_zeros(path: Path, var: str, dims: tuple[int, ...], data_mib: int) -> None:
+    """A compressed level 5 .mat file whose double variable ``var`` declares ``dims`` and
+    inflates to ``data_mib`` MiB of zeros. The zlib stream is built from one compressed MiB
+    repeated (each MiB ends in a full flush, so its bytes do not depend on what came
+    before): a 1 GB variable is written in well under a second and ~1 MB."""
+    data_bytes = data_mib * 2**20
+    name = var.encode()
+    head = _tag(6, 8) + struct.pack("<II", 6, 0)  # array flags: mxDOUBLE_CLASS
+    head += _tag(5, 4 * len(dims)) + _pad8(struct.pack(f"<{len(dims)}i", *dims))
+    head += _tag(1, len(name)) + _pad8(name)
+    head += _tag(9, data_bytes)  # miDOUBLE
+    matrix = _tag(14, len(head) + data_bytes) + head
+    c = zlib.compressobj(9)
+    start = c.compress(matrix) + c.flush(zlib.Z_FULL_FLUSH)
+    block = bytes(2**20)
+    one = c.compress(block) + c.flush(zlib.Z_FULL_FLUSH)
+    assert c.compress(block) + c.flush(zlib.Z_FULL_FLUSH) == one
+    adler = zlib.adler32(matrix)
+    for _ in range(data_mib):
+        adler = zlib.adler32(block, adler)
+    # a final empty stored block, then the zlib trailer
+    body = start + one * data_mib + b"\x01\x00\x00\xff\xff" + struct.pack(">I", adler)
+    header = b"MATLAB 5.0 MAT-file, written by a test".ljust(116, b" ") + bytes(8)
+    header += struct.pack("<H", 0x0100) + b"IM"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(header + _tag(15, len(body)) + body)
+
+
+def test_the_crafted_mat_writer_is_read_by_scipy(tmp_path):
+    p = tmp_path / "small.mat"
+    _mat_v5_zeros(p, "frames2", (4, 8, 8192), 2)
+    a = scipy.io.loadmat(p)["frames2"]
+    assert a.shape == (4, 8, 8192) and a.dtype == np.float64 and not a.any()
+
+
+#: the import's peak resident memory on a bomb (the process itself needs ~150 MB)
+MAX_IMPORT_RSS_BYTES = 400 * 2**20
+_MEASURE = """
+import json, resource, subprocess, sys
+p = subprocess.run(sys.argv[1:], capture_output=True, text=True, timeout=600)
+print(json.dumps({"code": p.returncode, "stdout": p.stdout, "stderr": p.stderr,
+                  "rss_kib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))
+"""
+
+
+@pytest.mark.parametrize(
+    "dims, reason",
+    [
+        ((64, 32, 65536), "frames2 has shape (64, 32, 65536), expected (50, 28, 21)"),
+        # the dimensions are right, but its data runs on: bounded by counting, not trusting
+        ((50, 28, 21), "frames2 inflates to more than"),
+    ],
+)
+def test_import_lhf_refuses_a_mat_bomb_before_inflating_it(tmp_path, dims, reason):
+    src = tmp_path / "lhf"
+    (src / "Kinesthetic-Data" / "cube_").mkdir(parents=True)
+    scipy.io.savemat(
+        src / "Kinesthetic-Data" / "cube_" / "cube_1.mat", {"datos2": np.ones((4, 41))}
+    )
+    bomb = src / "Tactile_Data_Norm" / "cube_" / "cube_1.mat"
+    _mat_v5_zeros(bomb, "frames2", dims, 1024)  # 1 GiB inflated, ~1 MB on disk
+    assert bomb.stat().st_size < 2 * 2**20
+    cmd = [sys.executable, "-m", "haptic", "import", "lhf", str(src), "-o", str(tmp_path / "d")]
+    proc = subprocess.run(
+        [sys.executable, "-c", _MEASURE, *cmd, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    res = json.loads(proc.stdout)
+    assert res["code"] == 0 and "Traceback" not in res["stderr"], res["stderr"][-2000:]
+    report = json.loads(res["stdout"])
+    assert report["imported"] == 1 and report["kinesthetic_only"] == 1, report
+    skipped = {s["path"]: s["reason"] for s in report["skipped"]}
+    assert reason in skipped["Tactile_Data_Norm/cube_/cube_1.mat"], skipped
+    assert res["rss_kib"] * 1024 < MAX_IMPORT_RSS_BYTES, res["rss_kib"]
+
+
+def test_import_lhf_skips_a_v73_file_without_reading_it(tmp_path):
+    src = tmp_path / "lhf"
+    kdir = src / "Kinesthetic-Data" / "cube_"
+    kdir.mkdir(parents=True)
+    with h5py.File(kdir / "cube_1.mat", "w", userblock_size=512) as f:
+        f.create_dataset("datos2", data=np.ones((41, 4)))
+    with open(kdir / "cube_1.mat", "r+b") as fh:
+        fh.write(b"MATLAB 7.3 MAT-file".ljust(128, b" "))
+    scipy.io.savemat(kdir / "cube_2.mat", {"datos2": np.ones((4, 41))})
+    r = CliRunner().invoke(cli, ["import", "lhf", str(src), "-o", str(tmp_path / "d"), "--json"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(r.stdout)
+    skipped = {s["path"]: s["reason"] for s in report["skipped"]}
+    assert "v7.3" in skipped["Kinesthetic-Data/cube_/cube_1.mat"] and report["imported"] == 1

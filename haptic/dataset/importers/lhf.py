@@ -14,6 +14,7 @@ Conversions: kinesthetic ``datos2.T`` as float32 degrees (unchanged values); tac
 from __future__ import annotations
 
 import logging
+import math
 import os
 import re
 import shutil
@@ -38,6 +39,8 @@ KINESTHETIC_VAR = "datos2"
 TACTILE_VAR = "frames2"
 KINESTHETIC_MAT_SHAPE = (4, 41)
 TACTILE_MAT_SHAPE = (50, 28, 21)
+#: what a variable's element may inflate to beyond its numbers (name, dimensions, flags)
+HEAD_ROOM_BYTES = 64 * 2**10
 #: deterministic ids, so that importing twice gives the same grasp ids
 _NAMESPACE = uuidlib.uuid5(uuidlib.NAMESPACE_URL, "https://github.com/fpastorm/LSTM-Haptic-Fusion")
 _NUMBERED = re.compile(r"^(?P<stem>.+?)_?(?P<n>\d+)\.mat$", re.IGNORECASE)
@@ -142,10 +145,54 @@ def _scan(
     return out
 
 
+def _declared_problem(path: Path, var: str, shape: tuple[int, ...]) -> str | None:
+    """Why the file cannot hold ``var`` of ``shape``, from what it declares: its size, its
+    format, the variable's dimensions and how far its data inflates (counted in bounded
+    steps), all before any of it is decompressed into memory."""
+    import scipy.io
+
+    from .matfile import MAX_MAT_FILE_BYTES, MatError, declared_variable, mat_version
+
+    try:
+        size = path.stat().st_size
+        if size > MAX_MAT_FILE_BYTES:
+            return f"the file holds {size} bytes, more than a grasp's .mat ({MAX_MAT_FILE_BYTES})"
+        with open(path, "rb") as fh:
+            version = mat_version(fh.read(520))
+        if version == "7.3":
+            return "a MATLAB v7.3 (HDF5) file, not read: save it with -v7 like the published files"
+        # a numeric array of ``shape`` in double precision, complex at most, and its header
+        budget = 2 * 8 * math.prod(shape) + HEAD_ROOM_BYTES
+        if version == "5":
+            d = declared_variable(path, var, budget)
+            if d is None:
+                return f"no variable {var!r}"
+            declared, inflated = d.shape, d.inflated_bytes
+        else:  # level 4 files are never compressed, so scipy's listing reads headers only
+            found = [s for n, s, _ in scipy.io.whosmat(path) if n == var]
+            if not found:
+                return f"no variable {var!r}"
+            declared, inflated = tuple(found[0]), 0
+    except OSError as exc:
+        return f"unreadable .mat file ({exc.strerror or exc})"
+    except MatError as exc:
+        return f"unreadable .mat file ({str(exc)[:80]})"
+    except Exception as exc:  # scipy raises many kinds for a damaged .mat  # noqa: BLE001
+        return f"unreadable .mat file ({type(exc).__name__}: {str(exc)[:80]})"
+    if declared != shape:
+        return f"{var} has shape {declared}, expected {shape}"
+    if inflated > budget:
+        return f"{var} inflates to more than {budget} bytes, more than a {shape} array holds"
+    return None
+
+
 def _load_var(path: Path, var: str, shape: tuple[int, ...], root: Path) -> np.ndarray | str:
     """The variable, or a reason why the file cannot be used."""
     import scipy.io
 
+    reason = _declared_problem(path, var, shape)
+    if reason is not None:
+        return reason
     try:
         mat = scipy.io.loadmat(path, variable_names=[var])
     except Exception as exc:  # scipy raises many kinds for a damaged .mat  # noqa: BLE001
