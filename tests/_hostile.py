@@ -220,6 +220,51 @@ def _ids_group(f):
     f.create_group("grasp_ids")
 
 
+def reseal_pack(f) -> None:
+    """Recompute every digest of an open, edited packed file (its field and row SHA-256,
+    fingerprint and header digest), as a forger would: the pack is self-consistent again."""
+    import numpy as np
+
+    from haptic.dataset import schema as S
+    from haptic.dataset.arrays import data_field_digests, fingerprint_of, row_sha256_of
+    from haptic.dataset.packcheck import (
+        header_sha256,
+        hex_digests,
+        pack_field_digests,
+        pack_row_sha256,
+        raw_digest,
+        read_columns,
+    )
+
+    c = read_columns(f)
+    kin, tac = f[S.PACKED_KINESTHETIC][()], f[S.PACKED_TACTILE][()]
+    field_sha, row_sha, data_hashes = [], [], []
+    for i, uid in enumerate(c.ids):
+        data = data_field_digests(
+            uid,
+            c.labels[i],
+            c.sources[i],
+            c.groups[i],
+            kin[i] if c.has_k[i] else None,
+            tac[i] if c.has_t[i] else None,
+        )
+        digests = data + pack_field_digests(c.files[i], c.file_sha[i], raw_digest(f, uid, ""))
+        field_sha.append(hex_digests(digests))
+        row_sha.append(pack_row_sha256(digests))
+        data_hashes.append(row_sha256_of(data))
+    m = f[S.GROUP_MANIFEST]
+    for name, data in (
+        (S.MANIFEST_ROW_SHA256, np.array(row_sha, dtype=object)),
+        (S.MANIFEST_FIELD_SHA256, np.stack(field_sha)),
+    ):
+        del m[name]
+        m.create_dataset(
+            name, data=data, dtype=h5py.string_dtype() if data.dtype == object else None
+        )
+    f.attrs[S.ATTR_FINGERPRINT] = fingerprint_of(data_hashes)
+    f.attrs[S.ATTR_HEADER_SHA256] = header_sha256(f)
+
+
 def _escape_manifest(big: Path):
     def fn(f):
         names = f["manifest/file_name"][()]
@@ -230,6 +275,8 @@ def _escape_manifest(big: Path):
             "file_name", data=names.astype(object), dtype=h5py.string_dtype()
         )
         f.attrs["source_path"] = str(big.parent)
+        # the names are what is under test, not the digests: a forger recomputes those
+        reseal_pack(f)
 
     return fn
 
@@ -244,8 +291,8 @@ PACK_CASES = {
     "rows_declared_1e6": lambda big: _declare_rows(10**6),
     "ids_declared_1e8": lambda big: _ids_only(10**8),
 }
-#: info does not hash the rows, so it describes these (every other reader refuses them)
-PACK_INFO_READS = {"row_sha256_wrong", "fingerprint_wrong", "data_edited"}
+#: cases info describes rather than refuses: none (it checks every row like the others)
+PACK_INFO_READS: set[str] = set()
 
 
 def build_pack_cases(root: Path, good_dir: Path) -> tuple[Path, dict[str, Path]]:

@@ -23,16 +23,8 @@ from click.testing import CliRunner
 
 from haptic.cli import cli
 from haptic.dataset import schema as S
-from haptic.dataset.arrays import fingerprint_of, row_sha256_of
 from haptic.dataset.pack import pack_dataset
-from haptic.dataset.packcheck import (
-    header_sha256,
-    hex_digests,
-    pack_field_digests,
-    pack_row_sha256,
-    raw_digest,
-    read_columns,
-)
+from haptic.dataset.packcheck import read_columns
 from haptic.dataset.store import DatasetStore
 from haptic.dataset.synthetic import synthetic_grasp
 
@@ -206,29 +198,12 @@ def test_any_flipped_payload_byte_is_refused_by_every_command(good, bundle, work
 def _rewrite(path: Path, edit) -> None:
     """Edit the columns of a pack, then recompute every digest and the fingerprint, as a
     forger (or a buggy tool) would: the pack is self-consistent again."""
+    from _hostile import reseal_pack
+
     with h5py.File(path, "r+") as f:
         c = read_columns(f)
         kin, tac = f[S.PACKED_KINESTHETIC][()], f[S.PACKED_TACTILE][()]
         edit(c, kin, tac)
-        n = len(c.ids)
-        field_sha, row_sha, data_hashes = [], [], []
-        from haptic.dataset.arrays import data_field_digests
-
-        for i in range(n):
-            data = data_field_digests(
-                c.ids[i],
-                c.labels[i],
-                c.sources[i],
-                c.groups[i],
-                kin[i] if c.has_k[i] else None,
-                tac[i] if c.has_t[i] else None,
-            )
-            digests = data + pack_field_digests(
-                c.files[i], c.file_sha[i], raw_digest(f, c.ids[i], str(path))
-            )
-            field_sha.append(hex_digests(digests))
-            row_sha.append(pack_row_sha256(digests))
-            data_hashes.append(row_sha256_of(data))
         vlen = h5py.string_dtype("utf-8")
         for name, values in (
             (S.PACKED_GRASP_IDS, c.ids),
@@ -237,16 +212,14 @@ def _rewrite(path: Path, edit) -> None:
             (S.PACKED_GROUPS, c.groups),
             (f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILES}", c.files),
             (f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}", c.file_sha),
-            (f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}", row_sha),
         ):
             del f[name]
             f.create_dataset(name, data=np.array(values, dtype=object), dtype=vlen)
-        for name, values in ((S.PACKED_KINESTHETIC, kin), (S.PACKED_TACTILE, tac)):
-            f[name][...] = values
-        del f[f"{S.GROUP_MANIFEST}/{S.MANIFEST_FIELD_SHA256}"]
-        f[S.GROUP_MANIFEST].create_dataset(S.MANIFEST_FIELD_SHA256, data=np.stack(field_sha))
-        f.attrs[S.ATTR_FINGERPRINT] = fingerprint_of(data_hashes)
-        f.attrs[S.ATTR_HEADER_SHA256] = header_sha256(f)
+        f[S.PACKED_HAS_KINESTHETIC][...] = c.has_k
+        f[S.PACKED_HAS_TACTILE][...] = c.has_t
+        f[S.PACKED_KINESTHETIC][...] = kin
+        f[S.PACKED_TACTILE][...] = tac
+        reseal_pack(f)
 
 
 def test_a_forged_consistent_pack_still_loads(good, work):
