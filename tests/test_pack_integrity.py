@@ -318,6 +318,7 @@ def test_pack_refuses_a_nul_in_a_label_or_id_in_one_line(work, attr, value):
     )
     assert r.exit_code == 0 and bad.name in r.stderr, r.output
     _refused(["train", str(d), "-o", str(work / "nul.pt"), "--preset", "nearest"], bad.name)
+    assert "text.control" in _refused(["validate", str(d), "--no-resample-check"], bad.name)
 
 
 def test_pack_refuses_a_nul_in_a_group_in_one_line(work):

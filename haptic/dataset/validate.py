@@ -417,6 +417,9 @@ def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
         )
     if "modality.none" in shared:
         c.add("error", "modality.none", shared["modality.none"].message, file)
+    if "text.control" in shared:
+        p = shared["text.control"]
+        c.add("error", p.code, p.message, file, p.hint)
 
 
 # --------------------------------------------------------------------------- one grasp file

@@ -151,7 +151,13 @@ def _declared_problem(path: Path, var: str, shape: tuple[int, ...]) -> str | Non
     steps), all before any of it is decompressed into memory."""
     import scipy.io
 
-    from .matfile import MAX_MAT_FILE_BYTES, MatError, declared_variable, mat_version
+    from .matfile import (
+        MAX_MAT_FILE_BYTES,
+        NUMERIC_CLASSES,
+        MatError,
+        declared_variable,
+        mat_version,
+    )
 
     try:
         size = path.stat().st_size
@@ -167,7 +173,10 @@ def _declared_problem(path: Path, var: str, shape: tuple[int, ...]) -> str | Non
             d = declared_variable(path, var, budget)
             if d is None:
                 return f"no variable {var!r}"
-            declared, inflated = d.shape, d.inflated_bytes
+            # a char, cell or struct variable's dimensions are not its array's: the kind is
+            # named once scipy has read it (within the budget) and the import stops there
+            declared = d.shape if d.mclass in NUMERIC_CLASSES else shape
+            inflated = d.inflated_bytes
         else:  # level 4 files are never compressed, so scipy's listing reads headers only
             found = [s for n, s, _ in scipy.io.whosmat(path) if n == var]
             if not found:

@@ -49,6 +49,8 @@ MX_CLASSES = {
     15: "uint64",
 }
 
+NUMERIC_CLASSES = frozenset(MX_CLASSES[k] for k in range(6, 16))
+
 
 @dataclass(frozen=True)
 class Declared:
