@@ -221,6 +221,34 @@ def header_problem(f: h5py.File) -> Problem | None:
     return None
 
 
+def count_problem(f: h5py.File, n: int) -> Problem | None:
+    """The root attributes that describe the rows must agree with them."""
+    try:
+        grasps = f.attrs.get(S.ATTR_GRASPS)
+        raw_flag = f.attrs.get(S.ATTR_PACKED_RAW)
+        has_raw = f.get(S.PACKED_RAW, getlink=True) is not None
+    except (OSError, RuntimeError, ValueError, TypeError, KeyError) as exc:
+        return Problem(
+            "file.damaged",
+            f"the attributes of the file cannot be read ({first_line(exc)})",
+            "the file is truncated or corrupt; pack the dataset again",
+        )
+    if not isinstance(grasps, (int, np.integer)) or int(grasps) != n:
+        return Problem(
+            "pack.rows",
+            f"the grasps attribute is {str(grasps)[:40]!r}, but the file holds {n} rows",
+            "pack the dataset again",
+        )
+    if not isinstance(raw_flag, (bool, np.bool_)) or bool(raw_flag) != has_raw:
+        return Problem(
+            "pack.raw",
+            f"the {S.ATTR_PACKED_RAW} attribute is {str(raw_flag)[:40]!r} but the file "
+            f"{'holds' if has_raw else 'has no'} /{S.PACKED_RAW} group",
+            "pack the dataset again",
+        )
+    return None
+
+
 def pack_field_digests(file_name: str, file_sha256: str, raw: bytes) -> list[bytes]:
     """The digests of the fields only a pack holds, after the data's (PACKED_ROW_FIELDS)."""
     return [text_digest(file_name), text_digest(file_sha256), raw]
@@ -325,7 +353,7 @@ def _columns_checked(f: h5py.File, where: str) -> PackColumns:
     except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
         raise damaged(exc).error(where) from None
     try:
-        problems = [header_problem(f)] + column_problems(c)
+        problems = [count_problem(f, len(c.ids)), header_problem(f)] + column_problems(c)
     except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
         raise damaged(exc).error(where) from None
     problems = [p for p in problems if p is not None]

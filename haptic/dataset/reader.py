@@ -502,9 +502,6 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
         out.append(
             Problem("pack.dtype", f"/{_PACKED_FIELD_SHA} is {fs.dtype}, expected 64-byte hex")
         )
-    p = _packed_count_problem(f, n)
-    if p is not None:
-        out.append(p)
     for path, shape in _PACKED_ARRAYS:
         ds = nodes[path]
         if ds.shape != (n, *shape):
@@ -541,34 +538,6 @@ def _packed_version_problem(f: h5py.File) -> Problem | None:
             "pack the dataset directory again: haptic pack DIR -o FILE",
         )
     return p
-
-
-def _packed_count_problem(f: h5py.File, n: int) -> Problem | None:
-    """The root attributes that describe the rows must agree with them."""
-    try:
-        grasps = f.attrs.get(S.ATTR_GRASPS)
-        raw_flag = f.attrs.get(S.ATTR_PACKED_RAW)
-        has_raw = f.get(S.PACKED_RAW, getlink=True) is not None
-    except (OSError, RuntimeError, ValueError, TypeError, KeyError) as exc:
-        return Problem(
-            "file.damaged",
-            f"the attributes of the file cannot be read ({first_line(exc)})",
-            _DAMAGED_HINT,
-        )
-    if not isinstance(grasps, (int, np.integer)) or int(grasps) != n:
-        return Problem(
-            "pack.rows",
-            f"the grasps attribute is {str(grasps)[:40]!r}, but the file holds {n} rows",
-            "pack the dataset again",
-        )
-    if not isinstance(raw_flag, (bool, np.bool_)) or bool(raw_flag) != has_raw:
-        return Problem(
-            "pack.raw",
-            f"the {S.ATTR_PACKED_RAW} attribute is {str(raw_flag)[:40]!r} but the file "
-            f"{'holds' if has_raw else 'has no'} /{S.PACKED_RAW} group",
-            "pack the dataset again",
-        )
-    return None
 
 
 def text_problem(what: str, text: str) -> Problem | None:

@@ -708,6 +708,7 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
         array_blocks,
         check_row,
         column_problems,
+        count_problem,
         fingerprint_problem,
         header_problem,
         raw_digest,
@@ -720,7 +721,7 @@ def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationRep
     report.grasps_checked = n
     # the dataset check below names every copy of a duplicated grasp id
     problems = [p for p in column_problems(cols) if p.code != "duplicate.uuid"]
-    problems += [p for p in (header_problem(f),) if p is not None]
+    problems += [p for p in (count_problem(f, n), header_problem(f)) if p is not None]
     owner = raw_owner_problem(f, ids)
     for p in problems + ([owner] if owner is not None else []):
         c.add("error", p.code, p.message, name, p.hint)
