@@ -143,6 +143,9 @@ def collect(
         rig_cfg = rig.config
         console.print("checking the rig ...")
         results = check_rig(rig_cfg, stream_s=0.5, not_served=set(devices.KINDS) - rig.available)
+        busy = next((r for r in results if r.check == "in use"), None)
+        if busy is not None:  # another session: one line, and nothing was sent to its devices
+            raise AcquisitionError(f"{busy.value}; nothing was recorded", hint=busy.hint or None)
         if not passed(results):
             from ._render import print_check_table
 
@@ -188,6 +191,12 @@ def collect(
                 pass
     if as_json:
         print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
+    if summary.error:
+        # a script must tell "stopped on an error" from "done": exit 1, with the count
+        raise AcquisitionError(
+            f"stopped on an error after writing {len(summary.written)} of {grasps} grasp(s): "
+            f"{summary.stopped}"
+        )
     if not summary.written:
         raise SystemExit(1)
 
@@ -197,7 +206,9 @@ def _recognition_hook(model: str, out: Path, console):
     from ..classify.recognise import Recogniser, describe, write_prediction
 
     rec = Recogniser(model)
-    console.print(f"recognising with {rec.name}: {len(rec.known)} objects")
+    from ..text import markup
+
+    console.print(f"recognising with {markup(rec.name)}: {len(rec.known)} objects")
 
     def hook(grasp, path: Path) -> str:
         r = rec.recognise(grasp)
@@ -268,11 +279,11 @@ def calibrate(
     --write PATH, or to the config file if you answer y at the prompt.
     """
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
 
     from ..acquisition.calibrate import calibrate as run_calibration
     from ..config import load_config
+    from ..text import markup_message as escape
 
     cfg = load_config(config_path)
     console = Console(stderr=as_json)
@@ -326,7 +337,7 @@ def calibrate(
         )
     )
     if not as_json:
-        table = Table(title=f"calibration ({rig.title})", title_justify="left")
+        table = Table(title=escape(f"calibration ({rig.title})"), title_justify="left")
         for col in ("key", "before", "after"):
             table.add_column(col)
         for k, b, a in rows:
@@ -408,7 +419,7 @@ def _write_config(target: Path, old_text: str | None, new_text: str) -> None:
 
 
 def _print_diff(console, diff: str) -> None:
-    from rich.markup import escape
+    from ..text import markup_message as escape
 
     for line in diff.splitlines():
         style = (
@@ -429,7 +440,7 @@ def _print_diff(console, diff: str) -> None:
 
 def _ask_yes_no(console, question: str, *, default: bool) -> bool:
     """y or n at the prompt; Enter takes ``default``; no one there (stdin closed) means no."""
-    from rich.markup import escape
+    from ..text import markup_message as escape
 
     try:
         answer = console.input(escape(question)).strip().lower()
