@@ -301,24 +301,27 @@ def _set_attr(path: Path, name: str, value) -> None:
 
 
 @pytest.mark.parametrize(
-    "attr, value",
-    [(S.ATTR_LABEL, np.bytes_(b"ba\x00ll")), (S.ATTR_UUID, np.bytes_(b"12\x0034"))],
+    "attr, value, code",
+    [
+        (S.ATTR_LABEL, np.bytes_(b"ba\x00ll"), "name.control"),
+        (S.ATTR_UUID, np.bytes_(b"12\x0034"), "text.control"),
+    ],
 )
-def test_pack_refuses_a_nul_in_a_label_or_id_in_one_line(work, attr, value):
+def test_pack_refuses_a_nul_in_a_label_or_id_in_one_line(work, attr, value, code):
     d = work / f"nul-{attr}"
     store = DatasetStore(d)
     store.write(synthetic_grasp("ball", seed=0))
     bad = store.write(synthetic_grasp("cup", seed=1))
     _set_attr(bad, attr, value)
     line = _refused(["pack", str(d), "-o", str(work / f"nul-{attr}.h5")], bad.name)
-    assert "text.control" in line and "'\\x00'" in line, line
+    assert code in line and "'\\x00'" in line, line
     assert not (work / f"nul-{attr}.h5").exists()
     r = CliRunner().invoke(
         cli, ["pack", str(d), "-o", str(work / f"nul-{attr}-skip.h5"), "--skip-invalid"]
     )
     assert r.exit_code == 0 and bad.name in r.stderr, r.output
     _refused(["train", str(d), "-o", str(work / "nul.pt"), "--preset", "nearest"], bad.name)
-    assert "text.control" in _refused(["validate", str(d), "--no-resample-check"], bad.name)
+    assert code in _refused(["validate", str(d), "--no-resample-check"], bad.name)
 
 
 def test_pack_refuses_a_nul_in_a_group_in_one_line(work):

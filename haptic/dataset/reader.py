@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -238,7 +237,7 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
         out.append(
             Problem("modality.none", "the grasp holds neither kinesthetic nor tactile arrays")
         )
-    out += [p for p in (text_problem("label", g.label), text_problem("uuid", g.uuid)) if p]
+    out += [p for p in (text_problem("uuid", g.uuid),) if p]
     for name, arr in ((S.DS_KINESTHETIC, g.kinesthetic), (S.DS_TACTILE, g.tactile)):
         if arr is not None:
             out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or value_problems(
@@ -560,9 +559,10 @@ def _packed_version_problem(f: h5py.File) -> Problem | None:
 
 
 def text_problem(what: str, text: str) -> Problem | None:
-    """A label, id, source or group must be printable text: a NUL cannot be stored in an
-    HDF5 string and a control character (escape, carriage return) rewrites a terminal."""
-    bad = next((c for c in text if unicodedata.category(c) == "Cc"), None)
+    """A uuid, or a pack's id, label, source, group or file name, must be printable text
+    (the rule of haptic.text.unsafe_char): a NUL cannot be stored in an HDF5 string and a
+    control character (escape, carriage return) rewrites a terminal."""
+    bad = unsafe_char(text)
     if bad is None:
         return None
     return Problem(
