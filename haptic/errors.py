@@ -79,6 +79,11 @@ class ServoWatchdogError(ServoError):
     """A servo's Bus Watchdog tripped mid-EP: it heard no instruction for too long and stopped."""
 
 
+class ServoTorqueLostError(ServoError):
+    """A servo stopped driving mid-EP without a fault of its own: its Torque Enable reads 0
+    (switched off from outside) or it restarted (a power cycle, a REBOOT from another program)."""
+
+
 class ServoHardwareError(ServoError):
     """A servo reported a Hardware Error Status bit (overload, overheating, voltage...)."""
 

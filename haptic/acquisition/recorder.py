@@ -6,8 +6,10 @@ and the PWM always comes from the real elapsed time, so lateness never distorts 
 profile). Per step: one sync write of Goal PWM, one sync read of both servos, and a
 non-blocking drain of the ADC board and the Tekscan bridge, each bounded in bytes and time
 by its driver, so a device that floods cannot hold the loop; the EP's torque goes off at
-most :data:`EP_END_MARGIN_S` after its planned end. Hardware errors are polled
-every ``HW_POLL_S``. A servo fault, a stream that stops, or a stream that does not cover
+most :data:`EP_END_MARGIN_S` after its planned end. The servos' own state is polled every
+``HW_POLL_S``: a hardware error, a tripped Bus Watchdog, a Torque Enable of 0 or a restarted
+servo (its Bus Watchdog back at 0) means the servos were not driving as commanded, and the
+squeeze is not the profile. A servo fault, a stream that stops, or a stream that does not cover
 the squeeze window aborts the grasp with :class:`GraspAborted`; the torque goes off on
 every way out (``ServoBus.ep_session``).
 
@@ -36,6 +38,7 @@ from ..errors import (
     AcquisitionError,
     ServoError,
     ServoHardwareError,
+    ServoTorqueLostError,
     ServoWatchdogError,
 )
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
@@ -45,7 +48,8 @@ from .streams import ADC, DEFAULT_STREAM_TIMEOUT_S, TEKSCAN, StreamAdapter
 
 log = logging.getLogger(__name__)
 
-#: how often Hardware Error Status is polled during the EP (two register reads)
+#: how often each servo's own state is polled during the EP (one READ per servo of Torque
+#: Enable, Hardware Error Status and Bus Watchdog: ``ServoBus.check_hardware_errors``)
 HW_POLL_S = 0.1
 #: before an EP the limp fingers must have opened: within this of their zero, or still
 OPEN_WITHIN_DEG = 3.0
@@ -64,9 +68,9 @@ class GraspAborted(AcquisitionError):
 
     def __init__(self, message: str, *, cause: str, hint: str | None = None) -> None:
         super().__init__(message, hint=hint)
-        self.cause = (
-            cause  #: servos.hardware, servos.watchdog, servos.bus, adc, tekscan, resample, deadline
-        )
+        #: servos.hardware, servos.watchdog, servos.torque_lost, servos.bus, adc, tekscan,
+        #: resample, deadline
+        self.cause = cause
 
 
 @dataclass
@@ -424,6 +428,12 @@ def run_ep(
         raise GraspAborted(
             f"the servos stopped during the EP: {exc.message}",
             cause="servos.watchdog",
+            hint=exc.hint,
+        ) from None
+    except ServoTorqueLostError as exc:
+        raise GraspAborted(
+            f"the servos stopped driving during the EP: {exc.message}",
+            cause="servos.torque_lost",
             hint=exc.hint,
         ) from None
     except ServoError as exc:

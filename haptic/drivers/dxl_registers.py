@@ -139,6 +139,12 @@ BY_ADDRESS: dict[int, Register] = {r.address: r for r in REGISTERS}
 SAMPLE_START = PRESENT_PWM.address
 SAMPLE_LENGTH = PRESENT_POSITION.address + PRESENT_POSITION.size - SAMPLE_START  # 12 bytes
 
+#: the block the EP's state poll reads from each servo in ONE READ: Torque Enable (64) ..
+#: Bus Watchdog (98), so one transaction gives Torque Enable, Hardware Error Status (70) and
+#: the Bus Watchdog, which a restart (power cycle, REBOOT) resets to 0 from what the EP armed
+STATE_START = TORQUE_ENABLE.address
+STATE_LENGTH = BUS_WATCHDOG.address + BUS_WATCHDOG.size - STATE_START  # 35 bytes
+
 # Hardware Error Status bits (also the bits of the Shutdown register)
 HW_INPUT_VOLTAGE = 1 << 0
 HW_OVERHEATING = 1 << 2

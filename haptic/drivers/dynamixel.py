@@ -48,6 +48,7 @@ from ..errors import (
     ServoCommunicationError,
     ServoError,
     ServoHardwareError,
+    ServoTorqueLostError,
     ServoWatchdogError,
 )
 from . import dxl_registers as reg
@@ -76,7 +77,8 @@ _PKT_ID, _PKT_LENGTH_L, _PKT_LENGTH_H, _PKT_INSTRUCTION, _PKT_ERROR = 4, 5, 6, 7
 _STATUS_OVERHEAD = 4
 #: the lengths of the resynchronising READ (from address 0: Model Number .. Drive Mode, so
 #: the ID register at 7 is in it), used in turn: no other transaction's reply has 8..11
-#: parameters (register reads 1, 2 or 4, PING 3, the sample 12, acknowledgements 0), and two
+#: parameters (register reads 1, 2 or 4, PING 3, the sample 12, the state block 35,
+#: acknowledgements 0), and two
 #: resyncs in a row never wait for the same length
 _MARKER_LENGTHS = (8, 9, 10, 11)
 #: at most this many status packets are read (and thrown away) while waiting for one reply:
@@ -167,6 +169,20 @@ class ServoSample:
     pwm_frac: np.ndarray  #: (2,) Present PWM / 885
     load_frac: np.ndarray  #: (2,) Present Load / 1000
     velocity_dps: np.ndarray | None = None  #: (2,) Present Velocity in deg/s
+
+
+@dataclass(frozen=True)
+class ServoState:
+    """What the EP's poll reads of one servo (:meth:`ServoBus.read_state`): one READ."""
+
+    torque_enable: int
+    hardware_error_status: int
+    bus_watchdog: int  #: 20 ms units; -1 tripped, 0 off (also after a restart)
+
+
+_STATE_TORQUE = reg.TORQUE_ENABLE.address - reg.STATE_START
+_STATE_HW = reg.HARDWARE_ERROR_STATUS.address - reg.STATE_START
+_STATE_WATCHDOG = reg.BUS_WATCHDOG.address - reg.STATE_START
 
 
 @dataclass
@@ -286,6 +302,8 @@ class ServoBus:
         #: failed, so its reply may still come): each is resynchronised before its next one
         self._unsynced: set[int] = set()
         self._marker_turn = 0
+        #: inside an EP with torque on: the poll also expects each servo to be driving
+        self._driving = False
 
     @classmethod
     def from_config(cls, cfg: ServoConfig) -> ServoBus:
@@ -710,8 +728,10 @@ class ServoBus:
                 self.write_register(i, reg.BUS_WATCHDOG, EP_BUS_WATCHDOG)
             for i in self.ids:
                 self.write_register(i, reg.TORQUE_ENABLE, 1)
+            self._driving = True
             yield self
         finally:
+            self._driving = False
             pending: list[int] = []
             if in_main:
                 # a second Ctrl-C / stop signal must not cut the torque-off short: hold them
@@ -914,25 +934,48 @@ class ServoBus:
             velocity_dps=np.array((v0 * _DPS, v1 * _DPS)),
         )
 
+    def read_state(self, servo_id: int) -> ServoState:
+        """Torque Enable, Hardware Error Status and Bus Watchdog of one servo, in ONE READ."""
+        self._require_open()
+        a, n = reg.STATE_START, reg.STATE_LENGTH
+        data, _ = self._transact(
+            servo_id,
+            f"READ Torque Enable..Bus Watchdog ({a}..{a + n - 1})",
+            _INST_READ,
+            bytes((a & 0xFF, a >> 8, n, 0)),
+            n,
+        )
+        wd = _STATE_WATCHDOG
+        return ServoState(
+            torque_enable=data[_STATE_TORQUE],
+            hardware_error_status=data[_STATE_HW],
+            bus_watchdog=reg.BUS_WATCHDOG.decode(bytes(data[wd : wd + 1])),
+        )
+
     def check_hardware_errors(self) -> None:
-        """Poll Hardware Error Status; on any bit: torque off, REBOOT, restore, raise.
+        """Poll each servo's own state (one READ each, :meth:`read_state`); raise on a fault.
 
-        Also polls the Bus Watchdog: a tripped one (-1) means the servo stopped itself
-        mid-EP; torque goes off, the watchdog is cleared, :class:`ServoWatchdogError`.
+        On a Hardware Error Status bit: torque off, REBOOT, restore,
+        :class:`ServoHardwareError`. Both servos' torque goes off (one finger alone would
+        twist the object); the faulty one is rebooted (the only way to clear the error), PWM
+        mode and limit are restored with Goal PWM 0 and torque left off, and the error names
+        the servo and the bits.
 
-        Both servos' torque goes off (one finger alone would twist the object); the faulty
-        one is rebooted (the only way to clear the error), PWM mode and limit are restored
-        with Goal PWM 0 and torque left off, and :class:`ServoHardwareError` names the servo
-        and the bits.
+        A tripped Bus Watchdog (-1) means the servo stopped itself mid-EP; torque goes off,
+        the watchdog is cleared, :class:`ServoWatchdogError`.
+
+        Inside an EP (torque on, watchdog armed by :meth:`ep_session`) a servo must also be
+        driving: Torque Enable 0 (switched off from outside) or a Bus Watchdog back at 0
+        (the servo restarted: a power cycle, a REBOOT from another program, a brown-out)
+        turn both torques off and raise :class:`ServoTorqueLostError`.
         """
         self._require_open()
+        states = {i: self.read_state(i) for i in self.ids}
         bad = [
-            (i, bits)
-            for i in self.ids
-            if (bits := self.read_register(i, reg.HARDWARE_ERROR_STATUS))
+            (i, st.hardware_error_status) for i, st in states.items() if st.hardware_error_status
         ]
         if not bad:
-            tripped = self.watchdog_tripped()
+            tripped = [i for i, st in states.items() if st.bus_watchdog == -1]
             if tripped:
                 # the servo stopped on its own and refuses goals: the squeeze is no longer
                 # the profile, so the grasp in flight is worth nothing
@@ -946,6 +989,8 @@ class ServoBus:
                     servo_id=tripped[0],
                     hint="the computer stalled or the bus dropped out; close other heavy programs and record again",
                 )
+            if self._driving:
+                self._check_driving(states)
             return
         self.stats.hardware_errors += len(bad)
         self._safe_stop()
@@ -966,6 +1011,45 @@ class ServoBus:
             f"servo {servo_id} on {self.port_name} reported a hardware error: {names} (0x{bits:02x}){others}; "
             "torque is off and the servo was rebooted",
             status=bits,
+            port=self.port_name,
+            servo_id=servo_id,
+            hint=hint,
+        )
+
+    def _check_driving(self, states: dict[int, ServoState]) -> None:
+        lost = [
+            (i, st)
+            for i, st in states.items()
+            if st.torque_enable != 1 or st.bus_watchdog != EP_BUS_WATCHDOG
+        ]
+        if not lost:
+            return
+        # the squeeze is no longer the profile: both fingers stop, the grasp is worth nothing
+        self._safe_stop()
+        self._disarm_watchdog()
+        servo_id, st = lost[0]
+        if st.bus_watchdog != EP_BUS_WATCHDOG:
+            what = (
+                f"restarted mid-EP (its Bus Watchdog reads {st.bus_watchdog}, armed at "
+                f"{EP_BUS_WATCHDOG} for the EP; Torque Enable {st.torque_enable}): a power cycle, "
+                "a brown-out or a REBOOT from another program"
+            )
+            hint = (
+                "check the servo supply and cable, and close any other program on the bus "
+                "(Dynamixel Wizard); record again"
+            )
+        else:
+            what = (
+                "stopped driving mid-EP: its Torque Enable reads 0, switched off from outside "
+                "(another program on the bus)"
+            )
+            hint = (
+                "close any other program using the servo bus (Dynamixel Wizard, a script), "
+                "then record again"
+            )
+        others = "".join(f"; servo {i} too" for i, _ in lost[1:])
+        raise ServoTorqueLostError(
+            f"servo {servo_id} on {self.port_name} {what}{others}; torque is off",
             port=self.port_name,
             servo_id=servo_id,
             hint=hint,
