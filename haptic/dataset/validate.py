@@ -317,6 +317,23 @@ def _check_raw(c: _Collector, file: str, g: Grasp) -> None:
             )
 
 
+def _check_pwm_followed(c: _Collector, file: str, g: Grasp) -> None:
+    from .pwm_follow import PWM_FOLLOW_TOL, pwm_disagreements
+
+    for d in pwm_disagreements(g):
+        c.add(
+            "error",
+            "ep.pwm_mismatch",
+            f"the {d.finger} servo did not drive the commanded PWM for {d.off_s:.1f} s of the "
+            f"{d.window_s:.1f} s squeeze (Present PWM {100 * d.present_frac:.0f} % while "
+            f"commanded {100 * d.commanded_frac:.0f} %, off by more than "
+            f"{100 * PWM_FOLLOW_TOL:.0f} % of full scale)",
+            file,
+            "its torque went off or it restarted during the EP (another program on the bus, "
+            "a power cycle, a stalled host); record the grasp again",
+        )
+
+
 def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
     has_kin_raw = g.servos is not None and g.potentiometers is not None
     has_tac_raw = g.tactile_raw is not None and len(g.tactile_raw.t_s) > 0
@@ -463,6 +480,7 @@ def _check_open_file(c: _Collector, f: h5py.File, name: str, *, resample: bool) 
     _check_attrs(c, name, g, name)
     row = check_arrays(c, name, g.label, g.kinesthetic, g.tactile)
     _check_raw(c, name, g)
+    _check_pwm_followed(c, name, g)
     if resample and row is not None:
         _check_resampled_follow(c, name, g)
     if row is not None:
