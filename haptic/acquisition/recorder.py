@@ -42,6 +42,7 @@ from ..errors import (
     ServoWatchdogError,
 )
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
+from ..priority import raised_priority
 from ..signal import resample_streams
 from .profile import EpProfile
 from .streams import ADC, DEFAULT_STREAM_TIMEOUT_S, TEKSCAN, StreamAdapter
@@ -353,7 +354,9 @@ def run_ep(
             st.stop()
         raise
     try:
-        with bus.ep_session():
+        # the loop must keep time on a busy machine too: first in line where allowed
+        with raised_priority() as scheduling, bus.ep_session():
+            stats["scheduling"] = scheduling or "normal"  # fifo, nice or normal
             t0 = time.monotonic()
             hard_end = t0 + profile.duration_s + EP_END_MARGIN_S
             for st in streams:

@@ -29,6 +29,7 @@ import time
 from ..config import RigConfig
 from ..drivers import dxl_registers as reg
 from ..errors import UsageError
+from ..priority import raise_this_thread
 from .dxl_packet import (
     BROADCAST_ID,
     INST_PING,
@@ -359,6 +360,9 @@ class ServoBusEmulator:
     # -- serving -----------------------------------------------------------------------
     def _serve(self) -> None:
         assert self._pty is not None
+        # a servo's firmware is never starved by the host's other work: on a busy machine
+        # this thread goes first where the system allows it (haptic.priority)
+        raise_this_thread()
         parser = PacketParser()
         last_rx = time.monotonic()  # the last instruction packet: what the Bus Watchdog times
         last_byte = last_rx
