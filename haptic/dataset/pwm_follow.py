@@ -22,7 +22,9 @@ from ..config import PWM_FULL_SCALE
 from ..grasp import Grasp
 
 #: Present PWM this far (fraction of 885) outside the command counts as not following
-#: (27 of 885; a torque-off while commanded 40 % is 0.40 off)
+#: (27 of 885; a torque-off while commanded 40 % is 0.40 off). From the e-manual's PWM mode
+#: (Present PWM is the goal driven), not from a real recording: ../shared holds no raw
+#: servo streams of the real rig; the virtual rig's read back exactly.
 PWM_FOLLOW_TOL = 0.03
 #: a servo not following for more than this much of the squeeze makes the grasp an error
 #: (twice the Bus Watchdog's 100 ms: more than one missed poll of the recorder)
