@@ -48,10 +48,10 @@ from ..errors import (
     ServoCommunicationError,
     ServoError,
     ServoHardwareError,
-    ServoTorqueLostError,
     ServoWatchdogError,
 )
 from . import dxl_registers as reg
+from .dxl_state import ServoState, torque_lost
 
 log = logging.getLogger(__name__)
 
@@ -169,20 +169,6 @@ class ServoSample:
     pwm_frac: np.ndarray  #: (2,) Present PWM / 885
     load_frac: np.ndarray  #: (2,) Present Load / 1000
     velocity_dps: np.ndarray | None = None  #: (2,) Present Velocity in deg/s
-
-
-@dataclass(frozen=True)
-class ServoState:
-    """What the EP's poll reads of one servo (:meth:`ServoBus.read_state`): one READ."""
-
-    torque_enable: int
-    hardware_error_status: int
-    bus_watchdog: int  #: 20 ms units; -1 tripped, 0 off (also after a restart)
-
-
-_STATE_TORQUE = reg.TORQUE_ENABLE.address - reg.STATE_START
-_STATE_HW = reg.HARDWARE_ERROR_STATUS.address - reg.STATE_START
-_STATE_WATCHDOG = reg.BUS_WATCHDOG.address - reg.STATE_START
 
 
 @dataclass
@@ -945,12 +931,7 @@ class ServoBus:
             bytes((a & 0xFF, a >> 8, n, 0)),
             n,
         )
-        wd = _STATE_WATCHDOG
-        return ServoState(
-            torque_enable=data[_STATE_TORQUE],
-            hardware_error_status=data[_STATE_HW],
-            bus_watchdog=reg.BUS_WATCHDOG.decode(bytes(data[wd : wd + 1])),
-        )
+        return ServoState.decode(data)
 
     def check_hardware_errors(self) -> None:
         """Poll each servo's own state (one READ each, :meth:`read_state`); raise on a fault.
@@ -1017,43 +998,12 @@ class ServoBus:
         )
 
     def _check_driving(self, states: dict[int, ServoState]) -> None:
-        lost = [
-            (i, st)
-            for i, st in states.items()
-            if st.torque_enable != 1 or st.bus_watchdog != EP_BUS_WATCHDOG
-        ]
-        if not lost:
-            return
-        # the squeeze is no longer the profile: both fingers stop, the grasp is worth nothing
-        self._safe_stop()
-        self._disarm_watchdog()
-        servo_id, st = lost[0]
-        if st.bus_watchdog != EP_BUS_WATCHDOG:
-            what = (
-                f"restarted mid-EP (its Bus Watchdog reads {st.bus_watchdog}, armed at "
-                f"{EP_BUS_WATCHDOG} for the EP; Torque Enable {st.torque_enable}): a power cycle, "
-                "a brown-out or a REBOOT from another program"
-            )
-            hint = (
-                "check the servo supply and cable, and close any other program on the bus "
-                "(Dynamixel Wizard); record again"
-            )
-        else:
-            what = (
-                "stopped driving mid-EP: its Torque Enable reads 0, switched off from outside "
-                "(another program on the bus)"
-            )
-            hint = (
-                "close any other program using the servo bus (Dynamixel Wizard, a script), "
-                "then record again"
-            )
-        others = "".join(f"; servo {i} too" for i, _ in lost[1:])
-        raise ServoTorqueLostError(
-            f"servo {servo_id} on {self.port_name} {what}{others}; torque is off",
-            port=self.port_name,
-            servo_id=servo_id,
-            hint=hint,
-        )
+        error = torque_lost(states, self.port_name, EP_BUS_WATCHDOG)
+        if error is not None:
+            # the squeeze is no longer the profile: both fingers stop, the grasp is worth nothing
+            self._safe_stop()
+            self._disarm_watchdog()
+            raise error
 
     def _reboot(self, servo_id: int) -> None:
         port = self._port
