@@ -55,7 +55,8 @@ class ServoBus(Device, Protocol):
         """One sample of both servos (``t_s``, ``position_deg``, ``pwm_frac``, ``load_frac``)."""
 
     def check_hardware_errors(self) -> None:
-        """Raise ``ServoHardwareError`` / ``ServoWatchdogError`` if a servo has faulted."""
+        """Raise ``ServoHardwareError`` / ``ServoWatchdogError`` if a servo has faulted, and
+        inside an EP ``ServoTorqueLostError`` if one is not driving (torque off, restarted)."""
 
     def torque_off(self) -> None: ...
 
