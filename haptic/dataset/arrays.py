@@ -123,6 +123,7 @@ def is_grasp_file(path: str | os.PathLike) -> bool:
     """True for a file that says it is one grasp (a packed file says otherwise), or whose
     kind cannot be told: then :func:`read_one_grasp` names what is wrong with it. The
     file's attributes are checked before one is read."""
+    from .guarded import ProblemError
     from .hdf5io import _str_attr
     from .reader import attrs_problem, open_h5
 
@@ -135,7 +136,7 @@ def is_grasp_file(path: str | os.PathLike) -> bool:
             raise problem.error(str(p))
         try:
             return _str_attr(f.attrs, S.ATTR_FORMAT) == S.FORMAT_GRASP
-        except (OSError, TypeError, ValueError, KeyError):
+        except ProblemError:
             return True
 
 
@@ -150,11 +151,12 @@ def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
     """The arrays of a packed file, checked from its metadata before reading and, with
     ``verify``, every row hashed while loading and compared with the manifest and the
     fingerprint (the rows are in memory anyway: 0.5 s per 1000 rows on the shared 2-core VM at load 22)."""
+    from .guarded import H5_ERRORS, naming
     from .hdf5io import _str_attr
     from .reader import Problem, first_line, open_h5, packed_file_problems, strings
 
     where = str(path)
-    with open_h5(path) as f:
+    with open_h5(path) as f, naming(where):
         n, problems = packed_file_problems(f)
         if problems:
             raise problems[0].error(where)
@@ -171,7 +173,7 @@ def load_packed(path: str | os.PathLike, *, verify: bool = True) -> GraspArrays:
                 fingerprint=_str_attr(f.attrs, S.ATTR_FINGERPRINT),
             )
             manifest = strings(f[S.GROUP_MANIFEST][S.MANIFEST_ROW_SHA256]) if verify else []
-        except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
+        except H5_ERRORS as exc:
             raise Problem(
                 "file.damaged",
                 f"the packed file cannot be read to the end ({first_line(exc)})",

@@ -77,9 +77,11 @@ def _numbers(grasps: list, result: ExportResult) -> list[int]:
     out: list[int | None] = []
     for g in grasps:
         n = (g.provenance or {}).get("grasp_number")
+        # ASCII digits only: "²".isdigit() is True, and int("²") raises
         n = (
             int(n)
-            if isinstance(n, (int, np.integer)) or (isinstance(n, str) and n.isdigit())
+            if (isinstance(n, (int, np.integer)) and not isinstance(n, bool))
+            or (isinstance(n, str) and n.isascii() and n.isdigit() and len(n) <= 9)
             else None
         )
         if n is not None and n >= 1 and n not in taken.setdefault(g.label, set()):

@@ -156,12 +156,18 @@ def write_grasp_file(path: str | os.PathLike, grasp: Grasp) -> None:
 
 
 def _str_attr(attrs, name: str, default: str = "") -> str:
-    v = attrs.get(name, default)
-    if isinstance(v, bytes):
-        v = v.decode("utf-8", "replace")
-    if isinstance(v, np.ndarray):
-        v = ",".join(str(x) for x in v.tolist())
-    return str(v)
+    """A text attribute through the guarded reader: within its length limit (a JSON
+    attribute may hold ``limits.MAX_ATTR_BYTES``), damage a ProblemError, never h5py's."""
+    from . import guarded as G
+    from . import limits as L
+
+    if name in S.JSON_ATTRS.values():
+        limit = L.MAX_ATTR_BYTES
+    elif name == S.ATTR_SOURCE_PATH:
+        limit = L.MAX_PATH_BYTES
+    else:
+        limit = L.MAX_TEXT_BYTES
+    return G.attr_str(attrs, name, default, limit=limit)
 
 
 def _json_attr(attrs, name: str, where: str) -> dict:
@@ -170,16 +176,20 @@ def _json_attr(attrs, name: str, where: str) -> dict:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{where}: attribute {name} is not valid JSON ({exc})") from None
+    except RecursionError:  # [[[[...]]]] nested deeper than Python's stack
+        raise DatasetError(f"{where}: attribute {name} is JSON nested too deep") from None
     return obj if isinstance(obj, dict) else {"value": obj}
 
 
 def schema_version_of(f: h5py.File, where: str) -> int:
-    if S.ATTR_SCHEMA_VERSION not in f.attrs:
+    from .guarded import attr_scalar
+
+    raw = attr_scalar(f, S.ATTR_SCHEMA_VERSION)
+    if raw is None:
         raise DatasetError(f"{where}: no {S.ATTR_SCHEMA_VERSION} attribute; not a haptic file")
-    try:
-        version = int(f.attrs[S.ATTR_SCHEMA_VERSION])
-    except (TypeError, ValueError):
-        raise DatasetError(f"{where}: {S.ATTR_SCHEMA_VERSION} is not an integer") from None
+    if not isinstance(raw, (int, np.integer)) or isinstance(raw, (bool, np.bool_)):
+        raise DatasetError(f"{where}: {S.ATTR_SCHEMA_VERSION} is not an integer")
+    version = int(raw)
     if version not in S.KNOWN_SCHEMA_VERSIONS:
         if version > S.SCHEMA_VERSION:
             raise DatasetError(
@@ -192,7 +202,10 @@ def schema_version_of(f: h5py.File, where: str) -> int:
 
 
 def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
-    """The Grasp held by an open grasp file; DatasetError when it is not one."""
+    """The Grasp held by an open grasp file; DatasetError when it is not one (a damaged
+    one: a :class:`~.guarded.ProblemError`, which the checked reader names the file in)."""
+    from . import guarded as G
+
     fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
     if fmt != S.FORMAT_GRASP:
         raise DatasetError(f"{where}: format attribute is {fmt!r}, not {S.FORMAT_GRASP!r}")
@@ -209,22 +222,24 @@ def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
     }
     for fld, attr in S.JSON_ATTRS.items():
         kw[fld] = _json_attr(a, attr, where)
-    res = f.get(S.GROUP_RESAMPLED)
-    if res is not None:
-        if S.DS_KINESTHETIC in res:
-            kw["kinesthetic"] = res[S.DS_KINESTHETIC][()]
-        if S.DS_TACTILE in res:
-            kw["tactile"] = res[S.DS_TACTILE][()]
-    if raw and S.GROUP_RAW in f:
-        rg = f[S.GROUP_RAW]
+    if G.has(f, S.GROUP_RESAMPLED):
+        res = G.child(f, S.GROUP_RESAMPLED)
+        for name in (S.DS_KINESTHETIC, S.DS_TACTILE):
+            path = f"{S.GROUP_RESAMPLED}/{name}"
+            if G.has(res, name, path):
+                kw[name] = G.read(G.child(res, name, path), path)
+    if raw and G.has(f, S.GROUP_RAW):
+        rg = G.child(f, S.GROUP_RAW)
         for group, fields in S.RAW_STREAMS.items():
-            if group not in rg:
+            if not G.has(rg, group, f"{S.GROUP_RAW}/{group}"):
                 continue
-            g = rg[group]
-            missing = [n for n, _ in fields if n not in g]
+            g = G.child(rg, group, f"{S.GROUP_RAW}/{group}")
+            missing = [n for n, _ in fields if not G.has(g, n, f"{S.GROUP_RAW}/{group}/{n}")]
             if missing:
                 raise DatasetError(f"{where}: raw/{group} lacks {', '.join(missing)}")
-            kw[S.RAW_GRASP_FIELD[group]] = _STREAM_TYPES[group](**{n: g[n][()] for n, _ in fields})
+            kw[S.RAW_GRASP_FIELD[group]] = _STREAM_TYPES[group](
+                **{n: G.read(G.child(g, n), f"{S.GROUP_RAW}/{group}/{n}", ()) for n, _ in fields}
+            )
     return Grasp(**kw)
 
 

@@ -11,9 +11,10 @@ import h5py
 import numpy as np
 
 from ..errors import DatasetError
+from . import guarded as G
 from . import schema as S
 from .hdf5io import _str_attr
-from .reader import Problem, first_line, grasp_file_problems, open_h5, packed_file_problems, strings
+from .reader import grasp_file_problems, open_h5, packed_file_problems, strings
 from .store import DatasetStore
 
 
@@ -41,9 +42,17 @@ def _ep_duration_s(f: h5py.File) -> float | None:
         return planned
     for group in ("commands", "servos"):
         path = f"{S.GROUP_RAW}/{group}/t_s"
-        if path in f and f[path].shape and f[path].shape[0] >= 2:
-            t = f[path]
-            return float(t[-1] - t[0])
+        # the layout was checked (grasp_file_problems): these are hard-linked datasets
+        if not (G.has(f, S.GROUP_RAW) and G.has(G.child(f, S.GROUP_RAW), group, path[:-4])):
+            continue
+        g = G.child(f, path[:-4])
+        if not G.has(g, "t_s", path):
+            continue
+        t = G.child(g, "t_s", path)
+        shape = G.shape(t, path)
+        if len(shape) == 1 and shape[0] >= 2:
+            first, last = G.read(t, path, 0), G.read(t, path, -1)
+            return float(last - first)
     return None
 
 
@@ -103,24 +112,28 @@ def _summary(records: list[dict], extra: dict) -> dict:
 
 
 def _record_of_file(path: Path) -> dict:
-    with open_h5(path) as f:
+    with open_h5(path) as f, G.naming(path.name):
         problems = [p for p in grasp_file_problems(f) if p.fatal]
         if problems:
             raise problems[0].error(path.name)
-        res = f[S.GROUP_RESAMPLED]
-        mods = [m for m in S.MODALITIES if res.get(m, getlink=True) is not None]
+        res = G.child(f, S.GROUP_RESAMPLED)
+        mods = [m for m in S.MODALITIES if G.has(res, m)]
         return {
             "file": path.name,
             "uuid": _str_attr(f.attrs, S.ATTR_UUID),
             "label": _str_attr(f.attrs, S.ATTR_LABEL),
             "source": _str_attr(f.attrs, S.ATTR_SOURCE),
             "session_id": _str_attr(f.attrs, S.ATTR_SESSION_ID),
-            "schema_version": int(f.attrs[S.ATTR_SCHEMA_VERSION]),
+            "schema_version": int(G.attr_scalar(f, S.ATTR_SCHEMA_VERSION)),
             "modalities": mods,
-            "shapes": {m: _shape_key(res[m].shape) for m in mods},
+            "shapes": {m: _shape_key(G.shape(G.child(res, m), m)) for m in mods},
             "squeeze_window_s": _squeeze_window_s(f),
             "ep_duration_s": _ep_duration_s(f),
-            "raw_streams": sorted(f[S.GROUP_RAW].keys()) if S.GROUP_RAW in f else [],
+            "raw_streams": (
+                sorted(G.keys(G.child(f, S.GROUP_RAW), S.GROUP_RAW))
+                if G.has(f, S.GROUP_RAW)
+                else []
+            ),
         }
 
 
@@ -157,26 +170,21 @@ def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
 
 def _packed_info(p: Path, list_grasps: bool) -> dict:
     """From the metadata and the small per-row datasets only: the arrays are never read."""
-    with open_h5(p) as f:
+    with open_h5(p) as f, G.naming(p):
         n, problems = packed_file_problems(f)
         if problems:
             raise problems[0].error(p)
-        try:
-            version = int(f.attrs[S.ATTR_SCHEMA_VERSION])
-            created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
-            source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
-            fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
-            ids, labels, sources = (
-                strings(f[k]) for k in (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES)
-            )
-            has_k = f[S.PACKED_HAS_KINESTHETIC][()].astype(bool)
-            has_t = f[S.PACKED_HAS_TACTILE][()].astype(bool)
-        except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
-            raise Problem(
-                "file.damaged",
-                f"the packed file cannot be read ({first_line(exc)})",
-                "pack the dataset again",
-            ).error(p) from None
+        version = int(G.attr_scalar(f, S.ATTR_SCHEMA_VERSION))
+        created = _str_attr(f.attrs, S.ATTR_CREATED_UTC)
+        source = _str_attr(f.attrs, S.ATTR_SOURCE_PATH)
+        fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
+        ids, labels, sources = (
+            strings(G.child(f, k)) for k in (S.PACKED_GRASP_IDS, S.PACKED_LABELS, S.PACKED_SOURCES)
+        )
+        has_k, has_t = (
+            G.read(G.child(f, k), k).astype(bool)
+            for k in (S.PACKED_HAS_KINESTHETIC, S.PACKED_HAS_TACTILE)
+        )
     records = []
     for i in range(n):
         mods = [m for m, has in (("kinesthetic", has_k[i]), ("tactile", has_t[i])) if has]

@@ -19,6 +19,27 @@ MAX_RAW_DATASET_BYTES = 128 * 2**20
 #: bytes of one attribute, and attributes per object (the JSON attributes are ~2 KB)
 MAX_ATTR_BYTES = 2**20
 MAX_ATTRS = 256
+#: bytes of one text value: a text attribute (label, uuid, source, ...), a pack's label,
+#: id, group or file name. Read within the bound (a 10 MB label is refused undecoded);
+#: a JSON attribute (rig_json, ep_json, ...) may hold MAX_ATTR_BYTES
+MAX_TEXT_BYTES = 1024
+#: bytes of a path held in an attribute (a pack's source_path)
+MAX_PATH_BYTES = 4096
+#: values of one text attribute (haptic writes scalars)
+MAX_TEXT_ITEMS = 16
+#: members of one group that a reader lists (a grasp's raw group holds 4)
+MAX_GROUP_MEMBERS = 4096
+
+#: THE budget of one file: the sum over all its datasets of what they declare (shape x
+#: item size; a string counted at MAX_TEXT_BYTES), checked before any data is read. The
+#: per-dataset limits above alone let a 2.2 MB grasp file of gzipped zeros declare 17 raw
+#: datasets of 128 MB (2.5 GB to validate). 256 MiB holds a pack of ~2200 rows (the
+#: published dataset: 1800, 212 MB) and any grasp file the rig writes (~1 MB declared);
+#: with it every reading command stays under 1 GB (docs/dataset.md, "Bad input")
+MAX_DECLARED_BYTES = 256 * 2**20
+#: the resample step counts a grasp's resample_json may ask validate to re-derive (the
+#: schema's are 41 and 21); validate allocates steps x 28 x 50 floats from them
+MAX_RESAMPLE_STEPS = 1000
 #: a grasp file hashed while checking a pack against its source (real grasps: ~0.3 MB)
 MAX_GRASP_FILE_BYTES = 512 * 2**20
 

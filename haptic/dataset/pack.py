@@ -22,6 +22,7 @@ from ..errors import DatasetError
 from ..writes import output_path
 from . import schema as S
 from .arrays import arrays_from_grasps, row_hashes
+from .guarded import H5_ERRORS
 from .reader import decode_checked, first_line
 from .store import DatasetStore, fsync_dir
 
@@ -48,7 +49,7 @@ def _read_one(path: Path):
     try:
         with h5py.File(io.BytesIO(data), "r") as f:
             grasp = decode_checked(f, str(path), raw=False)
-    except OSError as exc:
+    except H5_ERRORS as exc:
         raise DatasetError(
             f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
             hint="run 'haptic validate' and move damaged files out before packing",
@@ -66,10 +67,17 @@ def _copy_raw(f: h5py.File, paths: list[Path], file_of: dict[str, str]) -> int:
     raw = f.create_group(S.PACKED_RAW)
     n = 0
     for uid, name in sorted(file_of.items()):
-        with h5py.File(by_name[name], "r") as g:
-            if S.GROUP_RAW in g:
-                g.copy(g[S.GROUP_RAW], raw, name=uid)
-                n += 1
+        try:
+            with h5py.File(by_name[name], "r") as g:
+                if S.GROUP_RAW in g:
+                    g.copy(g[S.GROUP_RAW], raw, name=uid)
+                    n += 1
+        except H5_ERRORS as exc:
+            raise DatasetError(
+                f"{by_name[name]}: [file.damaged] its raw streams cannot be copied "
+                f"({first_line(exc)})",
+                hint="run 'haptic validate' and move damaged files out before packing",
+            ) from None
     return n
 
 

@@ -11,9 +11,9 @@ readers raise the first one as a one-line :class:`DatasetError` naming the file.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -21,37 +21,18 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..grasp import SOURCES, Grasp
+from . import guarded as G
 from . import limits as L
 from . import schema as S
+from .guarded import Problem, first_line  # noqa: F401 (the readers' names for them)
 
-
-@dataclass(frozen=True)
-class Problem:
-    code: str
-    message: str
-    hint: str = ""
-    #: False where the rest of the file can still be decoded and checked (validate goes on)
-    fatal: bool = True
-
-    def error(self, where: str | os.PathLike) -> DatasetError:
-        return DatasetError(
-            f"{where}: [{self.code}] {self.message}",
-            hint=self.hint or "run 'haptic validate' on the dataset",
-        )
-
-
-_DAMAGED_HINT = "the file is truncated or corrupt; record, import or pack it again"
-
-
-def first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return (text[0] if text else type(exc).__name__)[:160]
+_DAMAGED_HINT = G.DAMAGED_HINT
 
 
 # --------------------------------------------------------------------------- nodes
 def _link_problem(parent: h5py.Group, name: str, where: str) -> Problem | None:
     """A node must be a hard link: a soft link may loop, an external one leads out of the file."""
-    link = parent.get(name, getlink=True)
+    link = G.link(parent, name, where)
     if link is None or isinstance(link, h5py.HardLink):
         return None
     kind = "an external link" if isinstance(link, h5py.ExternalLink) else "a soft link"
@@ -71,7 +52,7 @@ def node(
         return None, p
     try:
         obj = parent[name]
-    except (KeyError, OSError, RuntimeError, ValueError) as exc:
+    except G.H5_ERRORS as exc:
         return None, Problem(
             "file.damaged", f"/{where} cannot be opened ({first_line(exc)})", _DAMAGED_HINT
         )
@@ -105,7 +86,7 @@ def storage_problem(ds: h5py.Dataset, where: str) -> Problem | None:
         else:
             expected = math.prod(-(-s // c) for s, c in zip(ds.shape, ds.chunks, strict=True))
             stored = ds.id.get_num_chunks() == expected
-    except (OSError, RuntimeError, ValueError, TypeError) as exc:
+    except G.H5_ERRORS as exc:
         return Problem(
             "file.damaged", f"/{where} cannot be inspected ({first_line(exc)})", _DAMAGED_HINT
         )
@@ -132,7 +113,7 @@ def attrs_problem(obj, where: str) -> Problem | None:
                     "schema.attrs",
                     f"{where} attribute {n!r} holds {size} bytes (at most {L.MAX_ATTR_BYTES})",
                 )
-    except (OSError, RuntimeError, ValueError, KeyError) as exc:
+    except G.H5_ERRORS as exc:
         return Problem(
             "file.damaged",
             f"the attributes of {where} cannot be read ({first_line(exc)})",
@@ -228,9 +209,7 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
 
 # --------------------------------------------------------------------------- grasp files
 def _version_problem(f: h5py.File, kind: str) -> Problem | None:
-    from .hdf5io import _str_attr
-
-    fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
+    fmt = G.attr_str(f, S.ATTR_FORMAT)
     if fmt != kind:
         hint = (
             "not a haptic grasp file"
@@ -240,15 +219,13 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
         if kind == S.FORMAT_GRASP and fmt == S.FORMAT_PACKED:
             hint += "; a packed file goes outside the directory"
         return Problem("file.format", f"format attribute is {fmt[:80]!r}, not {kind!r}", hint)
-    if S.ATTR_SCHEMA_VERSION not in f.attrs:
+    raw = G.attr_scalar(f, S.ATTR_SCHEMA_VERSION)
+    if raw is None:
         return Problem("schema.missing", "no schema_version attribute")
-    raw = f.attrs[S.ATTR_SCHEMA_VERSION]
-    try:
-        if isinstance(raw, (bytes, str, np.bytes_, np.str_)) or np.ndim(raw) != 0:
-            raise TypeError
-        version = int(raw)
-    except (TypeError, ValueError, OverflowError):
+    # an integer type only: a float 1.5 is no version (int() would read it as 1)
+    if not isinstance(raw, (int, np.integer)) or isinstance(raw, (bool, np.bool_)):
         return Problem("schema.invalid", f"schema_version is {str(raw)[:40]!r}, not an integer")
+    version = int(raw)
     if version not in S.KNOWN_SCHEMA_VERSIONS:
         newer = version > S.SCHEMA_VERSION
         return Problem(
@@ -260,10 +237,28 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
     return None
 
 
+def declared_bytes(ds: h5py.Dataset) -> int:
+    """What reading ``ds`` allocates: shape x item size (a string at its read limit)."""
+    item = L.MAX_TEXT_BYTES + 1 if _dtype_name(ds.dtype) == "string" else ds.dtype.itemsize
+    return math.prod(ds.shape or ()) * item
+
+
+def budget_problem(datasets: list[h5py.Dataset]) -> Problem | None:
+    """The one budget of a file: all its datasets together (``limits.MAX_DECLARED_BYTES``)."""
+    total = sum(declared_bytes(ds) for ds in datasets)
+    if total <= L.MAX_DECLARED_BYTES:
+        return None
+    return Problem(
+        "file.budget",
+        f"the file's datasets declare {total / 2**20:.0f} MiB in all "
+        f"(this haptic reads at most {L.MAX_DECLARED_BYTES / 2**20:.0f} MiB per file)",
+        "a grasp file holds about 1 MB; split a big dataset into packs of ~2000 grasps",
+    )
+
+
+@G.problems_guarded("the file's layout")
 def grasp_file_problems(f: h5py.File) -> list[Problem]:
     """Everything about an open grasp file that can be known without reading its arrays."""
-    from .hdf5io import _str_attr
-
     p = attrs_problem(f, "the file")
     if p is not None:
         return [p]
@@ -271,29 +266,30 @@ def grasp_file_problems(f: h5py.File) -> list[Problem]:
     if p is not None:
         return [p]
     out: list[Problem] = []
-    missing = [a for a in S.REQUIRED_ATTRS if a not in f.attrs]
+    missing = [a for a in S.REQUIRED_ATTRS if not G.has_attr(f, a)]
     if missing:
         out.append(
             Problem(
                 "schema.missing_attr", f"missing attribute(s): {', '.join(missing)}", fatal=False
             )
         )
-    if S.GROUP_RESAMPLED not in f:
+    if not G.has(f, S.GROUP_RESAMPLED):
         return out + [Problem("schema.missing_node", f"no /{S.GROUP_RESAMPLED} group")]
     res, p = node(f, S.GROUP_RESAMPLED, S.GROUP_RESAMPLED, h5py.Group)
     if p is not None:
         return out + [p]
-    for m in [m for m in _str_attr(f.attrs, S.ATTR_MODALITIES).split(",") if m]:
-        if res.get(m, getlink=True) is None:
+    for m in [m for m in G.attr_str(f, S.ATTR_MODALITIES).split(",") if m]:
+        if not G.has(res, m, f"{S.GROUP_RESAMPLED}/{m[:40]}"):
             out.append(
                 Problem(
                     "schema.missing_node",
-                    f"modalities says {m} but /{S.GROUP_RESAMPLED}/{m} is missing",
+                    f"modalities says {m[:40]} but /{S.GROUP_RESAMPLED}/{m[:40]} is missing",
                     fatal=False,
                 )
             )
+    datasets: list[h5py.Dataset] = []
     for m in S.MODALITIES:
-        if res.get(m, getlink=True) is None:
+        if not G.has(res, m):
             continue
         where = f"{S.GROUP_RESAMPLED}/{m}"
         ds, p = node(res, m, where, h5py.Dataset)
@@ -301,34 +297,40 @@ def grasp_file_problems(f: h5py.File) -> list[Problem]:
             p = next(iter(array_problems(m, ds.shape, ds.dtype)), None) or storage_problem(
                 ds, where
             )
+            datasets.append(ds)
         if p is not None:
             out.append(p)
     # the raw layout is checked even where the raw streams will not be read: a file that
     # validate refuses is refused by every reader
-    if f.get(S.GROUP_RAW, getlink=True) is not None:
-        out += _raw_problems(f)
+    if G.has(f, S.GROUP_RAW):
+        out += _raw_problems(f, datasets)
+    if not any(p.fatal for p in out):
+        p = budget_problem(datasets)
+        if p is not None:
+            out.append(p)
     return out
 
 
-def _raw_problems(f: h5py.File) -> list[Problem]:
+def _raw_problems(f: h5py.File, datasets: list[h5py.Dataset]) -> list[Problem]:
     rg, p = node(f, S.GROUP_RAW, S.GROUP_RAW, h5py.Group)
     if p is not None:
         return [p]
     out: list[Problem] = []
     for group, fields in S.RAW_STREAMS.items():
-        if rg.get(group, getlink=True) is None:
+        if not G.has(rg, group):
             continue
         g, p = node(rg, group, f"{S.GROUP_RAW}/{group}", h5py.Group)
         if p is not None:
             out.append(p)
             continue
         for fname, _ in fields:
-            if g.get(fname, getlink=True) is None:
+            if not G.has(g, fname):
                 continue  # decode_grasp names every missing field at once
             where = f"{S.GROUP_RAW}/{group}/{fname}"
             ds, p = node(g, fname, where, h5py.Dataset)
             if p is None:
                 p = _raw_dataset_problem(ds, where) or storage_problem(ds, where)
+                datasets.append(ds)
             if p is not None:
                 out.append(p)
     return out
@@ -354,24 +356,28 @@ def _raw_dataset_problem(ds: h5py.Dataset, where: str) -> Problem | None:
 
 def decode_checked(f: h5py.File, where: str, *, raw: bool, values: bool = True) -> Grasp:
     """The grasp of an open file, refused with validate's words where validate finds an
-    error: in the layout always, in the decoded values (labels, modalities, NaN, tactile
-    range) with ``values`` -- what trains or packs needs them, a plot or a round trip not."""
+    error: in the layout always; with ``values`` -- what trains or packs needs them, a plot
+    or a round trip not -- in the decoded values (labels, modalities, NaN, tactile range)
+    and in the raw streams (NaN, time stamps that go back), which are then read even where
+    ``raw`` is False (and dropped after the check)."""
     from .hdf5io import decode_grasp
+    from .rawcheck import raw_problems
 
-    problems = grasp_file_problems(f)
+    with G.naming(where):
+        problems = grasp_file_problems(f)
+        if problems:
+            raise problems[0].error(where)
+        try:
+            g = decode_grasp(f, where, raw=raw or values)
+        except DatasetError:
+            raise
+        except G.H5_ERRORS as exc:
+            raise G.damaged("the file", exc).error(where) from None
+    problems = (grasp_value_problems(g) + raw_problems(g)) if values else []
     if problems:
         raise problems[0].error(where)
-    try:
-        g = decode_grasp(f, where, raw=raw)
-    except DatasetError:
-        raise
-    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-        raise Problem(
-            "file.damaged", f"the file cannot be read to the end ({first_line(exc)})", _DAMAGED_HINT
-        ).error(where) from None
-    problems = grasp_value_problems(g) if values else []
-    if problems:
-        raise problems[0].error(where)
+    if values and not raw:
+        g = dataclasses.replace(g, **{field: None for field in S.RAW_GRASP_FIELD.values()})
     return g
 
 
@@ -383,7 +389,7 @@ def open_h5(path: str | os.PathLike) -> h5py.File:
         raise DatasetError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise DatasetError(f"{path}: is a directory, not a file") from None
-    except (OSError, ValueError) as exc:
+    except G.H5_ERRORS as exc:
         raise DatasetError(
             f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
             hint="the file is truncated, corrupt or of another kind",
@@ -420,7 +426,7 @@ def _packed_node(f: h5py.File, path: str) -> tuple[h5py.Dataset | None, Problem 
     parts = path.split("/")
     for i, part in enumerate(parts):
         kind = h5py.Dataset if i == len(parts) - 1 else h5py.Group
-        if parent.get(part, getlink=True) is None:
+        if not G.has(parent, part, path):
             return None, Problem(
                 "schema.missing_node", f"missing dataset /{path}", "pack the dataset again"
             )
@@ -431,6 +437,7 @@ def _packed_node(f: h5py.File, path: str) -> tuple[h5py.Dataset | None, Problem 
     return parent, None
 
 
+@G.problems_guarded("the packed file's layout", with_rows=True)
 def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
     """(rows, problems) of an open packed file, from its metadata only."""
     p = attrs_problem(f, "the file") or _version_problem(f, S.FORMAT_PACKED)
@@ -498,11 +505,13 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
             p = storage_problem(ds, path)
             if p is not None:
                 out.append(p)
-    return n, out
+    p = None if out else budget_problem(list(nodes.values()))
+    return n, out + ([p] if p else [])
 
 
 def strings(ds: h5py.Dataset) -> list[str]:
-    return [x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x) for x in ds[()]]
+    """A packed file's strings, each read within ``limits.MAX_TEXT_BYTES``."""
+    return G.dataset_strings(ds, ds.name.lstrip("/") if ds.name else "?")
 
 
 def packed_source_file(src: Path, name: str) -> Path | None:

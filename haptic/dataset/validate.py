@@ -22,13 +22,16 @@ import numpy as np
 from ..grasp import KINESTHETIC_CHANNELS, Grasp
 from . import schema as S
 from .arrays import fingerprint_of, row_sha256
+from .guarded import ProblemError
 from .hdf5io import _str_attr, decode_grasp
+from .rawcheck import raw_findings, resample_params_problem
 from .reader import (
     array_problems,
     grasp_file_problems,
     grasp_value_problems,
     packed_file_problems,
     packed_source_file,
+    strings,
     value_problems,
 )
 from .store import DatasetStore
@@ -51,12 +54,6 @@ JOINT_LIMITS_DEG = {
     "theta_al": (-10.0, 180.0),
     "theta_ar": (-10.0, 180.0),
 }
-#: the PWM command must span at least this (fraction of 885) for a squeeze
-SQUEEZE_MIN_PWM = 0.05
-#: and the actuated joints must close by at least this much (deg)
-SQUEEZE_MIN_DEG = 1.0
-#: a sampling interval longer than this many median intervals is a gap
-GAP_FACTOR = 5.0
 #: the largest class may be at most this many times the smallest
 IMBALANCE_RATIO = 2.0
 #: fewer grasps than this of one object is too few to train on
@@ -232,89 +229,8 @@ def check_arrays(
 
 # --------------------------------------------------------------------------- raw streams
 def _check_raw(c: _Collector, file: str, g: Grasp) -> None:
-    for group, fields in S.RAW_STREAMS.items():
-        s = getattr(g, S.RAW_GRASP_FIELD[group])
-        if s is None:
-            continue
-        t = np.asarray(s.t_s, dtype=np.float64)
-        if t.size < 2:
-            c.add("error", "raw.empty", f"raw {group} stream has {t.size} sample(s)", file)
-            continue
-        for fname, _ in fields:
-            a = np.asarray(getattr(s, fname))
-            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-                c.add("error", "raw.nonfinite", f"raw {group}.{fname} holds NaN or Inf", file)
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            c.add(
-                "error",
-                "raw.time_not_increasing",
-                f"raw {group} time stamps are not strictly increasing ({int(np.sum(dt <= 0))} step(s))",
-                file,
-                "the host clock must be time.monotonic()",
-            )
-        else:
-            med = float(np.median(dt))
-            gaps = dt > GAP_FACTOR * med
-            if np.any(gaps):
-                c.add(
-                    "warn",
-                    "raw.gap",
-                    f"raw {group} has {int(gaps.sum())} gap(s) in its sampling, "
-                    f"the longest {dt.max() * 1e3:.0f} ms (median interval {med * 1e3:.1f} ms)",
-                    file,
-                    "USB/TCP stalls or a busy host; check the cable and the load",
-                )
-        seq = getattr(s, "seq", None)
-        if seq is not None and len(seq) >= 2:
-            ds = np.diff(np.asarray(seq, dtype=np.int64))
-            if np.any(ds <= 0):
-                c.add(
-                    "error",
-                    "raw.seq_not_increasing",
-                    f"raw {group} sequence numbers repeat or go back",
-                    file,
-                )
-            elif np.any(ds > 1):
-                c.add(
-                    "warn",
-                    "raw.dropped",
-                    f"raw {group} lost {int((ds - 1).sum())} sample(s) (sequence jumps)",
-                    file,
-                    "the device or the link dropped frames",
-                )
-    if g.servos is not None:
-        pos = np.asarray(g.servos.position_deg, dtype=np.float64)
-        if pos.ndim == 2 and pos.shape[0] >= 2:
-            moved = pos.max(axis=0) - pos.min(axis=0)
-            if np.all(moved < SQUEEZE_MIN_DEG):
-                c.add(
-                    "warn",
-                    "ep.no_squeeze",
-                    f"the actuated joints moved only {moved.max():.2f} deg during the EP",
-                    file,
-                    "the fingers did not close on the object: check pwm_max and the servos",
-                )
-    if g.commands is not None:
-        p = np.asarray(g.commands.pwm_frac, dtype=np.float64)
-        if p.size and float(p.max() - p.min()) < SQUEEZE_MIN_PWM:
-            c.add(
-                "warn",
-                "ep.no_squeeze",
-                f"the PWM command spans only {100 * float(p.max() - p.min()):.1f} % of full "
-                f"scale, less than the {100 * SQUEEZE_MIN_PWM:.0f} % a squeeze needs",
-                file,
-                "the EP sent no squeeze; check ep.pwm_min and ep.pwm_max",
-            )
-    ep = g.ep or {}
-    if isinstance(ep.get("pwm_max"), (int, float)) and isinstance(ep.get("pwm_min"), (int, float)):
-        if ep["pwm_max"] <= ep["pwm_min"]:
-            c.add(
-                "warn",
-                "ep.no_squeeze",
-                f"EP pwm_max {ep['pwm_max']} is not above pwm_min {ep['pwm_min']}",
-                file,
-            )
+    for severity, p in raw_findings(g):
+        c.add(severity, p.code, p.message, file, p.hint)
 
 
 def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
@@ -324,6 +240,10 @@ def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
         return
     from ..signal import resample_grasp
 
+    p = resample_params_problem(g.resample or {})
+    if p is not None:
+        c.add("error", p.code, p.message, file, p.hint)
+        return
     try:
         res = resample_grasp(g)
     except Exception as exc:  # noqa: BLE001 -- any failure of re-derivation is a finding
@@ -436,6 +356,9 @@ def check_grasp_file(c: _Collector, path: Path, name: str, *, resample: bool = T
     try:
         with f:
             return _check_open_file(c, f, name, resample=resample)
+    except ProblemError as exc:
+        c.add("error", exc.problem.code, exc.problem.message, name, exc.problem.hint)
+        return None
     except Exception as exc:  # noqa: BLE001
         c.add(
             "error",
@@ -681,6 +604,8 @@ def validate_packed(path: Path) -> ValidationReport:
     try:
         with f:
             _check_packed(c, f, path, report)
+    except ProblemError as exc:
+        c.add("error", exc.problem.code, exc.problem.message, name, exc.problem.hint)
     except Exception as exc:  # noqa: BLE001
         c.add(
             "error",
@@ -694,7 +619,7 @@ def validate_packed(path: Path) -> ValidationReport:
 
 
 def _strs(ds) -> list[str]:
-    return [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in ds[()]]
+    return strings(ds)
 
 
 def _check_packed(c: _Collector, f: h5py.File, path: Path, report: ValidationReport) -> None:
