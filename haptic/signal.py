@@ -130,8 +130,11 @@ def _interp_frames(t: np.ndarray, frames: np.ndarray, grid: np.ndarray) -> np.nd
     t0, t1 = t[idx], t[idx + 1]
     span = np.where(t1 > t0, t1 - t0, 1.0)
     w = np.clip((grid - t0) / span, 0.0, 1.0)[:, None, None]
-    f = frames.astype(np.float32, copy=False)
-    return ((1.0 - w) * f[idx] + w * f[idx + 1]).astype(np.float32)
+    # only the frames the grid needs are converted (a stream of 10^5 uint8 frames would
+    # take 4x its size as float32)
+    f0 = frames[idx].astype(np.float32)
+    f1 = frames[idx + 1].astype(np.float32)
+    return ((1.0 - w) * f0 + w * f1).astype(np.float32)
 
 
 def resample_streams(

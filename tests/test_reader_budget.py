@@ -388,3 +388,18 @@ def test_pack_train_evaluate_refuse_raw_streams_that_validate_calls_errors(
     rc, out, err = _invoke(["pack", d, "-o", tmp_path / "p.h5", "--skip-invalid", "--json"])
     assert rc == 0 and BAD in err
     assert json.loads(out)["grasps"] == 6
+
+
+def test_pack_refuses_to_write_what_its_readers_would_refuse(good_dir, tmp_path, monkeypatch):
+    from haptic.dataset import pack
+    from haptic.dataset.reader import budget_problem, declared_bytes, packed_declared_bytes
+
+    p = _packed(good_dir, tmp_path)
+    with h5py.File(p, "r") as f:
+        datasets = [f[k] for k in f if k != "manifest"] + [f["manifest"][k] for k in f["manifest"]]
+        assert sum(declared_bytes(ds) for ds in datasets) == packed_declared_bytes(6)
+        assert budget_problem(datasets) is None
+    monkeypatch.setattr(pack, "MAX_DECLARED_BYTES", packed_declared_bytes(5))
+    code, out, err = _invoke(["pack", good_dir, "-o", tmp_path / "p2.h5"])
+    assert code == 1 and "6 grasps are more than one packed file may hold" in err
+    assert not (tmp_path / "p2.h5").exists()

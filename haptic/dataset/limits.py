@@ -33,9 +33,10 @@ MAX_GROUP_MEMBERS = 4096
 #: THE budget of one file: the sum over all its datasets of what they declare (shape x
 #: item size; a string counted at MAX_TEXT_BYTES), checked before any data is read. The
 #: per-dataset limits above alone let a 2.2 MB grasp file of gzipped zeros declare 17 raw
-#: datasets of 128 MB (2.5 GB to validate). 256 MiB holds a pack of ~2200 rows (the
-#: published dataset: 1800, 212 MB) and any grasp file the rig writes (~1 MB declared);
-#: with it every reading command stays under 1 GB (docs/dataset.md, "Bad input")
+#: datasets of 128 MB (2.5 GB to validate). 256 MiB holds a pack of ~2100 rows (the
+#: published dataset: 1800 rows, ~214 MiB) and any grasp file the rig writes (~1 MB
+#: declared); at the budget the reading commands peaked at 0.36-0.56 GB (docs/dataset.md,
+#: "Bad input")
 MAX_DECLARED_BYTES = 256 * 2**20
 #: the resample step counts a grasp's resample_json may ask validate to re-derive (the
 #: schema's are 41 and 21); validate allocates steps x 28 x 50 floats from them

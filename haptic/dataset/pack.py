@@ -23,7 +23,8 @@ from ..writes import output_path
 from . import schema as S
 from .arrays import arrays_from_grasps, row_hashes
 from .guarded import H5_ERRORS
-from .reader import decode_checked, first_line
+from .limits import MAX_DECLARED_BYTES
+from .reader import decode_checked, first_line, packed_declared_bytes
 from .store import DatasetStore, fsync_dir
 
 #: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache
@@ -124,6 +125,12 @@ def pack_dataset(
         raise DatasetError(
             f"dataset {src}: none of its {len(paths)} grasp file(s) is valid",
             hint="run 'haptic validate' on it",
+        )
+    if packed_declared_bytes(len(grasps)) > MAX_DECLARED_BYTES:
+        raise DatasetError(
+            f"dataset {src}: {len(grasps)} grasps are more than one packed file may hold "
+            f"({MAX_DECLARED_BYTES / 2**20:.0f} MiB declared, limits.MAX_DECLARED_BYTES)",
+            hint="train from the directory, or pack parts of it into several files",
         )
     arr = arrays_from_grasps(grasps)
     hashes = row_hashes(arr)

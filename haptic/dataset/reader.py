@@ -252,7 +252,7 @@ def budget_problem(datasets: list[h5py.Dataset]) -> Problem | None:
         "file.budget",
         f"the file's datasets declare {total / 2**20:.0f} MiB in all "
         f"(this haptic reads at most {L.MAX_DECLARED_BYTES / 2**20:.0f} MiB per file)",
-        "a grasp file holds about 1 MB; split a big dataset into packs of ~2000 grasps",
+        "the file was forged or is not haptic's; a pack holds at most ~2100 grasps: split bigger datasets",
     )
 
 
@@ -507,6 +507,13 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
                 out.append(p)
     p = None if out else budget_problem(list(nodes.values()))
     return n, out + ([p] if p else [])
+
+
+def packed_declared_bytes(rows: int) -> int:
+    """What a packed file of ``rows`` rows declares, as :func:`budget_problem` counts it
+    (so ``pack`` refuses to write what its readers would refuse)."""
+    row = 4 * (math.prod(S.KINESTHETIC_SHAPE) + math.prod(S.TACTILE_SHAPE)) + len(_PACKED_BOOLS)
+    return rows * (row + len(_PACKED_STRINGS) * (L.MAX_TEXT_BYTES + 1))
 
 
 def strings(ds: h5py.Dataset) -> list[str]:
