@@ -403,3 +403,19 @@ def test_pack_refuses_to_write_what_its_readers_would_refuse(good_dir, tmp_path,
     code, out, err = _invoke(["pack", good_dir, "-o", tmp_path / "p2.h5"])
     assert code == 1 and "6 grasps are more than one packed file may hold" in err
     assert not (tmp_path / "p2.h5").exists()
+
+
+def test_the_writer_refuses_a_label_its_readers_would_refuse(tmp_path):
+    from dataclasses import replace
+
+    from haptic.dataset.hdf5io import encode_grasp
+    from haptic.dataset.reader import read_grasp
+    from haptic.dataset.synthetic import synthetic_grasp
+    from haptic.errors import DatasetError
+
+    g = synthetic_grasp("cube", seed=1, ep_s=1.0)
+    with pytest.raises(DatasetError, match="longer than 1024 bytes"):
+        encode_grasp(replace(g, label="x" * 1025))
+    p = tmp_path / "cube.h5"
+    p.write_bytes(encode_grasp(replace(g, label="é" * 512)))
+    assert read_grasp(p).label == "é" * 512

@@ -28,6 +28,7 @@ from ..grasp import (
     TactileStream,
 )
 from . import schema as S
+from .limits import MAX_TEXT_BYTES
 
 _STREAM_TYPES = {
     "commands": PwmCommandStream,
@@ -48,6 +49,11 @@ def check_grasp(grasp: Grasp) -> None:
         ("operator", grasp.operator),
         ("session id", grasp.session_id),
     ):
+        if len((text or "").encode("utf-8", "surrogatepass")) > MAX_TEXT_BYTES:
+            raise DatasetError(
+                f"grasp {grasp.uuid!r}: the {what} is longer than {MAX_TEXT_BYTES} bytes",
+                hint="readers refuse longer text attributes; shorten it",
+            )
         bad = [c for c in text if unicodedata.category(c) in ("Cc", "Cs")]
         if bad:
             raise DatasetError(
