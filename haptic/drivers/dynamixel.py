@@ -29,7 +29,6 @@ import contextlib
 import errno
 import logging
 import os
-import select
 import signal
 import stat
 import struct
@@ -45,12 +44,14 @@ import numpy as np
 
 from ..errors import (
     ConfigError,
+    DeviceInUseError,
     ServoCommunicationError,
     ServoError,
     ServoHardwareError,
     ServoWatchdogError,
 )
 from . import dxl_registers as reg
+from .dxl_port import port_handler_class
 
 log = logging.getLogger(__name__)
 
@@ -109,41 +110,6 @@ def is_pseudo_terminal(port: str) -> bool:
     except OSError:
         return False
     return stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in _PTY_SLAVE_MAJORS
-
-
-def _port_handler_class():
-    """dynamixel-sdk's PortHandler with a floor under every reply timeout, and a reply wait
-    that sleeps in select() instead of spinning: the SDK polls a non-blocking read in a busy
-    loop, which on a small machine takes a whole core from the device (or emulator) that
-    must answer. Same bytes, same timeouts otherwise."""
-    import dynamixel_sdk as sdk
-
-    class PortHandler(sdk.PortHandler):
-        min_packet_timeout_ms = 0.0
-
-        def setPacketTimeout(self, packet_length):
-            # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
-            # the module set that global to (the tests do, for their bare-SDK calls)
-            self.packet_start_time = self.getCurrentTime()
-            self.packet_timeout = max(
-                (self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0, self.min_packet_timeout_ms
-            )
-
-        def setPacketTimeoutMillis(self, msec):
-            super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
-
-        def readPort(self, length):
-            data = self.ser.read(length)
-            if not data and self.packet_timeout:
-                # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
-                # timeout check still runs often
-                try:
-                    select.select([self.ser.fileno()], [], [], 0.001)
-                except (OSError, ValueError, AttributeError):  # closed, or no fileno (Windows)
-                    pass
-            return data
-
-    return PortHandler
 
 
 class LatencyTimerWarning(UserWarning):
@@ -322,11 +288,14 @@ class ServoBus:
             if self._virtual_arg is not None
             else is_pseudo_terminal(self.port_name)
         )
-        port = _port_handler_class()(self.port_name)
+        port = port_handler_class()(self.port_name)
         floor = self.min_packet_timeout_ms
         port.min_packet_timeout_ms = float(
             floor if floor is not None else VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0
         )
+        if self.virtual:
+            port.device_name = "the virtual rig's servo bus"
+            port.remedy = "start 'haptic rig virtual' again"
         if port.getCFlagBaud(self.baudrate) <= 0:
             raise ConfigError(
                 f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
@@ -354,9 +323,23 @@ class ServoBus:
             raise
         return self.infos
 
-    def _open_error(self, exc: Exception) -> ServoError:
+    def _open_error(self, exc: Exception) -> ServoError | DeviceInUseError:
+        from . import exclusive
+
         code = getattr(exc, "errno", None)
         text = str(exc)
+        if exclusive.is_lock_refusal(exc):
+            return DeviceInUseError(
+                "the servo bus on " + exclusive.in_use_message(self.port_name),
+                port=self.port_name,
+                hint="one session per rig: wait for it to end, or stop it",
+            )
+        if code == errno.ENOTTY or "Inappropriate ioctl" in text:
+            return ServoCommunicationError(
+                f"{self.port_name} is not a serial port (no tty settings)",
+                port=self.port_name,
+                hint="set servos.port to the U2D2's port: ls /dev/ttyUSB* /dev/serial/by-id/",
+            )
         if code == errno.EACCES or "Permission denied" in text:
             return ServoCommunicationError(
                 f"permission denied opening {self.port_name}",
