@@ -413,9 +413,10 @@ def test_the_writer_refuses_a_label_its_readers_would_refuse(tmp_path):
     from haptic.dataset.synthetic import synthetic_grasp
     from haptic.errors import DatasetError
 
+    n = 16_384  # limits.MAX_TEXT_BYTES
     g = synthetic_grasp("cube", seed=1, ep_s=1.0)
-    with pytest.raises(DatasetError, match="longer than 1024 bytes"):
-        encode_grasp(replace(g, label="x" * 1025))
+    with pytest.raises(DatasetError, match=f"longer than {n} bytes"):
+        encode_grasp(replace(g, label="x" * (n + 1)))
     p = tmp_path / "cube.h5"
-    p.write_bytes(encode_grasp(replace(g, label="é" * 512)))
-    assert read_grasp(p).label == "é" * 512
+    p.write_bytes(encode_grasp(replace(g, label="é" * (n // 2))))
+    assert read_grasp(p).label == "é" * (n // 2)

@@ -260,12 +260,17 @@ def dataset_strings(ds: h5py.Dataset, where: str, *, limit: int = 0) -> list[str
     mtype = h5py.h5t.C_S1.copy()
     mtype.set_size(limit + 1)
     mtype.set_cset(tid.get_cset())
-    buf = np.zeros((n,), dtype=f"S{limit + 1}")
+    # in blocks: the bounded buffer stays a few MB whatever the row count
+    block = max(1, 2**23 // (limit + 1))
+    buf = np.zeros((min(n, block),), dtype=f"S{limit + 1}")
+    raw: list[bytes] = []
     try:
-        if n:
-            space = h5py.h5s.create_simple((n,))
-            ds.id.read(space, ds.id.get_space(), buf, mtype=mtype)
-        raw = [bytes(x) for x in buf]
+        fspace = ds.id.get_space()
+        for start in range(0, n, block):
+            count = min(block, n - start)
+            fspace.select_hyperslab((start,), (count,))
+            ds.id.read(h5py.h5s.create_simple((count,)), fspace, buf[:count], mtype=mtype)
+            raw += [bytes(x) for x in buf[:count]]
     except H5_ERRORS:
         with guard(what):
             raw = [x if isinstance(x, bytes) else str(x).encode("utf-8") for x in np.ravel(ds[()])]

@@ -22,7 +22,10 @@ MAX_ATTRS = 256
 #: bytes of one text value: a text attribute (label, uuid, source, ...), a pack's label,
 #: id, group or file name. Read within the bound (a 10 MB label is refused undecoded);
 #: a JSON attribute (rig_json, ep_json, ...) may hold MAX_ATTR_BYTES
-MAX_TEXT_BYTES = 1024
+MAX_TEXT_BYTES = 16_384
+#: what one string of a pack counts towards MAX_DECLARED_BYTES: the ids and hashes haptic
+#: writes are 36-64 bytes, and a longer string's bytes are stored in the file itself
+STRING_DECLARED_BYTES = 64
 #: bytes of a path held in an attribute (a pack's source_path)
 MAX_PATH_BYTES = 4096
 #: values of one text attribute (haptic writes scalars)
@@ -31,10 +34,10 @@ MAX_TEXT_ITEMS = 16
 MAX_GROUP_MEMBERS = 4096
 
 #: THE budget of one file: the sum over all its datasets of what they declare (shape x
-#: item size; a string counted at MAX_TEXT_BYTES), checked before any data is read. The
+#: item size; a string counted at STRING_DECLARED_BYTES), checked before any data is read. The
 #: per-dataset limits above alone let a 2.2 MB grasp file of gzipped zeros declare 17 raw
-#: datasets of 128 MB (2.5 GB to validate). 256 MiB holds a pack of ~2100 rows (the
-#: published dataset: 1800 rows, ~214 MiB) and any grasp file the rig writes (~1 MB
+#: datasets of 128 MB (2.5 GB to validate). 256 MiB holds a pack of ~2250 rows (the
+#: published dataset: 1800 rows, ~204 MiB) and any grasp file the rig writes (~1 MB
 #: declared); at the budget the reading commands peaked at 0.36-0.56 GB (docs/dataset.md,
 #: "Bad input")
 MAX_DECLARED_BYTES = 256 * 2**20

@@ -257,8 +257,8 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
 
 
 def declared_bytes(ds: h5py.Dataset) -> int:
-    """What reading ``ds`` allocates: shape x item size (a string at its read limit)."""
-    item = L.MAX_TEXT_BYTES + 1 if _dtype_name(ds.dtype) == "string" else ds.dtype.itemsize
+    """What reading ``ds`` allocates: shape x item size (a string: see limits)."""
+    item = L.STRING_DECLARED_BYTES if _dtype_name(ds.dtype) == "string" else ds.dtype.itemsize
     return math.prod(ds.shape or ()) * item
 
 
@@ -271,7 +271,7 @@ def budget_problem(datasets: list[h5py.Dataset]) -> Problem | None:
         "file.budget",
         f"the file's datasets declare {total / 2**20:.0f} MiB in all "
         f"(this haptic reads at most {L.MAX_DECLARED_BYTES / 2**20:.0f} MiB per file)",
-        "the file was forged or is not haptic's; a pack holds at most ~2100 grasps: split bigger datasets",
+        "the file was forged or is not haptic's; a pack holds at most ~2250 grasps: split bigger datasets",
     )
 
 
@@ -532,7 +532,7 @@ def packed_declared_bytes(rows: int) -> int:
     """What a packed file of ``rows`` rows declares, as :func:`budget_problem` counts it
     (so ``pack`` refuses to write what its readers would refuse)."""
     row = 4 * (math.prod(S.KINESTHETIC_SHAPE) + math.prod(S.TACTILE_SHAPE)) + len(_PACKED_BOOLS)
-    return rows * (row + len(_PACKED_STRINGS) * (L.MAX_TEXT_BYTES + 1))
+    return rows * (row + len(_PACKED_STRINGS) * L.STRING_DECLARED_BYTES)
 
 
 def strings(ds: h5py.Dataset) -> list[str]:
