@@ -219,7 +219,7 @@ def test_pack_export_and_clean_print_plain_lines(hostile, tmp_path):
 
 # --------------------------------------------------------------------------- classify commands
 def test_predict_shows_labels_and_class_names_literally(hostile, bundle):
-    good, _ = bundle
+    good, _, _ = bundle
     for target in (hostile["dir"], hostile["pack"]):
         out = _run(["predict", good, target])
         assert MARKUP[0] in out and MARKUP[1] in out

@@ -165,6 +165,7 @@ def is_grasp_file(path: str | os.PathLike) -> bool:
     """True for a file that says it is one grasp (a packed file says otherwise), or whose
     kind cannot be told: then :func:`read_one_grasp` names what is wrong with it. The
     file's attributes are checked before one is read."""
+    from .guarded import ProblemError
     from .hdf5io import _str_attr
     from .reader import attrs_problem, open_h5
 
@@ -177,7 +178,7 @@ def is_grasp_file(path: str | os.PathLike) -> bool:
             raise problem.error(str(p))
         try:
             return _str_attr(f.attrs, S.ATTR_FORMAT) == S.FORMAT_GRASP
-        except (OSError, TypeError, ValueError, KeyError):
+        except ProblemError:
             return True
 
 
@@ -193,19 +194,20 @@ def load_packed(path: str | os.PathLike) -> GraspArrays:
     stored field of every row (the arrays, ids, labels, sources, groups, flags, manifest
     and raw streams) compared with its SHA-256 in the manifest, and the rows with the
     fingerprint (:mod:`haptic.dataset.packcheck`); a pack that fails any is refused."""
+    from .guarded import H5_ERRORS, naming
     from .hdf5io import _str_attr
     from .packcheck import damaged, verify_loaded
     from .reader import open_h5, packed_file_problems, value_problems
 
     where = str(path)
-    with open_h5(path) as f:
+    with open_h5(path) as f, naming(where):
         n, problems = packed_file_problems(f)
         if problems:
             raise problems[0].error(where)
         try:
             fingerprint = _str_attr(f.attrs, S.ATTR_FINGERPRINT)
             kin, tac = f[S.PACKED_KINESTHETIC][()], f[S.PACKED_TACTILE][()]
-        except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
+        except H5_ERRORS as exc:
             raise damaged(exc).error(where) from None
         c = verify_loaded(f, where, fingerprint, kin, tac)
     for name, arr in ((S.DS_KINESTHETIC, kin), (S.DS_TACTILE, tac)):

@@ -23,6 +23,8 @@ from ..errors import DatasetError
 from ..writes import output_path
 from . import schema as S
 from .arrays import arrays_from_grasps, data_field_digests, grasp_group
+from .guarded import H5_ERRORS
+from .limits import MAX_DECLARED_BYTES
 from .packcheck import (
     header_sha256,
     hex_digests,
@@ -30,7 +32,7 @@ from .packcheck import (
     pack_row_sha256,
     raw_digest,
 )
-from .reader import decode_checked, first_line, text_problem
+from .reader import decode_checked, first_line, packed_declared_bytes, text_problem
 from .store import DatasetStore, fsync_dir
 
 #: rows per chunk: 8 tactile rows are ~0.9 MB, under HDF5's 1 MB chunk cache
@@ -61,7 +63,7 @@ def _read_one(path: Path):
                 p = text_problem(what, text)
                 if p is not None:
                     raise p.error(path)
-    except OSError as exc:
+    except H5_ERRORS as exc:
         raise DatasetError(
             f"{path}: [file.unreadable] not a readable HDF5 file ({first_line(exc)})",
             hint="run 'haptic validate' and move damaged files out before packing",
@@ -79,10 +81,17 @@ def _copy_raw(f: h5py.File, paths: list[Path], file_of: dict[str, str]) -> int:
     raw = f.create_group(S.PACKED_RAW)
     n = 0
     for uid, name in sorted(file_of.items()):
-        with h5py.File(by_name[name], "r") as g:
-            if S.GROUP_RAW in g:
-                g.copy(g[S.GROUP_RAW], raw, name=uid)
-                n += 1
+        try:
+            with h5py.File(by_name[name], "r") as g:
+                if S.GROUP_RAW in g:
+                    g.copy(g[S.GROUP_RAW], raw, name=uid)
+                    n += 1
+        except H5_ERRORS as exc:
+            raise DatasetError(
+                f"{by_name[name]}: [file.damaged] its raw streams cannot be copied "
+                f"({first_line(exc)})",
+                hint="run 'haptic validate' and move damaged files out before packing",
+            ) from None
     return n
 
 
@@ -129,6 +138,12 @@ def pack_dataset(
         raise DatasetError(
             f"dataset {src}: none of its {len(paths)} grasp file(s) is valid",
             hint="run 'haptic validate' on it",
+        )
+    if packed_declared_bytes(len(grasps)) > MAX_DECLARED_BYTES:
+        raise DatasetError(
+            f"dataset {src}: {len(grasps)} grasps are more than one packed file may hold "
+            f"({MAX_DECLARED_BYTES / 2**20:.0f} MiB declared, limits.MAX_DECLARED_BYTES)",
+            hint="train from the directory, or pack parts of it into several files",
         )
     arr = arrays_from_grasps(grasps)
     out = Path(out)
