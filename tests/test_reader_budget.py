@@ -327,7 +327,7 @@ def _stored_rows(n: int):
             old = f[path]
             shape, dtype = (n, *old.shape[1:]), old.dtype
             del f[path]
-            if h5py.check_string_dtype(dtype) is not None:
+            if h5py.check_string_dtype(dtype) is not None and dtype.kind == "O":
                 f.create_dataset(path, data=np.array(["x"] * n, dtype=object), dtype=dtype)
                 continue
             ds = f.create_dataset(

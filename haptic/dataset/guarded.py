@@ -209,10 +209,24 @@ def attr_str(obj, name: str, default: str = "", *, where: str = "the file", limi
         with guard(what):
             v = attrs[name]  # a number (validate's checks name it where it matters)
         return ",".join(str(x) for x in np.ravel(v).tolist()) if np.ndim(v) else str(v)
-    if not tid.is_variable_str() and tid.get_size() * npoints > limit:
-        raise _too_long(what, limit)
+    if not tid.is_variable_str():
+        if tid.get_size() * npoints > limit:
+            raise _too_long(what, limit)
+        # a fixed-size string is bounded by its size already; read as stored, so that an
+        # embedded NUL reaches the name checks rather than ending the text where it stands
+        with guard(what):
+            v = attrs[name]
+        raw = [x if isinstance(x, bytes) else str(x).encode("utf-8") for x in np.ravel(v)]
+        return ",".join(_decode(raw, what))
     values = _bounded_strings(aid, tid, npoints, limit, what, lambda: attrs[name])
     return ",".join(values)
+
+
+def _decode(raw: list[bytes], what: str) -> list[str]:
+    try:
+        return [x.decode("utf-8") for x in raw]
+    except UnicodeDecodeError:
+        raise ProblemError(Problem("schema.attrs", f"{what} is not valid UTF-8")) from None
 
 
 def _too_long(what: str, limit: int) -> ProblemError:
@@ -240,10 +254,7 @@ def _bounded_strings(aid, tid, npoints: int, limit: int, what: str, whole) -> li
         raw = [x if isinstance(x, bytes) else str(x).encode("utf-8") for x in np.ravel(v)]
     if any(len(x) > limit for x in raw):
         raise _too_long(what, limit)
-    try:
-        return [x.decode("utf-8") for x in raw]
-    except UnicodeDecodeError:
-        raise ProblemError(Problem("schema.attrs", f"{what} is not valid UTF-8")) from None
+    return _decode(raw, what)
 
 
 def dataset_strings(ds: h5py.Dataset, where: str, *, limit: int = 0) -> list[str]:

@@ -554,7 +554,8 @@ def packed_declared_bytes(rows: int) -> int:
     """What a packed file of ``rows`` rows declares, as :func:`budget_problem` counts it
     (so ``pack`` refuses to write what its readers would refuse)."""
     row = 4 * (math.prod(S.KINESTHETIC_SHAPE) + math.prod(S.TACTILE_SHAPE)) + len(_PACKED_BOOLS)
-    return rows * (row + len(_PACKED_STRINGS) * L.STRING_DECLARED_BYTES)
+    field_digests = 64 * len(S.PACKED_ROW_FIELDS)  # manifest/field_sha256: one hex SHA-256 each
+    return rows * (row + field_digests + len(_PACKED_STRINGS) * L.STRING_DECLARED_BYTES)
 
 
 def _packed_version_problem(f: h5py.File) -> Problem | None:
