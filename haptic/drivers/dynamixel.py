@@ -82,6 +82,11 @@ _MARKER_LENGTHS = (8, 9, 10, 11)
 #: at most this many status packets are read (and thrown away) while waiting for one reply:
 #: the wait is bounded by its timeout anyway; this bounds it against a babbling bus too
 _MAX_PACKETS_PER_WAIT = 16
+#: bytes a reply wait may still take once its timeout has passed: the SDK's rxPacket looks at
+#: its clock only while a packet is incomplete, so a line that never stops sending (a
+#: babbling device, a device at another baud rate) would keep it reading for ever. Two of the
+#: SDK's largest packets (1 KiB): a reply already waiting when the time is up is still read
+_MAX_BYTES_PAST_TIMEOUT = 2 * 1024
 
 #: Present PWM (124, int16), Load (126, int16), Velocity (128, int32), Position (132, int32)
 _SAMPLE = struct.Struct("<hhii")
@@ -120,6 +125,7 @@ def _port_handler_class():
 
     class PortHandler(sdk.PortHandler):
         min_packet_timeout_ms = 0.0
+        bytes_past_timeout = 0
 
         def setPacketTimeout(self, packet_length):
             # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
@@ -128,12 +134,20 @@ def _port_handler_class():
             self.packet_timeout = max(
                 (self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0, self.min_packet_timeout_ms
             )
+            self.bytes_past_timeout = 0
 
         def setPacketTimeoutMillis(self, msec):
             super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
+            self.bytes_past_timeout = 0
 
         def readPort(self, length):
+            # isPacketTimeout() zeroes packet_timeout when it fires: past it either way
+            late = self.getCurrentTime() - self.packet_start_time > self.packet_timeout
+            if late and self.bytes_past_timeout >= _MAX_BYTES_PAST_TIMEOUT:
+                return b""  # the SDK sees its packet incomplete and times out
             data = self.ser.read(length)
+            if late:
+                self.bytes_past_timeout += len(data)
             if not data and self.packet_timeout:
                 # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
                 # timeout check still runs often
