@@ -91,6 +91,11 @@ BLIND: dict[str, Callable[[bytes, random.Random], bytes]] = {
 }
 
 
+#: mutations of the packet order: an earlier packet sent again later (a replayed buffer),
+#: two packets swapped
+REORDER = ("replay_packet", "swap_packets")
+
+
 def mutate_stream(packets: list[bytes], plan: list[tuple[int, str, int]]) -> bytes:
     """The packets joined, with ``(packet index, mutator name, seed)`` applied to each named
     packet (an index past the end is the stream's tail: garbage appended)."""
@@ -99,8 +104,13 @@ def mutate_stream(packets: list[bytes], plan: list[tuple[int, str, int]]) -> byt
         rng = random.Random(seed)
         if index >= len(out):
             out.append(garbage(rng))
-            continue
-        out[index] = BLIND[name](out[index], rng)
+        elif name == "replay_packet":
+            out.insert(rng.randint(index + 1, len(out)), out[index])
+        elif name == "swap_packets":
+            j = rng.randrange(len(out))
+            out[index], out[j] = out[j], out[index]
+        else:
+            out[index] = BLIND[name](out[index], rng)
     return b"".join(out)
 
 

@@ -10,15 +10,21 @@ Every generator is seeded (hypothesis derandomized, or a fixed seed): a failure 
 from __future__ import annotations
 
 import random
+import time
+from unittest import mock
 
 import pytest
+import serial
 from _scripted_dxl import MUTATIONS, DeviceClock, Hang, ScriptedSerial, ScriptedServos, scripted_bus
-from hypothesis import HealthCheck, given, settings
+from _stream_mutators import BLIND, REORDER, chunked, mutate_stream
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from haptic.drivers import adc_protocol as proto
 from haptic.drivers import dxl_registers as reg
 from haptic.drivers.dynamixel import ServoBus, ServoInfo
-from haptic.errors import ServoCommunicationError, ServoError
+from haptic.drivers.potentiometer import PotentiometerBoard
+from haptic.errors import AdcError, ServoCommunicationError, ServoError
 
 FUZZ = settings(
     max_examples=60,
@@ -249,3 +255,198 @@ def test_servo_random_streams_are_a_communication_error(babble):
                 assert "fuzz://servo" in str(exc)
             else:
                 raise AssertionError(f"seed {seed}: random bytes were taken for two XL430s")
+
+
+# -- ADC board -------------------------------------------------------------------------------
+
+_blind_plan = st.lists(
+    st.tuples(
+        st.integers(0, 45), st.sampled_from(sorted(BLIND) + list(REORDER)), st.integers(0, 2**32)
+    ),
+    max_size=8,
+)
+
+
+def _adc_packets(seq0: int, t0_us: int, counts: list[tuple[int, int]], acks: int) -> list[bytes]:
+    """A board's stream: DATA frames every 5 ms from ``seq0``/``t0_us`` (both wrap as on the
+    board), with ACKs between them."""
+    out = []
+    for k, c in enumerate(counts):
+        out.append(proto.encode_frame(seq0 + k, t0_us + 5000 * k, c))
+        if k < acks:
+            out.append(proto.encode_ack(proto.CMD_START))
+    return out
+
+
+def _adc_crc_valid(stream: bytes) -> set[tuple[int, bytes]]:
+    """Every (type, payload) that some SYNC in ``stream`` starts with a right CRC: the most
+    any decoder may accept (written from the protocol note, not from the decoder)."""
+    out = set()
+    i = stream.find(proto.SYNC)
+    while i >= 0:
+        if i + 4 <= len(stream):
+            n = stream[i + 3]
+            end = i + 4 + n + 2
+            body = stream[i + 2 : end - 2]
+            if end <= len(stream) and n <= proto.MAX_PAYLOAD:
+                if proto.crc16(body) == int.from_bytes(stream[end - 2 : end], "little"):
+                    out.add((body[0], bytes(body[2:])))
+        i = stream.find(proto.SYNC, i + 1)
+    return out
+
+
+def _frame_key(f: proto.AdcFrame) -> tuple[int, bytes]:
+    return (proto.MSG_DATA, proto.encode_frame(f.seq, f.t_device_us, f.counts)[4:-2])
+
+
+_adc_counts = st.lists(
+    st.tuples(st.integers(0, 4095), st.integers(0, 4095)), min_size=1, max_size=30
+)
+
+
+@FUZZ
+@given(
+    seq0=st.one_of(st.integers(0, 0xFFFF), st.just(0xFFF0)),
+    t0=st.one_of(st.integers(0, 2**32 - 1), st.just(2**32 - 20_000)),
+    counts=_adc_counts,
+    acks=st.integers(0, 5),
+    plan=_blind_plan,
+    split_seed=st.integers(0, 2**16),
+)
+def test_adc_decoder_takes_only_crc_valid_packets(seq0, t0, counts, acks, plan, split_seed):
+    packets = _adc_packets(seq0, t0, counts, acks)
+    stream = mutate_stream(packets, plan)
+    whole = proto.FrameDecoder()
+    frames_whole = whole.feed(stream)
+    dec = proto.FrameDecoder()
+    frames = []
+    for chunk in chunked(stream, random.Random(split_seed)):
+        frames += dec.feed(chunk)
+        # bounded: at most one packet in progress is held, whatever the stream
+        assert len(dec._buf) < proto.HEADER_SIZE + proto.MAX_PAYLOAD + proto.CRC_SIZE
+    assert frames == frames_whole  # the split into reads changes nothing
+    allowed = _adc_crc_valid(stream)
+    assert {_frame_key(f) for f in frames} <= allowed
+    assert {(m.type, m.payload) for m in dec.messages} <= allowed
+    # an intact frame survives whatever was done around it
+    for p in packets:
+        if p[2] == proto.MSG_DATA and p in stream:
+            assert (proto.MSG_DATA, p[4:-2]) in {_frame_key(f) for f in frames}
+
+
+def test_adc_decoder_random_bytes_and_no_sync_stay_bounded():
+    rng = random.Random(18)
+    dec = proto.FrameDecoder()
+    for _ in range(2000):
+        dec.feed(rng.randbytes(rng.randint(1, 512)))
+        assert len(dec._buf) < proto.HEADER_SIZE + proto.MAX_PAYLOAD + proto.CRC_SIZE
+    assert dec.garbage_bytes > 0
+    # a line that never sends the sync byte pair: nothing kept, nothing grows
+    dec = proto.FrameDecoder()
+    for _ in range(1000):
+        assert dec.feed(b"\xa5\x00" * 256) == []
+        assert len(dec._buf) <= 1
+    # a false sync that announces the longest payload holds at most that many bytes
+    dec = proto.FrameDecoder()
+    false = proto.SYNC + bytes((proto.MSG_INFO, proto.MAX_PAYLOAD))
+    for _ in range(1000):
+        dec.feed(false + rng.randbytes(40))
+        assert len(dec._buf) < proto.HEADER_SIZE + proto.MAX_PAYLOAD + proto.CRC_SIZE
+
+
+class _ScriptedAdcSerial:
+    """The pyserial surface PotentiometerBoard uses; answers its commands with the codec's
+    encoders and, after START, hands out ``stream`` in chunks of ``split`` sizes."""
+
+    def __init__(self, stream: bytes, rng: random.Random, channels: int = 2) -> None:
+        self.stream, self.rng = stream, rng
+        self.channels = channels
+        self.timeout = 0
+        self.out = bytearray()
+        self.commands = proto.FrameDecoder(any_type=True)
+        self.streaming = False
+
+    def write(self, data):
+        self.commands.feed(bytes(data))
+        while self.commands.messages:
+            m = self.commands.messages.popleft()
+            if m.type == proto.CMD_IDENTIFY:
+                self.out += proto.encode_info("1.0.0", self.channels, 12, 200.0, False)
+            else:
+                self.out += proto.encode_ack(m.type)
+            if m.type == proto.CMD_START and not self.streaming:
+                self.streaming = True
+                self.out += self.stream
+        return len(data)
+
+    def read(self, n):
+        if not self.out:
+            if self.timeout:
+                time.sleep(min(self.timeout, 0.002))  # a real port waits in select()
+            return b""
+        k = min(n, self.rng.randint(1, 200))
+        data, self.out = bytes(self.out[:k]), self.out[k:]
+        return data
+
+    def reset_input_buffer(self):
+        self.out.clear()
+
+    def close(self):
+        pass
+
+
+def _adc_board(ser) -> PotentiometerBoard:
+    with mock.patch.object(serial, "serial_for_url", lambda *a, **k: ser):
+        adc = PotentiometerBoard("fuzz://adc", timeout_s=0.2)
+        adc.open()
+    return adc
+
+
+@FUZZ
+@given(
+    seq0=st.one_of(st.integers(0, 0xFFFF), st.just(0xFFF0)),
+    t0=st.one_of(st.integers(0, 2**32 - 1), st.just(2**32 - 20_000)),
+    counts=_adc_counts,
+    plan=_blind_plan,
+    seed=st.integers(0, 2**16),
+)
+# found by this test: a replayed frame was taken as a new sample, 65536 frames and 71.6 min
+# later (both counters unwrapped one more time), and so was every frame after it
+@example(
+    seq0=65520,
+    t0=4_294_947_296,
+    counts=[(1, 2211), (1965, 256)],
+    plan=[(0, "replay_packet", 0)],
+    seed=5598,
+)
+def test_adc_driver_samples_carry_only_what_the_board_sent(seq0, t0, counts, plan, seed):
+    """Every sample is a frame the board sent, with its counter and clock unwrapped right
+    (the k-th frame sent: seq0 + k, t0 + 5000 k), in order; then the documented timeout."""
+    packets = _adc_packets(seq0, t0, counts, 0)
+    stream = mutate_stream(packets, plan)
+    allowed = _adc_crc_valid(stream)
+    ser = _ScriptedAdcSerial(stream, random.Random(seed))
+    adc = _adc_board(ser)
+    adc.start()
+    samples = []
+    for _ in range(10_000):  # the hang detector: the stream is a few kB
+        got = adc.read_available()
+        samples += got
+        if not ser.out and not got:
+            break
+    else:
+        raise AssertionError("read_available() never drained the stream")
+    with pytest.raises(AdcError, match="fuzz://adc stopped streaming"):
+        adc.read(1, timeout_s=0.05)
+    sent = {(p[4:-2]): k for k, p in enumerate(packets)}
+    last = None
+    for s in samples:
+        key = proto.encode_frame(s.seq, s.t_device_us, s.counts)[4:-2]
+        assert (proto.MSG_DATA, key) in allowed, s
+        k = sent.get(key)
+        if k is None:
+            continue  # a CRC-valid packet the mutation made: not the board's, never its clock
+        assert (s.seq, s.t_device_us) == (seq0 + k, t0 + 5000 * k), (k, s, plan)
+        assert last is None or k > last, (k, last, plan)
+        last = k
+    adc.close()

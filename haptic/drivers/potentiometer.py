@@ -72,6 +72,9 @@ class AdcStats:
     resyncs: int = 0
     garbage_bytes: int = 0
     messages_dropped: int = 0  #: replies dropped from the full queue (a board flooding ACKs)
+    #: frames ignored because the board clock had not advanced since the last one taken (a
+    #: repeated or replayed packet: its CRC holds, but it is not a new sample)
+    out_of_order: int = 0
 
 
 class PotentiometerBoard:
@@ -309,6 +312,9 @@ class PotentiometerBoard:
         for f in frames:
             if len(f.counts) < N_JOINTS:
                 continue
+            if self._stale(f):
+                self.stats.out_of_order += 1
+                continue
             seq = self._unwrap_seq(f.seq)
             if seq is None:
                 continue
@@ -317,6 +323,15 @@ class PotentiometerBoard:
             out.append(PotSample(t_s, self._unwrap_t(f.t_device_us), seq, counts, angle))
         self.stats.frames += len(out)
         return out
+
+    def _stale(self, f: proto.AdcFrame) -> bool:
+        """The board clock did not move forward since the last frame taken. It only goes
+        forward (wrapping after 71.6 min, which the modular difference allows), so this is a
+        frame already seen or an older one; taken, it would add a wrap to both counters."""
+        if self._last_t is None:
+            return False
+        dt_us = (f.t_device_us - self._last_t) % proto.CLOCK_MODULO
+        return dt_us == 0 or dt_us >= proto.CLOCK_MODULO // 2
 
     def _unwrap_seq(self, seq: int) -> int | None:
         """The unwrapped counter; None for a repeated frame. Gaps count as dropped."""
