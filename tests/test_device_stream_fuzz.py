@@ -10,9 +10,13 @@ Every generator is seeded (hypothesis derandomized, or a fixed seed): a failure 
 from __future__ import annotations
 
 import random
+import socket
+import threading
 import time
+import zlib
 from unittest import mock
 
+import numpy as np
 import pytest
 import serial
 from _scripted_dxl import MUTATIONS, DeviceClock, Hang, ScriptedSerial, ScriptedServos, scripted_bus
@@ -22,9 +26,10 @@ from hypothesis import strategies as st
 
 from haptic.drivers import adc_protocol as proto
 from haptic.drivers import dxl_registers as reg
+from haptic.drivers import tekscan_bridge as tb
 from haptic.drivers.dynamixel import ServoBus, ServoInfo
 from haptic.drivers.potentiometer import PotentiometerBoard
-from haptic.errors import AdcError, ServoCommunicationError, ServoError
+from haptic.errors import AdcError, ServoCommunicationError, ServoError, TekscanError
 
 FUZZ = settings(
     max_examples=60,
@@ -315,7 +320,8 @@ _adc_counts = st.lists(
 )
 def test_adc_decoder_takes_only_crc_valid_packets(seq0, t0, counts, acks, plan, split_seed):
     packets = _adc_packets(seq0, t0, counts, acks)
-    stream = mutate_stream(packets, plan)
+    # a live stream goes on: the zeros resolve any false sync still waiting for its bytes
+    stream = mutate_stream(packets, plan) + bytes(proto.MAX_PAYLOAD + 8)
     whole = proto.FrameDecoder()
     frames_whole = whole.feed(stream)
     dec = proto.FrameDecoder()
@@ -450,3 +456,227 @@ def test_adc_driver_samples_carry_only_what_the_board_sent(seq0, t0, counts, pla
         assert last is None or k > last, (k, last, plan)
         last = k
     adc.close()
+
+
+# -- Tekscan bridge --------------------------------------------------------------------------
+
+TK_ROWS, TK_COLS = 4, 6
+
+
+def _tk_frames(seq0: int, images: list[bytes]) -> list[bytes]:
+    return [
+        tb.encode_frame(
+            seq0 + k, 1_000_000 + 10_000 * k, np.frombuffer(img, np.uint8).reshape(TK_ROWS, TK_COLS)
+        )
+        for k, img in enumerate(images)
+    ]
+
+
+def _tk_reshaped(frame: bytes, rng: random.Random) -> bytes:
+    """The same cells re-encoded (right CRC) with another shape of the same size: a FRAME
+    that is well-formed, of the right length, and not this sensor's."""
+    _, _, _, _, seq, t_us = tb.HEADER.unpack_from(frame)
+    cells = np.frombuffer(frame[tb.HEADER_SIZE + 4 : -4], np.uint8)
+    rows = rng.choice([r for r in (1, 2, 3, 8, 12, 24) if r != TK_ROWS])
+    return tb.encode_frame(seq, t_us, cells.reshape(rows, -1))
+
+
+def _tk_crc_valid(stream: bytes) -> set[tuple[int, int, int, bytes]]:
+    """Every (type, seq, t_us, payload) some magic in ``stream`` starts with a right CRC."""
+    out = set()
+    i = stream.find(tb.MAGIC)
+    while i >= 0:
+        if i + tb.HEADER_SIZE <= len(stream):
+            _, _, mtype, n, seq, t_us = tb.HEADER.unpack_from(stream, i)
+            end = i + tb.HEADER_SIZE + n
+            if end + 4 <= len(stream) and zlib.crc32(stream[i:end]) == int.from_bytes(
+                stream[end : end + 4], "little"
+            ):
+                out.add((mtype, seq, t_us, stream[i + tb.HEADER_SIZE : end]))
+        i = stream.find(tb.MAGIC, i + 1)
+    return out
+
+
+_tk_images = st.lists(
+    st.binary(min_size=TK_ROWS * TK_COLS, max_size=TK_ROWS * TK_COLS), min_size=1, max_size=12
+)
+_tk_plan = st.lists(
+    st.tuples(
+        st.integers(0, 14),
+        st.sampled_from(sorted(BLIND) + list(REORDER) + ["reshape"]),
+        st.integers(0, 2**32),
+    ),
+    max_size=6,
+)
+
+
+def _tk_mutate(packets: list[bytes], plan) -> bytes:
+    packets = list(packets)
+    blind = []
+    for index, name, seed in plan:
+        if name == "reshape":
+            if index < len(packets):
+                packets[index] = _tk_reshaped(packets[index], random.Random(seed))
+        else:
+            blind.append((index, name, seed))
+    return mutate_stream(packets, blind)
+
+
+HELLO = tb.BridgeHello(TK_ROWS, TK_COLS, 100.0, "6077", "fuzz")
+
+
+@FUZZ
+@given(
+    seq0=st.integers(0, 2**32 - 1),
+    images=_tk_images,
+    plan=_tk_plan,
+    split_seed=st.integers(0, 2**16),
+)
+def test_tekscan_decoder_takes_only_crc_valid_messages(seq0, images, plan, split_seed):
+    packets = [tb.encode_hello(HELLO)] + _tk_frames(seq0, images)
+    # a live stream goes on: the zeros resolve any false header still waiting for its bytes
+    stream = _tk_mutate(packets, plan) + bytes(tb.MAX_PAYLOAD[tb.MSG_ERROR] + 64)
+    payload = tb.FRAME_HEAD.size + TK_ROWS * TK_COLS  # as the client sets it from the HELLO
+    whole = tb.BridgeDecoder()
+    whole.frame_payload = payload
+    whole = whole.feed(stream)
+    dec = tb.BridgeDecoder()
+    dec.frame_payload = payload
+    got = []
+    for chunk in chunked(stream, random.Random(split_seed)):
+        got += dec.feed(chunk)
+        assert len(dec._buf) < tb.HEADER_SIZE + tb.MAX_PAYLOAD[tb.MSG_FRAME] + tb.CRC_SIZE
+    assert got == whole
+    allowed = _tk_crc_valid(stream)
+    assert {(m.type, m.seq, m.t_us, m.payload) for m in got} <= allowed
+    for p in packets:
+        if p in stream:
+            assert any(
+                tb.encode_message(m.type, m.payload, seq=m.seq, t_us=m.t_us) == p for m in got
+            )
+
+
+class _ScriptedBridge:
+    """A one-connection bridge on 127.0.0.1: ``hello`` on connect, ``stream`` after START, then
+    a FRAME no mutation touched (the end marker) and silence."""
+
+    def __init__(self, hello: bytes, stream: bytes, end: bytes, seed: int) -> None:
+        self.hello, self.stream, self.end = hello, stream, end
+        self.rng = random.Random(seed)
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        self.listener.settimeout(10)
+        try:
+            conn, _ = self.listener.accept()
+        except OSError:
+            return
+        with conn:
+            conn.settimeout(10)
+            try:
+                conn.sendall(self.hello)
+                got = b""
+                while tb.encode_start() not in got:
+                    more = conn.recv(4096)
+                    if not more:
+                        return
+                    got += more
+                data = self.stream + self.end + bytes(tb.MAX_PAYLOAD[tb.MSG_ERROR] + 64)
+                for c in chunked(data, self.rng, 700):
+                    conn.sendall(c)
+                self.done.wait(10)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        self.done.set()
+        self.listener.close()
+        self.thread.join(10)
+
+
+@settings(FUZZ, max_examples=40)
+@given(
+    seq0=st.integers(0, 2**32 - 1),
+    images=_tk_images,
+    plan=_tk_plan,
+    hello_plan=st.lists(
+        st.tuples(st.just(0), st.sampled_from(sorted(BLIND)), st.integers(0, 2**32)), max_size=1
+    ),
+    seed=st.integers(0, 2**16),
+)
+def test_tekscan_client_delivers_only_frames_the_bridge_sent(seq0, images, plan, hello_plan, seed):
+    """Each LiveFrame is a FRAME the bridge sent, whole, of the HELLO's shape, in order; a
+    broken HELLO or a lost stream is the documented TekscanError naming host:port."""
+    frames = _tk_frames(seq0, images)
+    hello = mutate_stream([tb.encode_hello(HELLO)], hello_plan)
+    end_seq = (seq0 + len(images) + 100) % tb.SEQ_MODULO
+    end = tb.encode_frame(end_seq, 9_000_000_000, np.zeros((TK_ROWS, TK_COLS), np.uint8))
+    bridge = _ScriptedBridge(hello, _tk_mutate(frames, plan), end, seed)
+    client = tb.TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=0.3, reconnect=False)
+    got = []
+    try:
+        client.open()
+        for _ in range(200):  # the hang detector: each read waits at most timeout_s
+            got += client.read(1)
+            if got[-1].index == end_seq:
+                break
+        else:
+            raise AssertionError("the end marker never came")
+    except TekscanError as exc:
+        assert f"127.0.0.1:{bridge.port}" in str(exc) and "\n" not in str(exc)
+    finally:
+        client.close()
+        bridge.close()
+    sent = {tb.HEADER.unpack_from(p)[4]: p for p in frames}
+    last = None
+    for f in got:
+        assert f.raw.shape == (TK_ROWS, TK_COLS), f.raw.shape
+        if f.index == end_seq:
+            continue
+        p = sent.get(f.index)
+        assert p is not None and tb.encode_frame(f.index, round(f.t_s * 1e6), f.raw) == p, f
+        assert last is None or (f.index - last) % tb.SEQ_MODULO < tb.SEQ_MODULO // 2
+        last = f.index
+
+
+def test_tekscan_false_headers_before_the_hello_cost_no_huge_checksums():
+    """Before its HELLO the client takes no FRAME length: 1 MiB of headers announcing the
+    largest FRAME costs checksums over a few times the bytes received, not 1 MiB each
+    (counted in bytes checksummed, not timed), and the HELLO behind them is found."""
+    false_frame = tb.HEADER.pack(tb.MAGIC, 1, tb.MSG_FRAME, tb.MAX_PAYLOAD[tb.MSG_FRAME], 0, 0)
+    junk = false_frame * ((1 << 20) // len(false_frame))
+    end = tb.encode_frame(7, 1, np.zeros((TK_ROWS, TK_COLS), np.uint8))
+    bridge = _ScriptedBridge(junk + tb.encode_hello(HELLO), b"", end, 18)
+    checksummed = [0]
+    crc32 = zlib.crc32
+
+    def counting(data, *a):
+        checksummed[0] += len(data)
+        return crc32(data, *a)
+
+    client = tb.TekscanBridgeClient("127.0.0.1", bridge.port, timeout_s=30.0, reconnect=False)
+    try:
+        with mock.patch.object(tb.zlib, "crc32", counting):
+            assert client.open() == HELLO
+            assert [f.index for f in client.read(1)] == [7]
+    finally:
+        client.close()
+        bridge.close()
+    assert checksummed[0] < 4 * len(junk), checksummed[0]
+
+
+def test_tekscan_decoder_memory_is_bounded_on_any_stream():
+    false_frame = tb.HEADER.pack(tb.MAGIC, 1, tb.MSG_FRAME, 0xFFFFFFFF, 0, 0)
+    rng = random.Random(18)
+    for stream in (false_frame * 4000, b"TK" * 40_000, rng.randbytes(80_000), b"T\x00" * 40_000):
+        dec = tb.BridgeDecoder()
+        dec.frame_payload = tb.FRAME_HEAD.size + TK_ROWS * TK_COLS
+        for i in range(0, len(stream), 4096):
+            assert dec.feed(stream[i : i + 4096]) == []
+            # a declared 4 GiB message is a false magic: nothing waits for it
+            assert len(dec._buf) <= tb.HEADER_SIZE + tb.MAX_PAYLOAD[tb.MSG_ERROR] + tb.CRC_SIZE
+        assert dec.garbage_bytes > 0

@@ -407,6 +407,9 @@ class TekscanBridgeClient:
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             decoder = BridgeDecoder()
+            # the bridge sends its HELLO first: a FRAME header before it is a false magic, and
+            # taking its length (up to 1 MiB) would cost a 1 MiB checksum for every one of them
+            decoder.frame_payload = 0
             hello = self._await_hello(sock, decoder)
             if self.hello is not None and (hello.rows, hello.cols) != (
                 self.hello.rows,
@@ -541,6 +544,12 @@ class TekscanBridgeClient:
                 try:
                     raw = parse_frame(m.payload)
                 except (ValueError, struct.error):
+                    self.stats.corrupt += 1
+                    continue
+                hello = self.hello
+                if hello is not None and raw.shape != (hello.rows, hello.cols):
+                    # the right size in another shape (say 8 x 3 for 4 x 6): CRC and length
+                    # hold, but these are not this sensor's cells
                     self.stats.corrupt += 1
                     continue
                 if self._last_seq is not None:
