@@ -82,10 +82,12 @@ _op = st.one_of(
     st.tuples(st.just("write"), st.sampled_from(IDS), st.integers(0, 1)),
     st.tuples(st.just("sample")),
 )
+#: reply numbers: open() takes 10 replies, each later call 1 or 2, a retry 1 to 4 more
 _plan = st.dictionaries(
-    st.integers(0, 60),
+    st.integers(0, 32),
     st.tuples(st.sampled_from(sorted(MUTATIONS)), st.integers(0, 2**32)),
-    max_size=10,
+    min_size=1,
+    max_size=12,
 )
 
 
@@ -182,8 +184,12 @@ def run_servo_session(raw, plan, ops) -> list[str]:
                     assert servos.valid_value(sid, reg.LED) == value
             else:
                 got, forged = call(bus.read_sample)
-                if not isinstance(got, ServoError) and not forged:
-                    assert _sample_got(got) == _sample_expected(servos), (got, servos.applied)
+                if not isinstance(got, ServoError):
+                    # even a forged sample is one an XL430 could report
+                    for pwm, load, _, _ in _sample_got(got):
+                        assert abs(pwm) <= reg.PWM_FULL_SCALE and abs(load) <= reg.LOAD_FULL_SCALE
+                    if not forged:
+                        assert _sample_got(got) == _sample_expected(servos), (got, servos.applied)
             outcomes.append(
                 "error" if isinstance(got, ServoError) else "forged" if forged else "ok"
             )
@@ -194,7 +200,16 @@ def run_servo_session(raw, plan, ops) -> list[str]:
 
 @FUZZ
 @given(
-    raw=st.lists(_raw_strategy(), min_size=2, max_size=2), plan=_plan, ops=st.lists(_op, max_size=6)
+    raw=st.lists(_raw_strategy(), min_size=2, max_size=2),
+    plan=_plan,
+    ops=st.lists(_op, min_size=1, max_size=6),
+)
+# found by this test: a CRC-valid sample with a Present Load of -26424 (beyond +-1000) was
+# returned as a load of -26.4 times full scale
+@example(
+    raw=[dict(position=1000, velocity=5, pwm=100, load=200, voltage=110, temperature=30)] * 2,
+    plan={12: ("forge_param", 3)},
+    ops=[("sample",)],
 )
 def test_servo_status_packets_mutated(raw, plan, ops):
     run_servo_session(raw, plan, ops)
@@ -205,7 +220,7 @@ def test_servo_status_packets_seeded_random_loop():
     rng = random.Random(18)
     names = sorted(MUTATIONS)
     counts = {"ok": 0, "error": 0, "forged": 0}
-    for _ in range(25):
+    for _ in range(40):
         raw = [
             {
                 "position": rng.randint(-(2**31), 2**31 - 1),

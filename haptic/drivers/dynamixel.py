@@ -91,6 +91,7 @@ _MAX_BYTES_PAST_TIMEOUT = 2 * 1024
 #: Present PWM (124, int16), Load (126, int16), Velocity (128, int32), Position (132, int32)
 _SAMPLE = struct.Struct("<hhii")
 assert _SAMPLE.size == reg.SAMPLE_LENGTH and reg.PRESENT_POSITION.address - reg.SAMPLE_START == 8
+_PWM_LOAD = struct.Struct("<hh")
 _PWM, _LOAD = 1 / reg.PWM_FULL_SCALE, 1 / reg.LOAD_FULL_SCALE
 _DPS, _DEG = reg.RPM_PER_VELOCITY_UNIT * 6.0, reg.DEG_PER_PULSE
 #: where Linux shows each USB-serial adapter's FTDI latency timer
@@ -899,6 +900,10 @@ class ServoBus:
                     if result == COMM_SUCCESS:
                         culprit = right
                         result, _, d1 = self._receive(right, n)
+                    if result == COMM_SUCCESS:
+                        culprit = self._implausible(d0, d1)
+                        if culprit is not None:
+                            result = COMM_RX_CORRUPT
                 if result == COMM_SUCCESS:
                     t1 = time.monotonic()
                     break
@@ -927,6 +932,16 @@ class ServoBus:
             load_frac=np.array((l0 * _LOAD, l1 * _LOAD)),
             velocity_dps=np.array((v0 * _DPS, v1 * _DPS)),
         )
+
+    def _implausible(self, d0, d1) -> int | None:
+        """The servo whose sample no XL430 reports (Present PWM beyond +-885, Load beyond
+        +-1000), or None: a packet whose CRC-16 holds by chance is noise all the same."""
+        for servo_id, d in zip(self.ids, (d0, d1), strict=True):
+            pwm, load = _PWM_LOAD.unpack_from(bytes(d))
+            if abs(pwm) > reg.PWM_FULL_SCALE or abs(load) > reg.LOAD_FULL_SCALE:
+                log.info("%s: servo %d sent an impossible sample", self.port_name, servo_id)
+                return servo_id
+        return None
 
     def check_hardware_errors(self) -> None:
         """Poll Hardware Error Status; on any bit: torque off, REBOOT, restore, raise.
