@@ -9,6 +9,7 @@ Every generator is seeded (hypothesis derandomized, or a fixed seed): a failure 
 
 from __future__ import annotations
 
+import os
 import random
 import socket
 import threading
@@ -31,8 +32,10 @@ from haptic.drivers.dynamixel import ServoBus, ServoInfo
 from haptic.drivers.potentiometer import PotentiometerBoard
 from haptic.errors import AdcError, ServoCommunicationError, ServoError, TekscanError
 
+#: examples per hypothesis test; a longer run: HAPTIC_DEVICE_FUZZ_EXAMPLES=500 pytest ...
+EXAMPLES = int(os.environ.get("HAPTIC_DEVICE_FUZZ_EXAMPLES", "60"))
 FUZZ = settings(
-    max_examples=60,
+    max_examples=EXAMPLES,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -379,8 +382,11 @@ class _ScriptedAdcSerial:
     """The pyserial surface PotentiometerBoard uses; answers its commands with the codec's
     encoders and, after START, hands out ``stream`` in chunks of ``split`` sizes."""
 
-    def __init__(self, stream: bytes, rng: random.Random, channels: int = 2) -> None:
+    def __init__(self, stream: bytes, rng: random.Random, channels: int = 2, reply_plan=()) -> None:
         self.stream, self.rng = stream, rng
+        #: (reply number, mutator, seed): the board's k-th reply (INFO or ACK) mutated
+        self.reply_plan = {k: (name, seed) for k, name, seed in reply_plan}
+        self.replies = 0
         self.channels = channels
         self.timeout = 0
         self.out = bytearray()
@@ -392,9 +398,12 @@ class _ScriptedAdcSerial:
         while self.commands.messages:
             m = self.commands.messages.popleft()
             if m.type == proto.CMD_IDENTIFY:
-                self.out += proto.encode_info("1.0.0", self.channels, 12, 200.0, False)
+                reply = proto.encode_info("1.0.0", self.channels, 12, 200.0, False)
             else:
-                self.out += proto.encode_ack(m.type)
+                reply = proto.encode_ack(m.type)
+            name, seed = self.reply_plan.get(self.replies, (None, 0))
+            self.replies += 1
+            self.out += BLIND[name](reply, random.Random(seed)) if name else reply
             if m.type == proto.CMD_START and not self.streaming:
                 self.streaming = True
                 self.out += self.stream
@@ -613,7 +622,7 @@ class _ScriptedBridge:
         self.thread.join(10)
 
 
-@settings(FUZZ, max_examples=40)
+@settings(FUZZ, max_examples=max(1, EXAMPLES * 2 // 3))
 @given(
     seq0=st.integers(0, 2**32 - 1),
     images=_tk_images,
@@ -695,3 +704,31 @@ def test_tekscan_decoder_memory_is_bounded_on_any_stream():
             # a declared 4 GiB message is a false magic: nothing waits for it
             assert len(dec._buf) <= tb.HEADER_SIZE + tb.MAX_PAYLOAD[tb.MSG_ERROR] + tb.CRC_SIZE
         assert dec.garbage_bytes > 0
+
+
+@settings(FUZZ, max_examples=max(1, EXAMPLES // 3))
+@given(
+    reply_plan=st.lists(
+        st.tuples(st.integers(0, 5), st.sampled_from(sorted(BLIND)), st.integers(0, 2**32)),
+        min_size=1,
+        max_size=4,
+    )
+)
+def test_adc_driver_mutated_replies_give_the_right_info_or_its_error(reply_plan):
+    """INFO and ACKs mutated (a resend may still get a good one): open() and start() give
+    the board's own INFO, or an AdcError naming the port, within the timeout."""
+    ser = _ScriptedAdcSerial(b"", random.Random(0), reply_plan=reply_plan)
+    try:
+        with mock.patch.object(serial, "serial_for_url", lambda *a, **k: ser):
+            adc = PotentiometerBoard("fuzz://adc", timeout_s=0.2)
+            info = adc.open()
+        assert (info.firmware_version, info.channels, info.resolution_bits, info.rate_hz) == (
+            "1.0.0",
+            2,
+            12,
+            200.0,
+        )
+        adc.start()
+        adc.close()
+    except AdcError as exc:
+        assert "fuzz://adc" in str(exc) and "\n" not in str(exc), str(exc)
