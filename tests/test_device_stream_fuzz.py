@@ -387,6 +387,7 @@ class _ScriptedAdcSerial:
         #: (reply number, mutator, seed): the board's k-th reply (INFO or ACK) mutated
         self.reply_plan = {k: (name, seed) for k, name, seed in reply_plan}
         self.replies = 0
+        self.bits = 12
         self.channels = channels
         self.timeout = 0
         self.out = bytearray()
@@ -398,7 +399,7 @@ class _ScriptedAdcSerial:
         while self.commands.messages:
             m = self.commands.messages.popleft()
             if m.type == proto.CMD_IDENTIFY:
-                reply = proto.encode_info("1.0.0", self.channels, 12, 200.0, False)
+                reply = proto.encode_info("1.0.0", self.channels, self.bits, 200.0, False)
             else:
                 reply = proto.encode_ack(m.type)
             name, seed = self.reply_plan.get(self.replies, (None, 0))
@@ -437,7 +438,10 @@ def _adc_board(ser) -> PotentiometerBoard:
     seq0=st.one_of(st.integers(0, 0xFFFF), st.just(0xFFF0)),
     t0=st.one_of(st.integers(0, 2**32 - 1), st.just(2**32 - 20_000)),
     counts=_adc_counts,
-    plan=_blind_plan,
+    plan=_blind_plan
+    | st.lists(
+        st.tuples(st.integers(0, 29), st.just("forge_count"), st.integers(0, 2**32)), max_size=3
+    ),
     seed=st.integers(0, 2**16),
 )
 # found by this test: a replayed frame was taken as a new sample, 65536 frames and 71.6 min
@@ -449,11 +453,21 @@ def _adc_board(ser) -> PotentiometerBoard:
     plan=[(0, "replay_packet", 0)],
     seed=5598,
 )
+# found by this test: a CRC-valid frame with a count of 4096 from a 12-bit board was taken
+@example(seq0=0, t0=0, counts=[(1, 2)], plan=[(0, "forge_count", 0)], seed=0)
 def test_adc_driver_samples_carry_only_what_the_board_sent(seq0, t0, counts, plan, seed):
     """Every sample is a frame the board sent, with its counter and clock unwrapped right
     (the k-th frame sent: seq0 + k, t0 + 5000 k), in order; then the documented timeout."""
     packets = _adc_packets(seq0, t0, counts, 0)
-    stream = mutate_stream(packets, plan)
+    blind = [p for p in plan if p[1] != "forge_count"]
+    for index, _, value in (p for p in plan if p[1] == "forge_count"):
+        if index < len(packets):
+            # a right CRC around a count no 12-bit ADC reads (4096..65535)
+            k, f = index, proto.FrameDecoder().feed(packets[index])[0]
+            c = list(f.counts)
+            c[value % 2] = 4096 + value % (65536 - 4096)
+            packets[k] = proto.encode_frame(f.seq, f.t_device_us, c)
+    stream = mutate_stream(packets, blind)
     allowed = _adc_crc_valid(stream)
     ser = _ScriptedAdcSerial(stream, random.Random(seed))
     adc = _adc_board(ser)
@@ -471,6 +485,7 @@ def test_adc_driver_samples_carry_only_what_the_board_sent(seq0, t0, counts, pla
     sent = {(p[4:-2]): k for k, p in enumerate(packets)}
     last = None
     for s in samples:
+        assert s.counts.max() <= 4095, s  # the INFO said 12 bits
         key = proto.encode_frame(s.seq, s.t_device_us, s.counts)[4:-2]
         assert (proto.MSG_DATA, key) in allowed, s
         k = sent.get(key)
@@ -732,3 +747,13 @@ def test_adc_driver_mutated_replies_give_the_right_info_or_its_error(reply_plan)
         adc.close()
     except AdcError as exc:
         assert "fuzz://adc" in str(exc) and "\n" not in str(exc), str(exc)
+
+
+@pytest.mark.parametrize("bits", [0, 17, 255])
+def test_adc_info_with_an_impossible_resolution_is_refused(bits):
+    """Counts travel as u16: an INFO (CRC right) saying 0 or more than 16 bits is not this
+    protocol's board, and would make every channel look stuck or no count out of range."""
+    ser = _ScriptedAdcSerial(b"", random.Random(0))
+    ser.bits = bits
+    with pytest.raises(AdcError, match=f"fuzz://adc reports a {bits}-bit ADC, expected 1 to 16"):
+        _adc_board(ser)

@@ -75,6 +75,8 @@ class AdcStats:
     #: frames ignored because the board clock had not advanced since the last one taken (a
     #: repeated or replayed packet: its CRC holds, but it is not a new sample)
     out_of_order: int = 0
+    #: frames ignored because a count exceeded the board's full scale (2^bits - 1)
+    out_of_range: int = 0
 
 
 class PotentiometerBoard:
@@ -179,6 +181,13 @@ class PotentiometerBoard:
                     f"the gripper needs {N_JOINTS}",
                     port=self.port,
                     hint="check the firmware's NUM_CHANNELS",
+                )
+            if not 1 <= info.resolution_bits <= 16:  # counts travel as u16
+                raise AdcError(
+                    f"the ADC board on {self.port} reports a {info.resolution_bits}-bit ADC, "
+                    "expected 1 to 16 bits",
+                    port=self.port,
+                    hint="update the board firmware (firmware_notes/adc_firmware)",
                 )
             self._full_scale = (1 << info.resolution_bits) - 1
             self.info = BoardInfo(
@@ -314,6 +323,10 @@ class PotentiometerBoard:
                 continue
             if self._stale(f):
                 self.stats.out_of_order += 1
+                continue
+            if max(f.counts[:N_JOINTS]) > self._full_scale:
+                # no ADC of the board's resolution reads that: noise the CRC-16 missed
+                self.stats.out_of_range += 1
                 continue
             seq = self._unwrap_seq(f.seq)
             if seq is None:
