@@ -8,8 +8,9 @@ and a babbling bus are deterministic and cost no wall-clock time. Two virtual XL
 answer every instruction with the status packet the project's encoder
 (``haptic.virtual.dxl_packet.encode_status``) makes; a schedule then mutates the k-th reply.
 
-A mutant that is a CRC-valid status packet with changed parameters is what a servo could
-have sent: neither the SDK nor the driver can tell it from a good reply. The responder marks
+A mutant that is a CRC-valid status packet of the servo asked, with as many parameters as
+asked but other ones, is what that servo could have sent: neither the SDK nor the driver can
+tell it from a good reply. The responder marks
 those bytes, and a call that read any of them may return their value (``forged_read``);
 every other call must return exactly what the servos hold or raise a ServoError.
 """
@@ -249,8 +250,15 @@ class ScriptedServos:
                     forged = len(c) > 2 and c[2]
                     if b is not None and not forged:
                         seen = _sdk_view(b)
-                        # CRC-valid with other parameters: what a servo could have sent
-                        forged = seen is not None and seen[2] != params
+                        # CRC-valid, from the servo asked, as many parameters as asked, but
+                        # other ones: what that servo could have sent. Another id or length
+                        # is the driver's to refuse, and stays under the strict check.
+                        forged = (
+                            seen is not None
+                            and seen[0] == sid
+                            and len(seen[2]) == len(params)
+                            and seen[2] != params
+                        )
                     out.append((now_ms + delay, b, forged))
         return out
 

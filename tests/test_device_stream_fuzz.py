@@ -757,3 +757,20 @@ def test_adc_info_with_an_impossible_resolution_is_refused(bits):
     ser.bits = bits
     with pytest.raises(AdcError, match=f"fuzz://adc reports a {bits}-bit ADC, expected 1 to 16"):
         _adc_board(ser)
+
+
+def test_servo_late_reply_then_a_lost_one_is_never_the_next_answer():
+    """A reply later than its timeout, then the next request's replies lost: the late one
+    arrives while the driver waits for another register, with the same id and often the
+    same length. Only the resynchronising marker keeps it from being taken."""
+    raw = [
+        dict(position=123456, velocity=77, pwm=100, load=200, voltage=110, temperature=30),
+        dict(position=-654321, velocity=-5, pwm=-300, load=-20, voltage=120, temperature=41),
+    ]
+    ops = [("read", 1, r) for r in READ_REGS] + [("sample",), ("read", 2, reg.PRESENT_TEMPERATURE)]
+    for k in range(24):
+        for seed in range(4):
+            # k late; its retry (k + 1) answered; the next request's first two tries lost,
+            # so that it waits while the late reply comes in
+            plan = {k: ("late", seed), k + 2: ("drop", 0), k + 3: ("drop", 0)}
+            run_servo_session(raw, plan, ops)
