@@ -220,6 +220,51 @@ def _ids_group(f):
     f.create_group("grasp_ids")
 
 
+def reseal_pack(f) -> None:
+    """Recompute every digest of an open, edited packed file (its field and row SHA-256,
+    fingerprint and header digest), as a forger would: the pack is self-consistent again."""
+    import numpy as np
+
+    from haptic.dataset import schema as S
+    from haptic.dataset.arrays import data_field_digests, fingerprint_of, row_sha256_of
+    from haptic.dataset.packcheck import (
+        header_sha256,
+        hex_digests,
+        pack_field_digests,
+        pack_row_sha256,
+        raw_digest,
+        read_columns,
+    )
+
+    c = read_columns(f)
+    kin, tac = f[S.PACKED_KINESTHETIC][()], f[S.PACKED_TACTILE][()]
+    field_sha, row_sha, data_hashes = [], [], []
+    for i, uid in enumerate(c.ids):
+        data = data_field_digests(
+            uid,
+            c.labels[i],
+            c.sources[i],
+            c.groups[i],
+            kin[i] if c.has_k[i] else None,
+            tac[i] if c.has_t[i] else None,
+        )
+        digests = data + pack_field_digests(c.files[i], c.file_sha[i], raw_digest(f, uid, ""))
+        field_sha.append(hex_digests(digests))
+        row_sha.append(pack_row_sha256(digests))
+        data_hashes.append(row_sha256_of(data))
+    m = f[S.GROUP_MANIFEST]
+    for name, data in (
+        (S.MANIFEST_ROW_SHA256, np.array(row_sha, dtype=object)),
+        (S.MANIFEST_FIELD_SHA256, np.stack(field_sha)),
+    ):
+        del m[name]
+        m.create_dataset(
+            name, data=data, dtype=h5py.string_dtype() if data.dtype == object else None
+        )
+    f.attrs[S.ATTR_FINGERPRINT] = fingerprint_of(data_hashes)
+    f.attrs[S.ATTR_HEADER_SHA256] = header_sha256(f)
+
+
 def _escape_manifest(big: Path):
     def fn(f):
         names = f["manifest/file_name"][()]
@@ -230,6 +275,8 @@ def _escape_manifest(big: Path):
             "file_name", data=names.astype(object), dtype=h5py.string_dtype()
         )
         f.attrs["source_path"] = str(big.parent)
+        # the names are what is under test, not the digests: a forger recomputes those
+        reseal_pack(f)
 
     return fn
 
@@ -244,8 +291,8 @@ PACK_CASES = {
     "rows_declared_1e6": lambda big: _declare_rows(10**6),
     "ids_declared_1e8": lambda big: _ids_only(10**8),
 }
-#: info does not hash the rows, so it describes these (every other reader refuses them)
-PACK_INFO_READS = {"row_sha256_wrong", "fingerprint_wrong", "data_edited"}
+#: cases info describes rather than refuses: none (it checks every row like the others)
+PACK_INFO_READS: set[str] = set()
 
 
 def build_pack_cases(root: Path, good_dir: Path) -> tuple[Path, dict[str, Path]]:
@@ -292,13 +339,19 @@ def _zip_bomb(p: Path, inflated: int = 256 * 2**20) -> None:
 
 
 def _code_pickle(p: Path) -> None:
-    import torch
 
     class Evil:
         def __reduce__(self):
             return (os.system, ("echo pwned > pwned.txt",))
 
-    torch.save({"format": "haptic-model-bundle", "x": Evil()}, p)
+    _save_sealed({"format": "haptic-model-bundle", "x": Evil()}, p)
+
+
+def _save_sealed(obj, p: Path) -> None:
+    # sealed, so that each case reaches the check it is about, past the integrity seal
+    from _sealed import torch_save_sealed
+
+    torch_save_sealed(obj, p)
 
 
 def _first_classifier(st, key="kinesthetic"):
@@ -310,11 +363,11 @@ BUNDLE_CASES = {
     "empty": lambda p, st: p.write_bytes(b""),
     "zip_bomb": lambda p, st: _zip_bomb(p),
     "pickled_code": lambda p, st: _code_pickle(p),
-    "not_a_bundle": lambda p, st: __import__("torch").save({"a": 1}, p),
-    "transform_state_empty": lambda p, st: __import__("torch").save(
+    "not_a_bundle": lambda p, st: _save_sealed({"a": 1}, p),
+    "transform_state_empty": lambda p, st: _save_sealed(
         _retouch(st, lambda s: _first_classifier(s)["transform_state"].clear()), p
     ),
-    "transform_state_shape": lambda p, st: __import__("torch").save(
+    "transform_state_shape": lambda p, st: _save_sealed(
         _retouch(
             st,
             lambda s: _first_classifier(s)["transform_state"].update(
@@ -326,17 +379,17 @@ BUNDLE_CASES = {
         ),
         p,
     ),
-    "train_grasp_ids_int": lambda p, st: __import__("torch").save(
+    "train_grasp_ids_int": lambda p, st: _save_sealed(
         _retouch(st, lambda s: s.__setitem__("train_grasp_ids", [1, 2, 3])), p
     ),
-    "loglinear_weights_3": lambda p, st: __import__("torch").save(
+    "loglinear_weights_3": lambda p, st: _save_sealed(
         _retouch(
             st,
             lambda s: s["fusion"]["loglinear"].__setitem__("weights", __import__("torch").ones(3)),
         ),
         p,
     ),
-    "net_tensor_shape": lambda p, st: __import__("torch").save(
+    "net_tensor_shape": lambda p, st: _save_sealed(
         _retouch(
             st,
             # the first tensor with more than one row, cut to one (a 1-element tensor, such as
@@ -353,7 +406,7 @@ BUNDLE_CASES = {
         ),
         p,
     ),
-    "classes_not_list": lambda p, st: __import__("torch").save(
+    "classes_not_list": lambda p, st: _save_sealed(
         _retouch(st, lambda s: _first_classifier(s).__setitem__("classes", 7)), p
     ),
     "truncated": lambda p, st: p.write_bytes(p.with_name("good.pt").read_bytes()[:4000]),

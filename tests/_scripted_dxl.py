@@ -368,7 +368,7 @@ class ScriptedSerial:
 def scripted_bus(serial: ScriptedSerial, clock: DeviceClock):
     """ServoBus.open() gets a PortHandler (the driver's own subclass) on ``serial``, timed by
     ``clock``; everything else is the driver's and the SDK's code."""
-    base = dynamixel._port_handler_class()
+    base = dynamixel.port_handler_class()
 
     class ScriptedPort(base):
         def setupPort(self, cflag_baud):
@@ -380,5 +380,5 @@ def scripted_bus(serial: ScriptedSerial, clock: DeviceClock):
         def getCurrentTime(self):
             return clock.now_ms
 
-    with mock.patch.object(dynamixel, "_port_handler_class", lambda: ScriptedPort):
+    with mock.patch.object(dynamixel, "port_handler_class", lambda: ScriptedPort):
         yield

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..grasp import SOURCES, Grasp
+from ..text import unsafe_char
 from . import limits as L
 from . import schema as S
 
@@ -199,6 +200,20 @@ def value_problems(name: str, arr: np.ndarray) -> list[Problem]:
     return []
 
 
+def name_control_problem(what: str, text: str) -> Problem | None:
+    """A label, operator or session id holding a control character (NUL, ESC, a bidi
+    override): collect never writes one (the label names the grasp's file) and no screen
+    should receive it."""
+    bad = unsafe_char(text)
+    if bad is None:
+        return None
+    return Problem(
+        "name.control",
+        f"the {what} contains control character {bad!r}",
+        f"rewrite the {what} attribute in printable text",
+    )
+
+
 def grasp_value_problems(g: Grasp) -> list[Problem]:
     """What validate calls an error in a decoded grasp's attributes and arrays."""
     out: list[Problem] = []
@@ -210,6 +225,10 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
                 "set the label attribute (the object's name)",
             )
         )
+    for what, text in (("label", g.label), ("operator", g.operator), ("session id", g.session_id)):
+        problem = name_control_problem(what, text)
+        if problem:
+            out.append(problem)
     if g.source not in SOURCES:
         out.append(
             Problem("source.unknown", f"source {g.source!r} is not one of {', '.join(SOURCES)}")
@@ -218,6 +237,7 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
         out.append(
             Problem("modality.none", "the grasp holds neither kinesthetic nor tactile arrays")
         )
+    out += [p for p in (text_problem("uuid", g.uuid),) if p]
     for name, arr in ((S.DS_KINESTHETIC, g.kinesthetic), (S.DS_TACTILE, g.tactile)):
         if arr is not None:
             out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or value_problems(
@@ -227,7 +247,12 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
 
 
 # --------------------------------------------------------------------------- grasp files
-def _version_problem(f: h5py.File, kind: str) -> Problem | None:
+def _version_problem(
+    f: h5py.File,
+    kind: str,
+    known: tuple[int, ...] = S.KNOWN_SCHEMA_VERSIONS,
+    current: int = S.SCHEMA_VERSION,
+) -> Problem | None:
     from .hdf5io import _str_attr
 
     fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
@@ -249,12 +274,12 @@ def _version_problem(f: h5py.File, kind: str) -> Problem | None:
         version = int(raw)
     except (TypeError, ValueError, OverflowError):
         return Problem("schema.invalid", f"schema_version is {str(raw)[:40]!r}, not an integer")
-    if version not in S.KNOWN_SCHEMA_VERSIONS:
-        newer = version > S.SCHEMA_VERSION
+    if version not in known:
+        newer = version > current
         return Problem(
             "schema.newer" if newer else "schema.unknown",
             f"schema version {version} is {'newer than' if newer else 'not one of'} the versions "
-            f"this haptic reads ({', '.join(map(str, S.KNOWN_SCHEMA_VERSIONS))})",
+            f"this haptic reads ({', '.join(map(str, known))})",
             "upgrade haptic to read it" if newer else "",
         )
     return None
@@ -406,12 +431,14 @@ _PACKED_STRINGS = (
     f"{S.GROUP_MANIFEST}/{S.MANIFEST_FILE_SHA256}",
     f"{S.GROUP_MANIFEST}/{S.MANIFEST_ROW_SHA256}",
 )
+_PACKED_FIELD_SHA = f"{S.GROUP_MANIFEST}/{S.MANIFEST_FIELD_SHA256}"
 _PACKED_BOOLS = (S.PACKED_HAS_KINESTHETIC, S.PACKED_HAS_TACTILE)
 _PACKED_ARRAYS = ((S.PACKED_KINESTHETIC, S.KINESTHETIC_SHAPE), (S.PACKED_TACTILE, S.TACTILE_SHAPE))
 PACKED_NODES = (
     _PACKED_STRINGS[:4]
     + (S.PACKED_KINESTHETIC, S.PACKED_HAS_KINESTHETIC, S.PACKED_TACTILE, S.PACKED_HAS_TACTILE)
     + _PACKED_STRINGS[4:]
+    + (_PACKED_FIELD_SHA,)
 )
 
 
@@ -433,7 +460,7 @@ def _packed_node(f: h5py.File, path: str) -> tuple[h5py.Dataset | None, Problem 
 
 def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
     """(rows, problems) of an open packed file, from its metadata only."""
-    p = attrs_problem(f, "the file") or _version_problem(f, S.FORMAT_PACKED)
+    p = attrs_problem(f, "the file") or _packed_version_problem(f)
     if p is not None:
         return 0, [p]
     nodes: dict[str, h5py.Dataset] = {}
@@ -479,6 +506,20 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
             )
         elif path in _PACKED_BOOLS and ds.dtype.kind != "b":
             out.append(Problem("pack.dtype", f"/{path} is {_dtype_name(ds.dtype)}, expected bool"))
+    fs = nodes[_PACKED_FIELD_SHA]
+    if fs.shape != (n, len(S.PACKED_ROW_FIELDS)):
+        out.append(
+            Problem(
+                "pack.shapes",
+                f"/{_PACKED_FIELD_SHA} has shape {fs.shape}, "
+                f"expected {(n, len(S.PACKED_ROW_FIELDS))} (one digest per row and field)",
+                "pack the dataset again",
+            )
+        )
+    elif fs.dtype != np.dtype("S64"):
+        out.append(
+            Problem("pack.dtype", f"/{_PACKED_FIELD_SHA} is {fs.dtype}, expected 64-byte hex")
+        )
     for path, shape in _PACKED_ARRAYS:
         ds = nodes[path]
         if ds.shape != (n, *shape):
@@ -499,6 +540,36 @@ def packed_file_problems(f: h5py.File) -> tuple[int, list[Problem]]:
             if p is not None:
                 out.append(p)
     return n, out
+
+
+def _packed_version_problem(f: h5py.File) -> Problem | None:
+    p = _version_problem(
+        f, S.FORMAT_PACKED, S.KNOWN_PACKED_SCHEMA_VERSIONS, S.PACKED_SCHEMA_VERSION
+    )
+    if p is not None and p.code == "schema.unknown":
+        version = int(f.attrs[S.ATTR_SCHEMA_VERSION])  # an integer: _version_problem said so
+        return Problem(
+            "schema.old_pack",
+            f"packed by an older haptic (pack schema version {version}, this haptic reads "
+            f"{S.PACKED_SCHEMA_VERSION}): its row hashes leave out groups, sources and the "
+            "manifest, so its contents cannot be verified",
+            "pack the dataset directory again: haptic pack DIR -o FILE",
+        )
+    return p
+
+
+def text_problem(what: str, text: str) -> Problem | None:
+    """A uuid, or a pack's id, label, source, group or file name, must be printable text
+    (the rule of haptic.text.unsafe_char): a NUL cannot be stored in an HDF5 string and a
+    control character (escape, carriage return) rewrites a terminal."""
+    bad = unsafe_char(text)
+    if bad is None:
+        return None
+    return Problem(
+        "text.control",
+        f"the {what} {text[:40]!r} holds the control character {bad!r}",
+        f"set the {what} to printable text",
+    )
 
 
 def strings(ds: h5py.Dataset) -> list[str]:

@@ -29,7 +29,6 @@ import contextlib
 import errno
 import logging
 import os
-import select
 import signal
 import stat
 import struct
@@ -45,12 +44,15 @@ import numpy as np
 
 from ..errors import (
     ConfigError,
+    DeviceInUseError,
     ServoCommunicationError,
     ServoError,
     ServoHardwareError,
     ServoWatchdogError,
 )
 from . import dxl_registers as reg
+from .dxl_port import port_handler_class
+from .dxl_state import ServoState, torque_lost
 
 log = logging.getLogger(__name__)
 
@@ -76,17 +78,13 @@ _PKT_ID, _PKT_LENGTH_L, _PKT_LENGTH_H, _PKT_INSTRUCTION, _PKT_ERROR = 4, 5, 6, 7
 _STATUS_OVERHEAD = 4
 #: the lengths of the resynchronising READ (from address 0: Model Number .. Drive Mode, so
 #: the ID register at 7 is in it), used in turn: no other transaction's reply has 8..11
-#: parameters (register reads 1, 2 or 4, PING 3, the sample 12, acknowledgements 0), and two
+#: parameters (register reads 1, 2 or 4, PING 3, the sample 12, the state block 35,
+#: acknowledgements 0), and two
 #: resyncs in a row never wait for the same length
 _MARKER_LENGTHS = (8, 9, 10, 11)
 #: at most this many status packets are read (and thrown away) while waiting for one reply:
 #: the wait is bounded by its timeout anyway; this bounds it against a babbling bus too
 _MAX_PACKETS_PER_WAIT = 16
-#: bytes a reply wait may still take once its timeout has passed: the SDK's rxPacket looks at
-#: its clock only while a packet is incomplete, so a line that never stops sending (a
-#: babbling device, a device at another baud rate) would keep it reading for ever. Two of the
-#: SDK's largest packets (1 KiB): a reply already waiting when the time is up is still read
-_MAX_BYTES_PAST_TIMEOUT = 2 * 1024
 
 #: Present PWM (124, int16), Load (126, int16), Velocity (128, int32), Position (132, int32)
 _SAMPLE = struct.Struct("<hhii")
@@ -115,50 +113,6 @@ def is_pseudo_terminal(port: str) -> bool:
     except OSError:
         return False
     return stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in _PTY_SLAVE_MAJORS
-
-
-def _port_handler_class():
-    """dynamixel-sdk's PortHandler with a floor under every reply timeout, and a reply wait
-    that sleeps in select() instead of spinning: the SDK polls a non-blocking read in a busy
-    loop, which on a small machine takes a whole core from the device (or emulator) that
-    must answer. Same bytes, same timeouts otherwise."""
-    import dynamixel_sdk as sdk
-
-    class PortHandler(sdk.PortHandler):
-        min_packet_timeout_ms = 0.0
-        bytes_past_timeout = 0
-
-        def setPacketTimeout(self, packet_length):
-            # the SDK's formula with its own LATENCY_TIMER of 16 ms, whatever another user of
-            # the module set that global to (the tests do, for their bare-SDK calls)
-            self.packet_start_time = self.getCurrentTime()
-            self.packet_timeout = max(
-                (self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0, self.min_packet_timeout_ms
-            )
-            self.bytes_past_timeout = 0
-
-        def setPacketTimeoutMillis(self, msec):
-            super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
-            self.bytes_past_timeout = 0
-
-        def readPort(self, length):
-            # isPacketTimeout() zeroes packet_timeout when it fires: past it either way
-            late = self.getCurrentTime() - self.packet_start_time > self.packet_timeout
-            if late and self.bytes_past_timeout >= _MAX_BYTES_PAST_TIMEOUT:
-                return b""  # the SDK sees its packet incomplete and times out
-            data = self.ser.read(length)
-            if late:
-                self.bytes_past_timeout += len(data)
-            if not data and self.packet_timeout:
-                # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
-                # timeout check still runs often
-                try:
-                    select.select([self.ser.fileno()], [], [], 0.001)
-                except (OSError, ValueError, AttributeError):  # closed, or no fileno (Windows)
-                    pass
-            return data
-
-    return PortHandler
 
 
 class LatencyTimerWarning(UserWarning):
@@ -301,6 +255,8 @@ class ServoBus:
         #: failed, so its reply may still come): each is resynchronised before its next one
         self._unsynced: set[int] = set()
         self._marker_turn = 0
+        #: inside an EP with torque on: the poll also expects each servo to be driving
+        self._driving = False
 
     @classmethod
     def from_config(cls, cfg: ServoConfig) -> ServoBus:
@@ -337,11 +293,14 @@ class ServoBus:
             if self._virtual_arg is not None
             else is_pseudo_terminal(self.port_name)
         )
-        port = _port_handler_class()(self.port_name)
+        port = port_handler_class()(self.port_name)
         floor = self.min_packet_timeout_ms
         port.min_packet_timeout_ms = float(
             floor if floor is not None else VIRTUAL_PACKET_TIMEOUT_MS if self.virtual else 0.0
         )
+        if self.virtual:
+            port.device_name = "the virtual rig's servo bus"
+            port.remedy = "start 'haptic rig virtual' again"
         if port.getCFlagBaud(self.baudrate) <= 0:
             raise ConfigError(
                 f"baud rate {self.baudrate} is not supported by dynamixel-sdk's PortHandler",
@@ -369,9 +328,23 @@ class ServoBus:
             raise
         return self.infos
 
-    def _open_error(self, exc: Exception) -> ServoError:
+    def _open_error(self, exc: Exception) -> ServoError | DeviceInUseError:
+        from . import exclusive
+
         code = getattr(exc, "errno", None)
         text = str(exc)
+        if exclusive.is_lock_refusal(exc):
+            return DeviceInUseError(
+                "the servo bus on " + exclusive.in_use_message(self.port_name),
+                port=self.port_name,
+                hint="one session per rig: wait for it to end, or stop it",
+            )
+        if code == errno.ENOTTY or "Inappropriate ioctl" in text:
+            return ServoCommunicationError(
+                f"{self.port_name} is not a serial port (no tty settings)",
+                port=self.port_name,
+                hint="set servos.port to the U2D2's port: ls /dev/ttyUSB* /dev/serial/by-id/",
+            )
         if code == errno.EACCES or "Permission denied" in text:
             return ServoCommunicationError(
                 f"permission denied opening {self.port_name}",
@@ -725,8 +698,10 @@ class ServoBus:
                 self.write_register(i, reg.BUS_WATCHDOG, EP_BUS_WATCHDOG)
             for i in self.ids:
                 self.write_register(i, reg.TORQUE_ENABLE, 1)
+            self._driving = True
             yield self
         finally:
+            self._driving = False
             pending: list[int] = []
             if in_main:
                 # a second Ctrl-C / stop signal must not cut the torque-off short: hold them
@@ -943,25 +918,43 @@ class ServoBus:
                 return servo_id
         return None
 
+    def read_state(self, servo_id: int) -> ServoState:
+        """Torque Enable, Hardware Error Status and Bus Watchdog of one servo, in ONE READ."""
+        self._require_open()
+        a, n = reg.STATE_START, reg.STATE_LENGTH
+        data, _ = self._transact(
+            servo_id,
+            f"READ Torque Enable..Bus Watchdog ({a}..{a + n - 1})",
+            _INST_READ,
+            bytes((a & 0xFF, a >> 8, n, 0)),
+            n,
+        )
+        return ServoState.decode(data)
+
     def check_hardware_errors(self) -> None:
-        """Poll Hardware Error Status; on any bit: torque off, REBOOT, restore, raise.
+        """Poll each servo's own state (one READ each, :meth:`read_state`); raise on a fault.
 
-        Also polls the Bus Watchdog: a tripped one (-1) means the servo stopped itself
-        mid-EP; torque goes off, the watchdog is cleared, :class:`ServoWatchdogError`.
+        On a Hardware Error Status bit: torque off, REBOOT, restore,
+        :class:`ServoHardwareError`. Both servos' torque goes off (one finger alone would
+        twist the object); the faulty one is rebooted (the only way to clear the error), PWM
+        mode and limit are restored with Goal PWM 0 and torque left off, and the error names
+        the servo and the bits.
 
-        Both servos' torque goes off (one finger alone would twist the object); the faulty
-        one is rebooted (the only way to clear the error), PWM mode and limit are restored
-        with Goal PWM 0 and torque left off, and :class:`ServoHardwareError` names the servo
-        and the bits.
+        A tripped Bus Watchdog (-1) means the servo stopped itself mid-EP; torque goes off,
+        the watchdog is cleared, :class:`ServoWatchdogError`.
+
+        Inside an EP (torque on, watchdog armed by :meth:`ep_session`) a servo must also be
+        driving: Torque Enable 0 (switched off from outside) or a Bus Watchdog back at 0
+        (the servo restarted: a power cycle, a REBOOT from another program, a brown-out)
+        turn both torques off and raise :class:`ServoTorqueLostError`.
         """
         self._require_open()
+        states = {i: self.read_state(i) for i in self.ids}
         bad = [
-            (i, bits)
-            for i in self.ids
-            if (bits := self.read_register(i, reg.HARDWARE_ERROR_STATUS))
+            (i, st.hardware_error_status) for i, st in states.items() if st.hardware_error_status
         ]
         if not bad:
-            tripped = self.watchdog_tripped()
+            tripped = [i for i, st in states.items() if st.bus_watchdog == -1]
             if tripped:
                 # the servo stopped on its own and refuses goals: the squeeze is no longer
                 # the profile, so the grasp in flight is worth nothing
@@ -975,6 +968,8 @@ class ServoBus:
                     servo_id=tripped[0],
                     hint="the computer stalled or the bus dropped out; close other heavy programs and record again",
                 )
+            if self._driving:
+                self._check_driving(states)
             return
         self.stats.hardware_errors += len(bad)
         self._safe_stop()
@@ -999,6 +994,14 @@ class ServoBus:
             servo_id=servo_id,
             hint=hint,
         )
+
+    def _check_driving(self, states: dict[int, ServoState]) -> None:
+        error = torque_lost(states, self.port_name, EP_BUS_WATCHDOG)
+        if error is not None:
+            # the squeeze is no longer the profile: both fingers stop, the grasp is worth nothing
+            self._safe_stop()
+            self._disarm_watchdog()
+            raise error
 
     def _reboot(self, servo_id: int) -> None:
         port = self._port
