@@ -13,6 +13,12 @@ import select
 
 from ..errors import DeviceLostError
 
+#: bytes a reply wait may still take once its timeout has passed: the SDK's rxPacket looks at
+#: its clock only while a packet is incomplete, so a line that never stops sending (a
+#: babbling device, a device at another baud rate) would keep it reading for ever. Two of the
+#: SDK's largest packets (1 KiB): a reply already waiting when the time is up is still read
+MAX_BYTES_PAST_TIMEOUT = 2 * 1024
+
 
 def port_handler_class():
     """dynamixel-sdk's PortHandler with a floor under every reply timeout, and a reply wait
@@ -32,6 +38,7 @@ def port_handler_class():
 
     class PortHandler(sdk.PortHandler):
         min_packet_timeout_ms = 0.0
+        bytes_past_timeout = 0
         #: for the message when the port vanishes (set by ServoBus.open)
         device_name = "the servo adapter"
         remedy = "plug it back in"
@@ -91,15 +98,23 @@ def port_handler_class():
             self.packet_timeout = max(
                 (self.tx_time_per_byte * packet_length) + 16 * 2.0 + 2.0, self.min_packet_timeout_ms
             )
+            self.bytes_past_timeout = 0
 
         def setPacketTimeoutMillis(self, msec):
             super().setPacketTimeoutMillis(max(msec, self.min_packet_timeout_ms))
+            self.bytes_past_timeout = 0
 
         def readPort(self, length):
+            # isPacketTimeout() zeroes packet_timeout when it fires: past it either way
+            late = self.getCurrentTime() - self.packet_start_time > self.packet_timeout
+            if late and self.bytes_past_timeout >= MAX_BYTES_PAST_TIMEOUT:
+                return b""  # the SDK sees its packet incomplete and times out
             try:
                 data = self.ser.read(length)
             except gone as exc:
                 raise self.lost(exc) from None
+            if late:
+                self.bytes_past_timeout += len(data)
             if not data and self.packet_timeout:
                 # the SDK calls again at once: wait for a byte, at most 1 ms, so that its own
                 # timeout check still runs often

@@ -73,6 +73,11 @@ class AdcStats:
     resyncs: int = 0
     garbage_bytes: int = 0
     messages_dropped: int = 0  #: replies dropped from the full queue (a board flooding ACKs)
+    #: frames ignored because the board clock had not advanced since the last one taken (a
+    #: repeated or replayed packet: its CRC holds, but it is not a new sample)
+    out_of_order: int = 0
+    #: frames ignored because a count exceeded the board's full scale (2^bits - 1)
+    out_of_range: int = 0
 
 
 class PotentiometerBoard:
@@ -180,6 +185,13 @@ class PotentiometerBoard:
                     f"the gripper needs {N_JOINTS}",
                     port=self.port,
                     hint="check the firmware's NUM_CHANNELS",
+                )
+            if not 1 <= info.resolution_bits <= 16:  # counts travel as u16
+                raise AdcError(
+                    f"the ADC board on {self.port} reports a {info.resolution_bits}-bit ADC, "
+                    "expected 1 to 16 bits",
+                    port=self.port,
+                    hint="update the board firmware (firmware_notes/adc_firmware)",
                 )
             self._full_scale = (1 << info.resolution_bits) - 1
             self.info = BoardInfo(
@@ -313,6 +325,13 @@ class PotentiometerBoard:
         for f in frames:
             if len(f.counts) < N_JOINTS:
                 continue
+            if self._stale(f):
+                self.stats.out_of_order += 1
+                continue
+            if max(f.counts[:N_JOINTS]) > self._full_scale:
+                # no ADC of the board's resolution reads that: noise the CRC-16 missed
+                self.stats.out_of_range += 1
+                continue
             seq = self._unwrap_seq(f.seq)
             if seq is None:
                 continue
@@ -321,6 +340,15 @@ class PotentiometerBoard:
             out.append(PotSample(t_s, self._unwrap_t(f.t_device_us), seq, counts, angle))
         self.stats.frames += len(out)
         return out
+
+    def _stale(self, f: proto.AdcFrame) -> bool:
+        """The board clock did not move forward since the last frame taken. It only goes
+        forward (wrapping after 71.6 min, which the modular difference allows), so this is a
+        frame already seen or an older one; taken, it would add a wrap to both counters."""
+        if self._last_t is None:
+            return False
+        dt_us = (f.t_device_us - self._last_t) % proto.CLOCK_MODULO
+        return dt_us == 0 or dt_us >= proto.CLOCK_MODULO // 2
 
     def _unwrap_seq(self, seq: int) -> int | None:
         """The unwrapped counter; None for a repeated frame. Gaps count as dropped."""
