@@ -130,6 +130,7 @@ class Campaign:
         self.commands_run = 0
         self.cases_run = 0
         self.peak_rss_bytes = 0
+        self.child_cpu_s = 0.0
         self.baselines: dict[str, str] = {}
         self.unstable_baselines: list[str] = []
 
@@ -200,12 +201,14 @@ class Campaign:
             r = self._run(cmd.args, case.dir / "cwd")
             self.commands_run += 1
             self.peak_rss_bytes = max(self.peak_rss_bytes, r.peak_rss_bytes)
+            self.child_cpu_s += r.cpu_s
             exit_of[cmd.name] = r.exit_code
             broken = check(cmd, r, case, self.baselines, self.hang_s)
             err = _lines(r.stderr)
             ran.append(
                 {
                     "command": cmd.name,
+                    "args": cmd.args,
                     "exit_code": r.exit_code,
                     "signal": r.signal,
                     "cpu_s": round(r.cpu_s, 2),
@@ -286,6 +289,7 @@ class Campaign:
             "by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
             "wall_s": round(wall_s, 1),
             "cases_per_minute": round(60 * self.cases_run / wall_s, 1) if wall_s else None,
+            "commands_cpu_s": round(self.child_cpu_s, 1),
             "max_child_peak_rss_mb": self.peak_rss_bytes >> 20,
             "unstable_baselines": self.unstable_baselines,
             "findings_dir": str(self.findings_dir),
