@@ -235,6 +235,12 @@ class Campaign:
                     )
                 )
         self.cases_run += 1
+        with open(self.work / "cases.jsonl", "a") as fh:
+            row = {"case": case.case_id, "kind": case.kind, "mutation": case.what[:300]}
+            row["commands"] = {x["command"]: [x["exit_code"], x["signal"]] for x in ran}
+            row["cpu_s"] = round(sum(x["cpu_s"] for x in ran), 2)
+            row["peak_rss_mb"] = max((x["peak_rss_mb"] for x in ran), default=0)
+            fh.write(json.dumps(row) + "\n")
         if found:
             self.findings += found
             self._keep(case, found)

@@ -313,7 +313,7 @@ def mat_variable(rel: str, rng: random.Random) -> Mutant:
     elif pick == 5:
         v, d = {var: np.full(shape, np.nan)}, f"{var} all NaN"
     elif pick == 6:
-        v, d = {var: good * 1e308 * 10}, f"{var} all inf"
+        v, d = {var: np.full(shape, np.inf)}, f"{var} all inf"
     elif pick == 7:
         v, d = {var: np.array([good, good], dtype=object)}, f"{var} a cell array"
     elif pick == 8:
