@@ -174,3 +174,36 @@ def test_check_markup_control_and_meaning():
     assert check(cmd, same, _case(), base, 120) == []
     other = _result(stdout=json.dumps({"a": 2}))
     assert any("changed meaning" in b for b in check(cmd, other, _case(), base, 120))
+
+
+def test_check_a_changed_payload_must_be_refused():
+    cmd = Command("predict --json", [], loads=True)
+    case = _case(payload_changed=True)
+    accepted = _result(stdout="{}")
+    assert "changed payload accepted (exit 0)" in check(cmd, accepted, case, {}, 120)
+    refused = _result(exit_code=1, stderr="error: p.h5: row 3's SHA-256 does not match\n")
+    assert check(cmd, refused, case, {}, 120) == []
+    # info describes a pack without hashing it: it is not a loading command
+    assert check(Command("info", []), accepted, case, {}, 120) == []
+
+
+def test_pack_column_rewrite_that_changes_nothing_is_not_a_payload_change():
+    import io
+
+    import h5py
+    import numpy as np
+
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        for name in ("labels", "groups", "sources", "grasp_ids"):
+            f.create_dataset(
+                name, data=np.array(["virtual"] * 3, dtype=object), dtype=h5py.string_dtype()
+            )
+        f.create_group("manifest").create_dataset(
+            "file_name", data=np.array(["a", "b", "c"], dtype=object), dtype=h5py.string_dtype()
+        )
+    data = buf.getvalue()
+    for i in range(40):
+        m = h5mut.p_column(data, random.Random(f"1/{i}"))
+        if m.hostile is None and "manifest" not in m.what:
+            assert m.touches == set(), m.what  # every value is "virtual": nothing changed

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 from dataclasses import asdict
@@ -33,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--findings-json", type=Path, help="also write every finding to this file")
     a = ap.parse_args(argv)
+    # a stopped runner ends its running child too (forkserver.run_child kills it on exit)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if a.replay is None and a.cases is None and a.minutes is None:
         ap.error("give --cases N, --minutes M or --replay CASE")
     work = a.work or Path(tempfile.mkdtemp(prefix="haptic-fuzz-"))

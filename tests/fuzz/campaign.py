@@ -113,7 +113,9 @@ def check(cmd: Command, r: F.ChildResult, case: Case, baselines: dict, hang_s: f
         why = check_output(case.hostile, text)
         if why:
             broken.append(why)
-    if cmd.meaning and r.exit_code == 0 and case.changed and case.compare_meaning:
+    if cmd.loads and case.payload_changed and r.exit_code == 0:
+        broken.append("changed payload accepted (exit 0)")
+    elif cmd.meaning and r.exit_code == 0 and case.changed and case.compare_meaning:
         want = baselines.get(cmd.meaning)
         if want is not None and _normalise(r.stdout) != want:
             broken.append("changed container accepted with a changed meaning")

@@ -19,6 +19,11 @@ from .seeds import Seeds
 KINDS = (("grasp", 4), ("pack", 3), ("bundle", 2), ("tekscan", 2), ("mat", 2))
 #: share of cases mutated at the structure level (the rest byte level)
 STRUCTURE_SHARE = 0.5
+#: the packed columns a result depends on (the manifest's file names do not change one)
+PACK_PAYLOAD = frozenset(
+    {"labels", "groups", "sources", "grasp_ids", "has_tactile", "has_kinesthetic"}
+    | {"kinesthetic", "tactile", "rows"}
+)
 #: the commands that cost seconds each run in this share of the cases they apply to
 P_SHOW, P_TRAIN, P_EVALUATE, P_TABLE = 0.35, 0.1, 0.15, 0.3
 QUICK = ["--repeats", "1", "--threads", "1"]
@@ -35,6 +40,8 @@ class Command:
     #: exit 1 with a report on stdout and nothing on stderr is an answer (validate's
     #: "the dataset has errors"), not a failure
     reports: bool = False
+    #: reads the container's payload: must refuse one whose payload changed
+    loads: bool = False
 
 
 @dataclass
@@ -50,6 +57,9 @@ class Case:
     #: whether a changed meaning is a finding: not for a bundle whose saved state was edited
     #: and saved again (a forgery with a good container, not damage) unless its weights changed
     compare_meaning: bool = True
+    #: a stored field of a checksummed container that changes a result was changed for
+    #: sure (not a byte mutation, which may hit unused bytes): every loading command refuses
+    payload_changed: bool = False
     notes: dict = field(default_factory=dict)
 
 
@@ -148,7 +158,11 @@ def _pack(seeds: Seeds, rng, case_id, d) -> Case:
                 "evaluate --json", ["evaluate", str(P), *QUICK, "--json"], meaning="pack_evaluate"
             )
         )
-    return Case(case_id, "pack", m.what, d, [P], cmds, m.hostile, m.data != good)
+    for c in cmds:
+        c.loads = c.name != "info"  # info describes a pack without hashing it, by design
+    case = Case(case_id, "pack", m.what, d, [P], cmds, m.hostile, m.data != good)
+    case.payload_changed = bool(m.touches & PACK_PAYLOAD)
+    return case
 
 
 def _bundle(seeds: Seeds, rng, case_id, d, bundle_state_mutant) -> Case:
@@ -156,10 +170,11 @@ def _bundle(seeds: Seeds, rng, case_id, d, bundle_state_mutant) -> Case:
     M = d / "bundle.pt"
     hostile = None
     compare = True
+    payload = False
     r = rng.random()
     if r < 0.35:
         target, value, what = othermut.bundle_state_edit(rng)
-        compare = target == "tensor"
+        compare = payload = target == "tensor"
         if isinstance(value, Hostile):
             hostile, value = value, value.value
         bundle_state_mutant(seeds.bundle, M, (target, value, rng.randrange(2**31)))
@@ -169,6 +184,7 @@ def _bundle(seeds: Seeds, rng, case_id, d, bundle_state_mutant) -> Case:
         m = fn(good, rng)
         M.write_bytes(m.data)
         what = f"{fn.__name__}: {m.what}"
+        payload = "payload" in m.touches
     else:
         out, what = bytemut.mutate_bytes(good, rng, kind="zip")
         M.write_bytes(out)
@@ -181,7 +197,11 @@ def _bundle(seeds: Seeds, rng, case_id, d, bundle_state_mutant) -> Case:
     if hostile is not None or rng.random() < P_TABLE:
         cmds.append(Command("predict", ["predict", str(M), G]))
     changed = M.read_bytes() != good
-    return Case(case_id, "bundle", what, d, [M], cmds, hostile, changed, compare)
+    for c in cmds:
+        c.loads = True
+    case = Case(case_id, "bundle", what, d, [M], cmds, hostile, changed, compare)
+    case.payload_changed = payload
+    return case
 
 
 def _tekscan(seeds: Seeds, rng, case_id, d) -> Case:

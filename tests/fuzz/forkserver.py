@@ -142,19 +142,22 @@ def run_child(
                 pass
             os._exit(code if isinstance(code, int) and 0 <= code < 256 else 1)
     killed = False
-    while True:
-        wpid, status, ru = os.wait4(pid, os.WNOHANG)
-        if wpid == pid:
-            break
-        if time.monotonic() - t0 > hang_s:
-            try:
-                os.killpg(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            killed = True
-            wpid, status, ru = os.wait4(pid, 0)
-            break
-        time.sleep(0.02)
+    try:
+        while True:
+            wpid, status, ru = os.wait4(pid, os.WNOHANG)
+            if wpid == pid:
+                break
+            if time.monotonic() - t0 > hang_s:
+                _kill_group(pid)
+                killed = True
+                wpid, status, ru = os.wait4(pid, 0)
+                break
+            time.sleep(0.02)
+    except BaseException:
+        # the runner itself stops (Ctrl-C, SIGTERM): no child may outlive it
+        _kill_group(pid)
+        os.wait4(pid, 0)
+        raise
     wall = time.monotonic() - t0
     code = os.waitstatus_to_exitcode(status)
     return ChildResult(
@@ -167,6 +170,13 @@ def run_child(
         stdout=_read(out_path),
         stderr=_read(err_path),
     )
+
+
+def _kill_group(pid: int) -> None:
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def _read(p: Path, limit: int = 1 << 20) -> str:

@@ -290,6 +290,7 @@ def p_column(data: bytes, rng: random.Random) -> Mutant:
     col = rng.choice(PACK_COLUMNS)
     with h5py.File(io.BytesIO(data), "r") as f:
         values = [v.decode() if isinstance(v, bytes) else str(v) for v in f[col][()]]
+    before = list(values)
     h = None
     pick = rng.randrange(4)
     i = rng.randrange(len(values))
@@ -314,7 +315,8 @@ def p_column(data: bytes, rng: random.Random) -> Mutant:
             name, data=np.array(values, dtype=object), dtype=h5py.string_dtype()
         )
 
-    return Mutant(_edit(data, fn), d, h, touches={col})
+    # a rewrite that leaves every value as it was (all sources "virtual") changes nothing
+    return Mutant(_edit(data, fn), d, h, touches={col} if values != before else set())
 
 
 def p_flags(data: bytes, rng: random.Random) -> Mutant:

@@ -45,7 +45,11 @@ def z_tensor_byte(data: bytes, rng: random.Random) -> Mutant:
     mask = rng.choice((0x01, 0x80, 0xFF))
     b[at] ^= mask
     entries[k] = (info, bytes(b))
-    return Mutant(_rezip(entries), f"{info.filename}: byte {at} xor {mask:#x}, CRC recomputed")
+    return Mutant(
+        _rezip(entries),
+        f"{info.filename}: byte {at} xor {mask:#x}, CRC recomputed",
+        touches={"payload"},
+    )
 
 
 def z_raw_entry_byte(data: bytes, rng: random.Random) -> Mutant:
@@ -62,7 +66,9 @@ def z_raw_entry_byte(data: bytes, rng: random.Random) -> Mutant:
     b = bytearray(data)
     b[at] ^= 0x01
     del entries
-    return Mutant(bytes(b), f"{info.filename}: stored byte {at} xor 0x1 (CRC left)")
+    return Mutant(
+        bytes(b), f"{info.filename}: stored byte {at} xor 0x1 (CRC left)", touches={"payload"}
+    )
 
 
 def z_entries(data: bytes, rng: random.Random) -> Mutant:
@@ -70,6 +76,7 @@ def z_entries(data: bytes, rng: random.Random) -> Mutant:
     pick = rng.randrange(4)
     k = rng.randrange(len(entries))
     name = entries[k][0].filename
+    before = entries[k][1]
     if pick == 0:
         del entries[k]
         d = f"entry {name} removed"
@@ -83,7 +90,9 @@ def z_entries(data: bytes, rng: random.Random) -> Mutant:
     else:
         entries[k] = (entries[k][0], b"")
         d = f"entry {name} emptied"
-    return Mutant(_rezip(entries), d)
+    # a second copy of an entry changes no entry's bytes
+    payload = pick == 0 or (pick != 1 and entries[k][1] != before)
+    return Mutant(_rezip(entries), d, touches={"payload"} if payload else set())
 
 
 ZIP_MUTATORS = ((z_tensor_byte, 3), (z_raw_entry_byte, 2), (z_entries, 2))
