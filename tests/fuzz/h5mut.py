@@ -120,12 +120,13 @@ def g_format(data: bytes, rng: random.Random) -> Mutant:
 
 
 def g_json_attr(data: bytes, rng: random.Random) -> Mutant:
-    name = rng.choice(JSON_ATTRS)
+    # the resampling counts decide what the reader allocates: drawn more often
+    name = "resample_json" if rng.random() < 0.4 else rng.choice(JSON_ATTRS)
     with h5py.File(io.BytesIO(data), "r") as f:
         raw = f.attrs.get(name, "{}")
     doc = json.loads(raw if isinstance(raw, str) else raw.decode())
     h = None
-    pick = rng.randrange(9)
+    pick = 3 if name == "resample_json" and rng.random() < 0.5 else rng.randrange(9)
     if pick == 0:
         text, d = "{", "invalid JSON"
     elif pick == 1:
@@ -207,21 +208,33 @@ def g_dataset(data: bytes, rng: random.Random) -> Mutant:
     return Mutant(_edit(data, lambda f: _replace_ds(f, path, make)), f"dataset {path}: {d}")
 
 
+#: (seed file's hash, paths) -> mutant: writing 10^6 x 16 zeros through gzip takes a second
+#: per dataset, and a campaign draws the same few again
+_ZEROS_CACHE: dict[tuple[int, tuple[str, ...]], bytes] = {}
+
+
 def g_stored_zeros(data: bytes, rng: random.Random) -> Mutant:
-    """A raw stream of 10^6 x 16 float64 zeros, stored (not only declared): a few KB gzipped."""
-    path = rng.choice(RAW)
+    """Raw streams of 10^6 x 16 float64 zeros, stored (not only declared): a few KB gzipped
+    each; one of them, or every one (the per-file total the limits must bound)."""
+    paths = (rng.choice(RAW),) if rng.random() < 0.5 else RAW
+    key = (hash(data), paths)
+    if key not in _ZEROS_CACHE:
 
-    def make(g, k):
-        d = g.create_dataset(
-            k, shape=(10**6, 16), dtype="f8", chunks=(2**16, 16), compression="gzip"
-        )
-        block = np.zeros((2**16, 16), "f8")
-        for i in range(0, 10**6, 2**16):
-            d[i : i + 2**16] = block[: 10**6 - i]
+        def make(g, k):
+            d = g.create_dataset(
+                k, shape=(10**6, 16), dtype="f8", chunks=(2**16, 16), compression="gzip"
+            )
+            block = np.zeros((2**16, 16), "f8")
+            for i in range(0, 10**6, 2**16):
+                d[i : i + 2**16] = block[: 10**6 - i]
 
-    return Mutant(
-        _edit(data, lambda f: _replace_ds(f, path, make)), f"dataset {path}: 10^6 x 16 zeros"
-    )
+        def fn(f):
+            for path in paths:
+                _replace_ds(f, path, make)
+
+        _ZEROS_CACHE[key] = _edit(data, fn)
+    what = paths[0] if len(paths) == 1 else f"all {len(paths)} raw streams"
+    return Mutant(_ZEROS_CACHE[key], f"dataset {what}: 10^6 x 16 zeros")
 
 
 def g_structure(data: bytes, rng: random.Random) -> Mutant:
