@@ -63,7 +63,8 @@ class Finding:
         tail = (
             self.last_stderr_line.split(":", 1)[0] if "Traceback" in self.first_stderr_line else ""
         )
-        return f"{self.command} | {self.invariant}" + (f" | {tail}" if tail else "")
+        what = self.invariant.split(" (")[0]  # without the figures of this one run
+        return f"{self.command} | {what}" + (f" | {tail}" if tail else "")
 
 
 def _normalise(text: str) -> str | None:
@@ -108,7 +109,7 @@ def check(cmd: Command, r: F.ChildResult, case: Case, baselines: dict, hang_s: f
         elif len(lines) != 1 or not lines[0].startswith("error:"):
             broken.append(f"not one 'error:' line on stderr ({len(lines)} lines)")
     if r.peak_rss_bytes > MAX_RSS_BYTES:
-        broken.append(f"peak RSS {r.peak_rss_bytes >> 20} MB over {MAX_RSS_BYTES >> 20} MB")
+        broken.append(f"peak RSS over {MAX_RSS_BYTES >> 20} MB ({r.peak_rss_bytes >> 20} MB)")
     if case.hostile is not None:
         why = check_output(case.hostile, text)
         if why:
