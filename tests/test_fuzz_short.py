@@ -28,7 +28,7 @@ from tests.fuzz.hostile_text import Hostile  # noqa: E402
 from tests.fuzz.seeds import tekscan_export  # noqa: E402
 
 #: about two minutes on the project's 2-core VM (docs/fuzzing.md); a count, not a time
-SHORT_SEED, SHORT_CASES = 20261216, 24
+SHORT_SEED, SHORT_CASES = 20261216, 40
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ dataset directory of the good ones), a packed file of them, a tiny model bundle 
 them, a Tekscan I-Scan ASCII export and a small tree of ``.mat`` files in the layout
 ``haptic import lhf`` reads. Everything is deterministic given nothing but the code: the
 same bytes on every run, so that a case id names the same mutant on every machine (the
-pack's creation time and source path are pinned after packing, see ``_pin_pack``).
+pack is made at a frozen time from a fixed folder, see ``_pack_pinned``).
 Built once per work directory and reused (``seeds/done`` marks a finished build).
 """
 
@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import shutil
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -55,25 +57,36 @@ def _file_name(data: bytes) -> str:
     return S.grasp_file_name(str(label), str(uuid))
 
 
-def _pin_pack(path: Path) -> None:
-    """Creation time and source path are the only parts of a pack that differ between runs;
-    the file is copied object by object with them pinned, so no old value stays in free
-    space (neither is covered by the pack's hashes)."""
-    import h5py
+#: a pack records when and from where it was packed; packing at a fixed (frozen) time from a
+#: fixed folder makes its bytes the same on every run, and leaves its own hashes intact
+_PACK_FROM = Path(f"/tmp/haptic-fuzz-seed-{os.getuid()}/grasps")
+_PACK_TIME = datetime(2026, 1, 1, tzinfo=UTC)
 
-    from haptic.dataset import schema as S
 
-    tmp = path.with_suffix(".pin")
-    with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
-        for k in src:
-            src.copy(src[k], dst, name=k)
-        pinned = {
-            S.ATTR_CREATED_UTC: "2026-01-01T00:00:00+00:00",
-            S.ATTR_SOURCE_PATH: "/fuzz/seeds/grasps",
-        }
-        for k, v in src.attrs.items():
-            dst.attrs[k] = pinned.get(k, v)
-    tmp.replace(path)
+class _FrozenDatetime(datetime):
+    @classmethod
+    def now(cls, tz=None):
+        return _PACK_TIME if tz is not None else _PACK_TIME.replace(tzinfo=None)
+
+
+def _pack_pinned(src: Path, out: Path) -> None:
+    import fcntl
+
+    import haptic.dataset.pack as pack_module
+
+    _PACK_FROM.parent.mkdir(parents=True, exist_ok=True)
+    with open(_PACK_FROM.parent / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # two campaigns may build seeds at once
+        if _PACK_FROM.exists():
+            shutil.rmtree(_PACK_FROM)
+        shutil.copytree(src, _PACK_FROM)
+        saved = getattr(pack_module, "datetime", None)
+        pack_module.datetime = _FrozenDatetime
+        try:
+            pack_module.pack_dataset(_PACK_FROM, out)
+        finally:
+            pack_module.datetime = saved
+            shutil.rmtree(_PACK_FROM)
 
 
 #: scipy writes the time of writing into the 116-byte text header of a .mat file
@@ -221,13 +234,11 @@ def build_seeds(work: Path) -> Seeds:
     from haptic.classify.bundle import save_bundle
     from haptic.classify.deploy import train_bundle
     from haptic.dataset.arrays import load_arrays
-    from haptic.dataset.pack import pack_dataset
 
     packsrc = root / "packsrc"
     shutil.copytree(gdir, packsrc)
     shutil.copy(base_path, packsrc / base_path.name)
-    pack_dataset(packsrc, lay["pack"])
-    _pin_pack(lay["pack"])
+    _pack_pinned(packsrc, lay["pack"])
     with h5py.File(lay["pack"], "r") as f:
         first_id = f["grasp_ids"][0].decode()
     save_bundle(
