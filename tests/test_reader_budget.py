@@ -187,6 +187,30 @@ def test_a_pack_whose_string_heap_is_damaged_is_one_line(damaged_pack, tmp_path,
     assert not list(tmp_path.iterdir())
 
 
+def _reference_length_damaged(data: bytes) -> bytes:
+    """A variable-length string's reference (length, heap address, index) that points at the
+    first global heap claims 2^30 characters: HDF5 sizes its buffer from that length."""
+    b = bytearray(data)
+    heap = b.find(b"GCOL")
+    ref = b.find(heap.to_bytes(8, "little"))
+    assert 4 <= ref < heap, "no reference to the global heap before it"
+    b[ref - 4 : ref] = (2**30).to_bytes(4, "little")
+    return bytes(b)
+
+
+@pytest.mark.parametrize("command", ["info", "validate"])
+def test_a_string_reference_that_claims_a_gigabyte_costs_no_gigabyte(good_dir, tmp_path, command):
+    from haptic.dataset.pack import pack_dataset
+
+    pack_dataset(good_dir, tmp_path / "good.h5")
+    p = tmp_path / "ref.h5"
+    p.write_bytes(_reference_length_damaged((tmp_path / "good.h5").read_bytes()))
+    code, out, err, peak = _child([command, p], tmp_path)
+    assert code == 1 and "Traceback" not in out + err
+    assert "file.damaged" in out + err
+    assert peak < 400 * 2**20, peak
+
+
 def test_a_grasp_whose_string_heap_is_damaged_is_one_line(good_dir, cube, tmp_path):
     d = _dataset_with(good_dir, tmp_path, _heap_length_damaged(cube))
     for args in (

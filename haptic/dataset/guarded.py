@@ -239,17 +239,62 @@ def _too_long(what: str, limit: int) -> ProblemError:
     )
 
 
+#: what a bounded string read may allocate beyond the process's current address space
+STRING_READ_HEADROOM_BYTES = 256 * 2**20
+
+
+@contextmanager
+def address_space_capped(headroom: int = STRING_READ_HEADROOM_BYTES) -> Iterator[None]:
+    """The process's address space capped at its current size plus ``headroom`` for the
+    block (Linux; elsewhere nothing changes). HDF5 allocates a variable-length string's
+    buffer from the length its reference declares before it finds that the heap object is
+    shorter, so one damaged reference would cost up to 4 GB; under the cap that allocation
+    fails, and HDF5 reports it as the read error it is."""
+    try:
+        import resource
+
+        with open("/proc/self/statm") as fh:
+            vm_bytes = int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    except (OSError, ValueError, ImportError):
+        yield
+        return
+    cap = vm_bytes + headroom
+    if soft != resource.RLIM_INFINITY:
+        cap = min(cap, soft)
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    try:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+def _no_conversion(exc: BaseException) -> bool:
+    """HDF5's word for a conversion it does not have (variable to fixed strings before 2.0);
+    any other failure of a bounded read is damage, and is not retried unbounded."""
+    return "conversion path" in str(exc)
+
+
 def _bounded_strings(aid, tid, npoints: int, limit: int, what: str, whole) -> list[str]:
     mtype = h5py.h5t.C_S1.copy()
     mtype.set_size(limit + 1)
     mtype.set_cset(tid.get_cset())
     buf = np.zeros(aid.shape, dtype=f"S{limit + 1}")
     try:
-        aid.read(buf, mtype=mtype)
+        with address_space_capped():
+            aid.read(buf, mtype=mtype)
         raw = [bytes(x) for x in np.ravel(buf)]
-    except H5_ERRORS:
+    except H5_ERRORS as exc:
+        if not _no_conversion(exc):
+            raise ProblemError(damaged(what, exc)) from None
         # an HDF5 that cannot convert variable to fixed strings: read whole, then measure
-        with guard(what):
+        with guard(what), address_space_capped():
             v = whole()
         raw = [x if isinstance(x, bytes) else str(x).encode("utf-8") for x in np.ravel(v)]
     if any(len(x) > limit for x in raw):
@@ -280,10 +325,13 @@ def dataset_strings(ds: h5py.Dataset, where: str, *, limit: int = 0) -> list[str
         for start in range(0, n, block):
             count = min(block, n - start)
             fspace.select_hyperslab((start,), (count,))
-            ds.id.read(h5py.h5s.create_simple((count,)), fspace, buf[:count], mtype=mtype)
+            with address_space_capped():
+                ds.id.read(h5py.h5s.create_simple((count,)), fspace, buf[:count], mtype=mtype)
             raw += [bytes(x) for x in buf[:count]]
-    except H5_ERRORS:
-        with guard(what):
+    except H5_ERRORS as exc:
+        if not _no_conversion(exc):
+            raise ProblemError(damaged(what, exc)) from None
+        with guard(what), address_space_capped():
             raw = [x if isinstance(x, bytes) else str(x).encode("utf-8") for x in np.ravel(ds[()])]
     if any(len(x) > limit for x in raw):
         raise _too_long(f"a string of {what}", limit)
