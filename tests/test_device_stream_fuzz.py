@@ -1,5 +1,5 @@
 """Random and mutated device byte streams into each driver: its documented error, never a hang,
-never a wrong value taken for good (docs/fuzzing-devices.md says what each fuzz asserts).
+never a wrong value taken for good (docs/fuzzing.md, "The device byte streams", says what each fuzz asserts).
 
 Servo bus: status packets through a scripted in-process serial line under the unmodified
 dynamixel-sdk (tests/_scripted_dxl.py). ADC board: frame streams through the codec and the
