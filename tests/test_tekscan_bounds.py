@@ -114,3 +114,13 @@ def test_a_frame_at_the_limit_is_read_and_pictured_in_blocks(tmp_path):
     hot = [(r, c) for r, ln in enumerate(picture) for c, ch in enumerate(ln) if ch == "@"]
     assert hot == [(200 // r_step, 900 // c_step)]
     assert all(ln[0] == "\u00b7" for ln in picture)
+
+
+def test_an_export_of_more_frames_than_the_reader_takes_is_one_line(tmp_path, monkeypatch):
+    p = make_export(tmp_path, some_frames(6, rows=2, cols=2), name="long.csv")
+    monkeypatch.setattr(T, "MAX_FRAMES", 5)
+    res = CliRunner().invoke(cli, ["tekscan", "inspect", str(p)])
+    assert res.exit_code == 1 and len(res.output.strip().splitlines()) == 1, res.output
+    assert "long.csv" in res.output and "more than 5 frames" in res.output
+    monkeypatch.setattr(T, "MAX_FRAMES", 6)
+    assert CliRunner().invoke(cli, ["tekscan", "inspect", str(p)]).exit_code == 0

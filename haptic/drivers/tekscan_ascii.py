@@ -140,6 +140,10 @@ MAX_NUMBER_CHARS = 64
 #: 5051 and costs ~3 MB a frame (cells, mask) and ~20 MB while a frame is parsed.
 MAX_ROWS = MAX_COLS = 2048
 MAX_SENSELS = 2**18
+#: the most frames read from one export: over 16 minutes at 100 Hz. Each frame costs ~30 us
+#: however small, so a 10 MB file of 1 x 1 frames (10^6 of them) took 30 s; this keeps any
+#: export within seconds. A longer recording is exported in parts (I-Scan's frame range).
+MAX_FRAMES = 100_000
 _NUMBER_RE = re.compile(rf"^{_NUMBER}$", re.ASCII)
 _QUANTITY_RE = re.compile(rf"^({_NUMBER})\s*(.*)$", re.ASCII)
 _KEY_RE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)(:?)(?:\s+(.*))?$", re.ASCII)
@@ -476,6 +480,7 @@ class TekscanAsciiReader:
             raise RuntimeError("a TekscanAsciiReader can be iterated once; open the file again")
         self._iterated = True
         h = self.header
+        count = 0
         prev_number: int | None = None
         while True:
             text = self._next_line()
@@ -520,6 +525,12 @@ class TekscanAsciiReader:
                 )
             if h.end_frame is not None and number > h.end_frame:
                 raise self._error(f"frame {number} is past END_FRAME {h.end_frame}")
+            count += 1
+            if count > MAX_FRAMES:
+                raise self._error(
+                    f"more than {MAX_FRAMES} frames (the most this reader takes)",
+                    hint="export the recording in parts (I-Scan: File > Save As ASCII, a frame range)",
+                )
             frame = self._read_frame(number, self._lineno, m.group(2))
             prev_number = number
             yield frame
