@@ -163,6 +163,9 @@ def test_check_markup_control_and_meaning():
     assert "markup interpreted" in check(Command("x", []), rendered, _case(hostile=h), {}, 120)
     literal = _result(stdout="label [red]FZ0001[/red]\n")
     assert check(Command("x", []), literal, _case(hostile=h), {}, 120) == []
+    # a table column or a shortened id may cut the literal text, not swallow it
+    cut = _result(stdout="| [red]FZ0001[/r |\n")
+    assert check(Command("x", []), cut, _case(hostile=h), {}, 120) == []
     c = Hostile("FZ0002\x1b[2J", "FZ0002", "control")
     raw = _result(stdout="FZ0002\x1b[2J\n")
     assert "control characters printed raw" in check(

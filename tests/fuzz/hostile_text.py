@@ -48,8 +48,26 @@ def check_output(h: Hostile, text: str) -> str | None:
     """The invariant a hostile string breaks in one command's output, or None."""
     if h.token not in text:
         return None
-    if h.kind == "markup" and h.value not in text:
+    if h.kind == "markup" and not _shown_literally(h, text):
         return "markup interpreted"
     if h.kind == "control" and ("\x1b" in text or "\r" in text):
         return "control characters printed raw"
     return None
+
+
+def _shown_literally(h: Hostile, text: str) -> bool:
+    """The value appears whole, or cut by a display limit (a table column, a shortened id)
+    after at least one character of the markup that follows the token: interpreted markup
+    would leave none of it, nor any of the markup before the token."""
+    if h.value in text:
+        return True
+    pre, _, post = h.value.partition(h.token)
+    start = 0
+    while (i := text.find(h.token, start)) >= 0:
+        start = i + 1
+        if pre and text[max(0, i - len(pre)) : i] != pre:
+            continue
+        after = text[i + len(h.token) :]
+        if post and any(after.startswith(post[:k]) for k in range(1, len(post) + 1)):
+            return True
+    return False
