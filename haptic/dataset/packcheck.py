@@ -317,30 +317,25 @@ def verify_packed_file(f: h5py.File, where: str, fingerprint: str) -> PackColumn
     """Every row of an open packed file (after packed_file_problems found nothing) checked
     against its digests, the arrays read block by block; the first problem is raised as a
     one-line DatasetError naming ``where``."""
-    c, data_hashes = _columns_checked(f, where), []
-    n = len(c.ids)
-    for start, kin, tac in _guarded(array_blocks(f, n), where):
-        for j in range(kin.shape[0]):
-            h, p = check_row(c, start + j, kin[j], tac[j], _raw(f, c.ids[start + j], where))
-            if p is not None:
-                raise p.error(where)
-            data_hashes.append(h)
-    p = fingerprint_problem(fingerprint, data_hashes)
-    if p is not None:
-        raise p.error(where)
-    return c
+    c = _columns_checked(f, where)
+    return _verify_rows(f, where, fingerprint, c, _guarded(array_blocks(f, len(c.ids)), where))
 
 
 def verify_loaded(
     f: h5py.File, where: str, fingerprint: str, kin: np.ndarray, tac: np.ndarray
 ) -> PackColumns:
     """The same as :func:`verify_packed_file` for arrays already read whole."""
-    c, data_hashes = _columns_checked(f, where), []
-    for i in range(len(c.ids)):
-        h, p = check_row(c, i, kin[i], tac[i], _raw(f, c.ids[i], where))
-        if p is not None:
-            raise p.error(where)
-        data_hashes.append(h)
+    return _verify_rows(f, where, fingerprint, _columns_checked(f, where), [(0, kin, tac)])
+
+
+def _verify_rows(f: h5py.File, where: str, fingerprint: str, c: PackColumns, blocks) -> PackColumns:
+    data_hashes = []
+    for start, kin, tac in blocks:
+        for j in range(kin.shape[0]):
+            h, p = check_row(c, start + j, kin[j], tac[j], _raw(f, c.ids[start + j], where))
+            if p is not None:
+                raise p.error(where)
+            data_hashes.append(h)
     p = fingerprint_problem(fingerprint, data_hashes)
     if p is not None:
         raise p.error(where)

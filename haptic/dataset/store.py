@@ -19,6 +19,7 @@ from pathlib import Path
 
 from ..errors import DatasetError
 from ..grasp import Grasp
+from ..procs import pid_alive
 from ..text import unsafe_char
 from ..writes import host_tag, temp_name, temp_writer
 from . import schema as S
@@ -115,20 +116,6 @@ def durable_write_bytes(
     return final
 
 
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    except OSError:
-        return False
-    return True
-
-
 def _writer_alive(name: str) -> bool:
     """Whether the writer named in a temporary file's name may still be running: its pid is
     alive here, or the name says another host wrote it (that host's pids are not ours to
@@ -138,7 +125,7 @@ def _writer_alive(name: str) -> bool:
         return False
     if host is not None and host != host_tag():
         return True
-    return pid != os.getpid() and _pid_alive(pid)
+    return pid != os.getpid() and pid_alive(pid)
 
 
 class DatasetStore:

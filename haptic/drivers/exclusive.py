@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
+from ..procs import pid_alive
+
 #: errno of a refused non-blocking flock
 _LOCK_BUSY = (errno.EAGAIN, errno.EWOULDBLOCK, errno.EACCES)
 PROC_LOCKS = Path("/proc/locks")
@@ -129,10 +131,10 @@ def holder(port: str) -> Holder | None:
         return None
     lockers = _flock_pids(st.st_dev, st.st_ino)
     note = _read_note(port)
-    if note is not None and _alive(note.pid) and (lockers is None or note.pid in lockers):
+    if note is not None and pid_alive(note.pid) and (lockers is None or note.pid in lockers):
         return note
     for pid in lockers or ():
-        if _alive(pid):
+        if pid_alive(pid):
             return Holder(pid, _command_of(pid))
     return None
 
@@ -168,17 +170,6 @@ def _flock_pids(dev: int, ino: int) -> set[int] | None:
             except ValueError:
                 pass
     return pids
-
-
-def _alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
     return True
 
 
