@@ -7,7 +7,6 @@ timeout of the subprocess only catches a hang; memory is the child's peak RSS.
 from __future__ import annotations
 
 import json
-import resource
 import subprocess
 import sys
 
@@ -58,15 +57,28 @@ def test_two_megabyte_numbers_are_refused_in_linear_time_and_bounded_memory(tmp_
         paths.append(str(p))
     # generous: a linear parser needs well under a second per file; the quadratic one
     # needed 75 s for 40 000 digits, so 2 000 000 would take days
+    # through a small launcher that reports its child's peak: a child forked straight from
+    # pytest starts as a copy of it, and Linux keeps that size as the child's peak across exec
+    peak_file = tmp_path / "peak"
+    launcher = (
+        "import os, subprocess, sys\n"
+        "p = subprocess.Popen(sys.argv[2:])\n"
+        "_, status, usage = os.wait4(p.pid, 0)\n"
+        "open(sys.argv[1], 'w').write(str(usage.ru_maxrss * 1024))\n"
+        "sys.exit(os.waitstatus_to_exitcode(status))\n"
+    )
     res = subprocess.run(
-        [sys.executable, "-c", _CHILD, *paths], capture_output=True, text=True, timeout=600
+        [sys.executable, "-c", launcher, str(peak_file), sys.executable, "-c", _CHILD, *paths],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     got = json.loads(res.stdout)
     for p in paths:
         assert got[p] != "read" and p in got[p] and "\n" not in got[p], (p, got[p][:200])
         assert len(got[p]) < 400  # the error quotes the number clipped, not whole
-    peak_bytes = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    peak_bytes = int(peak_file.read_text())
     assert peak_bytes < 1e9
 
 
