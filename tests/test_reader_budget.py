@@ -25,6 +25,7 @@ from click.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _hostile as H  # noqa: E402
+from _peak import LAUNCHER  # noqa: E402
 
 from haptic.cli import cli  # noqa: E402
 
@@ -140,24 +141,12 @@ def _one_line(args, *names: str) -> str:
     return lines[0]
 
 
-#: a small launcher that runs the command and writes its peak RSS in bytes: a child forked
-#: straight from the test process starts as a copy of it, and Linux keeps that copy's size
-#: as the child's peak across exec, so a late test in a long run would measure pytest
-_MEASURED = (
-    "import os, subprocess, sys\n"
-    "p = subprocess.Popen(sys.argv[2:])\n"
-    "_, status, usage = os.wait4(p.pid, 0)\n"
-    "open(sys.argv[1], 'w').write(str(usage.ru_maxrss * 1024))\n"
-    "sys.exit(os.waitstatus_to_exitcode(status))\n"
-)
-
-
 def _child(args, cwd: Path) -> tuple[int, str, str, int]:
     """(exit code, stdout, stderr, peak RSS in bytes) of ``haptic ARGS`` in a child process."""
     out, err = cwd / "child.out", cwd / "child.err"
     with open(out, "w") as fo, open(err, "w") as fe:
         proc = subprocess.Popen(
-            [sys.executable, "-c", _MEASURED, str(cwd / "child.rss"), *HAPTIC, *map(str, args)],
+            [sys.executable, "-c", LAUNCHER, str(cwd / "child.rss"), *HAPTIC, *map(str, args)],
             stdout=fo,
             stderr=fe,
             cwd=cwd,
@@ -171,7 +160,7 @@ def _child(args, cwd: Path) -> tuple[int, str, str, int]:
         finally:
             timer.cancel()
         proc.returncode = os.waitstatus_to_exitcode(status)
-    del usage  # the launcher's own figure holds the test process's size (see _MEASURED)
+    del usage  # the launcher's own figure holds the test process's size (see tests/_peak.py)
     return proc.returncode, out.read_text(), err.read_text(), int((cwd / "child.rss").read_text())
 
 

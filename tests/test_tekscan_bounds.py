@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from _peak import LAUNCHER
 from click.testing import CliRunner
 from test_tekscan_ascii import make_export, some_frames
 
@@ -57,18 +58,9 @@ def test_two_megabyte_numbers_are_refused_in_linear_time_and_bounded_memory(tmp_
         paths.append(str(p))
     # generous: a linear parser needs well under a second per file; the quadratic one
     # needed 75 s for 40 000 digits, so 2 000 000 would take days
-    # through a small launcher that reports its child's peak: a child forked straight from
-    # pytest starts as a copy of it, and Linux keeps that size as the child's peak across exec
-    peak_file = tmp_path / "peak"
-    launcher = (
-        "import os, subprocess, sys\n"
-        "p = subprocess.Popen(sys.argv[2:])\n"
-        "_, status, usage = os.wait4(p.pid, 0)\n"
-        "open(sys.argv[1], 'w').write(str(usage.ru_maxrss * 1024))\n"
-        "sys.exit(os.waitstatus_to_exitcode(status))\n"
-    )
+    peak_file = tmp_path / "peak"  # see tests/_peak.py
     res = subprocess.run(
-        [sys.executable, "-c", launcher, str(peak_file), sys.executable, "-c", _CHILD, *paths],
+        [sys.executable, "-c", LAUNCHER, str(peak_file), sys.executable, "-c", _CHILD, *paths],
         capture_output=True,
         text=True,
         timeout=600,
