@@ -31,10 +31,20 @@ def rig() -> None:
 )
 @click.option(
     "--plant",
-    type=click.Choice(["gripper", "simple"]),
+    type=click.Choice(["gripper", "simple", "bench"]),
     default="gripper",
     show_default=True,
-    help="Physics: the gripper with the object, or free fingers with nothing to grasp.",
+    help="Physics: the gripper with the object, free fingers with nothing to grasp, or "
+    "servos on a bench (no end stops: any Dynamixel program's full-turn moves).",
+)
+@click.option(
+    "--servos",
+    "servo_kind",
+    type=click.Choice(["configured", "factory"]),
+    default="configured",
+    show_default=True,
+    help="Servos set up as the config says, or as they leave the factory (both ID 1, "
+    "57600 bit/s: what 'haptic rig setup' starts from).",
 )
 @click.option(
     "--adc",
@@ -51,6 +61,7 @@ def virtual(
     seed: int | None,
     faults: tuple[str, ...],
     plant: str,
+    servo_kind: str,
     adc_board: str,
     config_path: str | None,
 ) -> None:
@@ -71,7 +82,9 @@ def virtual(
         from ..virtual.adc_firmware import build
 
         build()
-    raise SystemExit(serve(object_name, seed, list(faults), cfg, plant=plant, adc=adc_board))
+    raise SystemExit(
+        serve(object_name, seed, list(faults), cfg, plant=plant, adc=adc_board, servos=servo_kind)
+    )
 
 
 @rig.command("faults")

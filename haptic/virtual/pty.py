@@ -12,6 +12,31 @@ import select
 import termios
 import tty
 
+#: termios speed constant -> bit/s, for the rates a serial device might be set to
+_SPEEDS = {
+    getattr(termios, f"B{rate}"): rate
+    for rate in (
+        9600,
+        19200,
+        57600,
+        115200,
+        230400,
+        460800,
+        500000,
+        576000,
+        921600,
+        1000000,
+        1152000,
+        1500000,
+        2000000,
+        2500000,
+        3000000,
+        3500000,
+        4000000,
+    )
+    if hasattr(termios, f"B{rate}")
+}
+
 
 class PtyEndpoint:
     def __init__(self) -> None:
@@ -57,6 +82,17 @@ class PtyEndpoint:
                 view = view[n:]
             except (BlockingIOError, InterruptedError):
                 select.select([], [self.master_fd], [], 0.01)
+
+    def baudrate(self) -> int | None:
+        """The line speed the client set on its side (termios), or None when it is not one
+        of the standard rates (a client that never set one leaves the pty's default)."""
+        if self.closed:
+            return None
+        try:
+            speed = termios.tcgetattr(self._slave_fd)[4]
+        except (OSError, termios.error):
+            return None
+        return _SPEEDS.get(speed)
 
     def discard_input(self) -> None:
         """Drop whatever the client wrote and nobody read (e.g. after a simulated stall)."""

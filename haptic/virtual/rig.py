@@ -51,6 +51,12 @@ def _servos(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> Virtual
     return ServoBusEmulator(plant, faults, config)
 
 
+def _factory_servos(plant: Plant, faults: list[FaultSpec], config: RigConfig) -> VirtualDevice:
+    from .servo_emulator import ServoBusEmulator
+
+    return ServoBusEmulator(plant, faults, config, factory=True)
+
+
 # ---- registered devices: one line each (engineers B: "adc", C: "tekscan") ------------------
 DEVICE_FACTORIES: dict[str, DeviceFactory] = {
     "servos": _servos,
@@ -98,8 +104,11 @@ def make_plant(object_name: str | None, seed: int | None) -> Plant:
     return VirtualGripper(get_object(object_name or "sponge"), seed=seed)
 
 
-#: ``plant="simple"``: free fingers, first-order motors, no object (the servo bus's own tests)
-PLANT_KINDS = ("gripper", "simple")
+#: ``plant="simple"``: free fingers, first-order motors, no object (the servo bus's own tests);
+#: ``plant="bench"``: the same motors with no end stops, servos on a bench (any client's tests)
+PLANT_KINDS = ("gripper", "simple", "bench")
+#: ``servos="factory"``: both servos as they leave the factory (ID 1, 57600 bit/s)
+SERVO_KINDS = ("configured", "factory")
 
 
 def _build_plant(kind: str, object_name: str | None, seed: int | None) -> Plant:
@@ -109,6 +118,10 @@ def _build_plant(kind: str, object_name: str | None, seed: int | None) -> Plant:
         from .simple_plant import SimpleMotorPlant
 
         return SimpleMotorPlant(seed=seed)
+    if kind == "bench":
+        from .simple_plant import SimpleMotorPlant
+
+        return SimpleMotorPlant(seed=seed, travel_deg=(-1e9, 1e9))
     return make_plant(object_name, seed)
 
 
@@ -144,6 +157,7 @@ def serve(
     plant: str = "gripper",
     parent_pid: int | None = None,
     adc: str = "twin",
+    servos: str = "configured",
 ) -> int:
     """Serve the virtual rig in this process until SIGINT/SIGTERM; 0 on a clean stop.
 
@@ -154,6 +168,12 @@ def serve(
     cfg = config if config is not None else RigConfig()
     specs = [parse_fault(f) if isinstance(f, str) else f for f in faults]
     factories = _factories(adc)
+    if servos not in SERVO_KINDS:
+        raise UsageError(
+            f"unknown servos {servos!r}", hint="choose one of: " + ", ".join(SERVO_KINDS)
+        )
+    if servos == "factory":
+        factories["servos"] = _factory_servos
     check_devices(specs, set(factories))
     plant_obj = _build_plant(plant, object_name, seed)
     stop = threading.Event()
@@ -198,7 +218,9 @@ class VirtualRig:
         config_path: str | os.PathLike | None = None,
         plant: str = "gripper",
         adc: str = "twin",
+        servos: str = "configured",
     ) -> None:
+        self.servos = servos
         self.object_name = object_name
         self.seed = seed
         self.faults = [str(f) for f in faults]
@@ -226,6 +248,8 @@ class VirtualRig:
             cmd += ["--config", str(self.config_path)]
         if self.adc != "twin":
             cmd += ["--adc", self.adc]
+        if self.servos != "configured":
+            cmd += ["--servos", self.servos]
         return cmd
 
     def __enter__(self) -> VirtualRig:
@@ -328,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--adc", default="twin", choices=sorted(ADC_BOARDS), help="which board serves the ADC"
     )
+    ap.add_argument("--servos", default="configured", choices=SERVO_KINDS)
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config) if args.config else RigConfig()
@@ -339,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
             plant=args.plant,
             parent_pid=args.parent_pid,
             adc=args.adc,
+            servos=args.servos,
         )
     except HapticError as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr, flush=True)

@@ -1,19 +1,23 @@
 """A virtual XL430-W250 servo bus that the unmodified dynamixel-sdk talks to over a pty.
 
 One :class:`ServoBusEmulator` serves one pty (one RS-485 bus) on which several
-:class:`Xl430` servos answer, each with its control table (EEPROM below address 64, RAM
-above), the status errors of the real firmware, the Goal PWM reset on a mode change, a
-Return Delay Time, a Bus Watchdog (as the e-manual has it; firmware_notes/servo_setup.md)
-and a REBOOT. Present values come from the rig's
-:class:`~haptic.virtual.plant.Plant`, stepped on every read; Goal PWM and Torque Enable
-drive it.
+:class:`~haptic.virtual.xl430.Xl430` servos answer, each with the e-manual's whole control
+table, its operating modes and the status errors of the real firmware, a Return Delay Time,
+a Status Return Level, a Bus Watchdog (as the e-manual has it; firmware_notes/servo_setup.md)
+and a REBOOT. Present values come from the rig's :class:`~haptic.virtual.plant.Plant`; the
+servos' own position and velocity controllers are stepped at every packet and every 10 ms.
+
+The line speed: a servo answers only at its own Baud Rate once that register has been
+written on this bus (or for servos as they leave the factory, ``factory=True``), read from
+the pty's termios as the client set it; until then it answers at any speed, so clients that
+never set one keep working. A new ID or baud rate takes effect after the status packet.
 
 It must run in a process other than the client's: the SDK busy-waits for replies and
 would starve an emulator thread beside it. Several emulators may share the rig process.
 
-Instructions served: PING (also broadcast), READ, WRITE, SYNC READ, SYNC WRITE, REBOOT.
-Other unicast instructions get an instruction error; other broadcasts (FAST SYNC READ,
-BULK READ/WRITE, ACTION) go unanswered, so an SDK call using them times out.
+Instructions served: PING (also broadcast), READ, WRITE, REG WRITE, ACTION, FACTORY RESET,
+REBOOT, CLEAR, SYNC READ/WRITE, FAST SYNC READ, BULK READ/WRITE and FAST BULK READ
+(:mod:`.dxl_group`). Another instruction gets an instruction error.
 
 Faults (``--fault servos.NAME[=VALUE][@T]``; T counts from the first Torque Enable on the
 bus, without it a fault is active from the start, an overload from the first torque on):
@@ -30,11 +34,19 @@ from ..config import RigConfig
 from ..drivers import dxl_registers as reg
 from ..errors import UsageError
 from ..priority import raise_this_thread
+from .dxl_group import INST_FAST_BULK_READ, bulk_read_items, bulk_write_items, fast_reply
 from .dxl_packet import (
     BROADCAST_ID,
+    INST_ACTION,
+    INST_BULK_READ,
+    INST_BULK_WRITE,
+    INST_CLEAR,
+    INST_FACTORY_RESET,
+    INST_FAST_SYNC_READ,
     INST_PING,
     INST_READ,
     INST_REBOOT,
+    INST_REG_WRITE,
     INST_STATUS,
     INST_SYNC_READ,
     INST_SYNC_WRITE,
@@ -47,6 +59,10 @@ from .dxl_packet import (
 from .faults import FaultSpec, faults_for
 from .plant import LEFT, RIGHT, Plant
 from .pty import PtyEndpoint
+from .xl430 import Xl430
+from .xl430_table import CLEAR_MULTI_TURN, RESET_ALL
+
+__all__ = ["SERVO_FAULTS", "ServoBusEmulator", "Xl430"]
 
 SERVO_FAULTS = {
     "drop_reply": "[=P][@T] drop each status packet with probability P (default 1)",
@@ -66,201 +82,30 @@ INTER_BYTE_TIMEOUT_S = 0.05
 BOOT_S = 0.05
 
 
-# The servo's own conversions, written from the XL430 e-manual rather than taken from the
-# driver (haptic.drivers.dxl_registers), so that a conversion bug in the driver fails the
-# tests instead of being mirrored here: Present Position in pulses of 0.088 deg, Present
-# Velocity in units of 0.229 rpm (= 1.374 deg/s).
-def _position_pulses(angle_deg: float) -> int:
-    return int(round(angle_deg / 0.088))
-
-
-def _velocity_units(velocity_dps: float) -> int:
-    return int(round(velocity_dps / (0.229 * 360.0 / 60.0)))
-
-
-class Xl430:
-    """One servo: its control table and the firmware's rules for reading and writing it."""
-
-    def __init__(self, servo_id: int, finger: int, plant: Plant) -> None:
-        self.finger = finger
-        self.plant = plant
-        self.mem = bytearray(reg.CONTROL_TABLE_SIZE)
-        self._power_on()
-        self.set(reg.ID, servo_id)
-
-    # -- table access ------------------------------------------------------------------
-    def get(self, r: reg.Register) -> int:
-        return r.decode(bytes(self.mem[r.address : r.address + r.size]))
-
-    def set(self, r: reg.Register, value: int) -> None:
-        self.mem[r.address : r.address + r.size] = r.encode(value)
-
-    @property
-    def servo_id(self) -> int:
-        return self.mem[reg.ID.address]
-
-    @property
-    def torque_on(self) -> bool:
-        return self.mem[reg.TORQUE_ENABLE.address] == 1
-
-    @property
-    def hardware_error(self) -> int:
-        return self.mem[reg.HARDWARE_ERROR_STATUS.address]
-
-    @property
-    def return_delay_s(self) -> float:
-        return self.mem[reg.RETURN_DELAY_TIME.address] * reg.RETURN_DELAY_S_PER_UNIT
-
-    def _power_on(self) -> None:
-        """RAM back to its power-on values; EEPROM is kept (also what REBOOT does)."""
-        eeprom = bytes(self.mem[: reg.EEPROM_END])
-        first = not any(eeprom)
-        self.mem[:] = bytes(reg.CONTROL_TABLE_SIZE)
-        for r in reg.REGISTERS:
-            if r.default and (first or not r.eeprom):
-                self.set(r, r.default)
-        if not first:
-            self.mem[: reg.EEPROM_END] = eeprom
-        self.set(reg.GOAL_PWM, self.get(reg.PWM_LIMIT))
-        self._drive()
-
-    def reboot(self) -> None:
-        self._power_on()
-
-    def status_error(self) -> int:
-        """The alert bit every status packet carries while a hardware error is latched."""
-        return reg.ERR_ALERT if self.hardware_error else 0
-
-    @property
-    def watchdog_tripped(self) -> bool:
-        return self.get(reg.BUS_WATCHDOG) == -1
-
-    def _drive(self) -> None:
-        on = self.torque_on
-        pwm = 0.0
-        # a tripped watchdog stops the motor with torque on; Goal PWM keeps its value but is
-        # read-only until Bus Watchdog is written 0
-        if (
-            on
-            and not self.watchdog_tripped
-            and self.get(reg.OPERATING_MODE) == reg.OPERATING_MODE_PWM
-        ):
-            pwm = self.get(reg.GOAL_PWM) / reg.PWM_FULL_SCALE
-        self.plant.command(self.finger, pwm, on)
-
-    def _refresh_present(self) -> None:
-        st = self.plant.servo_state(self.finger)
-        self.set(reg.PRESENT_POSITION, _position_pulses(st.position_deg))
-        self.set(reg.PRESENT_VELOCITY, _velocity_units(st.velocity_dps))
-        self.set(reg.PRESENT_PWM, int(round(st.pwm_frac * reg.PWM_FULL_SCALE)))
-        self.set(reg.PRESENT_LOAD, int(round(st.load_frac * reg.LOAD_FULL_SCALE)))
-        self.set(reg.PRESENT_INPUT_VOLTAGE, int(round(st.input_voltage_v / reg.VOLT_PER_UNIT)))
-        self.set(reg.PRESENT_TEMPERATURE, int(round(st.temperature_c)))
-        if st.overload and self.torque_on:
-            self.trip(reg.HW_OVERLOAD)
-
-    def trip(self, bits: int) -> None:
-        """Latch hardware error bits; those in the Shutdown mask turn the torque off."""
-        self.mem[reg.HARDWARE_ERROR_STATUS.address] |= bits
-        if bits & self.mem[reg.SHUTDOWN.address]:
-            self.set(reg.TORQUE_ENABLE, 0)
-            self._drive()
-
-    # -- instructions ------------------------------------------------------------------
-    def read(self, address: int, length: int) -> tuple[int, bytes]:
-        if address < 0 or length < 1 or address + length > reg.CONTROL_TABLE_SIZE:
-            return reg.ERR_ACCESS, b""
-        self._refresh_present()
-        return 0, bytes(self.mem[address : address + length])
-
-    def write(self, address: int, data: bytes) -> int:
-        """Apply a WRITE; the status error number (0: done). Nothing is written on error."""
-        end = address + len(data)
-        if not data or address < 0 or end > reg.CONTROL_TABLE_SIZE:
-            return reg.ERR_ACCESS
-        touched = [r for r in reg.REGISTERS if r.address < end and address < r.address + r.size]
-        for r in touched:
-            if r.address < address or r.address + r.size > end:
-                return reg.ERR_DATA_LENGTH
-            if not r.writable:
-                return reg.ERR_ACCESS
-            if r.eeprom and self.torque_on:
-                return reg.ERR_ACCESS
-        values = {
-            r: r.decode(data[r.address - address : r.address - address + r.size]) for r in touched
-        }
-        for r, v in values.items():
-            err = self._check(r, v, values)
-            if err:
-                return err
-        self.mem[address:end] = data
-        if reg.OPERATING_MODE in values:
-            # the firmware resets Goal PWM to the PWM Limit whenever the mode is written
-            self.set(reg.GOAL_PWM, self.get(reg.PWM_LIMIT))
-        if reg.TORQUE_ENABLE in values or reg.GOAL_PWM in values or reg.OPERATING_MODE in values:
-            self._drive()
-        return 0
-
-    def _check(self, r: reg.Register, v: int, values: dict) -> int:
-        if r is reg.TORQUE_ENABLE:
-            if v not in (0, 1):
-                return reg.ERR_DATA_RANGE
-            if v == 1 and self.hardware_error & self.mem[reg.SHUTDOWN.address]:
-                return reg.ERR_RESULT_FAIL  # shut down: only a REBOOT brings the torque back
-        elif r is reg.OPERATING_MODE and v not in reg.OPERATING_MODES:
-            return reg.ERR_DATA_RANGE
-        elif r is reg.PWM_LIMIT and not 0 <= v <= reg.PWM_FULL_SCALE:
-            return reg.ERR_DATA_RANGE
-        elif r is reg.GOAL_PWM:
-            if self.watchdog_tripped:
-                return reg.ERR_DATA_RANGE  # e-manual: goal values are read-only while tripped
-            limit = values.get(reg.PWM_LIMIT, self.get(reg.PWM_LIMIT))
-            if abs(v) > limit:
-                return reg.ERR_DATA_LIMIT
-        elif r is reg.BUS_WATCHDOG:
-            if not 0 <= v <= 127:
-                return reg.ERR_DATA_RANGE  # -1 is the firmware's to set, never the host's
-            if v and self.watchdog_tripped:
-                # the e-manual names 0 as what clears the error; the emulator keeps the
-                # error latched against anything else rather than guess
-                return reg.ERR_DATA_RANGE
-        elif r is reg.ID and not 0 <= v <= 252:
-            return reg.ERR_DATA_RANGE
-        elif r is reg.BAUD_RATE and v not in reg.BAUD_RATES:
-            return reg.ERR_DATA_RANGE
-        elif r is reg.RETURN_DELAY_TIME and not 0 <= v <= 254:
-            return reg.ERR_DATA_RANGE
-        elif r is reg.STATUS_RETURN_LEVEL and v not in (0, 1, 2):
-            return reg.ERR_DATA_RANGE
-        return 0
-
-    def watchdog_expired(self, silent_s: float) -> bool:
-        """Trip the Bus Watchdog when armed, torque on and ``silent_s`` (since the last
-        instruction packet) exceeds it: Bus Watchdog -1, the motor stops; True when it tripped."""
-        wd = self.get(reg.BUS_WATCHDOG)
-        if wd > 0 and self.torque_on and silent_s > wd * reg.BUS_WATCHDOG_S_PER_UNIT:
-            self.set(reg.BUS_WATCHDOG, -1)
-            self._drive()
-            return True
-        return False
-
-    def watchdog_limit_s(self) -> float | None:
-        """How long a silence trips this servo now, or None (off, tripped or torque off)."""
-        wd = self.get(reg.BUS_WATCHDOG)
-        return wd * reg.BUS_WATCHDOG_S_PER_UNIT if wd > 0 and self.torque_on else None
-
-
 class ServoBusEmulator:
     """The virtual device "servos": two XL430-W250 on one pty."""
 
     name = "servos"
 
-    def __init__(self, plant: Plant, faults: list[FaultSpec], config: RigConfig) -> None:
+    def __init__(
+        self, plant: Plant, faults: list[FaultSpec], config: RigConfig, *, factory: bool = False
+    ) -> None:
         self.faults = faults_for(self.name, list(faults), SERVO_FAULTS)
         self.config = config
         self.plant = plant
+        self.factory = factory
         s = config.servos
-        self.servos = [Xl430(s.left_id, LEFT, plant), Xl430(s.right_id, RIGHT, plant)]
+        if factory:
+            # as they leave the factory: both ID 1, 57600 bit/s, every value the e-manual's
+            self.servos = [Xl430(1, LEFT, plant), Xl430(1, RIGHT, plant)]
+            for sv in self.servos:
+                sv.strict_baud = True
+        else:
+            self.servos = [Xl430(s.left_id, LEFT, plant), Xl430(s.right_id, RIGHT, plant)]
+            code = next((k for k, v in reg.BAUD_RATES.items() if v == s.baudrate), None)
+            for sv in self.servos:
+                if code is not None:
+                    sv.set(reg.BAUD_RATE, code)
         self._check_fault_values()
         for f in self.faults:
             if f.name == "model" and f.value is not None:
@@ -306,8 +151,8 @@ class ServoBusEmulator:
         self._thread.start()
         return {
             "port": self._pty.path,
-            "baudrate": self.config.servos.baudrate,
-            "ids": [sv.servo_id for sv in self.servos],
+            "baudrate": self.servos[0].baudrate if self.factory else self.config.servos.baudrate,
+            "ids": sorted({sv.servo_id for sv in self.servos}),
         }
 
     def stop(self) -> None:
@@ -390,6 +235,8 @@ class ServoBusEmulator:
                         # Packet"; garbage bytes and bad CRCs do not feed the watchdog
                         last_rx = now
                     self._on_packet(pkt, time.monotonic())
+                for sv in self.servos:
+                    sv.step()  # the servos' own controllers run whether or not asked
                 self._tick(time.monotonic(), last_rx)
 
     def _on_packet(self, pkt: Packet, now: float) -> None:
@@ -405,13 +252,20 @@ class ServoBusEmulator:
     def _listening(self, sv: Xl430, now: float) -> bool:
         if self._stalled(sv, now):
             return False
-        return now >= self._deaf_until.get(sv.servo_id, 0.0)
+        if sv.strict_baud and self._pty is not None:
+            line = getattr(self._pty, "baudrate", lambda: None)()
+            if line is not None and line != sv.baudrate:
+                return False  # bytes at another speed are noise to it
+        return now >= self._deaf_until.get(id(sv), 0.0)
 
-    def _reply(self, sv: Xl430, error: int, params: bytes = b"") -> None:
+    def _reply(
+        self, sv: Xl430, error: int, params: bytes = b"", servo_id: int | None = None
+    ) -> None:
         now = time.monotonic()
         if self._stalled(sv, now):
             return
-        pkt = bytearray(encode_status(sv.servo_id, error | sv.status_error(), params))
+        sid = sv.servo_id if servo_id is None else servo_id
+        pkt = bytearray(encode_status(sid, error | sv.status_error(), params))
         f = self._active("drop_reply", now)
         if f is not None and self._rng.random() < (1.0 if f.value is None else f.value):
             return
@@ -450,41 +304,114 @@ class ServoBusEmulator:
         if pkt.instruction == INST_STATUS:
             return  # another device's answer on the bus
         if pkt.servo_id == BROADCAST_ID:
-            targets = [sv for sv in self.servos if self._listening(sv, now)]
-            if pkt.instruction == INST_PING:
-                for sv in targets:
-                    self._ping(sv)
-            elif pkt.instruction == INST_SYNC_READ:
-                self._sync_read(pkt.params, targets)
-            elif pkt.instruction == INST_SYNC_WRITE:
-                self._sync_write(pkt.params, targets)
-            # other broadcasts (action, bulk, reboot-all...) are not used by the toolkit
+            self._broadcast(pkt, [sv for sv in self.servos if self._listening(sv, now)])
             return
-        sv = self._by_id(pkt.servo_id)
-        if sv is None or not self._listening(sv, now):
-            return
+        # two servos sharing an ID (new ones do) both act, and both answer: a collision
+        for sv in [s for s in self.servos if s.servo_id == pkt.servo_id]:
+            if self._listening(sv, now):
+                self._unicast(sv, pkt)
+
+    def _broadcast(self, pkt: Packet, targets: list[Xl430]) -> None:
+        inst, p = pkt.instruction, pkt.params
+        if inst == INST_PING:
+            for sv in targets:
+                self._ping(sv)
+        elif inst == INST_SYNC_READ:
+            self._sync_read(p, targets)
+        elif inst == INST_SYNC_WRITE:
+            self._sync_write(p, targets)
+        elif inst == INST_FAST_SYNC_READ and len(p) >= 5:
+            address, length = p[0] | p[1] << 8, p[2] | p[3] << 8
+            self._fast_read(targets, [(sid, address, length) for sid in p[4:]])
+        elif inst == INST_BULK_READ:
+            for sid, address, length in bulk_read_items(p):
+                for sv in (s for s in targets if s.servo_id == sid):
+                    self._reply(sv, *sv.read(address, length))
+        elif inst == INST_FAST_BULK_READ:
+            self._fast_read(targets, list(bulk_read_items(p)))
+        elif inst == INST_BULK_WRITE:
+            for sid, address, data in bulk_write_items(p):
+                for sv in (s for s in targets if s.servo_id == sid):
+                    sv.write(address, data)
+        elif inst == INST_ACTION:
+            for sv in targets:
+                sv.action()
+        elif inst == INST_REBOOT:
+            for sv in targets:
+                self._reboot(sv)
+        elif inst == INST_FACTORY_RESET and p and p[0] != RESET_ALL:
+            # e-manual: a broadcast reset-all is ignored, so one packet cannot take every
+            # servo on the bus back to ID 1
+            for sv in targets:
+                sv.factory_reset(p[0])
+        elif inst == INST_WRITE and len(p) >= 3:
+            for sv in targets:
+                sv.write(p[0] | p[1] << 8, p[2:])
+
+    def _unicast(self, sv: Xl430, pkt: Packet) -> None:
         level = sv.mem[reg.STATUS_RETURN_LEVEL.address]
-        p = pkt.params
-        if pkt.instruction == INST_PING:
+        sid, inst, p = pkt.servo_id, pkt.instruction, pkt.params
+        if inst == INST_PING:
             self._ping(sv)
-        elif pkt.instruction == INST_READ:
+            return
+        if inst == INST_READ:
             if len(p) != 4:
                 err, data = reg.ERR_DATA_LENGTH, b""
             else:
                 err, data = sv.read(p[0] | p[1] << 8, p[2] | p[3] << 8)
             if level >= 1:
-                self._reply(sv, err, data)
-        elif pkt.instruction == INST_WRITE:
+                self._reply(sv, err, data, servo_id=sid)
+            return
+        if inst == INST_REBOOT:
+            if level >= 2:
+                self._reply(sv, 0, servo_id=sid)
+            self._reboot(sv)
+            return
+        if inst == INST_WRITE:
             err = reg.ERR_DATA_LENGTH if len(p) < 3 else sv.write(p[0] | p[1] << 8, p[2:])
-            if level >= 2:
-                self._reply(sv, err)
-        elif pkt.instruction == INST_REBOOT:
-            if level >= 2:
-                self._reply(sv, 0)
-            sv.reboot()
-            self._deaf_until[sv.servo_id] = time.monotonic() + BOOT_S
-        elif level >= 2:
-            self._reply(sv, reg.ERR_INSTRUCTION)
+        elif inst == INST_REG_WRITE:
+            err = reg.ERR_DATA_LENGTH if len(p) < 3 else sv.reg_write(p[0] | p[1] << 8, p[2:])
+        elif inst == INST_ACTION:
+            err = sv.action()
+        elif inst == INST_CLEAR:
+            err = sv.clear_multi_turn() if p == CLEAR_MULTI_TURN else reg.ERR_DATA_RANGE
+        elif inst == INST_FACTORY_RESET:
+            if len(p) != 1 or p[0] not in (0x01, 0x02, RESET_ALL):
+                err = reg.ERR_DATA_RANGE
+            else:
+                # the answer goes out first, from the servo as it was (its ID, at its speed)
+                if level >= 2:
+                    self._reply(sv, 0, servo_id=sid)
+                sv.factory_reset(p[0])
+                self._deaf_until[id(sv)] = time.monotonic() + BOOT_S
+                return
+        else:
+            err = reg.ERR_INSTRUCTION
+        if level >= 2:
+            self._reply(sv, err, servo_id=sid)
+
+    def _reboot(self, sv: Xl430) -> None:
+        sv.reboot()
+        self._deaf_until[id(sv)] = time.monotonic() + BOOT_S
+
+    def _fast_read(self, targets: list[Xl430], items: list[tuple[int, int, int]]) -> None:
+        """One status packet for every listed servo present, in the order of the request."""
+        blocks = []
+        first = None
+        for sid, address, length in items:
+            sv = next((s for s in targets if s.servo_id == sid), None)
+            if sv is None or self._stalled(sv, time.monotonic()):
+                continue
+            err, data = sv.read(address, length)
+            blocks.append((sid, err | sv.status_error(), data))
+            first = first or sv
+        if first is None:
+            return
+        if first.return_delay_s:
+            time.sleep(first.return_delay_s)
+        assert self._pty is not None
+        late, self._late = self._late, b""
+        self._pty.write(late + fast_reply(blocks))
 
     def _ping(self, sv: Xl430) -> None:
         model = sv.get(reg.MODEL_NUMBER)
@@ -511,8 +438,7 @@ class ServoBusEmulator:
         if length < 1 or len(block) % step:
             return  # malformed: a real servo ignores it too (no status to a broadcast)
         for i in range(0, len(block), step):
-            sv = next((s for s in targets if s.servo_id == block[i]), None)
-            if sv is not None:
+            for sv in (s for s in targets if s.servo_id == block[i]):
                 sv.write(address, block[i + 1 : i + step])
 
     # -- for tests -----------------------------------------------------------------------
