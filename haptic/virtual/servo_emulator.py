@@ -372,7 +372,10 @@ class ServoBusEmulator:
         elif inst == INST_REG_WRITE:
             err = reg.ERR_DATA_LENGTH if len(p) < 3 else sv.reg_write(p[0] | p[1] << 8, p[2:])
         elif inst == INST_ACTION:
-            err = sv.action()
+            # no status for ACTION: the SDK never waits for one, so a reply would land in the
+            # host's next transaction as that one's answer
+            sv.action()
+            return
         elif inst == INST_CLEAR:
             err = sv.clear_multi_turn() if p == CLEAR_MULTI_TURN else reg.ERR_DATA_RANGE
         elif inst == INST_FACTORY_RESET:
