@@ -9,6 +9,7 @@ from ._common import config_option, json_option, print_json
 
 def register(cli: click.Group) -> None:
     cli.add_command(rig)
+    __import__(f"{__package__}.rig_setup", fromlist=["register"]).register(rig)
 
 
 @click.group()
@@ -44,7 +45,9 @@ def rig() -> None:
     default="configured",
     show_default=True,
     help="Servos set up as the config says, or as they leave the factory (both ID 1, "
-    "57600 bit/s: what 'haptic rig setup' starts from).",
+    "57600 bit/s: what 'haptic rig setup' starts from). Factory servos come on the bus one "
+    "at a time, as the set-up wants them: the left one at start, the right one on SIGUSR1 "
+    "(kill -USR1 PID).",
 )
 @click.option(
     "--adc",

@@ -96,10 +96,12 @@ class ServoBusEmulator:
         self.factory = factory
         s = config.servos
         if factory:
-            # as they leave the factory: both ID 1, 57600 bit/s, every value the e-manual's
+            # as they leave the factory: both ID 1, 57600 bit/s, every value the e-manual's;
+            # and, as the set-up wants them, connected one at a time (connect_next)
             self.servos = [Xl430(1, LEFT, plant), Xl430(1, RIGHT, plant)]
             for sv in self.servos:
                 sv.strict_baud = True
+            self._unplugged = [self.servos.pop()]
         else:
             self.servos = [Xl430(s.left_id, LEFT, plant), Xl430(s.right_id, RIGHT, plant)]
             code = next((k for k, v in reg.BAUD_RATES.items() if v == s.baudrate), None)
@@ -117,6 +119,8 @@ class ServoBusEmulator:
         self._pty: PtyEndpoint | None = None
         self._torque_t0: float | None = None
         self._deaf_until: dict[int, float] = {}
+        self._collided = False  #: the reply being sent now collides with another servo's
+        self._silent = False  #: a colliding servo whose answer is already in the garble
         self._overload_done = False
         #: late_reply: status packets still to hold back, and those held (in order, bytes)
         self._late_left = next(
@@ -127,6 +131,15 @@ class ServoBusEmulator:
         self.late_replies = 0  #: status packets sent late (late_reply), for tests
         self.watchdog_trips = 0  #: Bus Watchdog trips on this bus (any servo), for tests
         self.lock = threading.Lock()  # held while a packet is handled (tests peek at tables)
+
+    def connect_next(self) -> bool:
+        """Plug in the next servo not yet on the bus (``factory``); False when none is left."""
+        left = getattr(self, "_unplugged", [])
+        if not left:
+            return False
+        with self.lock:
+            self.servos.append(left.pop(0))
+        return True
 
     def _check_fault_values(self) -> None:
         ids = [sv.servo_id for sv in self.servos]
@@ -262,10 +275,13 @@ class ServoBusEmulator:
         self, sv: Xl430, error: int, params: bytes = b"", servo_id: int | None = None
     ) -> None:
         now = time.monotonic()
-        if self._stalled(sv, now):
+        if self._stalled(sv, now) or self._silent:
             return
         sid = sv.servo_id if servo_id is None else servo_id
         pkt = bytearray(encode_status(sid, error | sv.status_error(), params))
+        if self._collided:
+            # two servos driving the line at once: the host reads garbage
+            pkt[7:] = bytes(b & 0x5A for b in pkt[7:])
         f = self._active("drop_reply", now)
         if f is not None and self._rng.random() < (1.0 if f.value is None else f.value):
             return
@@ -307,15 +323,23 @@ class ServoBusEmulator:
             self._broadcast(pkt, [sv for sv in self.servos if self._listening(sv, now)])
             return
         # two servos sharing an ID (new ones do) both act, and both answer: a collision
-        for sv in [s for s in self.servos if s.servo_id == pkt.servo_id]:
-            if self._listening(sv, now):
+        hit = [s for s in self.servos if s.servo_id == pkt.servo_id and self._listening(s, now)]
+        self._collided = len(hit) > 1
+        try:
+            for i, sv in enumerate(hit):
+                self._silent = i > 0  # one garbled answer stands for all of them
                 self._unicast(sv, pkt)
+        finally:
+            self._collided = self._silent = False
 
     def _broadcast(self, pkt: Packet, targets: list[Xl430]) -> None:
         inst, p = pkt.instruction, pkt.params
         if inst == INST_PING:
+            ids = [sv.servo_id for sv in targets]
             for sv in targets:
+                self._collided = ids.count(sv.servo_id) > 1
                 self._ping(sv)
+            self._collided = False
         elif inst == INST_SYNC_READ:
             self._sync_read(p, targets)
         elif inst == INST_SYNC_WRITE:
