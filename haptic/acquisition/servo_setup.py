@@ -196,6 +196,26 @@ def scan(bus: SetupBus, bauds=SCAN_ORDER, progress=None) -> list[Found]:
     return found
 
 
+def survey(bus: SetupBus, cfg: RigConfig, bauds=SCAN_ORDER, progress=None) -> SetupReport:
+    """Scan, check and plan: what :func:`apply` would do, nothing written yet."""
+    report = SetupReport(bus.port_name)
+    report.found = scan(bus, bauds, progress)
+    report.skipped_baudrates = list(bus.skipped)
+    if not report.found:
+        raise ServoError(
+            f"no servo answers on {bus.port_name} at "
+            + (
+                "any XL430 baud rate"
+                if bauds == SCAN_ORDER
+                else ", ".join(map(str, bauds)) + " bit/s"
+            ),
+            port=bus.port_name,
+            hint="check the servo power (11.1 V) and the cable to the U2D2",
+        )
+    report.plans = plan(bus, report.found, cfg)
+    return report
+
+
 def _check_found(found: list[Found], port: str) -> None:
     for f in found:
         if f.model != reg.MODEL_NUMBER_XL430_W250:

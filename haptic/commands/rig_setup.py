@@ -60,33 +60,17 @@ def setup(
     """
     from ..acquisition import servo_setup as ss
     from ..config import load_config
-    from ..errors import ServoError, UsageError
+    from ..errors import UsageError
 
     cfg = load_config(config_path)
-    port = port or cfg.servos.port
-    if not port or port.startswith("virtual://"):
-        raise UsageError(
-            "no servo port",
-            hint="give --port (e.g. /dev/ttyUSB0) or set servos.port in haptic.toml",
-        )
     if as_json and not (yes or dry_run):
         raise UsageError("--json cannot ask first", hint="add --yes to apply, or --dry-run")
-    report = ss.SetupReport(port)
-    bus = ss.SetupBus(port)
+    bus = ss.SetupBus(_port(port, cfg))
     try:
         progress = (
             None if as_json else (lambda b: click.echo(f"scanning at {b} bit/s...", err=True))
         )
-        order = tuple(int(b) for b in bauds) or ss.SCAN_ORDER
-        report.found = ss.scan(bus, order, progress=progress)
-        report.skipped_baudrates = list(bus.skipped)
-        if not report.found:
-            raise ServoError(
-                f"no servo answers on {port} at any XL430 baud rate",
-                port=port,
-                hint="check the servo power (11.1 V) and the cable to the U2D2",
-            )
-        report.plans = ss.plan(bus, report.found, cfg)
+        report = ss.survey(bus, cfg, tuple(int(b) for b in bauds) or ss.SCAN_ORDER, progress)
         pending = any(p.changes for p in report.plans)
         if not as_json:
             _show(report)
@@ -103,6 +87,19 @@ def setup(
         click.echo("done: the servos now have the rig's settings ('haptic rig check' to confirm)")
     elif not pending:
         click.echo("nothing to change: the servos already have the rig's settings")
+
+
+def _port(port: str | None, cfg) -> str:
+    from ..errors import UsageError
+
+    port = port or cfg.servos.port
+    if not port or port.startswith("virtual://"):
+        raise UsageError(
+            "no servo port",
+            hint="give --port (e.g. /dev/ttyUSB0, or the port 'haptic rig virtual' prints) "
+            "or set servos.port in haptic.toml",
+        )
+    return port
 
 
 def _confirm() -> bool:

@@ -186,11 +186,12 @@ def serve(
         for dev in built:
             endpoints[dev.name] = dev.start()
             devices.append(dev)
-        # SIGUSR1 plugs in the next servo of a bus that has one waiting (servos="factory")
-        previous[signal.SIGUSR1] = signal.signal(
-            signal.SIGUSR1,
-            lambda *_: [d.connect_next() for d in devices if hasattr(d, "connect_next")],
-        )
+        if servos == "factory":
+            # SIGUSR1 plugs in the next servo waiting to join the bus
+            previous[signal.SIGUSR1] = signal.signal(
+                signal.SIGUSR1,
+                lambda *_: [d.connect_next() for d in devices if hasattr(d, "connect_next")],
+            )
         sys.stdout.write(json.dumps(endpoints) + "\n")
         sys.stdout.flush()
         while not stop.wait(0.2):

@@ -195,6 +195,8 @@ class Xl430:
                 pwm = self.get(reg.GOAL_PWM) / reg.PWM_FULL_SCALE
             else:
                 pwm = self._control(self._clock())
+        if self.mem[reg.DRIVE_MODE.address] & tbl.DRIVE_REVERSE:
+            pwm = -pwm  # the servo's positive direction is the shaft's negative one
         self.plant.command(self.finger, pwm, on)
 
     def _control(self, now: float) -> float:
