@@ -29,7 +29,7 @@ def register(rig: click.Group) -> None:
     type=click.Choice([str(b) for b in XL430_BAUDS]),
     multiple=True,
     help="Scan only at this baud rate (repeatable; default: all eight of the XL430, which "
-    "takes about 10 s, most of it at 9600).",
+    "takes several seconds, most of them at 9600).",
 )
 @click.option("--yes", "-y", is_flag=True, help="Apply the changes without asking.")
 @click.option("--dry-run", is_flag=True, help="Scan and show the changes; write nothing.")

@@ -165,7 +165,7 @@ class ServoBusEmulator:
         return {
             "port": self._pty.path,
             "baudrate": self.servos[0].baudrate if self.factory else self.config.servos.baudrate,
-            "ids": sorted({sv.servo_id for sv in self.servos}),
+            "ids": list(dict.fromkeys(sv.servo_id for sv in self.servos)),
         }
 
     def stop(self) -> None:
