@@ -253,3 +253,34 @@ def test_raw_bytes_from_a_foreign_writer_are_skipped():
     assert [s.counts.tolist() for s in samples[:3]] == [[1000, 2000]] * 3
     assert adc.stats.garbage_bytes >= 3 * (len(samples) - 1)
     assert adc.stats.dropped == 0
+
+
+def test_frames_with_another_channel_count_than_info_are_counted_and_skipped():
+    """A frame whose CRC holds but whose channel count is not the one the INFO reply
+    declared is noise or a confused board, never a sample."""
+    from haptic.drivers.potentiometer import BoardInfo
+
+    master, slave = os.openpty()
+    import tty
+
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    widths = [2, 3, 2, 1, 2, 6] * 20  # 60 frames of the declared two channels
+    data = b"".join(
+        proto.encode_frame(seq, (seq + 1) * 1000, [1000 + seq] * n) for seq, n in enumerate(widths)
+    )
+    adc = PotentiometerBoard(path, timeout_s=0.5)
+    adc._ser = serial.Serial(path, timeout=0)  # skip identify: this fake answers no commands
+    adc._full_scale = 4095
+    adc.info = BoardInfo("test", 2, 12, 500.0)
+    try:
+        os.write(master, data)
+        samples = adc.read(60, timeout_s=5.0)
+    finally:
+        adc.close()
+        os.close(master)
+        os.close(slave)
+    assert [int(s.counts[0]) - 1000 for s in samples] == [
+        seq for seq, n in enumerate(widths) if n == 2
+    ]
+    assert adc.stats.wrong_channels == widths.count(1) + widths.count(3) + widths.count(6)

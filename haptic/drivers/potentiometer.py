@@ -78,6 +78,9 @@ class AdcStats:
     out_of_order: int = 0
     #: frames ignored because a count exceeded the board's full scale (2^bits - 1)
     out_of_range: int = 0
+    #: frames ignored because they carry another number of channels than the board's INFO
+    #: reply declared: noise the CRC-16 missed, or a board that changed its mind
+    wrong_channels: int = 0
 
 
 class PotentiometerBoard:
@@ -322,8 +325,10 @@ class PotentiometerBoard:
         t_s = time.monotonic()
         out = []
         cal_l, cal_r = self.calibration
+        channels = self.info.channels if self.info is not None else N_JOINTS
         for f in frames:
-            if len(f.counts) < N_JOINTS:
+            if len(f.counts) != channels:
+                self.stats.wrong_channels += 1
                 continue
             if self._stale(f):
                 self.stats.out_of_order += 1
