@@ -462,7 +462,7 @@ def _invoke(args: list[str]) -> dict:
 
     from haptic.cli import cli
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = CliRunner().invoke(cli, [str(a) for a in args])
     out = {
         "args": [str(a) for a in args],
@@ -470,6 +470,8 @@ def _invoke(args: list[str]) -> dict:
         "stdout": res.stdout,
         "stderr": res.stderr,
         "seconds": time.perf_counter() - t0,
+        # what bounds the work; wall time on a shared machine measures the neighbours too
+        "cpu_seconds": time.process_time() - c0,
     }
     if res.exception is not None and not isinstance(res.exception, SystemExit):
         import traceback

@@ -1,8 +1,8 @@
 """Hostile inputs through every reading command: one line, exit 1, bounded memory.
 
 The cases (tests/_hostile.py) are run by one subprocess, every command over every case in
-that process, so that its peak resident memory -- measured here from outside with
-getrusage(RUSAGE_CHILDREN) -- bounds every single case (the peak of all of them together).
+that process, so that its peak resident memory -- measured from outside by the launcher of
+tests/_peak.py -- bounds every single case (the peak of all of them together).
 """
 
 from __future__ import annotations
@@ -20,29 +20,36 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _hostile as H  # noqa: E402
+from _peak import LAUNCHER  # noqa: E402
 
 #: the limits the issue sets for any bad input
 MAX_RSS_BYTES = 1 * 2**30
-MAX_SECONDS_PER_COMMAND = 30.0
+MAX_CPU_SECONDS_PER_COMMAND = 30.0
 HAPTIC = [sys.executable, "-m", "haptic"]
 
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     work = tmp_path_factory.mktemp("hostile") / "work"
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    peak_file = tmp_path_factory.mktemp("hostile-peak") / "peak"
     proc = subprocess.run(
-        [sys.executable, str(Path(H.__file__)), str(work)],
+        [
+            sys.executable,
+            "-c",
+            LAUNCHER,
+            str(peak_file),
+            sys.executable,
+            str(Path(H.__file__)),
+            str(work),
+        ],
         capture_output=True,
         text=True,
         timeout=1200,
         env={**os.environ, "COLUMNS": "200"},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     res = json.loads(proc.stdout.strip().splitlines()[-1])
-    # ru_maxrss is the largest child's peak (KiB on Linux); a larger earlier child would hide it
-    res["peak_rss_bytes"] = peak_kb * 1024 if peak_kb > before else None
+    res["peak_rss_bytes"] = int(peak_file.read_text())
     res["work"] = str(work)
     return res
 
@@ -55,14 +62,12 @@ def _one_line_naming(r: dict, name: str) -> str:
     lines = [ln for ln in r["stderr"].splitlines() if ln.strip()]
     assert len(lines) == 1, (r["args"], lines)
     assert lines[0].startswith("error: ") and name in lines[0], (r["args"], lines[0])
-    assert r["seconds"] < MAX_SECONDS_PER_COMMAND, r
+    assert r["cpu_seconds"] < MAX_CPU_SECONDS_PER_COMMAND, r
     return lines[0]
 
 
 def test_memory_of_all_cases_together(results):
-    assert results["peak_rss_bytes"] is None or results["peak_rss_bytes"] < MAX_RSS_BYTES, results[
-        "peak_rss_bytes"
-    ]
+    assert 0 < results["peak_rss_bytes"] < MAX_RSS_BYTES, results["peak_rss_bytes"]
     assert not results["pwned"]
 
 
@@ -116,7 +121,7 @@ def test_good_pack_passes_and_manifest_names_are_not_followed(results):
     out = r["validate"]["stdout"]
     # the 20 GB sparse file and ../../etc/passwd are named, never opened (0.2 s, not minutes)
     assert r["validate"]["code"] == 0 and "pack.stale" in out and "not opened" in out
-    assert r["validate"]["seconds"] < MAX_SECONDS_PER_COMMAND
+    assert r["validate"]["cpu_seconds"] < MAX_CPU_SECONDS_PER_COMMAND
 
 
 @pytest.mark.parametrize("case", list(H.BUNDLE_CASES))
