@@ -44,6 +44,7 @@ from ..errors import (
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
 from ..priority import raised_priority
 from ..signal import resample_streams
+from .aborts import GraspAborted
 from .profile import EpProfile
 from .streams import ADC, DEFAULT_STREAM_TIMEOUT_S, TEKSCAN, StreamAdapter
 
@@ -62,16 +63,6 @@ OPEN_WAIT_S = 3.0
 #: device that floods or sends garbage cannot hold a step; no step starts past this margin.
 #: Should the host hang anyway, the servos' Bus Watchdog stops them 100 ms later.
 EP_END_MARGIN_S = 1.0
-
-
-class GraspAborted(AcquisitionError):
-    """The grasp in flight could not be recorded; the session may go on."""
-
-    def __init__(self, message: str, *, cause: str, hint: str | None = None) -> None:
-        super().__init__(message, hint=hint)
-        #: servos.hardware, servos.watchdog, servos.torque_lost, servos.bus, adc, tekscan,
-        #: resample, deadline
-        self.cause = cause
 
 
 @dataclass

@@ -46,11 +46,11 @@ class StreamKind:
 
 
 class GraspAbortedFactory:
-    """Late-bound so that this module does not import the recorder (which imports it)."""
+    """The abort a stream raises for its device (:class:`~.aborts.GraspAborted`)."""
 
     @staticmethod
     def make(message: str, cause: str, hint: str | None):
-        from .recorder import GraspAborted
+        from .aborts import GraspAborted
 
         return GraspAborted(message, cause=cause, hint=hint)
 

@@ -1,6 +1,6 @@
 """Running an evaluation's repetitions in parallel: a local process pool or a Ray cluster.
 
-Every repetition is :func:`~.evaluate.run_repetition` of (arrays, preset, split plan, seed),
+Every repetition is :func:`~.repetition.run_repetition` of (arrays, preset, split plan, seed),
 nothing else, so where it runs does not change what it computes: the same seed
 draws the same split and initialises the same networks. What does change a result is torch's
 thread count: a parallel reduction sums in another order, and the posteriors of a repetition
@@ -93,7 +93,7 @@ def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None
 
 
 def _pool_task(index: int, total: int, preset: Preset, plan, seed: int):
-    from .evaluate import run_repetition
+    from .repetition import run_repetition
 
     events = _WORKER["events"]
 
@@ -182,7 +182,7 @@ def run_local(
 def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int, device: str):
     import torch
 
-    from .evaluate import run_repetition
+    from .repetition import run_repetition
     from .train import set_device
 
     torch.set_num_threads(threads)

@@ -20,7 +20,7 @@ import h5py
 import numpy as np
 
 from . import schema as S
-from .arrays import (
+from .digests import (
     array_digest,
     data_field_digests,
     fingerprint_of,

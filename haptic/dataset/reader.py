@@ -385,7 +385,7 @@ def decode_checked(f: h5py.File, where: str, *, raw: bool, values: bool = True) 
     or a round trip not -- in the decoded values (labels, modalities, NaN, tactile range)
     and in the raw streams (NaN, time stamps that go back), which are then read even where
     ``raw`` is False (and dropped after the check)."""
-    from .hdf5io import decode_grasp
+    from .decode import decode_grasp
     from .rawcheck import raw_problems
 
     with G.naming(where):
