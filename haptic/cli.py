@@ -40,7 +40,7 @@ class HapticGroup(click.Group):
             click.echo("interrupted", err=True)
             ctx.exit(130)
         except SystemExit as exc:
-            name = getattr(exc, "signal_name", None)  # a stop signal (drivers.dynamixel.Terminated)
+            name = getattr(exc, "signal_name", None)  # a stop signal (stop_signals.Terminated)
             if name:
                 try:
                     click.echo(f"terminated by {name}; the servos' torque is off", err=True)

@@ -165,7 +165,7 @@ def collect(
         # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
         # too, so the virtual rig and the devices close (inside an EP the servo bus's own
         # handlers do the same and put these back)
-        from ..drivers.dynamixel import install_stop_handlers, raise_terminated, restore_handlers
+        from ..stop_signals import install_stop_handlers, raise_terminated, restore_handlers
 
         previous = install_stop_handlers(raise_terminated)
         try:

@@ -9,15 +9,45 @@ rig behind a pty killed) is one :class:`~haptic.errors.DeviceLostError` naming i
 
 from __future__ import annotations
 
+import os
 import select
+import stat
 
 from ..errors import DeviceLostError
+
+#: the least reply timeout on a pseudo-terminal. Behind a pty answers a program (the virtual
+#: rig), not a servo's firmware, and it shares the CPUs with everything else: on the 2-core
+#: VM its replies took up to 39 ms at load 5 and 61 ms at load 23, past the SDK's own ~34 ms
+#: (benchmarks/virtual_reply_latency.py). Kept well below the EP's Bus Watchdog (100 ms), so
+#: that a reply lost (an injected fault) or later still is retried before the servos stop.
+VIRTUAL_PACKET_TIMEOUT_MS = 50.0
+#: Linux's Unix98 pty slave majors (136..143): /dev/pts/N
+_PTY_SLAVE_MAJORS = range(136, 144)
 
 #: bytes a reply wait may still take once its timeout has passed: the SDK's rxPacket looks at
 #: its clock only while a packet is incomplete, so a line that never stops sending (a
 #: babbling device, a device at another baud rate) would keep it reading for ever. Two of the
 #: SDK's largest packets (1 KiB): a reply already waiting when the time is up is still read
 MAX_BYTES_PAST_TIMEOUT = 2 * 1024
+
+
+def is_pseudo_terminal(port: str) -> bool:
+    """True when ``port`` is a pty slave, i.e. an emulated device such as the virtual rig."""
+    try:
+        st = os.stat(port)
+    except OSError:
+        return False
+    return stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in _PTY_SLAVE_MAJORS
+
+
+def latency_timer_advice(port_name: str, tty: str, ms: int) -> str:
+    """What to do about an adapter whose FTDI latency timer is ``ms`` (> 1) ms."""
+    return (
+        f"{port_name}: the USB-serial latency timer is {ms} ms, which caps the servo loop "
+        f"at about {1000 / (2 * ms):.0f} Hz; set it to 1 ms: "
+        f"echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/latency_timer "
+        "(or install the udev rule in firmware_notes/servo_setup.md)"
+    )
 
 
 def port_handler_class():
