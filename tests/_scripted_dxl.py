@@ -382,3 +382,71 @@ def scripted_bus(serial: ScriptedSerial, clock: DeviceClock):
 
     with mock.patch.object(dynamixel, "port_handler_class", lambda: ScriptedPort):
         yield
+
+
+class ExpectedSerial:
+    """A serial line that expects exactly the bytes of a script (PyMeasure's
+    ``expected_protocol``): a list of (bytes the host must write, what the line answers).
+
+    The answer is bytes, delivered right after the write, or a list of (ms after the write,
+    bytes) chunks; None for no answer. A write other than the next one scripted fails at
+    once, naming the step; :meth:`assert_done` fails when steps are left. Reads cost device
+    time (:class:`DeviceClock`), so reply timeouts run on the device clock."""
+
+    def __init__(self, script, clock: DeviceClock) -> None:
+        self.script = list(script)
+        self.step = 0
+        self.clock = clock
+        self.chunks: list[Chunk] = []
+        self.written: list[bytes] = []
+        self.is_open = True
+
+    def write(self, data) -> int:
+        data = bytes(data)
+        self.written.append(data)
+        if self.step >= len(self.script):
+            raise AssertionError(f"write {self.step + 1}: none scripted, got {data.hex(' ')}")
+        want, answer = self.script[self.step]
+        if data != want:
+            raise AssertionError(
+                f"write {self.step + 1}: expected {want.hex(' ')}, got {data.hex(' ')}"
+            )
+        self.step += 1
+        self.clock.advance(len(data) * BYTE_MS)
+        now = self.clock.now_ms
+        if isinstance(answer, bytes | bytearray):
+            answer = [(REPLY_MS, bytes(answer))]
+        for delay, b in answer or ():
+            self.chunks.append(Chunk(now + delay, bytes(b)))
+        self.chunks.sort(key=lambda c: c.at_ms)
+        return len(data)
+
+    def read(self, n: int) -> bytes:
+        out = bytearray()
+        now = self.clock.now_ms
+        while self.chunks and self.chunks[0].at_ms <= now and len(out) < n:
+            c = self.chunks[0]
+            take = c.data[: n - len(out)]
+            out += take
+            if len(take) == len(c.data):
+                self.chunks.pop(0)
+            else:
+                c.data = c.data[len(take) :]
+        self.clock.advance(EMPTY_READ_MS if not out else len(out) * BYTE_MS)
+        return bytes(out)
+
+    def reset_input_buffer(self) -> None:
+        now = self.clock.now_ms
+        self.chunks = [c for c in self.chunks if c.at_ms > now]
+
+    @property
+    def in_waiting(self) -> int:
+        now = self.clock.now_ms
+        return sum(len(c.data) for c in self.chunks if c.at_ms <= now)
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def assert_done(self) -> None:
+        left = self.script[self.step :]
+        assert not left, f"{len(left)} scripted write(s) never came: {left[0][0].hex(' ')} first"
