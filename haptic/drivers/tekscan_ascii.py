@@ -27,189 +27,41 @@ from __future__ import annotations
 import io
 import math
 import os
-import re
-import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import FormatError, UsageError
-from .tekscan import RAW_SATURATED, Frame
-
-#: keys Tekscan writes in the header; a COMMENTS: block ends at the first line that starts
-#: with one of these (or with CALIBRATION...), since the block itself has no terminator
-KNOWN_KEYS = frozenset(
-    {
-        "DATA_TYPE",
-        "VERSION",
-        "HARDWARE",
-        "MAP_VERSION",
-        "HW_TYPE",
-        "FILENAME",
-        "SENSOR_TYPE",
-        "ROWS",
-        "COLS",
-        "ROW_SPACING",
-        "COL_SPACING",
-        "SENSEL_AREA",
-        "NOISE_THRESHOLD",
-        "SECONDS_PER_FRAME",
-        "MICRO_SECOND",
-        "TIME",
-        "SENSITIVITY",
-        "MAP_INDEX",
-        "SUBMAP",
-        "START_FRAME",
-        "END_FRAME",
-        "UNITS",
-        "MIRROR_ROW",
-        "MIRROR_COL",
-        "SATURATION_PRESSURE",
-        "SCALE_FACTOR",
-        "EXPONENT",
-        "ASCII_DATA",
-        "COMMENTS",
-        "EQUILIBRATION",
-        "BODY_WEIGHT",
-    }
+from .tekscan_ascii_header import HeaderParsing
+from .tekscan_ascii_syntax import (  # noqa: F401 (the export's names, importable from here)
+    _BAD_CELL_CHAR,
+    _BAD_FAST_CHAR,
+    _ELAPSED_RE,
+    _FRAME_RE,
+    _MAX_INT_DIGITS,
+    _NUMBER_RE,
+    _UTF8_BOM,
+    KNOWN_KEYS,
+    MAX_COLS,
+    MAX_NUMBER_CHARS,
+    MAX_ROWS,
+    MAX_SENSELS,
+    AsciiFrame,
+    AsciiHeader,
+    HeaderEntry,
+    _clip,
+    _looks_like_row,
+    _parse_cells,
 )
 
-_PRESSURE_TO_KPA = {
-    "raw": None,
-    "kpa": 1.0,
-    "mpa": 1000.0,
-    "pa": 0.001,
-    "psi": 6.894757293168361,
-    "mmhg": 0.13332236842105263,
-    "bar": 100.0,
-    "atm": 101.325,
-    "kg/cm2": 98.0665,
-    "g/cm2": 0.0980665,
-    "n/cm2": 10.0,
-    "n/mm2": 1000.0,
-    "n/m2": 0.001,
-}
-_PRESSURE_NAMES = {
-    "raw": "raw",
-    "kpa": "kPa",
-    "mpa": "MPa",
-    "pa": "Pa",
-    "psi": "psi",
-    "mmhg": "mmHg",
-    "bar": "bar",
-    "atm": "atm",
-    "kg/cm2": "kg/cm2",
-    "g/cm2": "g/cm2",
-    "n/cm2": "N/cm2",
-    "n/mm2": "N/mm2",
-    "n/m2": "N/m2",
-}
-_LENGTH_TO_MM = {
-    "mm": 1.0,
-    "millimeter": 1.0,
-    "millimeters": 1.0,
-    "millimetre": 1.0,
-    "millimetres": 1.0,
-    "cm": 10.0,
-    "centimeter": 10.0,
-    "centimeters": 10.0,
-    "centimetre": 10.0,
-    "centimetres": 10.0,
-    "in": 25.4,
-    "inch": 25.4,
-    "inches": 25.4,
-    "m": 1000.0,
-    "meter": 1000.0,
-    "meters": 1000.0,
-}
-_AREA_TO_MM2 = {"mm2": 1.0, "cm2": 100.0, "in2": 645.16, "sqin": 645.16, "m2": 1e6}
-
-# Every pattern here is unambiguous: at each character at most one way to go on, so a
-# failed match backtracks at most once per character (linear time). "\d+\.?\d*" was not:
-# on a run of n digits and no match it tried every split of the run, n^2 steps.
-_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
-#: header and frame numbers longer than this are refused before int() sees them
-_MAX_INT_DIGITS = 12
-#: a number in the header or a frame line (and a cell named in an error) longer than this is
-#: refused before any pattern or float() sees it; Tekscan writes at most ~20 characters
-MAX_NUMBER_CHARS = 64
-#: the largest frame read: rows and columns each, and sensels in all. Tekscan's grid sensors
-#: hold a few thousand sensels (the 6077 of this rig 28 x 50 = 1400, I-Scan 5051 44 x 44 =
-#: 1936); tiled walkways and mats reach tens of thousands. 2^18 sensels is ~100 times a
-#: 5051 and costs ~3 MB a frame (cells, mask) and ~20 MB while a frame is parsed.
-MAX_ROWS = MAX_COLS = 2048
-MAX_SENSELS = 2**18
 #: the most frames read from one export: over 16 minutes at 100 Hz. Each frame costs ~30 us
 #: however small, so a 10 MB file of 1 x 1 frames (10^6 of them) took 30 s; this keeps any
 #: export within seconds. A longer recording is exported in parts (I-Scan's frame range).
 MAX_FRAMES = 100_000
-_NUMBER_RE = re.compile(rf"^{_NUMBER}$", re.ASCII)
-_QUANTITY_RE = re.compile(rf"^({_NUMBER})\s*(.*)$", re.ASCII)
-_KEY_RE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)(:?)(?:\s+(.*))?$", re.ASCII)
-_FRAME_RE = re.compile(r"^Frame\s+(\d+)\s*(?:,(.*))?$", re.ASCII)
-_ELAPSED_RE = re.compile(rf"^({_NUMBER})\s*(?:s|sec|seconds)?$", re.ASCII)
-#: characters a row of cells may hold; letters other than B (and e for exponents) mean the
-#: row is not data, and keeping them out also keeps numpy from accepting nan/inf/1_0
-_BAD_CELL_CHAR = re.compile(r"[^0-9.,Bb+\-eE \t]")
-_BAD_FAST_CHAR = re.compile(r"[^0-9.,Bb+\-eE \t\n]")
-_UTF8_BOM = b"\xef\xbb\xbf"
 
 
-@dataclass(frozen=True)
-class HeaderEntry:
-    key: str
-    value: str
-    line: int
-
-
-@dataclass(frozen=True)
-class AsciiHeader:
-    """The header of an export; every line is kept in ``entries``, unknown keys included."""
-
-    path: str
-    entries: tuple[HeaderEntry, ...]
-    rows: int
-    cols: int
-    units: str  #: normalised: raw, kPa, MPa, psi, mmHg, ...
-    units_label: str | None  #: as written in the file (None: no UNITS line, raw assumed)
-    sensor_type: str | None
-    start_frame: int | None
-    end_frame: int | None
-    seconds_per_frame: float | None
-    row_spacing_mm: float | None
-    col_spacing_mm: float | None
-    sensel_area_mm2: float | None
-    saturation_pressure: float | None  #: SATURATION_PRESSURE in the file's units
-    comments: str
-    calibration: dict[str, str]
-    data_line: int  #: line of ASCII_DATA @@
-
-    def get(self, key: str, default: str | None = None) -> str | None:
-        for e in self.entries:
-            if e.key == key:
-                return e.value
-        return default
-
-    @property
-    def saturation(self) -> float | None:
-        """The cell value at which a sensel saturates, in the file's units (None: unknown)."""
-        return float(RAW_SATURATED) if self.units == "raw" else self.saturation_pressure
-
-
-@dataclass(frozen=True)
-class AsciiFrame(Frame):
-    """A :class:`Frame` (``index`` = the export's frame number) plus its frame line's fields."""
-
-    line: int = 0  #: line number of the "Frame N" line
-    elapsed_s: float | None = None
-    abs_time: str | None = None
-    raw_sum: float | None = None
-    #: the Raw Sum matches the cells (None: no Raw Sum, or units not raw so not checkable)
-    raw_sum_ok: bool | None = None
-
-
-class TekscanAsciiReader:
+class TekscanAsciiReader(HeaderParsing):
     """Streams the frames of one export: ``with TekscanAsciiReader(p) as r: for f in r: ...``.
 
     The header is read (and validated) on construction. ``strict_raw_sum=True`` turns a
@@ -260,220 +112,6 @@ class TekscanAsciiReader:
         return FormatError(
             message, path=self.path, line=self._lineno if line is None else line, hint=hint
         )
-
-    # -- header ---------------------------------------------------------------------------
-
-    def _read_header(self) -> AsciiHeader:
-        entries: list[HeaderEntry] = []
-        comments: list[str] = []
-        in_comments = False
-        while True:
-            text = self._next_line()
-            if text is None:
-                raise self._error(
-                    "file ends inside the header: expected 'ASCII_DATA @@'",
-                    line=max(self._lineno, 1),
-                    hint="is this a Tekscan ASCII export (Save ASCII, frame data)?",
-                )
-            bare = text.rstrip(",").strip()  # a spreadsheet round-trip pads lines with commas
-            if in_comments:
-                first = bare.split(None, 1)[0].rstrip(":") if bare else ""
-                if not (first in KNOWN_KEYS or first.startswith("CALIBRATION")):
-                    comments.append(text)
-                    continue
-                in_comments = False
-            if not bare:
-                continue
-            if bare.upper().startswith("COMMENTS:") or bare.upper() == "COMMENTS":
-                rest = bare.split(":", 1)[1].strip() if ":" in bare else ""
-                if rest:
-                    comments.append(rest)
-                entries.append(HeaderEntry("COMMENTS", rest, self._lineno))
-                in_comments = True
-                continue
-            m = _KEY_RE.match(bare)
-            if not m:
-                raise self._error(
-                    f"expected a 'KEY value' header line or 'ASCII_DATA @@', found {_clip(text)!r}"
-                )
-            key, value = m.group(1), (m.group(3) or "").strip()
-            if key == "Frame":
-                raise self._error(
-                    "found a frame before 'ASCII_DATA @@' ended the header",
-                    hint="the export lacks its 'ASCII_DATA @@' line",
-                )
-            if key == "ASCII_DATA":
-                if value != "@@":
-                    raise self._error(f"expected 'ASCII_DATA @@', found {_clip(text)!r}")
-                return self._build_header(entries, comments, self._lineno)
-            entries.append(HeaderEntry(key, value, self._lineno))
-
-    def _build_header(
-        self, entries: list[HeaderEntry], comments: list[str], data_line: int
-    ) -> AsciiHeader:
-        by_key: dict[str, HeaderEntry] = {}
-        for e in entries:
-            prev = by_key.get(e.key)
-            if prev is not None and prev.value != e.value and e.key in _PARSED_KEYS:
-                raise self._error(
-                    f"{e.key} given twice ({prev.value!r} on line {prev.line}, {e.value!r} here)",
-                    line=e.line,
-                )
-            by_key.setdefault(e.key, e)
-
-        def need_int(key: str, lo: int, hi: int) -> int:
-            e = by_key.get(key)
-            if e is None:
-                raise self._error(
-                    f"header has no {key} line (needed to read the frames)", line=data_line
-                )
-            return self._int(e, lo, hi)
-
-        rows, cols = need_int("ROWS", 1, MAX_ROWS), need_int("COLS", 1, MAX_COLS)
-        if rows * cols > MAX_SENSELS:
-            raise self._error(
-                f"ROWS {rows} x COLS {cols} is {rows * cols} sensels a frame, more than this "
-                f"reader takes ({MAX_SENSELS}; Tekscan sensors hold a few thousand)",
-                line=by_key["COLS"].line,
-            )
-        start = self._int(by_key["START_FRAME"], 0, 2**31) if "START_FRAME" in by_key else None
-        end = self._int(by_key["END_FRAME"], 0, 2**31) if "END_FRAME" in by_key else None
-        if start is not None and end is not None and end < start:
-            raise self._error(
-                f"END_FRAME {end} is before START_FRAME {start}", line=by_key["END_FRAME"].line
-            )
-        spf = None
-        if "SECONDS_PER_FRAME" in by_key:
-            spf = self._quantity(
-                by_key["SECONDS_PER_FRAME"], {"": 1.0, "s": 1.0, "sec": 1.0, "seconds": 1.0}
-            )
-            if not spf > 0:
-                raise self._error(
-                    "SECONDS_PER_FRAME must be > 0", line=by_key["SECONDS_PER_FRAME"].line
-                )
-
-        units, label = "raw", None
-        if "UNITS" in by_key:
-            e = by_key["UNITS"]
-            label = e.value
-            norm = _unit_key(e.value)
-            if norm not in _PRESSURE_NAMES:
-                raise self._error(
-                    f"UNITS {e.value!r} is not a unit this reader knows",
-                    line=e.line,
-                    hint="known: " + ", ".join(_PRESSURE_NAMES.values()),
-                )
-            units = _PRESSURE_NAMES[norm]
-
-        row_mm = (
-            self._quantity(by_key["ROW_SPACING"], _LENGTH_TO_MM)
-            if "ROW_SPACING" in by_key
-            else None
-        )
-        col_mm = (
-            self._quantity(by_key["COL_SPACING"], _LENGTH_TO_MM)
-            if "COL_SPACING" in by_key
-            else None
-        )
-        area = (
-            self._quantity(by_key["SENSEL_AREA"], _AREA_TO_MM2) if "SENSEL_AREA" in by_key else None
-        )
-
-        sat = None
-        if "SATURATION_PRESSURE" in by_key:
-            sat = self._saturation(by_key["SATURATION_PRESSURE"], units)
-
-        calibration = {
-            e.key: e.value
-            for e in entries
-            if e.key.upper().startswith(("CALIBRATION", "CAL_"))
-            or e.key in ("SCALE_FACTOR", "EXPONENT")
-        }
-        sensor = by_key["SENSOR_TYPE"].value if "SENSOR_TYPE" in by_key else None
-        return AsciiHeader(
-            path=self.path,
-            entries=tuple(entries),
-            rows=rows,
-            cols=cols,
-            units=units,
-            units_label=label,
-            sensor_type=sensor or None,
-            start_frame=start,
-            end_frame=end,
-            seconds_per_frame=spf,
-            row_spacing_mm=row_mm,
-            col_spacing_mm=col_mm,
-            sensel_area_mm2=area,
-            saturation_pressure=sat,
-            comments="\n".join(comments).strip(),
-            calibration=calibration,
-            data_line=data_line,
-        )
-
-    def _int(self, e: HeaderEntry, lo: int, hi: int) -> int:
-        v = e.value.split()[0] if e.value.split() else ""
-        # the length test first: int() of a 5000-digit string raises Python's own ValueError
-        if (
-            not (v.isascii() and v.isdigit())
-            or len(v) > _MAX_INT_DIGITS
-            or not (lo <= int(v) <= hi)
-        ):
-            raise self._error(
-                f"{e.key} must be a whole number in {lo}..{hi}, found {_clip(e.value)!r}",
-                line=e.line,
-            )
-        return int(v)
-
-    def _quantity_match(self, e: HeaderEntry) -> re.Match | None:
-        m = _QUANTITY_RE.match(e.value)
-        if m and len(m.group(1)) > MAX_NUMBER_CHARS:
-            raise self._error(
-                f"{e.key}: a number of {len(m.group(1))} characters (at most {MAX_NUMBER_CHARS})",
-                line=e.line,
-            )
-        return m
-
-    def _quantity(self, e: HeaderEntry, units: dict[str, float]) -> float:
-        m = self._quantity_match(e)
-        if not m:
-            raise self._error(
-                f"{e.key}: expected a number and a unit, found {_clip(e.value)!r}", line=e.line
-            )
-        unit = _unit_key(m.group(2))
-        if unit not in units:
-            known = ", ".join(sorted(k for k in units if k))
-            raise self._error(
-                f"{e.key}: unit {m.group(2)!r} is not known", line=e.line, hint=f"known: {known}"
-            )
-        value = float(m.group(1)) * units[unit]
-        if not math.isfinite(value):
-            raise self._error(f"{e.key}: {e.value!r} is not a finite number", line=e.line)
-        return value
-
-    def _saturation(self, e: HeaderEntry, units: str) -> float | None:
-        m = self._quantity_match(e)
-        if not m:
-            raise self._error(
-                f"SATURATION_PRESSURE: expected a number (and unit), found {_clip(e.value)!r}",
-                line=e.line,
-            )
-        value, unit = float(m.group(1)), _unit_key(m.group(2))
-        if not math.isfinite(value):
-            raise self._error(
-                f"SATURATION_PRESSURE {e.value!r} is not a finite number", line=e.line
-            )
-        if not unit:
-            return value  # in the file's own units
-        if unit not in _PRESSURE_TO_KPA or unit == "raw":
-            raise self._error(
-                f"SATURATION_PRESSURE: unit {m.group(2)!r} is not a pressure unit", line=e.line
-            )
-        to_kpa = _PRESSURE_TO_KPA[_unit_key(units)]
-        if to_kpa is None:
-            return value * _PRESSURE_TO_KPA[unit]  # raw file: kept in kPa, only informative
-        return value * _PRESSURE_TO_KPA[unit] / to_kpa
-
-    # -- frames ---------------------------------------------------------------------------
 
     def __iter__(self) -> Iterator[AsciiFrame]:
         if self._iterated:
@@ -710,63 +348,6 @@ class TekscanAsciiReader:
         raise self._error(
             f"frame {number}: a cell is not a number", line=first_line
         )  # pragma: no cover
-
-
-_PARSED_KEYS = frozenset(
-    {
-        "ROWS",
-        "COLS",
-        "START_FRAME",
-        "END_FRAME",
-        "SECONDS_PER_FRAME",
-        "UNITS",
-        "ROW_SPACING",
-        "COL_SPACING",
-        "SENSEL_AREA",
-        "SATURATION_PRESSURE",
-    }
-)
-
-
-#: frames of at most this many cells are parsed from a list of tokens: for them the
-#: per-frame cost (the warnings context fromstring needs) outweighs numpy's fast parse,
-#: and a file of tiny frames holds the most frames per byte
-_SMALL_FRAME_CELLS = 64
-
-
-def _parse_cells(text: str, n_cells: int) -> np.ndarray | None:
-    """The comma-separated cells of a frame (NaN for B), or None where numpy cannot read
-    them all (the caller then reads row by row and names the fault)."""
-    if n_cells <= _SMALL_FRAME_CELLS:
-        try:
-            return np.array(text.removesuffix(",").split(","), dtype=np.float64)
-        except ValueError:
-            return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # numpy: "unmatched data"
-        try:
-            return np.fromstring(text, sep=",")
-        except ValueError:
-            return None
-
-
-def _unit_key(text: str) -> str:
-    return (
-        text.strip()
-        .lower()
-        .replace(" ", "")
-        .replace("^2", "2")
-        .replace("\u00b2", "2")
-        .replace(".", "")
-    )
-
-
-def _clip(text: str, n: int = 60) -> str:
-    return text if len(text) <= n else text[: n - 3] + "..."
-
-
-def _looks_like_row(text: str) -> bool:
-    return "," in text and not _BAD_CELL_CHAR.search(text)
 
 
 def read_header(path: str | os.PathLike) -> AsciiHeader:
