@@ -298,7 +298,45 @@ class ScriptedServos:
         return [(pkt.servo_id, reg.ERR_INSTRUCTION, b"")]
 
 
-class ScriptedSerial:
+class _TimedLine:
+    """What both scripted lines share: chunks of bytes that arrive at a device time, read
+    in order once their time has come, and the rest of pyserial's surface the SDK uses."""
+
+    def __init__(self, clock: DeviceClock) -> None:
+        self.clock = clock
+        self.chunks: list[Chunk] = []
+        self.forged_read = False
+        self.is_open = True
+
+    def _take(self, n: int) -> bytearray:
+        """Up to ``n`` bytes of the chunks that have arrived."""
+        out = bytearray()
+        now = self.clock.now_ms
+        while self.chunks and self.chunks[0].at_ms <= now and len(out) < n:
+            c = self.chunks[0]
+            take = c.data[: n - len(out)]
+            out += take
+            self.forged_read |= c.forged and bool(take)
+            if len(take) == len(c.data):
+                self.chunks.pop(0)
+            else:
+                c.data = c.data[len(take) :]
+        return out
+
+    def reset_input_buffer(self) -> None:
+        now = self.clock.now_ms
+        self.chunks = [c for c in self.chunks if c.at_ms > now]
+
+    @property
+    def in_waiting(self) -> int:
+        now = self.clock.now_ms
+        return sum(len(c.data) for c in self.chunks if c.at_ms <= now)
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+class ScriptedSerial(_TimedLine):
     """The pyserial surface the SDK's PortHandler uses, answering from a responder.
 
     ``responder.answer(bytes, now_ms)`` gives (deliver at ms, bytes or None for babble,
@@ -306,15 +344,12 @@ class ScriptedSerial:
     (the test resets it per driver call)."""
 
     def __init__(self, responder, clock: DeviceClock, *, max_reads: int = 400_000) -> None:
+        super().__init__(clock)
         self.responder = responder
-        self.clock = clock
-        self.chunks: list[Chunk] = []
         self.babble: random.Random | None = None
         self.reads = 0
         self.max_reads = max_reads
-        self.forged_read = False
         self.babbled_bytes = 0
-        self.is_open = True
 
     # what dynamixel_sdk.PortHandler calls
     def write(self, data) -> int:
@@ -333,35 +368,13 @@ class ScriptedSerial:
         self.reads += 1
         if self.reads > self.max_reads:
             raise Hang(f"more than {self.max_reads} reads of the port in one call")
-        out = bytearray()
-        now = self.clock.now_ms
-        while self.chunks and self.chunks[0].at_ms <= now and len(out) < n:
-            c = self.chunks[0]
-            take = c.data[: n - len(out)]
-            out += take
-            self.forged_read |= c.forged and bool(take)
-            if len(take) == len(c.data):
-                self.chunks.pop(0)
-            else:
-                c.data = c.data[len(take) :]
+        out = self._take(n)
         if self.babble is not None and len(out) < n:
             extra = self.babble.randbytes(n - len(out))
             self.babbled_bytes += len(extra)
             out += extra
         self.clock.advance(EMPTY_READ_MS if not out else len(out) * BYTE_MS)
         return bytes(out)
-
-    def reset_input_buffer(self) -> None:
-        now = self.clock.now_ms
-        self.chunks = [c for c in self.chunks if c.at_ms > now]
-
-    @property
-    def in_waiting(self) -> int:
-        now = self.clock.now_ms
-        return sum(len(c.data) for c in self.chunks if c.at_ms <= now)
-
-    def close(self) -> None:
-        self.is_open = False
 
 
 @contextmanager
@@ -384,7 +397,7 @@ def scripted_bus(serial: ScriptedSerial, clock: DeviceClock):
         yield
 
 
-class ExpectedSerial:
+class ExpectedSerial(_TimedLine):
     """A serial line that expects exactly the bytes of a script (PyMeasure's
     ``expected_protocol``): a list of (bytes the host must write, what the line answers).
 
@@ -394,12 +407,10 @@ class ExpectedSerial:
     time (:class:`DeviceClock`), so reply timeouts run on the device clock."""
 
     def __init__(self, script, clock: DeviceClock) -> None:
+        super().__init__(clock)
         self.script = list(script)
         self.step = 0
-        self.clock = clock
-        self.chunks: list[Chunk] = []
         self.written: list[bytes] = []
-        self.is_open = True
 
     def write(self, data) -> int:
         data = bytes(data)
@@ -422,30 +433,9 @@ class ExpectedSerial:
         return len(data)
 
     def read(self, n: int) -> bytes:
-        out = bytearray()
-        now = self.clock.now_ms
-        while self.chunks and self.chunks[0].at_ms <= now and len(out) < n:
-            c = self.chunks[0]
-            take = c.data[: n - len(out)]
-            out += take
-            if len(take) == len(c.data):
-                self.chunks.pop(0)
-            else:
-                c.data = c.data[len(take) :]
+        out = self._take(n)
         self.clock.advance(EMPTY_READ_MS if not out else len(out) * BYTE_MS)
         return bytes(out)
-
-    def reset_input_buffer(self) -> None:
-        now = self.clock.now_ms
-        self.chunks = [c for c in self.chunks if c.at_ms > now]
-
-    @property
-    def in_waiting(self) -> int:
-        now = self.clock.now_ms
-        return sum(len(c.data) for c in self.chunks if c.at_ms <= now)
-
-    def close(self) -> None:
-        self.is_open = False
 
     def assert_done(self) -> None:
         left = self.script[self.step :]
