@@ -1,0 +1,170 @@
+"""The view server without a browser: read-only, 127.0.0.1 only, no path outside its pages,
+text from files escaped, the static export, and the command's errors."""
+
+from __future__ import annotations
+
+import http.client
+import json
+
+import pytest
+from _view_site import XSS_LABELS, make_dataset, make_report
+from click.testing import CliRunner
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    from haptic.view.catalog import Catalog
+    from haptic.view.evaluation_view import load_evaluation
+    from haptic.view.server import Site, make_server, start_in_thread
+
+    root = tmp_path_factory.mktemp("viewsrv")
+    catalog = Catalog(make_dataset(root / "d"))
+    catalog.validate_now()
+    server = make_server(Site(catalog, load_evaluation(make_report(root / "r")), live=True))
+    start_in_thread(server)
+    yield catalog, server
+    server.shutdown()
+    server.server_close()
+
+
+def _ask(server, method: str, path: str, host: str | None = None):
+    c = http.client.HTTPConnection(*server.server_address, timeout=60)
+    c.putrequest(method, path, skip_host=host is not None, skip_accept_encoding=True)
+    if host is not None:
+        c.putheader("Host", host)
+    c.endheaders()
+    r = c.getresponse()
+    body = r.read()
+    c.close()
+    return r, body
+
+
+def test_binds_loopback_only_on_a_free_port(served):
+    _, server = served
+    host, port = server.server_address
+    assert host == "127.0.0.1" and port > 0
+
+
+@pytest.mark.parametrize("method", ["POST", "PUT", "DELETE", "PATCH", "HEAD", "OPTIONS"])
+def test_only_get_is_answered(served, method):
+    _, server = served
+    r, _ = _ask(server, method, "/index.html")
+    assert r.status == 405 and r.getheader("Allow") == "GET"
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/../../../../etc/passwd",
+        "/static/../../../../etc/passwd",
+        "/static/..%2f..%2f__init__.py",
+        "/static/server.py",
+        "/grasp/..%2f..%2fetc%2fpasswd.html",
+        "/grasp/../index.html",
+        "/%2e%2e/%2e%2e/etc/passwd",
+        "//etc/passwd",
+        "/grasp/ball--x.h5",
+        "/evaluation.json",
+        "http://127.0.0.1/../etc/passwd",
+    ],
+)
+def test_no_path_outside_the_pages(served, path):
+    _, server = served
+    r, body = _ask(server, "GET", path)
+    assert r.status == 404, (path, body[:80])
+    assert b"root:" not in body
+
+
+def test_a_grasp_page_is_found_by_its_key_only(served):
+    catalog, server = served
+    r, body = _ask(server, "GET", "/" + catalog.rows[0].page)
+    assert r.status == 200 and catalog.rows[0].file.encode() in body
+    r, _ = _ask(server, "GET", "/grasp/" + catalog.rows[0].file + ".html")
+    assert r.status == 404
+
+
+def test_other_host_names_are_refused(served):
+    _, server = served
+    r, _ = _ask(server, "GET", "/index.html", host="attacker.example:80")
+    assert r.status == 403
+
+
+def test_headers_forbid_inline_script_and_other_hosts(served):
+    _, server = served
+    r, _ = _ask(server, "GET", "/index.html")
+    csp = r.getheader("Content-Security-Policy")
+    assert "script-src 'self'" in csp and "default-src 'none'" in csp
+    assert "unsafe-inline" not in csp
+    assert r.getheader("X-Content-Type-Options") == "nosniff"
+    r, _ = _ask(server, "GET", "/static/app.js")
+    assert r.status == 200 and r.getheader("Content-Type").startswith("text/javascript")
+
+
+def test_every_page_kind_escapes_labels(served):
+    catalog, server = served
+    pages = ["/index.html", "/evaluation.html"] + ["/" + r.page for r in catalog.rows]
+    for path in pages:
+        r, body = _ask(server, "GET", path)
+        assert r.status == 200, path
+        text = body.decode()
+        for label in XSS_LABELS:
+            assert label not in text, path
+        # the page's data block holds no '<': it cannot end its own script element
+        start = text.index('id="page-data">') + len('id="page-data">')
+        assert "<" not in text[start : text.index("</script>", start)], path
+        assert "http://" not in text and "https://" not in text, path
+
+
+def test_script_json_escapes_what_could_end_a_script():
+    from haptic.view.safe import script_json
+
+    s = script_json({"a": "</script><!-- & \u2028\u2029", "n": float("nan")})
+    assert not set("<>&\u2028\u2029") & set(s)
+    assert json.loads(s) == {"a": "</script><!-- & \u2028\u2029", "n": None}
+
+
+def test_overview_counts_and_findings_come_from_validate(served):
+    catalog, server = served
+    _, body = _ask(server, "GET", "/index.html")
+    text = body.decode()
+    assert f"<td>grasps</td><td>{len(catalog.rows)}</td>" in text
+    for f in catalog.report.findings:
+        assert f.code in text
+
+
+def test_static_export_writes_every_page_and_refuses_a_used_folder(served, tmp_path):
+    from haptic.errors import HapticError
+    from haptic.view.server import Site
+    from haptic.view.static import write_static
+
+    catalog, _ = served
+    out = tmp_path / "pages"
+    paths = write_static(Site(catalog), out)
+    assert (out / "index.html").is_file() and (out / "static" / "app.js").is_file()
+    assert all((out / p).is_file() for p in paths)
+    assert len([p for p in paths if p.startswith("grasp/")]) == len(catalog.rows)
+    with pytest.raises(HapticError, match="not an empty folder"):
+        write_static(Site(catalog), out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pages"]  # no temporary left
+
+
+def test_command_errors_are_one_line(tmp_path):
+    from haptic.cli import cli
+
+    (tmp_path / "empty").mkdir()
+    r = CliRunner().invoke(cli, ["view", str(tmp_path / "empty")])
+    assert r.exit_code == 1 and r.output.count("\n") == 1 and "no grasp files" in r.output
+    r = CliRunner().invoke(cli, ["view", str(tmp_path / "empty"), "--report", str(tmp_path)])
+    assert r.exit_code == 1 and "error:" in r.output
+
+
+def test_command_static_json(tmp_path, served):
+    from haptic.cli import cli
+
+    catalog, _ = served
+    r = CliRunner().invoke(
+        cli, ["view", str(catalog.path), "--static", str(tmp_path / "o"), "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output.strip().splitlines()[-1])
+    assert doc["pages"] == len(catalog.rows) + 2 + 1  # the grasps, two assets, the overview
