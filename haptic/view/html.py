@@ -52,13 +52,15 @@ def table(
     raw_cols: frozenset = frozenset(),
 ) -> str:
     """A table of escaped cells; the columns in ``raw_cols`` hold HTML this module built."""
+    head = list(head)
     th = "".join(f"<th>{esc(h)}</th>" for h in head)
+    thead = f"<thead><tr>{th}</tr></thead>" if any(head) else ""
     body = []
     for r in rows:
         cells = "".join(f"<td>{c if i in raw_cols else esc(c)}</td>" for i, c in enumerate(r))
         body.append(f"<tr>{cells}</tr>")
     c = f' class="{esc(cls)}"' if cls else ""
-    return f"<table{c}><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    return f"<table{c}>{thead}<tbody>{''.join(body)}</tbody></table>"
 
 
 def link(href: str, text: Any) -> str:

@@ -35,7 +35,8 @@
     names.forEach((n) => series.y[n].forEach((v) => { if (v !== null) { ylo = Math.min(ylo, v); yhi = Math.max(yhi, v); } }));
     if (!isFinite(ylo)) { ylo = 0; yhi = 1; }
     if (ylo === yhi) { ylo -= 1; yhi += 1; }
-    const t = series.t, tlo = t[0], thi = t[t.length - 1] === tlo ? tlo + 1 : t[t.length - 1];
+    const t = series.t, pad = opts.dots ? 0.5 : 0;
+    const tlo = t[0] - pad, thi = (t[t.length - 1] === t[0] && !pad ? t[0] + 1 : t[t.length - 1]) + pad;
     const X = (v) => L + ((v - tlo) / (thi - tlo)) * (W - L - R);
     const Y = (v) => H - B - ((v - ylo) / (yhi - ylo)) * (H - T - B);
     ctx.clearRect(0, 0, W, H);
@@ -52,14 +53,19 @@
     ctx.fillText(opts.title || "", L, 14);
     names.forEach((n, k) => {
       ctx.strokeStyle = PALETTE[k % PALETTE.length]; ctx.lineWidth = 1.5; ctx.beginPath();
+      ctx.fillStyle = ctx.strokeStyle;
       let pen = false;
       series.y[n].forEach((v, i) => {
         if (v === null) { pen = false; return; }
+        if (opts.dots) {
+          // side by side, so that equal rates of two classifiers stay visible
+          ctx.fillRect(X(t[i]) - 3 + 4 * (k - (names.length - 1) / 2), Y(v) - 3, 6, 6);
+          return;
+        }
         if (pen) ctx.lineTo(X(t[i]), Y(v)); else ctx.moveTo(X(t[i]), Y(v));
         pen = true;
       });
-      ctx.stroke();
-      ctx.fillStyle = ctx.strokeStyle;
+      if (!opts.dots) ctx.stroke();
       ctx.fillText(n, W - R + 8, T + 14 + 16 * k);
     });
   }
@@ -169,7 +175,7 @@
     const reps = Math.max(...names.map((n) => data.rates[n].length));
     for (let i = 0; i < reps; i++) t.push(i + 1);
     names.forEach((n) => { y[n] = t.map((_, i) => (i < data.rates[n].length ? 100 * data.rates[n][i] : null)); });
-    plot(canvas, { t, y }, { title: "recognition rate (%) per repetition", xlabel: "repetition" });
+    plot(canvas, { t, y }, { title: "recognition rate (%) per repetition", xlabel: "repetition", dots: true });
   }
 
   if (data.kind === "grasp") grasp();
