@@ -51,10 +51,14 @@ def main() -> None:
         for name, path in shots.items():
             page.goto(base + path, timeout=120_000)
             page.wait_for_selector("body[data-ready='1']", timeout=120_000)
+            if page.query_selector("#step"):  # the middle of the squeeze, not its empty start
+                page.fill("#step", "10")
+                page.dispatch_event("#step", "input")
             if name == "view_overview.png":
                 page.evaluate("document.querySelectorAll('details').forEach(d => d.open = true)")
             target = Path(a.out) / (a.prefix + name[len("view_") :])
-            page.screenshot(path=str(target), full_page=False)
+            # a grasp page whole (its raw plots are at the bottom); the overview to one screen
+            page.screenshot(path=str(target), full_page=name == "view_grasp.png")
             written[target.name] = base + path
         b.close()
     server.shutdown()

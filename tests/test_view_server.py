@@ -168,3 +168,37 @@ def test_command_static_json(tmp_path, served):
     assert r.exit_code == 0, r.output
     doc = json.loads(r.output.strip().splitlines()[-1])
     assert doc["pages"] == len(catalog.rows) + 2 + 1  # the grasps, two assets, the overview
+
+
+def test_the_command_serves_until_interrupted(served):
+    """The real command line: prints the URL (127.0.0.1, a free port), serves, stops on Ctrl-C."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from urllib.parse import urlsplit
+
+    catalog, _ = served
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen(
+        [sys.executable, "-m", "haptic", "view", str(catalog.path), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        doc = json.loads(p.stdout.readline())
+        u = urlsplit(doc["url"])
+        assert u.hostname == "127.0.0.1" and u.port and doc["grasps"] == len(catalog.rows)
+        c = http.client.HTTPConnection(u.hostname, u.port, timeout=60)
+        c.request("GET", "/index.html")
+        assert c.getresponse().status == 200
+        c.close()
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0 and "stopped" in err
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()

@@ -83,7 +83,7 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
         catalog.recogniser  # noqa: B018 -- a bad model is said now, not on the first grasp page
     _with_bar(err, "reading grasps", catalog.load)
     if static_out:
-        _with_bar(err, "validating", lambda p: _validated(catalog, p))
+        _with_bar(err, "validating", catalog.validate_now)
         site = Site(catalog, evaluation)
         with _bar(err, "writing pages") as bar:
             task = bar.add_task("pages", total=None)
@@ -113,10 +113,6 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
     except KeyboardInterrupt:
         server.shutdown()
         click.echo("stopped", err=True)
-
-
-def _validated(catalog, progress) -> None:
-    catalog.validate_now(progress)
 
 
 def _said(doc: dict, as_json: bool, line: str | None = None) -> None:
