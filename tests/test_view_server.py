@@ -202,3 +202,14 @@ def test_the_command_serves_until_interrupted(served):
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+def test_a_grasp_damaged_after_the_start_gets_a_page_saying_so(tmp_path):
+    from haptic.view import pages
+    from haptic.view.catalog import Catalog
+
+    catalog = Catalog(make_dataset(tmp_path / "d"))
+    row = catalog.rows[0]
+    (catalog.path / row.file).write_bytes(b"not HDF5 any more")
+    text = pages.grasp_page(catalog, row)
+    assert "cannot read it" in text and "file.unreadable" in text

@@ -169,13 +169,29 @@ def _predictions_html(d) -> str:
 
 
 def grasp_page(catalog, row, evaluation=None) -> str:
-    d = catalog.detail(row)
+    from ..errors import HapticError
+
+    try:
+        d = catalog.detail(row)
+    except HapticError as exc:  # damaged since the start, or values the reader refuses
+        body = f"<h1>Grasp {esc(row.file)}</h1><p class='bad'>cannot read it: {esc(exc)}</p>"
+        return page(
+            f"grasp {row.file}",
+            body,
+            up="../",
+            data={"kind": "error"},
+            nav=nav(catalog, evaluation),
+        )
     i = catalog.rows.index(row)
-    near = [catalog.rows[j] for j in (i - 1, i + 1) if 0 <= j < len(catalog.rows)]
+    near = [
+        (j, word)
+        for j, word in ((i - 1, "previous"), (i + 1, "next"))
+        if 0 <= j < len(catalog.rows)
+    ]
     steps = " ".join(
-        link("../" + r.page, ("previous" if r is near[0] and j == 0 else "next") + f": {r.file}")
-        for j, r in enumerate(near)
-        if r.readable
+        link("../" + catalog.rows[j].page, f"{word}: {catalog.rows[j].file}")
+        for j, word in near
+        if catalog.rows[j].readable
     )
     meta = table(["", ""], list(d.meta.items()), cls="kv")
     stats = (
