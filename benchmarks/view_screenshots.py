@@ -54,8 +54,6 @@ def main() -> None:
             if page.query_selector("#step"):  # the middle of the squeeze, not its empty start
                 page.fill("#step", "10")
                 page.dispatch_event("#step", "input")
-            if name == "view_overview.png":
-                page.evaluate("document.querySelectorAll('details').forEach(d => d.open = true)")
             target = Path(a.out) / (a.prefix + name[len("view_") :])
             # a grasp page whole (its raw plots are at the bottom); the overview to one screen
             page.screenshot(path=str(target), full_page=name == "view_grasp.png")

@@ -47,3 +47,20 @@ def make_report(root: Path) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     (root / "evaluation.json").write_text(json.dumps(ev.to_dict()), encoding="utf-8")
     return root
+
+
+_SHARED: dict = {}
+
+
+def shared_site(tmp_path_factory):
+    """One validated catalog and evaluation for all the view test modules of a run (the
+    dataset and its validation are the slow part of their set-up)."""
+    if not _SHARED:
+        from haptic.view.catalog import Catalog
+        from haptic.view.evaluation_view import load_evaluation
+
+        root = tmp_path_factory.mktemp("view")
+        catalog = Catalog(make_dataset(root / "d"))
+        catalog.validate_now()
+        _SHARED["site"] = (catalog, load_evaluation(make_report(root / "r")))
+    return _SHARED["site"]

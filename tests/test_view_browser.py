@@ -7,7 +7,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from _view_site import XSS_LABELS, make_dataset, make_report
+from _view_site import XSS_LABELS, shared_site
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 if not shutil.which("chromium"):
@@ -24,14 +24,10 @@ HOOK = "window.__xss = undefined; window.alert = () => { window.__alerted = true
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
-    from haptic.view.catalog import Catalog
-    from haptic.view.evaluation_view import load_evaluation
     from haptic.view.server import Site, make_server, start_in_thread, url
 
-    root = tmp_path_factory.mktemp("view")
-    catalog = Catalog(make_dataset(root / "d"))
-    catalog.validate_now()
-    server = make_server(Site(catalog, load_evaluation(make_report(root / "r")), live=True))
+    catalog, evaluation = shared_site(tmp_path_factory)
+    server = make_server(Site(catalog, evaluation, live=True))
     start_in_thread(server)
     yield catalog, url(server)
     server.shutdown()
@@ -63,20 +59,10 @@ def _same_host(requests: list[str], base: str) -> list[str]:
     return [u for u in requests if not (u.startswith(base) or u.startswith("data:"))]
 
 
-def test_every_page_kind_loads_without_console_errors(site, browser):
-    catalog, base = site
-    grasps = [r for r in catalog.rows if r.label == "ball"]
-    for path in ("index.html", "evaluation.html", grasps[0].page):
-        page, errors, requests = _visit(browser, base + path)
-        assert errors == [], (path, errors)
-        assert _same_host(requests, base) == [], path
-        # the page script ran to its end and drew (a canvas) or filtered (the count)
-        drawn = "document.querySelectorAll('canvas').length || document.getElementById('shown').textContent"
-        assert page.evaluate(drawn), path
-        page.close()
-
-
-def test_markup_in_labels_renders_as_text_and_runs_nothing(site, browser):
+def test_every_page_kind_loads_clean_and_markup_in_labels_runs_nothing(site, browser):
+    """No console error, no request to another host, the script ran to its end; a label
+    holding markup is shown as text: no dialog, no image, no script but the page's own two,
+    and the global the injected script would set stays unset."""
     catalog, base = site
     rows = [next(r for r in catalog.rows if r.label == label) for label in XSS_LABELS]
     for path, shown in (
@@ -85,10 +71,12 @@ def test_markup_in_labels_renders_as_text_and_runs_nothing(site, browser):
         ("index.html", XSS_LABELS),
         ("evaluation.html", XSS_LABELS[:1]),
     ):
-        page, errors, _ = _visit(browser, base + path)
+        page, errors, requests = _visit(browser, base + path)
         assert errors == [], (path, errors)
+        assert _same_host(requests, base) == [], path
+        drawn = "document.querySelectorAll('canvas').length || document.getElementById('shown').textContent"
+        assert page.evaluate(drawn), path
         assert page.evaluate("window.__xss === undefined && !window.__alerted"), path
-        # no element came from a label: no image at all, and only the page's own two scripts
         assert page.evaluate("document.images.length") == 0, path
         assert page.evaluate("document.scripts.length") == 2, path
         text = page.inner_text("main")

@@ -7,20 +7,16 @@ import http.client
 import json
 
 import pytest
-from _view_site import XSS_LABELS, make_dataset, make_report
+from _view_site import XSS_LABELS, make_dataset, shared_site
 from click.testing import CliRunner
 
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    from haptic.view.catalog import Catalog
-    from haptic.view.evaluation_view import load_evaluation
     from haptic.view.server import Site, make_server, start_in_thread
 
-    root = tmp_path_factory.mktemp("viewsrv")
-    catalog = Catalog(make_dataset(root / "d"))
-    catalog.validate_now()
-    server = make_server(Site(catalog, load_evaluation(make_report(root / "r")), live=True))
+    catalog, evaluation = shared_site(tmp_path_factory)
+    server = make_server(Site(catalog, evaluation, live=True))
     start_in_thread(server)
     yield catalog, server
     server.shutdown()

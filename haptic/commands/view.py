@@ -73,7 +73,7 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
 
     from ..view.catalog import Catalog
     from ..view.evaluation_view import load_evaluation
-    from ..view.server import Site, make_server, start_in_thread, url
+    from ..view.server import Site, make_server, url
     from ..view.static import write_static
 
     err = Console(stderr=True)
@@ -98,7 +98,8 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
     server = make_server(Site(catalog, evaluation, live=True), port)
     import threading
 
-    threading.Thread(target=catalog.validate_now, name="haptic-validate", daemon=True).start()
+    checker = threading.Thread(target=catalog.validate_now, name="haptic-validate", daemon=True)
+    checker.start()
     address = url(server)
     _said(
         {"url": address, "grasps": len(catalog.rows)}, as_json, f"serving {address} (Ctrl-C stops)"
@@ -107,12 +108,16 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
         import webbrowser
 
         webbrowser.open(address)
-    thread = start_in_thread(server)
     try:
-        thread.join()
+        server.serve_forever()
     except KeyboardInterrupt:
-        server.shutdown()
-        click.echo("stopped", err=True)
+        pass
+    finally:
+        # the validation stops after its current grasp: no h5py call left running at exit
+        catalog.stop_validation()
+        checker.join(timeout=60)
+        server.server_close()
+    click.echo("stopped", err=True)
 
 
 def _said(doc: dict, as_json: bool, line: str | None = None) -> None:

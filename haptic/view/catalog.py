@@ -93,6 +93,7 @@ class Catalog:
     total: int = 0
     validation_error: str = ""
     _rows: list | None = field(default=None, repr=False)
+    _stop: threading.Event = field(default_factory=threading.Event, repr=False)
 
     def __post_init__(self) -> None:
         from ..dataset.store import DatasetStore
@@ -139,6 +140,8 @@ class Catalog:
         from ..dataset.validate import validate_directory
 
         def counted(done: int, total: int) -> None:
+            if self._stop.is_set():
+                raise _Stopped
             self.checked, self.total = done, total
             if progress:
                 progress(done, total)
@@ -148,11 +151,17 @@ class Catalog:
         except DatasetError as exc:
             self.validation_error = str(exc)
             return
+        except _Stopped:
+            return
         by_file: dict[str, list] = {}
         for f in report.findings:
             by_file.setdefault(f.file or "", []).append(f)
         self.findings_by_file = by_file
         self.report = report
+
+    def stop_validation(self) -> None:
+        """End a running validate_now after the grasp it is checking (a server stopping)."""
+        self._stop.set()
 
     def findings_for(self, file: str) -> list | None:
         """The file's findings, or None while the validation is still running."""
@@ -185,6 +194,10 @@ class Catalog:
         from ..classify.recognise import Recogniser
 
         return Recogniser(self.model)
+
+
+class _Stopped(Exception):
+    pass
 
 
 def _unreadable(p: Path, key: str, why: str) -> GraspRow:
