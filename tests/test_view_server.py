@@ -209,3 +209,20 @@ def test_a_grasp_damaged_after_the_start_gets_a_page_saying_so(tmp_path):
     (catalog.path / row.file).write_bytes(b"not HDF5 any more")
     text = pages.grasp_page(catalog, row)
     assert "cannot read it" in text and "file.unreadable" in text
+
+
+def test_with_a_model_a_grasp_page_shows_the_top_3_of_each_classifier(served):
+    from haptic.classify.recognise import SHOWN, Recogniser
+    from haptic.view import pages
+    from haptic.view.catalog import Catalog
+
+    catalog, _ = served
+    with_model = Catalog(catalog.path, model="lhf")
+    row = next(r for r in with_model.rows if r.label == "ball")
+    text = pages.grasp_page(with_model, row)
+    expected = Recogniser("lhf").recognise(with_model.grasp(row))
+    for name in SHOWN:
+        if name in expected:
+            first, p = expected[name][0]
+            assert f"<td>{name}</td><td>{first} {100 * p:.0f}%</td>" in text
+    assert "is unknown to the model" in text  # "ball" is not one of the published objects
