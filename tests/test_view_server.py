@@ -226,3 +226,26 @@ def test_with_a_model_a_grasp_page_shows_the_top_3_of_each_classifier(served):
             first, p = expected[name][0]
             assert f"<td>{name}</td><td>{first} {100 * p:.0f}%</td>" in text
     assert "is unknown to the model" in text  # "ball" is not one of the published objects
+
+
+def test_the_background_validation_hands_over_its_report_and_stops_at_once(served):
+    import time
+
+    from haptic.view import pages
+    from haptic.view.background import BackgroundValidation
+    from haptic.view.catalog import Catalog
+
+    catalog, _ = served
+    fresh = Catalog(catalog.path)
+    assert "validation running" in pages.overview_page(fresh, live=True)
+    job = BackgroundValidation(fresh)
+    deadline = time.monotonic() + 300  # a hang detector only
+    while fresh.report is None and not fresh.validation_error and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert fresh.validation_error == ""
+    assert [f.code for f in fresh.report.findings] == [f.code for f in catalog.report.findings]
+    assert "validation running" not in pages.overview_page(fresh, live=True)
+    job.stop()
+    other = BackgroundValidation(Catalog(catalog.path))
+    other.stop()
+    assert not other.proc.is_alive()

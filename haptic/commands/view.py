@@ -96,10 +96,9 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
         )
         return
     server = make_server(Site(catalog, evaluation, live=True), port)
-    import threading
+    from ..view.background import BackgroundValidation
 
-    checker = threading.Thread(target=catalog.validate_now, name="haptic-validate", daemon=True)
-    checker.start()
+    checker = BackgroundValidation(catalog)
     address = url(server)
     _said(
         {"url": address, "grasps": len(catalog.rows)}, as_json, f"serving {address} (Ctrl-C stops)"
@@ -113,9 +112,7 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
     except KeyboardInterrupt:
         pass
     finally:
-        # the validation stops after its current grasp: no h5py call left running at exit
-        catalog.stop_validation()
-        checker.join(timeout=60)
+        checker.stop()
         server.server_close()
     click.echo("stopped", err=True)
 

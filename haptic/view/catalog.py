@@ -93,7 +93,6 @@ class Catalog:
     total: int = 0
     validation_error: str = ""
     _rows: list | None = field(default=None, repr=False)
-    _stop: threading.Event = field(default_factory=threading.Event, repr=False)
 
     def __post_init__(self) -> None:
         from ..dataset.store import DatasetStore
@@ -135,33 +134,21 @@ class Catalog:
         return {r.key: r for r in self.rows}
 
     def validate_now(self, progress: Callable[[int, int], None] | None = None) -> None:
-        """Run the validation (the same checks as ``haptic validate``); the pages show its
-        progress until it is done, then its findings."""
+        """Run the validation here (the same checks as ``haptic validate``); the server runs
+        it in a child process instead (background.py)."""
         from ..dataset.validate import validate_directory
 
-        def counted(done: int, total: int) -> None:
-            if self._stop.is_set():
-                raise _Stopped
-            self.checked, self.total = done, total
-            if progress:
-                progress(done, total)
-
         try:
-            report = validate_directory(self.path, progress=counted)
+            self.set_report(validate_directory(self.path, progress=progress))
         except DatasetError as exc:
             self.validation_error = str(exc)
-            return
-        except _Stopped:
-            return
+
+    def set_report(self, report) -> None:
         by_file: dict[str, list] = {}
         for f in report.findings:
             by_file.setdefault(f.file or "", []).append(f)
         self.findings_by_file = by_file
         self.report = report
-
-    def stop_validation(self) -> None:
-        """End a running validate_now after the grasp it is checking (a server stopping)."""
-        self._stop.set()
 
     def findings_for(self, file: str) -> list | None:
         """The file's findings, or None while the validation is still running."""
@@ -194,10 +181,6 @@ class Catalog:
         from ..classify.recognise import Recogniser
 
         return Recogniser(self.model)
-
-
-class _Stopped(Exception):
-    pass
 
 
 def _unreadable(p: Path, key: str, why: str) -> GraspRow:
