@@ -166,7 +166,8 @@ def test_command_static_json(tmp_path, served):
     assert doc["pages"] == len(catalog.rows) + 2 + 1  # the grasps, two assets, the overview
 
 
-def test_the_command_serves_until_interrupted(served):
+@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM"])
+def test_the_command_serves_until_interrupted(served, how):
     """The real command line: prints the URL (127.0.0.1, a free port), serves, stops on Ctrl-C."""
     import os
     import signal
@@ -182,6 +183,8 @@ def test_the_command_serves_until_interrupted(served):
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        # a shell's background job starts with SIGINT ignored; the command's own default counts
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         doc = json.loads(p.stdout.readline())
@@ -191,7 +194,7 @@ def test_the_command_serves_until_interrupted(served):
         c.request("GET", "/index.html")
         assert c.getresponse().status == 200
         c.close()
-        p.send_signal(signal.SIGINT)
+        p.send_signal(getattr(signal, how))
         _, err = p.communicate(timeout=60)
         assert p.returncode == 0 and "stopped" in err
     finally:

@@ -107,14 +107,26 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
         import webbrowser
 
         webbrowser.open(address)
+    import signal
+
+    # SIGTERM too ends the server through the finally below, so the child process goes with it
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         server.serve_forever()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, _Terminated):
         pass
     finally:
         checker.stop()
         server.server_close()
     click.echo("stopped", err=True)
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _terminated(signum, frame) -> None:
+    raise _Terminated
 
 
 def _said(doc: dict, as_json: bool, line: str | None = None) -> None:
