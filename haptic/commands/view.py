@@ -73,8 +73,6 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
 
     from ..view.catalog import Catalog
     from ..view.evaluation_view import load_evaluation
-    from ..view.server import Site, make_server, url
-    from ..view.static import write_static
 
     err = Console(stderr=True)
     catalog = Catalog(dataset, model=model)
@@ -83,21 +81,31 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
         catalog.recogniser  # noqa: B018 -- a bad model is said now, not on the first grasp page
     _with_bar(err, "reading grasps", catalog.load)
     if static_out:
-        _with_bar(err, "validating", catalog.validate_now)
-        site = Site(catalog, evaluation)
-        with _bar(err, "writing pages") as bar:
-            task = bar.add_task("pages", total=None)
-            paths = write_static(
-                site, static_out, lambda d, t: bar.update(task, completed=d, total=t)
-            )
-        _said(
-            {"static": static_out, "pages": len(paths), "index": f"{static_out}/index.html"},
-            as_json,
-        )
-        return
-    server = make_server(Site(catalog, evaluation, live=True), port)
-    from ..view.background import BackgroundValidation
+        _write(err, catalog, evaluation, static_out, as_json)
+    else:
+        _serve(catalog, evaluation, port, open_browser, as_json)
 
+
+def _write(err, catalog, evaluation, out: str, as_json: bool) -> None:
+    from ..view.server import Site
+    from ..view.static import write_static
+
+    _with_bar(err, "validating", catalog.validate_now)
+    with _bar(err, "writing pages") as bar:
+        task = bar.add_task("pages", total=None)
+        paths = write_static(
+            Site(catalog, evaluation), out, lambda d, t: bar.update(task, completed=d, total=t)
+        )
+    _said({"static": out, "pages": len(paths), "index": f"{out}/index.html"}, as_json)
+
+
+def _serve(catalog, evaluation, port: int, open_browser: bool, as_json: bool) -> None:
+    import signal
+
+    from ..view.background import BackgroundValidation
+    from ..view.server import Site, make_server, url
+
+    server = make_server(Site(catalog, evaluation, live=True), port)
     checker = BackgroundValidation(catalog)
     address = url(server)
     _said(
@@ -107,8 +115,6 @@ def view_cmd(dataset, model, report, port, open_browser, static_out, as_json) ->
         import webbrowser
 
         webbrowser.open(address)
-    import signal
-
     # SIGTERM too ends the server through the finally below, so the child process goes with it
     signal.signal(signal.SIGTERM, _terminated)
     try:
