@@ -15,7 +15,16 @@ from .errors import HapticError
 from .text import one_line
 
 #: modules of haptic.commands, each with a ``register(group)`` function
-COMMAND_MODULES = ("config_cmd", "rig", "rig_check", "tekscan", "dataset", "curate", "collect", "classify")
+COMMAND_MODULES = (
+    "config_cmd",
+    "rig",
+    "rig_check",
+    "tekscan",
+    "dataset",
+    "curate",
+    "collect",
+    "classify",
+)
 
 
 class HapticGroup(click.Group):

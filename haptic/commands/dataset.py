@@ -402,11 +402,12 @@ def _grasp_from_packed(path: str, key: str):
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(["lhf"]),
+    type=click.Choice(["lhf", "parquet"]),
     default="lhf",
     show_default=True,
     help="lhf: the published LSTM-Haptic-Fusion layout (MATLAB .mat per grasp), read by "
-    "the paper's notebooks and 'haptic import lhf'.",
+    "the paper's notebooks and 'haptic import lhf'. parquet: one row per grasp and a "
+    "dataset card (README.md), read by pandas, pyarrow, polars and Hugging Face datasets.",
 )
 @click.option(
     "-o",
@@ -415,37 +416,56 @@ def _grasp_from_packed(path: str, key: str):
     type=click.Path(file_okay=False),
     help="A new (or empty) folder to write.",
 )
+@click.option("--raw", is_flag=True, help="parquet: also the raw streams (raw_* columns).")
+@click.option(
+    "--license",
+    "licence",
+    default="unknown",
+    show_default=True,
+    help="parquet: the card's licence.",
+)
 @json_option
-def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
+def export_cmd(dataset: str, fmt: str, output: str, raw: bool, licence: str, as_json: bool) -> None:
     """Write DATASET in another tool's layout.
 
     lhf: Kinesthetic-Data/<object>_/<object>_<n>.mat holding datos2 (4 x 41 degrees) and
     Tactile_Data_Norm/<object>_/<object>_<n>.mat holding frames2 (50 x 28 x 21, raw / 255).
+    parquet: data/train-00000-of-00001.parquet and README.md (docs/dataset.md, "Parquet").
     (A LeRobot export is not offered: the lerobot package pins torch < 2.11, see docs/dataset.md.)
+
+    \b
+      haptic export lhf_grasps --format parquet -o lhf_parquet --license CC-BY-4.0
     """
     from ..dataset.export import export_lhf
+    from ..dataset.parquet import export_parquet
 
     with _progress(transient=True) as prog:
         task = prog.add_task("exporting", total=None, item="")
-        res = export_lhf(
-            dataset,
-            output,
-            progress=lambda d, t, item: prog.update(
-                task, completed=d, total=t, item=clean(item, 60)
-            ),
-        )
+
+        def tick(d: int, t: int, item: str) -> None:
+            prog.update(task, completed=d, total=t, item=clean(item, 60))
+
+        if fmt == "parquet":
+            res = export_parquet(dataset, output, raw=raw, license=licence, progress=tick)
+        else:
+            res = export_lhf(dataset, output, progress=tick)
     if as_json:
         print_json(res.to_dict())
-        return
-    click.echo(
-        f"exported {res.grasps} grasps of {len(res.objects)} objects to {clean(res.dest)} "
-        f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
-        + (
-            f"; {res.renumbered} numbered by file order (no imported grasp number)"
-            if res.renumbered
-            else ""
+    elif fmt == "parquet":
+        click.echo(
+            f"exported {res.grasps} grasps of {len(res.objects)} objects to {clean(res.dest)} "
+            f"({res.bytes / 1e6:.1f} MB Parquet and a README.md card), fingerprint {res.fingerprint[:16]}"
         )
-    )
+    else:
+        click.echo(
+            f"exported {res.grasps} grasps of {len(res.objects)} objects to {clean(res.dest)} "
+            f"({res.kinesthetic_files} kinesthetic, {res.tactile_files} tactile .mat files)"
+            + (
+                f"; {res.renumbered} numbered by file order (no imported grasp number)"
+                if res.renumbered
+                else ""
+            )
+        )
 
 
 @click.command("clean")

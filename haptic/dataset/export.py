@@ -29,7 +29,8 @@ from ..errors import DatasetError
 from .importers.lhf import KINESTHETIC_DIR, KINESTHETIC_VAR, TACTILE_DIR, TACTILE_VAR
 from .store import DatasetStore
 
-FORMATS = ("lhf",)
+#: parquet: :mod:`.parquet` (one row per grasp and a dataset card)
+FORMATS = ("lhf", "parquet")
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -100,6 +101,22 @@ def _numbers(grasps: list, result: ExportResult) -> list[int]:
     return [int(n) for n in out]
 
 
+def check_dest(store: DatasetStore, dest: str | os.PathLike) -> Path:
+    """The export folder: outside the dataset, new or empty (an export never overwrites)."""
+    out = Path(dest)
+    if out.resolve() == store.path.resolve() or store.path.resolve() in out.resolve().parents:
+        raise DatasetError(
+            f"{dest}: the export cannot go inside the dataset it exports",
+            hint="write it next to the dataset",
+        )
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise DatasetError(
+            f"{dest} exists and is not empty",
+            hint="export into a new folder (an export never overwrites)",
+        )
+    return out
+
+
 def export_lhf(
     src: str | os.PathLike,
     dest: str | os.PathLike,
@@ -112,17 +129,7 @@ def export_lhf(
     paths = store.grasp_paths()
     if not paths:
         raise DatasetError(f"dataset {src} holds no grasp files")
-    out = Path(dest)
-    if out.resolve() == store.path.resolve() or store.path.resolve() in out.resolve().parents:
-        raise DatasetError(
-            f"{dest}: the export cannot go inside the dataset it exports",
-            hint="write it next to the dataset",
-        )
-    if out.exists() and any(out.iterdir()):
-        raise DatasetError(
-            f"{dest} exists and is not empty",
-            hint="export into a new folder (an export never overwrites)",
-        )
+    out = check_dest(store, dest)
     grasps = []
     for i, p in enumerate(paths):
         g = store.read(p, raw=False)
