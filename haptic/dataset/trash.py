@@ -31,7 +31,6 @@ from .store import DatasetStore, durable_write_bytes, fsync_dir
 
 TRASH_DIR = ".trash"
 LOG_NAME = "log.jsonl"
-LOCK_NAME = ".lock"
 #: a log bigger than this is refused rather than read whole (a record is about 1 kB)
 MAX_LOG_BYTES = 64 * 2**20
 
@@ -135,15 +134,18 @@ def ref_of(path: Path) -> GraspRef:
 
 @contextlib.contextmanager
 def curation_lock(store: DatasetStore) -> Iterator[None]:
-    """One curation command at a time on a dataset (where the OS has advisory locks)."""
-    d = trash_dir(store)
-    _mkdir(d, store.path)
+    """One curation command at a time on a dataset, where the OS has advisory locks: an
+    flock on the dataset folder itself, so that taking it creates no file."""
     try:
         import fcntl
     except ImportError:  # Windows: no advisory lock; the moves are still atomic
         yield
         return
-    fd = os.open(d / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(store.path, os.O_RDONLY)
+    except OSError:  # a folder that cannot be opened: the moves are still atomic
+        yield
+        return
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
