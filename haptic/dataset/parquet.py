@@ -65,6 +65,10 @@ JSON_COLUMNS = tuple(f"{k}_json" for k in S.JSON_ATTRS)
 ARRAY_COLUMNS = {"kinesthetic": S.KINESTHETIC_SHAPE, "tactile": S.TACTILE_SHAPE}
 
 
+#: a licence identifier as the Hugging Face card metadata takes it (cc-by-4.0, mit, other)
+_LICENCE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9.+_-]{0,63}$")
+
+
 def require_pyarrow():
     try:
         import pyarrow
@@ -210,6 +214,11 @@ def export_parquet(
     license: str = "unknown",
     progress: Callable[[int, int, str], None] | None = None,
 ) -> ParquetExport:
+    if not _LICENCE.match(license):
+        raise DatasetError(
+            f"--license {clean(license, 40)!r} is not a licence identifier",
+            hint="e.g. cc-by-4.0, mit, other (letters, digits, . + _ -)",
+        )
     pa = require_pyarrow()
     import pyarrow.parquet as pq
 
@@ -228,7 +237,10 @@ def export_parquet(
     final = out / DATA_DIR / DATA_FILE
     try:
         with output_path(final, DatasetError, "the Parquet export") as tmp:
-            with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+            # page checksums (CRC-32): a reader that verifies them refuses a flipped byte
+            with pq.ParquetWriter(
+                tmp, schema, compression="zstd", write_page_checksum=True
+            ) as writer:
                 for start in range(0, len(paths), ROW_GROUP_ROWS):
                     chunk = paths[start : start + ROW_GROUP_ROWS]
                     grasps = []

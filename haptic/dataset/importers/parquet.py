@@ -165,6 +165,18 @@ def _dense(arr, shape: tuple[int, ...], what: str, *, null_rows: bool = True) ->
     return a.to_numpy(zero_copy_only=False).reshape(len(arr), *shape)
 
 
+def _dense_rows(arr, shape: tuple[int, ...], what: str) -> tuple[np.ndarray, np.ndarray]:
+    """(values, valid): the rows that are set, with no null anywhere inside them (under a
+    null row Parquet gives back null children, which are not data)."""
+    import pyarrow.compute as pc
+
+    valid = arr.is_valid().to_numpy(zero_copy_only=False)
+    out = np.zeros((len(arr), *shape), dtype=np.float32)  # the export's resampled arrays
+    if valid.any():
+        out[valid] = _dense(pc.drop_null(arr), shape, what, null_rows=False)
+    return out, valid
+
+
 def _stream_values(arr, r: int, trailing: tuple[int, ...], what: str) -> np.ndarray | None:
     """Row r of a list-of-samples column, (n, *trailing), or None where null."""
     if not arr[r].is_valid:
@@ -272,7 +284,7 @@ def read_rows(src: Path, notes: list[str]) -> Iterator[tuple[Path, int, Grasp]]:
     total = 0
     for path in parquet_files(src):
         try:
-            pf = pq.ParquetFile(path)
+            pf = pq.ParquetFile(path, page_checksum_verification=True)
             wanted = _columns(pf, path, notes)
             _check_sizes(pf, path, total)
         except DatasetError:
@@ -293,8 +305,7 @@ def read_rows(src: Path, notes: list[str]) -> Iterator[tuple[Path, int, Grasp]]:
                     if col is None:
                         arrays[name] = (np.zeros((0, *shape), np.float32), np.zeros(0, bool))
                         continue
-                    valid = ~col.is_null().to_numpy(zero_copy_only=False)
-                    arrays[name] = (_dense(col, shape, name), valid)
+                    arrays[name] = _dense_rows(col, shape, name)
             except RowError as exc:
                 raise DatasetError(f"{path}: row group {i} (rows from {first}): {exc}") from None
             except Exception as exc:
