@@ -96,6 +96,7 @@ def test_remove_then_restore_round_trip(ds):
         ("remove", "{ds}", "zz"),
         ("remove", "{ds}", "00", "nope"),  # one bad id among good ones: none moves
         ("remove", "{ds}", "0"),  # ambiguous prefix (00..05)
+        ("remove", "{ds}", "/elsewhere/{first}"),  # a path outside D names no grasp of D
         ("restore", "{ds}", "00"),  # the trash is empty
         ("relabel", "{ds}", "zz", "--object", "sponge"),
         ("relabel", "{ds}", "00", "--object", "bad\x1blabel"),
@@ -105,7 +106,8 @@ def test_remove_then_restore_round_trip(ds):
 )
 def test_a_wrong_argument_changes_nothing(ds, args):
     before = snapshot(ds)
-    r = run(*(a.format(ds=ds) for a in args), "--yes")
+    first = sorted(p.name for p in ds.glob("*.h5"))[0]
+    r = run(*(a.format(ds=ds, first=first) for a in args), "--yes")
     assert r.exit_code == 1, r.output
     assert r.output.count("\n") == 1 and r.output.startswith("error: "), r.output
     assert "Traceback" not in r.output

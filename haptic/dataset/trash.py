@@ -101,9 +101,12 @@ def match(paths: list[Path], key: str, where: str) -> Path:
     """The one path of ``paths`` that ``key`` names (file name, stem, uuid or unique uuid
     prefix), as ``haptic show`` resolves a GRASP; a DatasetError otherwise."""
     key = os.fspath(key)
-    name = Path(key).name
-    exact = [p for p in paths if p.name == name or p.stem == name]
-    hits = exact or [p for p in paths if (S.uuid_from_file_name(p.name) or "").startswith(key)]
+    if "/" in key or os.sep in key:  # a path names that very file, not its namesake here
+        target = Path(key).resolve()
+        hits = [p for p in paths if p.resolve() == target]
+    else:
+        hits = [p for p in paths if p.name == key or p.stem == key]
+        hits = hits or [p for p in paths if (S.uuid_from_file_name(p.name) or "").startswith(key)]
     if not key or not hits:
         raise DatasetError(
             f"no grasp {key!r} in {where}",
