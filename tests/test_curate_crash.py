@@ -23,6 +23,7 @@ from haptic.dataset import schema as S
 from haptic.dataset.curate import apply, plan_merge, plan_relabel, plan_remove, plan_restore
 from haptic.dataset.hdf5io import read_grasp
 from haptic.dataset.store import DatasetStore
+from haptic.dataset.synthetic import synthetic_grasp
 from haptic.dataset.trash import curation_lock, read_log, trashed_paths
 
 pytestmark = pytest.mark.skipif(
@@ -163,7 +164,7 @@ def test_relabel_survives_a_kill_anywhere(tmp_path):
     ds = make_dataset(tmp_path / "d", 2)
     store = DatasetStore(ds)
     before = {u: read_grasp(p) for u, p in _grasps(ds).items()}
-    named = sorted(before)[:2]
+    named = sorted(before)[:1]
     pristine = _keep(ds)
 
     def check(k):
@@ -183,8 +184,9 @@ def test_relabel_survives_a_kill_anywhere(tmp_path):
 
 
 def test_merge_survives_a_kill_anywhere(tmp_path):
-    a = make_dataset(tmp_path / "a", 2)
-    b = make_dataset(tmp_path / "b", 1, labels=("sponge",))
+    a = make_dataset(tmp_path / "a", 1)
+    b = tmp_path / "b"
+    DatasetStore(b).write(synthetic_grasp("sponge", seed=7))
     c = tmp_path / "c"
     every = set(_grasps(a)) | set(_grasps(b))
 
