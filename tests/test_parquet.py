@@ -156,9 +156,20 @@ def test_hugging_face_datasets_reads_the_export(exported, tmp_path, monkeypatch)
 
 
 def test_published_grasps_round_trip(lhf_dir, tmp_path):
-    """One published object (50 grasps): import lhf -> export parquet -> import parquet."""
+    """Published grasps (the first 12 of two objects, with their tactile frames): import lhf
+    -> export parquet -> import parquet gives back every array bit for bit."""
+    import shutil
+
+    sub = tmp_path / "src"
+    for kind in ("Kinesthetic-Data", "Tactile_Data_Norm"):
+        for obj in ("ball_l_", "coke_bottle_"):
+            (sub / kind / obj).mkdir(parents=True)
+            for n in range(1, 13):
+                f = lhf_dir / kind / obj / f"{obj}{n}.mat"
+                if f.exists():
+                    shutil.copy(f, sub / kind / obj / f.name)
     d = tmp_path / "lhf"
-    r = run("import", "lhf", str(lhf_dir), "-o", str(d), "--objects", "ball_l")
+    r = run("import", "lhf", str(sub), "-o", str(d))
     assert r.exit_code == 0, r.output
     out = tmp_path / "out"
     assert run("export", str(d), "--format", "parquet", "-o", str(out)).exit_code == 0
@@ -166,7 +177,8 @@ def test_published_grasps_round_trip(lhf_dir, tmp_path):
     assert run("import", "parquet", str(out), "-o", str(back)).exit_code == 0
     a, b = DatasetStore(d, create=False), DatasetStore(back, create=False)
     paths = a.grasp_paths()
-    assert len(paths) == len(b.grasp_paths()) >= 50
+    assert len(paths) == len(b.grasp_paths()) >= 12
+    assert sum(a.read(p, raw=False).tactile is not None for p in paths) >= 6
     for p in paths:
         g, h = a.read(p, raw=False), b.read(p.name, raw=False)
         assert (g.label, g.provenance["group"]) == (h.label, h.provenance["group"])
