@@ -47,14 +47,9 @@ def info(path: Path) -> dict:
     return json.loads(r.output)
 
 
-def validate_errors(path: Path) -> int:
-    r = run("validate", str(path), "--json")
-    return json.loads(r.output)["counts"]["error"] if "counts" in r.output else _errors(r.output)
-
-
 def _errors(out: str) -> int:
-    data = json.loads(out)
-    return sum(1 for f in data["findings"] if f["severity"] == "error")
+    """The error count of 'haptic validate --json' output."""
+    return json.loads(out)["counts"]["error"]
 
 
 @pytest.fixture
