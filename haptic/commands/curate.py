@@ -207,8 +207,15 @@ def import_parquet_cmd(src: str, dest: str, as_json: bool) -> None:
       haptic import parquet lhf_parquet -o lhf_again
     """
     from ..dataset.importers.parquet import import_parquet
+    from .dataset import _progress
 
-    res = import_parquet(src, dest)
+    with _progress(transient=True) as prog:
+        task = prog.add_task("importing rows", total=None, item="")
+        res = import_parquet(
+            src,
+            dest,
+            progress=lambda r, _, item: prog.update(task, completed=r + 1, item=clean(item, 60)),
+        )
     if as_json:
         print_json(res.to_dict())
         return
