@@ -238,3 +238,13 @@ def test_trash_log_is_data(ds):
     assert "[red]x[/] <b>" in r.output
     rec = read_log(DatasetStore(ds))[-1]
     assert rec["grasps"][0]["label_to"] == "[red]x[/] <b>"
+
+
+def test_a_hostile_label_in_a_file_is_printed_escaped(ds):
+    (p,) = [p for p in ds.glob("*.h5") if "--00" in p.name]
+    with h5py.File(p, "r+") as f:  # written by something other than haptic
+        f.attrs["label"] = "\x1b[2J[red]x\u202e"
+    r = run("relabel", str(ds), "00", "--object", "ball", "--dry-run")
+    assert r.exit_code == 0, r.output
+    assert "\x1b" not in r.output and "\u202e" not in r.output
+    assert "\\x1b[2J[red]x\\u202e -> ball" in r.output
