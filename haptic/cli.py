@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "rig_check",
     "tekscan",
     "dataset",
+    "curate",
     "collect",
     "classify",
     "view",
