@@ -16,6 +16,7 @@ from .text import one_line
 
 #: modules of haptic.commands, each with a ``register(group)`` function
 COMMAND_MODULES = ("config_cmd", "rig", "rig_check", "tekscan", "dataset", "collect", "classify")
+COMMAND_MODULES += ("twin",)
 
 
 class HapticGroup(click.Group):

@@ -33,6 +33,7 @@ A new object pose is drawn every time torque goes on after both fingers were lim
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 import time
@@ -81,8 +82,21 @@ GAMMA = 1.25
 NOISE_RAW = 1.2
 THRESHOLD_RAW = 4
 _SUBSTEP_S = 0.004
+_PATCH_GRID_MM = 0.25
 _F_MAX = 120.0
 _STIFF_BEYOND = 60.0  #: N/mm once beyond the force table
+
+
+def _interp(x: float, xs: list[float], ys: list[float]) -> float:
+    """``np.interp`` for one float over increasing ``xs``: the plant calls it ~10^5 times a
+    grasp, where numpy's per-call overhead would dominate the simulated-time run."""
+    if x <= xs[0]:
+        return ys[0]
+    i = bisect.bisect_right(xs, x)
+    if i >= len(xs):
+        return ys[-1]
+    x0, x1 = xs[i - 1], xs[i]
+    return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - x0) / (x1 - x0)
 
 
 def contact_deg_for_size(size_mm: float) -> float:
@@ -106,6 +120,8 @@ class _Finger:
     obj_tab: np.ndarray = field(
         default_factory=lambda: np.zeros(2)
     )  #: object's own compression at F_tab
+    obj_list: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    d_list: list[float] = field(default_factory=lambda: [0.0, 0.0])
     force_n: float = 0.0
     load_nm: float = 0.0
     rested_s: float = 0.0  #: how long the joint has not moved
@@ -130,13 +146,20 @@ class VirtualGripper:
         *,
         clock: Callable[[], float] = time.monotonic,
         servo_zero_deg: tuple[float, float] = (0.0, 0.0),
+        substep_s: float = _SUBSTEP_S,
     ) -> None:
         self.spec = get_object(obj) if isinstance(obj, str) else obj
         self._rng = np.random.default_rng(seed)
+        # the sensor noise draws from its own stream, so the poses of a seed do not depend on
+        # how many frames were read between grasps (real-time rig vs simulated time)
+        self._noise_rng = np.random.default_rng(None if seed is None else [int(seed), 1])
         self._lock = threading.Lock()
         self._clock = clock
         self._zero = (float(servo_zero_deg[0]), float(servo_zero_deg[1]))
+        self._substep_s = float(substep_s)
+        self._patch_cache: dict[tuple[int, int], np.ndarray] = {}
         self._f_tab = np.concatenate([[0.0], np.geomspace(1e-3, _F_MAX, 400)])
+        self._f_list = self._f_tab.tolist()
         self._fingers = [_Finger(), _Finger()]
         rr, cc = np.mgrid[0:ROWS, 0:COLS]
         self._rr, self._cc = rr.astype(np.float64), cc.astype(np.float64)
@@ -171,6 +194,7 @@ class VirtualGripper:
             f.obj_tab, f.d_tab = self._compression_table(
                 s, k_factor, slips, depth_incl if tr.inclusions else None
             )
+            f.obj_list, f.d_list = f.obj_tab.tolist(), f.d_tab.tolist()
         pose = _Pose()
         pose.center = (14.0 + rng.normal(0, 2.0), 25.0 + rng.normal(0, 3.5))
         if tr.parts:
@@ -223,7 +247,7 @@ class VirtualGripper:
 
     def _load_curve(self, f: _Finger, d: float) -> float:
         if d <= f.d_tab[-1]:
-            return float(np.interp(d, f.d_tab, self._f_tab))
+            return _interp(d, f.d_list, self._f_list)
         return float(self._f_tab[-1] + (d - f.d_tab[-1]) * _STIFF_BEYOND)
 
     def _load_nm(self, f: _Finger, theta: float) -> float:
@@ -235,12 +259,13 @@ class VirtualGripper:
     def _speed(self, f: _Finger, theta: float) -> float:
         if not f.torque_on:
             return -OPEN_SPEED_DPS if theta > TRAVEL_DEG[0] else 0.0
-        e = self._excess(f, theta)
+        load = self._load_nm(f, theta)
+        e = f.pwm * STALL_TORQUE_NM - load
         if f.rested_s >= DWELL_S and f.force_n > 0.0:
             # a loaded gear mesh that has rested sticks; in free air only the spring loads it
             friction = STATIC_FRICTION_NM
         else:
-            friction = KINETIC_FRICTION_NM + FRICTION_SHARE * abs(self._load_nm(f, theta))
+            friction = KINETIC_FRICTION_NM + FRICTION_SHARE * abs(load)
         if e > friction:
             return NO_LOAD_SPEED_DPS * (e - friction) / STALL_TORQUE_NM
         if e < -BACKDRIVE_NM:
@@ -277,17 +302,17 @@ class VirtualGripper:
     def _advance(self) -> None:
         now = self._clock()
         dt = now - self._t
-        if dt <= 0.0:
+        if dt <= 1e-9:  # calls at the same instant (rounding of the callers' schedules)
             return
         self._t = now
-        n = max(1, min(5000, int(math.ceil(dt / _SUBSTEP_S))))
+        n = max(1, min(5000, int(math.ceil(dt / self._substep_s))))
         h = dt / n
         for f in self._fingers:
             for _ in range(n):
                 self._step(f, h)
 
     def _object_mm(self, f: _Finger) -> float:
-        return float(np.interp(f.force_n, self._f_tab, f.obj_tab)) if f.force_n > 0 else 0.0
+        return _interp(f.force_n, self._f_list, f.obj_list) if f.force_n > 0 else 0.0
 
     # -- the Plant protocol -----------------------------------------------------------------
     def command(self, finger: int, pwm_frac: float, torque_on: bool) -> None:
@@ -371,20 +396,58 @@ class VirtualGripper:
                 w = w + share * spot / max(float(spot.sum()), 1e-9)
         return w
 
+    def tactile_state(self) -> tuple[float, float]:
+        """What the tactile image depends on now: the fixed finger's load (N) and the mean
+        compression of the object (mm)."""
+        with self._lock:
+            self._advance()
+            return self._tactile_state()
+
+    def _tactile_state(self) -> tuple[float, float]:
+        force = sum(f.force_n for f in self._fingers) * self.spec.traits.pressure_gain
+        comp = 0.5 * sum(self._object_mm(f) for f in self._fingers)
+        return force, comp
+
+    def _response(self, comp: float) -> np.ndarray:
+        """``255 * (w / F_SAT)^GAMMA`` of the normalised patch at ``comp``, cached per pose on
+        a 0.25 mm grid: the image is then ``force^GAMMA`` times it, one multiply a frame."""
+        key = (self.poses_drawn, round(comp / _PATCH_GRID_MM))
+        hit = self._patch_cache.get(key)
+        if hit is None:
+            if len(self._patch_cache) > 512:
+                self._patch_cache.clear()
+            w = self._patch(key[1] * _PATCH_GRID_MM)
+            total = float(w.sum())
+            w = w / total if total > 0 else np.zeros_like(w)
+            hit = 255.0 * (w / F_SAT_N) ** GAMMA
+            self._patch_cache[key] = hit
+        return hit
+
+    def render_tactile(self, states, noise: np.ndarray | None = None) -> np.ndarray:
+        """Tekscan images (n, rows, cols) uint8 for ``states`` [(force, comp), ...] of the
+        current pose: noise, the I-Scan threshold, quantisation and saturation included."""
+        n = len(states)
+        if noise is None:
+            noise = self._noise_rng.standard_normal((n, ROWS, COLS), dtype=np.float32)
+            noise *= NOISE_RAW
+        raw = noise + self._background.astype(np.float32)
+        groups: dict[int, list[int]] = {}
+        for i, (force, comp) in enumerate(states):
+            if force > 0.0:
+                groups.setdefault(round(comp / _PATCH_GRID_MM), []).append(i)
+        if groups:
+            gain = np.array([f for f, _ in states], dtype=np.float64) ** GAMMA
+            for key, idx in groups.items():
+                resp = self._response(key * _PATCH_GRID_MM).astype(np.float32)
+                raw[idx] += gain[idx, None, None].astype(np.float32) * resp
+        raw[raw < THRESHOLD_RAW] = 0.0
+        np.rint(raw, out=raw)
+        return np.clip(raw, 0, 255, out=raw).astype(np.uint8)
+
     def tactile(self) -> np.ndarray:
         with self._lock:
             self._advance()
-            force = sum(f.force_n for f in self._fingers) * self.spec.traits.pressure_gain
-            comp = 0.5 * sum(self._object_mm(f) for f in self._fingers)
-            raw = self._background + self._rng.normal(0.0, NOISE_RAW, (ROWS, COLS))
-            if force > 0.0:
-                w = self._patch(comp)
-                total = float(w.sum())
-                if total > 0:
-                    load = force * w / total
-                    raw = raw + 255.0 * (load / F_SAT_N) ** GAMMA
-            raw = np.where(raw < THRESHOLD_RAW, 0.0, raw)
-            return np.clip(np.rint(raw), 0, 255).astype(np.uint8)
+            return self.render_tactile([self._tactile_state()])[0]
 
     # -- for tests and the docs ---------------------------------------------------------------
     def snapshot(self) -> dict:

@@ -635,12 +635,17 @@ CATALOG["gauge"] = _o(
 PUBLISHED_NAMES = tuple(o.name for o in _PUBLISHED)
 
 
-def get_object(name: str) -> ObjectSpec:
-    """The catalog entry; an unknown name is a UsageError that lists the catalog."""
+def get_object(name: str, catalog: str | None = None) -> ObjectSpec:
+    """The entry of the active catalog (:mod:`haptic.virtual.catalog`: the fitted one unless
+    ``catalog`` or $HAPTIC_VIRTUAL_CATALOG says otherwise); an unknown name is a UsageError
+    that lists the catalog."""
+    from .catalog import active_catalog
+
+    objects = active_catalog(catalog).objects
     try:
-        return CATALOG[name]
+        return objects[name]
     except KeyError:
         raise UsageError(
-            f"unknown virtual object {name!r}{did_you_mean(name, CATALOG)}",
-            hint="the catalog: " + ", ".join(sorted(CATALOG)),
+            f"unknown virtual object {name!r}{did_you_mean(name, objects)}",
+            hint="the catalog: " + ", ".join(sorted(objects)),
         ) from None
