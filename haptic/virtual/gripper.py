@@ -52,9 +52,12 @@ NO_LOAD_SPEED_DPS = 57.0 * 6.0
 KINETIC_FRICTION_NM = 0.01
 FRICTION_SHARE = 0.1
 #: breakaway torque once the joint has rested DWELL_S against an object (static friction
-#: grows with dwell time and needs the mesh loaded)
+#: grows with dwell time and needs the mesh loaded); each object's ``breakaway_nm``, this
+#: unless fitted
 STATIC_FRICTION_NM = 0.2
 DWELL_S = 0.25
+REST_DPS = 0.05
+STICK_DPS = 0.5
 BACKDRIVE_NM = 0.35
 #: return spring of the proximal joint: a preload plus a slope
 RETURN_NM = 0.01
@@ -263,11 +266,13 @@ class VirtualGripper:
         e = f.pwm * STALL_TORQUE_NM - load
         if f.rested_s >= DWELL_S and f.force_n > 0.0:
             # a loaded gear mesh that has rested sticks; in free air only the spring loads it
-            friction = STATIC_FRICTION_NM
+            friction = self.spec.breakaway_nm
         else:
             friction = KINETIC_FRICTION_NM + FRICTION_SHARE * abs(load)
         if e > friction:
-            return NO_LOAD_SPEED_DPS * (e - friction) / STALL_TORQUE_NM
+            w = NO_LOAD_SPEED_DPS * (e - friction) / STALL_TORQUE_NM
+            # a loaded gear mesh creeping slower than this sticks (then needs the breakaway)
+            return 0.0 if w < STICK_DPS and f.force_n > 0.0 else w
         if e < -BACKDRIVE_NM:
             return NO_LOAD_SPEED_DPS * (e + BACKDRIVE_NM) / STALL_TORQUE_NM
         return 0.0
@@ -287,7 +292,8 @@ class VirtualGripper:
                     hi = mid
             new = lo
         f.velocity_dps = (new - theta) / h if h > 0 else 0.0
-        f.rested_s = f.rested_s + h if abs(new - theta) < 1e-6 else 0.0
+        # creeping onto its equilibrium (bisection steps of micro-degrees) counts as at rest
+        f.rested_s = f.rested_s + h if abs(new - theta) < REST_DPS * h + 1e-6 else 0.0
         blocked = f.torque_on and abs(f.pwm) >= OVERLOAD_PWM and abs(f.velocity_dps) < 1.0
         f.stalled_s = f.stalled_s + h if blocked else 0.0
         f.theta_deg = new
@@ -404,7 +410,8 @@ class VirtualGripper:
             return self._tactile_state()
 
     def _tactile_state(self) -> tuple[float, float]:
-        force = sum(f.force_n for f in self._fingers) * self.spec.traits.pressure_gain
+        gain = self.spec.traits.pressure_gain * self.spec.pressure_scale
+        force = sum(f.force_n for f in self._fingers) * gain
         comp = 0.5 * sum(self._object_mm(f) for f in self._fingers)
         return force, comp
 

@@ -80,6 +80,11 @@ class ObjectSpec:
     pose_sd_deg: float
     wrap_sd_deg: float
     rigid_distal: bool = False  #: the calibration gauge holds the distal joint at wrap_deg exactly
+    #: breakaway torque of the loaded, rested proximal gearbox (N m): how long the fingers
+    #: stay put on the up ramp before they squeeze further (the contact onset)
+    breakaway_nm: float = 0.2
+    #: this object's share of the family's pressure gain (how hard it presses on the sensor)
+    pressure_scale: float = 1.0
 
     @property
     def traits(self) -> FamilyTraits:
