@@ -32,9 +32,9 @@ from .gripper import GAP0_MM, LINK_MM, VirtualGripper
 from .objects import ObjectSpec
 
 #: the fit's own control rate: the plant is quasi-static, so the resampled curve barely
-#: depends on it, and a quarter of the rig's 100 Hz makes each evaluation 4x cheaper
-FIT_CONTROL_HZ = 25.0
-FIT_SUBSTEP_S = 0.04
+#: depends on it, and a tenth of the rig's 100 Hz moves the resampled curve by < 0.1 deg on average
+FIT_CONTROL_HZ = 10.0
+FIT_SUBSTEP_S = 0.1
 #: (field, lower, upper); stiffness and give are fitted in log space
 _PARAMS = (
     ("size_mm", 5.0, 95.0),
