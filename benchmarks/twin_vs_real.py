@@ -41,17 +41,22 @@ CONTACT_NAMES = ("minor_spread", "major_spread", "ratio", "total", "area", "peak
 CLASSIFIERS = ("bayesian", "tactile", "kinesthetic")
 
 
-def run_haptic(args: list[str]) -> dict:
-    """One haptic command in a subprocess; its wall and CPU seconds."""
+def run_haptic(args: list[str], must: bool = True) -> dict:
+    """One haptic command in a subprocess; its wall and CPU seconds (and, where ``must`` is
+    false, its last error line: a real-time rig on a busy machine may fail a grasp)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "haptic", *args], capture_output=True, text=True)
     wall = time.monotonic() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if r.returncode != 0:
-        raise SystemExit(f"haptic {' '.join(args)} failed: {r.stderr.strip()[-300:]}")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"wall_s": round(wall, 1), "cpu_s": round(cpu, 1)}
+    out = {"wall_s": round(wall, 1), "cpu_s": round(cpu, 1)}
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or [""])[-1][-300:]
+        if must:
+            raise SystemExit(f"haptic {' '.join(args)} failed: {last}")
+        out["error"] = last
+    return out
 
 
 def spread_ratio(real, virt, obj: str) -> float | None:
@@ -181,6 +186,33 @@ def plot(real, virt, per_object: dict, png: str) -> None:
     fig.savefig(png, dpi=70)
 
 
+def collect_virtual(real, args) -> dict:
+    """One full-length grasp of each of the first objects through the byte-level rig,
+    scored like the generated ones; a grasp the busy machine makes fail is listed."""
+    from haptic.virtual.objects import PUBLISHED_NAMES
+
+    t = time.monotonic()
+    failed = {}
+    for i, obj in enumerate(PUBLISHED_NAMES[: args.collect_objects]):
+        cmd = ["collect", "--virtual", "--object", obj, "--grasps", "1", "--yes"]
+        cmd += ["--seed", str(args.seed + 1 + i), "--out", args.collect, "--json"]
+        r = run_haptic(cmd, must=False)
+        if "error" in r:
+            failed[obj] = r["error"]
+    if len(failed) == args.collect_objects:
+        return {"failed": failed}
+    cv = load_arrays(args.collect)
+    c_obj, c_out = score(real, cv, args.model)
+    keep = ("n", *CLASSIFIERS)
+    return {
+        **summary(c_obj, c_out),
+        "grasps": len(cv),
+        "wall_s": round(time.monotonic() - t, 1),
+        "failed": failed,
+        "per_object": {o: {k: r[k] for k in keep if k in r} for o, r in c_obj.items()},
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--real", required=True)
@@ -217,35 +249,7 @@ def main() -> None:
     per_object, out = score(real, virt, args.model)
     result.update(virtual_grasps=len(virt), **summary(per_object, out))
     if args.collect:
-        from haptic.virtual.objects import PUBLISHED_NAMES
-
-        t = time.monotonic()
-        for i, obj in enumerate(PUBLISHED_NAMES[: args.collect_objects]):
-            run_haptic(
-                [
-                    "collect",
-                    "--virtual",
-                    "--object",
-                    obj,
-                    "--grasps",
-                    "1",
-                    "--yes",
-                    "--seed",
-                    str(args.seed + 1 + i),
-                    "--out",
-                    args.collect,
-                    "--json",
-                ]
-            )
-        cv = load_arrays(args.collect)
-        c_obj, c_out = score(real, cv, args.model)
-        keep = ("n", *CLASSIFIERS)
-        result["collect_virtual"] = {
-            **summary(c_obj, c_out),
-            "grasps": len(cv),
-            "wall_s": round(time.monotonic() - t, 1),
-            "per_object": {o: {k: r[k] for k in keep if k in r} for o, r in c_obj.items()},
-        }
+        result["collect_virtual"] = collect_virtual(real, args)
     if args.png:
         plot(real, virt, per_object, args.png)
     result.update(per_object=per_object, png=args.png, load_average=list(os.getloadavg()))
