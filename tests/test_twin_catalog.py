@@ -57,3 +57,40 @@ def test_fit_recovers_a_known_object():
     assert fit.rms_before_deg > 3.0 and fit.rms_after_deg < 0.5 * fit.rms_before_deg
     assert fit.spec.wrap_deg[1] - fit.spec.wrap_deg[0] > 8.0  # the asymmetry is found
     assert fit.evaluations <= 60 + 2
+
+
+def test_twin_fit_command_on_published_grasps(tmp_path, lhf_dir):
+    """``haptic twin fit`` end to end on one published object: a catalog file that loads,
+    closer to the real mean than the start, and a clear error for an object not there."""
+    import json
+    import subprocess
+    import sys
+
+    haptic = [sys.executable, "-m", "haptic"]
+    d = tmp_path / "lhf"
+    r = subprocess.run(
+        haptic + ["import", "lhf", str(lhf_dir), "-o", str(d), "--objects", "mouse"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "c.toml"
+    r = subprocess.run(
+        haptic
+        + ["twin", "fit", str(d), "--object", "mouse", "--budget", "20", "-o", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    row = json.loads(r.stdout)["objects"][0]
+    assert row["name"] == "mouse" and row["rms_after_deg"] < row["rms_before_deg"]
+    assert load_catalog(out).objects["mouse"].pressure_scale != 1.0  # mouse has tactile data
+    r = subprocess.run(
+        haptic + ["twin", "fit", str(d), "--object", "ball_l", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 1 and "ball_l" in r.stderr and "Traceback" not in r.stderr
