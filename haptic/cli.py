@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "collect",
     "classify",
     "view",
+    "twin",
 )
 
 

@@ -80,6 +80,11 @@ class ObjectSpec:
     pose_sd_deg: float
     wrap_sd_deg: float
     rigid_distal: bool = False  #: the calibration gauge holds the distal joint at wrap_deg exactly
+    #: breakaway torque of the loaded, rested proximal gearbox (N m): how long the fingers
+    #: stay put on the up ramp before they squeeze further (the contact onset)
+    breakaway_nm: float = 0.2
+    #: this object's share of the family's pressure gain (how hard it presses on the sensor)
+    pressure_scale: float = 1.0
 
     @property
     def traits(self) -> FamilyTraits:
@@ -635,12 +640,17 @@ CATALOG["gauge"] = _o(
 PUBLISHED_NAMES = tuple(o.name for o in _PUBLISHED)
 
 
-def get_object(name: str) -> ObjectSpec:
-    """The catalog entry; an unknown name is a UsageError that lists the catalog."""
+def get_object(name: str, catalog: str | None = None) -> ObjectSpec:
+    """The entry of the active catalog (:mod:`haptic.virtual.catalog`: the fitted one unless
+    ``catalog`` or $HAPTIC_VIRTUAL_CATALOG says otherwise); an unknown name is a UsageError
+    that lists the catalog."""
+    from .catalog import active_catalog
+
+    objects = active_catalog(catalog).objects
     try:
-        return CATALOG[name]
+        return objects[name]
     except KeyError:
         raise UsageError(
-            f"unknown virtual object {name!r}{did_you_mean(name, CATALOG)}",
-            hint="the catalog: " + ", ".join(sorted(CATALOG)),
+            f"unknown virtual object {name!r}{did_you_mean(name, objects)}",
+            hint="the catalog: " + ", ".join(sorted(objects)),
         ) from None
