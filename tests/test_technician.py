@@ -307,7 +307,9 @@ def test_every_command_that_writes_takes_dash_o():
     writers = {}
     for name, cmd in _commands(cli):
         for p in cmd.params:
-            if isinstance(p, click.Option) and WRITE_OPTIONS & set(p.opts):
+            # a path that must already exist is read (view --report shows what evaluate wrote)
+            reads = isinstance(p.type, click.Path) and p.type.exists
+            if isinstance(p, click.Option) and WRITE_OPTIONS & set(p.opts) and not reads:
                 writers[name] = p.opts
     assert {
         "collect",
