@@ -442,7 +442,7 @@ def served(cfg: RigConfig, *, what: str = "haptic rig check") -> Iterator[Served
     from .virtual.rig import endpoint_overrides
 
     if params.object_name is not None:
-        from .virtual.objects import get_object
+        from .virtual.catalog import get_object
 
         get_object(params.object_name)  # an unknown name lists the catalog before anything starts
     log.info("starting a virtual rig for %s (%s)", ", ".join(kinds), params.url())

@@ -11,8 +11,9 @@ import pytest
 from haptic.acquisition.profile import EpProfile
 from haptic.config import EpConfig
 from haptic.errors import UsageError
+from haptic.virtual.catalog import get_object
 from haptic.virtual.gripper import VirtualGripper
-from haptic.virtual.objects import CATALOG, PUBLISHED_NAMES, get_object
+from haptic.virtual.objects import CATALOG, PUBLISHED_NAMES
 from haptic.virtual.plant import Plant
 
 

@@ -273,7 +273,7 @@ def test_a_typo_in_the_object_says_did_you_mean(tmp_path):
     assert (
         res.exit_code == 2 and "did you mean sponge" in res.output and "sponge_tube" in res.output
     )
-    from haptic.virtual.objects import get_object
+    from haptic.virtual.catalog import get_object
 
     with pytest.raises(UsageError, match="did you mean tennis_ball"):
         get_object("tenis_ball")

@@ -11,8 +11,8 @@ import numpy as np
 from haptic.acquisition.profile import EpProfile
 from haptic.config import RigConfig
 from haptic.dataset.store import DatasetStore
+from haptic.virtual.catalog import get_object
 from haptic.virtual.generate import GENERATE_OPTIONS
-from haptic.virtual.objects import get_object
 from haptic.virtual.simtime import SimulatedRig
 
 HAPTIC = [sys.executable, "-m", "haptic"]

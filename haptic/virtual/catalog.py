@@ -25,7 +25,7 @@ import tomllib
 from functools import lru_cache
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, UsageError, did_you_mean
 from .objects import CATALOG as BUILTIN
 from .objects import FAMILIES, ObjectSpec
 
@@ -129,3 +129,17 @@ def active_catalog(choice: str | None = None) -> Catalog:
     """``choice`` (``fitted``, ``builtin`` or a path), else ``$HAPTIC_VIRTUAL_CATALOG``, else
     the fitted catalog."""
     return _named(choice or os.environ.get(ENV) or "fitted")
+
+
+def get_object(name: str, catalog: str | None = None) -> ObjectSpec:
+    """The entry of the active catalog (:mod:`haptic.virtual.catalog`: the fitted one unless
+    ``catalog`` or $HAPTIC_VIRTUAL_CATALOG says otherwise); an unknown name is a UsageError
+    that lists the catalog."""
+    objects = active_catalog(catalog).objects
+    try:
+        return objects[name]
+    except KeyError:
+        raise UsageError(
+            f"unknown virtual object {name!r}{did_you_mean(name, objects)}",
+            hint="the catalog: " + ", ".join(sorted(objects)),
+        ) from None

@@ -45,7 +45,7 @@ def object_names(spec: str, catalog: str | None = None) -> list[str]:
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
         raise UsageError("--object must name a catalog object, or 'all'")
-    from .objects import get_object
+    from .catalog import get_object
 
     for n in names:
         get_object(n, catalog)  # an unknown one lists the catalog

@@ -43,7 +43,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..grasp import TACTILE_FRAME_SHAPE
-from .objects import ObjectSpec, get_object
+from .catalog import get_object
+from .objects import ObjectSpec
 from .plant import ServoPlantState
 
 STALL_TORQUE_NM = 1.4

@@ -18,8 +18,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..errors import UsageError, did_you_mean
-
 
 @dataclass(frozen=True)
 class FamilyTraits:
@@ -638,19 +636,3 @@ CATALOG["gauge"] = _o(
 
 #: the published dataset's objects, in its order
 PUBLISHED_NAMES = tuple(o.name for o in _PUBLISHED)
-
-
-def get_object(name: str, catalog: str | None = None) -> ObjectSpec:
-    """The entry of the active catalog (:mod:`haptic.virtual.catalog`: the fitted one unless
-    ``catalog`` or $HAPTIC_VIRTUAL_CATALOG says otherwise); an unknown name is a UsageError
-    that lists the catalog."""
-    from .catalog import active_catalog
-
-    objects = active_catalog(catalog).objects
-    try:
-        return objects[name]
-    except KeyError:
-        raise UsageError(
-            f"unknown virtual object {name!r}{did_you_mean(name, objects)}",
-            hint="the catalog: " + ", ".join(sorted(objects)),
-        ) from None

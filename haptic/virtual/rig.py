@@ -98,8 +98,8 @@ def known_faults() -> dict[str, dict[str, str]]:
 def make_plant(object_name: str | None, seed: int | None) -> Plant:
     """The physics behind every device of the rig: the virtual gripper holding ``object_name``
     (default ``sponge``); an unknown name is a UsageError listing the catalog."""
+    from .catalog import get_object
     from .gripper import VirtualGripper
-    from .objects import get_object
 
     return VirtualGripper(get_object(object_name or "sponge"), seed=seed)
 
