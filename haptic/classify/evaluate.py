@@ -39,6 +39,8 @@ class Repetition:
     #: modality (and "neural_arm <modality>") -> test grasps with an identical array in training
     leaked: dict[str, int] = field(default_factory=dict)
     train_only: tuple = ()  #: objects with a single group (grouped split): never tested
+    #: classifier -> its answers on growing prefixes of the test grasps (``anytime``)
+    anytime: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -103,8 +105,29 @@ class Evaluation:
         present = np.sum([c.confusion.sum(1) for c in res], 0) > 0
         return {c: float(m[i, i]) for i, c in enumerate(classes) if present[i]}
 
+    def anytime_curve(self, window_s: float | None = None) -> list[dict]:
+        """Per squeeze fraction, each classifier's mean rate over the repetitions."""
+        from .anytime import curve
+
+        return curve([r.anytime for r in self.repetitions], window_s)
+
+    def stop_tradeoff(self, name: str = "bayesian") -> list[dict]:
+        """Stop-when-sure simulated on every repetition's test grasps, per threshold."""
+        from .stopping import PrefixTrace, tradeoff
+
+        traces = [r.anytime[name] for r in self.repetitions if name in r.anytime]
+        if not traces:
+            return []
+        return [s.to_dict() for s in tradeoff(PrefixTrace.concat(traces))]
+
     def to_dict(self) -> dict:
+        anytime = (
+            {"anytime": self.anytime_curve(), "stop_when_sure": self.stop_tradeoff()}
+            if any(r.anytime for r in self.repetitions)
+            else {}
+        )
         return {
+            **anytime,
             "preset": self.preset,
             "train_per_class": self.train_per_class,
             "seed": self.seed,
@@ -156,6 +179,7 @@ def run_repetition(
     plan: SplitPlan,
     seed: int,
     progress: Progress | None = None,
+    anytime: bool = False,
 ) -> Repetition:
     """One repetition: the split ``plan`` draws with ``seed``, everything ``preset`` trains, the
     test rates. A pure function of its arguments (top level, picklable), so that a process pool
@@ -183,7 +207,12 @@ def run_repetition(
                 results["kinesthetic_fused_objects"] = res
     leaked = dict(sp.leaked)
     leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
-    return Repetition(seed, time.perf_counter() - t0, results, leaked, sp.train_only)
+    traces = {}
+    if anytime:
+        from .anytime import prefix_traces
+
+        traces = prefix_traces(ts, arrays, sp.test)
+    return Repetition(seed, time.perf_counter() - t0, results, leaked, sp.train_only, traces)
 
 
 def evaluate(
@@ -201,6 +230,7 @@ def evaluate(
     address: str | None = None,
     threads: int | None = None,
     device: str | None = None,
+    anytime: bool = False,
 ) -> Evaluation:
     """``split`` None: the paper's protocol with ``train_per_class`` (the CLI's default is the
     grouped split, see protocol.py). ``jobs`` > 1 or ``backend="ray"`` run the repetitions in
@@ -235,6 +265,7 @@ def evaluate(
                 device=device,
                 progress=progress,
                 on_repetition=on_repetition,
+                anytime=anytime,
             )
         )
         return ev
@@ -245,7 +276,7 @@ def evaluate(
         def labelled(stage: str, done: int, total: int, _r: int = r) -> None:
             progress(rep_label(_r, repeats, stage), done, total)
 
-        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None)
+        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None, anytime)
         ev.repetitions.append(rep)
         if on_repetition is not None:
             on_repetition(r, rep)

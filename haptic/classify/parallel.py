@@ -92,7 +92,7 @@ def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None
     _WORKER.update(arrays=arrays, events=events)
 
 
-def _pool_task(index: int, total: int, preset: Preset, plan, seed: int):
+def _pool_task(index: int, total: int, preset: Preset, plan, seed: int, anytime: bool = False):
     from .evaluate import run_repetition
 
     events = _WORKER["events"]
@@ -100,7 +100,7 @@ def _pool_task(index: int, total: int, preset: Preset, plan, seed: int):
     def progress(stage: str, done: int, n: int) -> None:
         events.put((rep_label(index, total, stage), done, n))
 
-    return index, run_repetition(_WORKER["arrays"], preset, plan, seed, progress)
+    return index, run_repetition(_WORKER["arrays"], preset, plan, seed, progress, anytime)
 
 
 def _drain(events, progress: Progress | None, stop: threading.Event) -> None:
@@ -126,6 +126,7 @@ def run_local(
     device: str = "cpu",
     progress: Progress | None = None,
     on_repetition: Callable | None = None,
+    anytime: bool = False,
 ) -> list:
     # spawn, not fork: a forked child inherits torch's thread pool in whatever state the
     # parent left it, which can deadlock; spawn costs one torch import per worker
@@ -149,7 +150,8 @@ def run_local(
             initargs=(arrays, threads, device, events),
         ) as pool:
             pending = {
-                pool.submit(_pool_task, i, len(seeds), preset, plan, s) for i, s in enumerate(seeds)
+                pool.submit(_pool_task, i, len(seeds), preset, plan, s, anytime)
+                for i, s in enumerate(seeds)
             }
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -179,7 +181,15 @@ def run_local(
 # --- Ray ---------------------------------------------------------------------------------------
 
 
-def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int, device: str):
+def _ray_task(
+    arrays: GraspArrays,
+    preset: Preset,
+    plan,
+    seed: int,
+    threads: int,
+    device: str,
+    anytime: bool = False,
+):
     import torch
 
     from .evaluate import run_repetition
@@ -187,7 +197,7 @@ def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int
 
     torch.set_num_threads(threads)
     set_device(device)
-    return run_repetition(arrays, preset, plan, seed)
+    return run_repetition(arrays, preset, plan, seed, anytime=anytime)
 
 
 def run_ray(
@@ -201,6 +211,7 @@ def run_ray(
     device: str = "cpu",
     address: str | None = None,
     on_repetition: Callable | None = None,
+    anytime: bool = False,
 ) -> list:
     try:
         import ray
@@ -229,7 +240,7 @@ def run_ray(
         gpus = 1 if device == "cuda" else 0
         task = ray.remote(num_cpus=threads, num_gpus=gpus)(_ray_task)
         ref = ray.put(arrays)  # once, to the object store; every task reads the same copy
-        refs = [task.remote(ref, preset, plan, s, threads, device) for s in seeds]
+        refs = [task.remote(ref, preset, plan, s, threads, device, anytime) for s in seeds]
         index = {r: i for i, r in enumerate(refs)}
         out: dict[int, object] = {}
         pending = list(refs)
@@ -266,6 +277,7 @@ def run_parallel(
     device: str | None = None,
     progress: Progress | None = None,
     on_repetition: Callable | None = None,
+    anytime: bool = False,
 ) -> list:
     if backend not in BACKENDS:
         raise ParallelError(
@@ -287,6 +299,7 @@ def run_parallel(
             device=device,
             address=address,
             on_repetition=on_repetition,
+            anytime=anytime,
         )
     return run_local(
         arrays,
@@ -298,4 +311,5 @@ def run_parallel(
         device=device,
         progress=progress,
         on_repetition=on_repetition,
+        anytime=anytime,
     )
