@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _classify_toy import toy_arrays
 
 from haptic.classify.anytime import (
     FRACTIONS,
@@ -15,8 +16,6 @@ from haptic.classify.anytime import (
 )
 from haptic.classify.stopping import PrefixTrace, simulate_stop
 from haptic.errors import ModelError
-
-from _classify_toy import toy_arrays
 
 
 def test_prefix_steps_and_fractions():
