@@ -101,7 +101,7 @@ def test_evaluation_curve_ends_at_the_full_squeeze_rates():
 
     import torch
 
-    from haptic.classify.evaluate import evaluate
+    from haptic.classify.evaluate import RunOptions, evaluate
     from haptic.classify.presets import get_preset
 
     p = get_preset("default")
@@ -116,7 +116,9 @@ def test_evaluation_curve_ends_at_the_full_squeeze_rates():
         fusion=short(p.fusion, 5),
     )
     torch.set_num_threads(1)
-    ev = evaluate(toy_arrays(3, 6, seed=3), p, repeats=1, train_per_class=4, anytime=True)
+    ev = evaluate(
+        toy_arrays(3, 6, seed=3), p, repeats=1, train_per_class=4, options=RunOptions(anytime=True)
+    )
     curve = ev.to_dict()["anytime"]
     assert [c["fraction"] for c in curve] == list(FRACTIONS)
     assert curve[-1]["seconds"] == pytest.approx(20.0)  # the default EP's squeeze window
@@ -126,3 +128,36 @@ def test_evaluation_curve_ends_at_the_full_squeeze_rates():
     table = ev.to_dict()["stop_when_sure"]
     assert [s["threshold"] for s in table] == [0.5, 0.7, 0.8, 0.9, 0.95, 0.99]
     assert all(s["full_accuracy"] == pytest.approx(summary["bayesian"]["mean"]) for s in table)
+
+
+def test_prefix_training_batches_cut_the_share_asked():
+    import dataclasses
+
+    import torch
+
+    from haptic.classify.presets import get_preset
+    from haptic.classify.train import ModalityClassifier, TrainConfig
+
+    spec = get_preset("default").kinesthetic
+    assert "prefix_share" not in TrainConfig().to_dict()  # earlier bundles' configs unchanged
+    cfg = dataclasses.replace(spec.config, prefix_share=1.0, prefix_min=0.5)
+    assert cfg.to_dict()["prefix_share"] == 1.0
+    assert TrainConfig(**cfg.to_dict()) == cfg
+    clf = ModalityClassifier("kinesthetic", spec.arch, spec.hparams, spec.transform, cfg)
+    raw = toy_arrays(3, 4).kinesthetic
+    clf.transform.fit(raw)
+    make = clf._prefix_batches(raw)
+    x = make(torch.arange(len(raw)), torch.Generator().manual_seed(0))
+    # a prefix of k steps holds its last step: the velocities (channels 4..7) are those of
+    # no motion from step k on; prefixes are drawn from half the squeeze (21 steps) up
+    vel = x[:, 4:].numpy()
+    held = np.isclose(vel, vel[:, :, -1:]).all(1)  # (n, 41): as at the last step
+    first_held = held.shape[1] - (~held)[:, ::-1].argmax(1)  # after the last step that moves
+    assert (first_held >= 21).all() and (first_held < 40).sum() >= len(raw) // 2
+    none = dataclasses.replace(cfg, prefix_share=0.0)
+    assert (
+        ModalityClassifier(
+            "kinesthetic", spec.arch, spec.hparams, spec.transform, none
+        )._prefix_batches(raw)
+        is None
+    )

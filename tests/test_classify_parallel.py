@@ -75,9 +75,14 @@ def test_process_pool_matches_serial(toy, serial):
 
 
 def test_ray_matches_serial(toy, serial):
-    ray = pytest.importorskip(
-        "ray", reason="Ray is not installed (pip install 'haptic-toolkit[ray]')"
-    )
+    import os
+
+    if os.environ.get("HAPTIC_REQUIRE_RAY"):  # CI installs the ray extra: a skip would hide it
+        import ray
+    else:
+        ray = pytest.importorskip(
+            "ray", reason="Ray is not installed (pip install 'haptic-toolkit[ray]')"
+        )
     assert not ray.is_initialized()
     par = evaluate(
         toy, _small_preset(), repeats=2, train_per_class=4, seed=5, jobs=2, backend="ray"

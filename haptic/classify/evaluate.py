@@ -16,6 +16,17 @@ from .protocol import SplitPlan, SplitSpec, repetition_seeds
 from .train import Progress
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """What a repetition does besides training the Bayesian arm and scoring the test grasps."""
+
+    #: also score growing prefixes of the test grasps (the anytime curve, stop-when-sure)
+    anytime: bool = False
+    #: train the neural arm (neural and log-linear fusion) as the paper does; under the
+    #: grouped split it cannot be trained leak-free and the neural fusion stays near chance
+    neural_arm: bool = True
+
+
 @dataclass
 class ClassifierResult:
     classes: list[str]
@@ -179,15 +190,18 @@ def run_repetition(
     plan: SplitPlan,
     seed: int,
     progress: Progress | None = None,
-    anytime: bool = False,
+    options: RunOptions | None = None,
 ) -> Repetition:
     """One repetition: the split ``plan`` draws with ``seed``, everything ``preset`` trains, the
     test rates. A pure function of its arguments (top level, picklable), so that a process pool
     or a Ray cluster runs exactly what the serial loop runs."""
+    options = options or RunOptions()
     t0 = time.perf_counter()
     sp = plan.split(seed)
     inner = plan.group_ids if plan.spec.kind == "grouped" else None
-    ts = fit_set(arrays, sp.train, preset, seed, progress, group_ids=inner)
+    ts = fit_set(
+        arrays, sp.train, preset, seed, progress, group_ids=inner, neural_arm=options.neural_arm
+    )
     posts = ts.predict(arrays, sp.test)
     results = {}
     for name, post in posts.items():
@@ -208,7 +222,7 @@ def run_repetition(
     leaked = dict(sp.leaked)
     leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
     traces = {}
-    if anytime:
+    if options.anytime:
         from .anytime import prefix_traces
 
         traces = prefix_traces(ts, arrays, sp.test)
@@ -230,7 +244,7 @@ def evaluate(
     address: str | None = None,
     threads: int | None = None,
     device: str | None = None,
-    anytime: bool = False,
+    options: RunOptions | None = None,
 ) -> Evaluation:
     """``split`` None: the paper's protocol with ``train_per_class`` (the CLI's default is the
     grouped split, see protocol.py). ``jobs`` > 1 or ``backend="ray"`` run the repetitions in
@@ -265,7 +279,7 @@ def evaluate(
                 device=device,
                 progress=progress,
                 on_repetition=on_repetition,
-                anytime=anytime,
+                options=options,
             )
         )
         return ev
@@ -276,7 +290,7 @@ def evaluate(
         def labelled(stage: str, done: int, total: int, _r: int = r) -> None:
             progress(rep_label(_r, repeats, stage), done, total)
 
-        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None, anytime)
+        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None, options)
         ev.repetitions.append(rep)
         if on_repetition is not None:
             on_repetition(r, rep)

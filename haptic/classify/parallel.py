@@ -92,7 +92,7 @@ def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None
     _WORKER.update(arrays=arrays, events=events)
 
 
-def _pool_task(index: int, total: int, preset: Preset, plan, seed: int, anytime: bool = False):
+def _pool_task(index: int, total: int, preset: Preset, plan, seed: int, options=None):
     from .evaluate import run_repetition
 
     events = _WORKER["events"]
@@ -100,7 +100,7 @@ def _pool_task(index: int, total: int, preset: Preset, plan, seed: int, anytime:
     def progress(stage: str, done: int, n: int) -> None:
         events.put((rep_label(index, total, stage), done, n))
 
-    return index, run_repetition(_WORKER["arrays"], preset, plan, seed, progress, anytime)
+    return index, run_repetition(_WORKER["arrays"], preset, plan, seed, progress, options)
 
 
 def _drain(events, progress: Progress | None, stop: threading.Event) -> None:
@@ -126,7 +126,7 @@ def run_local(
     device: str = "cpu",
     progress: Progress | None = None,
     on_repetition: Callable | None = None,
-    anytime: bool = False,
+    options=None,
 ) -> list:
     # spawn, not fork: a forked child inherits torch's thread pool in whatever state the
     # parent left it, which can deadlock; spawn costs one torch import per worker
@@ -150,7 +150,7 @@ def run_local(
             initargs=(arrays, threads, device, events),
         ) as pool:
             pending = {
-                pool.submit(_pool_task, i, len(seeds), preset, plan, s, anytime)
+                pool.submit(_pool_task, i, len(seeds), preset, plan, s, options)
                 for i, s in enumerate(seeds)
             }
             while pending:
@@ -188,7 +188,7 @@ def _ray_task(
     seed: int,
     threads: int,
     device: str,
-    anytime: bool = False,
+    options=None,
 ):
     import torch
 
@@ -197,7 +197,7 @@ def _ray_task(
 
     torch.set_num_threads(threads)
     set_device(device)
-    return run_repetition(arrays, preset, plan, seed, anytime=anytime)
+    return run_repetition(arrays, preset, plan, seed, options=options)
 
 
 def run_ray(
@@ -211,7 +211,7 @@ def run_ray(
     device: str = "cpu",
     address: str | None = None,
     on_repetition: Callable | None = None,
-    anytime: bool = False,
+    options=None,
 ) -> list:
     try:
         import ray
@@ -240,7 +240,7 @@ def run_ray(
         gpus = 1 if device == "cuda" else 0
         task = ray.remote(num_cpus=threads, num_gpus=gpus)(_ray_task)
         ref = ray.put(arrays)  # once, to the object store; every task reads the same copy
-        refs = [task.remote(ref, preset, plan, s, threads, device, anytime) for s in seeds]
+        refs = [task.remote(ref, preset, plan, s, threads, device, options) for s in seeds]
         index = {r: i for i, r in enumerate(refs)}
         out: dict[int, object] = {}
         pending = list(refs)
@@ -277,7 +277,7 @@ def run_parallel(
     device: str | None = None,
     progress: Progress | None = None,
     on_repetition: Callable | None = None,
-    anytime: bool = False,
+    options=None,
 ) -> list:
     if backend not in BACKENDS:
         raise ParallelError(
@@ -299,7 +299,7 @@ def run_parallel(
             device=device,
             address=address,
             on_repetition=on_repetition,
-            anytime=anytime,
+            options=options,
         )
     return run_local(
         arrays,
@@ -311,5 +311,5 @@ def run_parallel(
         device=device,
         progress=progress,
         on_repetition=on_repetition,
-        anytime=anytime,
+        options=options,
     )

@@ -140,6 +140,7 @@ def fit_set(
     seed: int,
     progress: Progress | None = None,
     group_ids: np.ndarray | None = None,
+    neural_arm: bool = True,
 ) -> TrainedSet:
     """Train everything ``preset`` trains, on ``train_rows`` only.
 
@@ -162,6 +163,8 @@ def fit_set(
     out.bayesian = BayesianFusion(prior=preset.prior).fit(
         y=arrays.labels[train_rows], classes_a=t.classes, classes_b=k.classes
     )
+    if not neural_arm:
+        return out
 
     # neural arm: base networks on part of the training grasps, fusion on the rest
     sub_labels = arrays.labels[train_rows]

@@ -181,7 +181,25 @@ DEFAULT = replace(
     "augmentation, AdamW + one-cycle; all training grasps train (fixed schedule)",
 )
 
-PRESETS = {p.name: p for p in (PAPER, DEFAULT, CNN, INVARIANT, NEAREST)}
+
+def _prefixes(spec: NetworkSpec, share: float) -> NetworkSpec:
+    return replace(spec, config=replace(spec.config, prefix_share=share, prefix_min=0.1))
+
+
+#: ``default`` trained to score prefixes of the squeeze (``evaluate --anytime``, ``collect
+#: --stop-when-sure``): half of each kinesthetic batch is cut to a random prefix, and the
+#: tactile neighbours keep every training grasp's prefixes too
+ANYTIME = replace(
+    DEFAULT,
+    name="anytime",
+    tactile=_prefixes(DEFAULT.tactile, 1.0),
+    kinesthetic=_prefixes(DEFAULT.kinesthetic, 0.5),
+    description="default, trained on prefixes of the squeeze as well: half of each "
+    "kinesthetic batch cut to a random prefix (10-100 % of the squeeze, held at its last "
+    "step), the tactile neighbours keeping each training grasp's prefixes at every tenth",
+)
+
+PRESETS = {p.name: p for p in (PAPER, DEFAULT, CNN, INVARIANT, NEAREST, ANYTIME)}
 
 
 def get_preset(name: str) -> Preset:

@@ -254,6 +254,10 @@ def _write_report_into(ev: Evaluation, out: Path, extra: dict | None) -> dict[st
         )
         _save(fig, out, "rates", paths, "rates")
         plt.close(fig)
+
+        from .anytime_report import draw_anytime
+
+        draw_anytime(ev, out, lambda f, stem: _save(f, out, stem, paths, stem), what, TITLES)
     paths["json"] = str(out / "evaluation.json")
     doc = ev.to_dict()
     if extra:

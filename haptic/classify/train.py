@@ -72,9 +72,22 @@ class TrainConfig:
     #: grasps per object, so that 5 grasps per object train as long as 15 do)
     min_steps_per_class: float = 0.0
     ensemble: int = 1  #: networks trained from different seeds, posteriors averaged
+    #: share of the training grasps of each batch cut to a random prefix of the squeeze
+    #: (held at its last step, as :mod:`.anytime` scores prefixes), so a prefix scores well
+    prefix_share: float = 0.0
+    prefix_min: float = 0.1  #: the shortest prefix drawn, as a share of the squeeze
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        # written only when set: the configs of earlier bundles (the shipped lhf included)
+        # and of the presets that do not use them stay as they were
+        for key in _LATER_FIELDS:
+            if d[key] == getattr(TrainConfig, key):
+                del d[key]
+        return d
+
+
+_LATER_FIELDS = ("prefix_share", "prefix_min")
 
 
 @dataclass
@@ -150,8 +163,11 @@ def fit_network(
     y_val: torch.Tensor | None = None,
     progress: Progress | None = None,
     stage: str = "",
+    batch_inputs: Callable[[torch.Tensor, torch.Generator], torch.Tensor] | None = None,
 ) -> FitHistory:
-    """Train ``net`` in place on prepared inputs ``x`` and class indices ``y``."""
+    """Train ``net`` in place on prepared inputs ``x`` and class indices ``y``.
+    ``batch_inputs(idx, gen)``: a batch's inputs made afresh from the raw grasps (random
+    prefixes), in place of ``x[idx]``."""
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)  # on the CPU: the same draws on every device
     dev = current_device()
@@ -175,7 +191,8 @@ def fit_network(
         net.train()
         total, count = 0.0, 0
         for idx in _batches(len(x), cfg.batch_size, gen):
-            xb = _augment(x[idx], cfg, gen).to(dev)
+            xb = x[idx] if batch_inputs is None else batch_inputs(idx, gen)
+            xb = _augment(xb, cfg, gen).to(dev)
             yb = y[idx].to(dev)
             out = net(xb)
             if out.dim() == 3:  # an ensemble in one module: each member's own loss
@@ -296,7 +313,7 @@ class ModalityClassifier:
             torch.manual_seed(seed + 7919 * k)
             net = build(self.arch, len(self.classes), **self.hparams)
             if hasattr(net, "memorise"):  # a nearest-neighbour network keeps its training grasps
-                net.memorise(x, y)
+                net.memorise(*self._memory(raw[train], x, y))
             name = stage or self.modality
             if self.config.ensemble > 1:
                 name = f"{name}, ensemble member {k + 1} of {self.config.ensemble}"
@@ -310,10 +327,50 @@ class ModalityClassifier:
                 y_val=yv,
                 progress=progress,
                 stage=name,
+                batch_inputs=self._prefix_batches(raw[train]),
             )
             self.nets.append(net)
             self.histories.append(hist)
         return self
+
+    def _memory(self, raw: np.ndarray, x: torch.Tensor, y: torch.Tensor):
+        """What a nearest-neighbour network keeps: the training grasps, and with
+        ``config.prefix_share`` also their prefixes at every tenth of the squeeze from
+        ``prefix_min`` on, so a prefix finds the prefixes of its object."""
+        if not self.config.prefix_share:
+            return x, y
+        from .anytime import FRACTIONS, prefix_steps
+
+        steps = raw.shape[1]
+        xs, ys = [x], [y]
+        for f in FRACTIONS:
+            k = prefix_steps(f, steps)
+            if f >= self.config.prefix_min - 1e-9 and k < steps:
+                from .anytime import hold_pad
+
+                xs.append(self.transform(hold_pad(raw, k)))
+                ys.append(y)
+        return torch.cat(xs), torch.cat(ys)
+
+    def _prefix_batches(self, raw: np.ndarray):
+        """None, or a maker of batches with ``config.prefix_share`` of their grasps cut to
+        a random prefix (from ``prefix_min`` of the squeeze to all of it)."""
+        cfg = self.config
+        if not cfg.prefix_share:
+            return None
+        from .anytime import hold_pad
+
+        steps = raw.shape[1]
+        lo = int(math.floor(cfg.prefix_min * (steps - 1))) + 1
+
+        def make(idx: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+            n = len(idx)
+            cut = torch.rand(n, generator=gen) < cfg.prefix_share
+            k = torch.randint(lo, steps + 1, (n,), generator=gen)
+            k = torch.where(cut, k, torch.full((n,), steps)).numpy()
+            return self.transform(hold_pad(raw[idx.numpy()], k))
+
+        return make
 
     def predict_proba(self, raw: np.ndarray) -> np.ndarray:
         """(n, len(classes)) posteriors, float64, rows summing to 1."""

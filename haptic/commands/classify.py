@@ -1,4 +1,5 @@
-"""``haptic evaluate``, ``haptic train``, ``haptic predict``: the classifiers of the paper."""
+"""``haptic train``, ``haptic predict``, ``haptic model``: the classifiers of the paper
+(``haptic evaluate`` is in :mod:`.evaluate`)."""
 
 from __future__ import annotations
 
@@ -10,13 +11,13 @@ from ..text import clean, markup, one_line
 from ._common import json_option, print_json
 
 # the names of presets.PRESETS, here so that `haptic --help` need not import torch
-PRESET_NAMES = ("default", "paper", "cnn", "invariant", "nearest")
+PRESET_NAMES = ("default", "paper", "cnn", "invariant", "nearest", "anytime")
 PRESET_HELP = (
     "Training recipe. default: tactile nearest neighbours over the contact patch's shape and "
     "pressures, kinesthetic 1-D CNN (seconds per network); paper: the published ConvLSTM and "
     "LSTM (over an hour per repetition); cnn: the earlier default (a tactile CNN that "
-    "learns where the contact lies); invariant, nearest: other tactile networks. Figures of "
-    "each: docs/results.md."
+    "learns where the contact lies); invariant, nearest: other tactile networks; anytime: "
+    "default trained on prefixes of the squeeze too. Figures of each: docs/results.md."
 )
 preset_option = click.option(
     "--preset",
@@ -201,215 +202,6 @@ def _load_any(path: str, skip_invalid: bool = False):
 
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.2f}"
-
-
-@click.command("evaluate")
-@click.argument("dataset", type=click.Path())
-@preset_option
-@click.option(
-    "--repeats",
-    type=click.IntRange(1),
-    default=20,
-    show_default=True,
-    help="Random stratified splits.",
-)
-@click.option(
-    "--train-per-class",
-    type=click.IntRange(1),
-    default=15,
-    show_default=True,
-    help="--split paper: training grasps per object; the rest are test grasps.",
-)
-@split_options
-@click.option("--seed", type=int, default=0, show_default=True, help="Repetition r uses seed S+r.")
-@click.option(
-    "-o",
-    "--report",
-    "report_dir",
-    type=click.Path(file_okay=False),
-    default=None,
-    help="Write confusion.png, rates.png and evaluation.json here.",
-)
-@click.option(
-    "--threads",
-    type=click.IntRange(1),
-    default=None,
-    help="torch CPU threads per repetition  [default: 1]. The results depend on it "
-    "(the last digits of a sum), not on --jobs.",
-)
-@click.option(
-    "--jobs",
-    type=click.IntRange(1),
-    default=1,
-    show_default=True,
-    help="Repetitions run at once, each in its own process (or Ray task). "
-    "The results do not depend on it.",
-)
-@click.option(
-    "--backend",
-    type=click.Choice(("local", "ray")),
-    default="local",
-    show_default=True,
-    help="local: a process pool on this machine; ray: Ray tasks (pip install 'haptic-toolkit[ray]').",
-)
-@click.option(
-    "--address",
-    default=None,
-    metavar="ADDR",
-    help="The Ray cluster to use (e.g. ray://head:10001 or auto); default: start "
-    "a local one with --jobs CPUs.",
-)
-@device_option
-@skip_invalid_option
-@json_option
-def evaluate_cmd(
-    dataset,
-    preset,
-    repeats,
-    train_per_class,
-    split_kind,
-    group_by,
-    test_share,
-    seed,
-    report_dir,
-    threads,
-    jobs,
-    backend,
-    address,
-    device,
-    skip_invalid,
-    as_json,
-):
-    """Evaluate the tactile, kinesthetic and fused classifiers by repeated random splits.
-
-    Prints mean, standard deviation and 95 % interval of the recognition rate per
-    classifier over the repetitions, and per modality how many test grasps had a
-    bit-identical array in training ("leaked").
-
-    The default, --split grouped, keeps grasps that share an array (or a recording session)
-    on one side of every split: a model is tested on arrays it has never seen, which is
-    what recognising a new grasp at the rig asks of it. Objects with a single group are
-    trained on and never tested (listed). --split paper is the published protocol
-    (15 random training grasps per object), kept for comparison with the paper.
-    """
-    import time
-
-    from ..classify.evaluate import evaluate
-    from ..classify.parallel import DEFAULT_THREADS, oversubscribed
-    from ..classify.presets import get_preset
-    from ..classify.protocol import SplitSpec
-
-    if address and backend != "ray":
-        raise click.UsageError("--address needs --backend ray")
-    threads = threads or DEFAULT_THREADS
-    note = oversubscribed(jobs, threads)
-    if note:
-        click.echo(note, err=True)
-    _threads(threads)
-    spec = SplitSpec(split_kind, group_by, test_share, train_per_class)
-    _device(device)
-    arrays = _load(dataset, skip_invalid)
-    t0 = time.perf_counter()
-    with _progress(True) as prog:
-        bars = _Bars(prog, repeats)
-        ev = evaluate(
-            arrays,
-            get_preset(preset),
-            repeats=repeats,
-            train_per_class=train_per_class,
-            seed=seed,
-            progress=bars.epoch,
-            on_repetition=bars.repetition,
-            split=spec,
-            jobs=jobs,
-            backend=backend,
-            address=address,
-            threads=threads,
-            device=device,
-        )
-    seconds = time.perf_counter() - t0
-    summary = ev.summary()
-    paths = {}
-    if report_dir:
-        from ..classify.report import write_report
-
-        paths = write_report(ev, report_dir, extra={"seconds": seconds})
-    if as_json:
-        print_json(
-            {
-                "preset": preset,
-                "repeats": repeats,
-                "train_per_class": train_per_class,
-                "seed": seed,
-                "seconds": seconds,
-                "jobs": jobs,
-                "backend": backend,
-                "threads_per_job": threads,
-                "device": device,
-                "dataset_fingerprint": arrays.fingerprint,
-                "split": ev.split,
-                "leaked": ev.leaked(),
-                "train_only": ev.train_only(),
-                "summary": summary,
-                "report": paths,
-                "repetitions": [
-                    {
-                        "seed": r.seed,
-                        "seconds": r.seconds,
-                        "leaked": r.leaked,
-                        "train_only": list(r.train_only),
-                        "accuracy": {n: v.accuracy for n, v in r.results.items()},
-                    }
-                    for r in ev.repetitions
-                ],
-            }
-        )
-        return
-    from rich.console import Console
-    from rich.table import Table
-
-    how = (
-        f"{train_per_class} training grasps per object"
-        if split_kind == "paper"
-        else f"grouped by {group_by}, test share {test_share:g}"
-    )
-    table = Table(
-        title=f"preset {preset}, {repeats} repetitions, {split_kind} split, {how} "
-        f"({seconds:.0f} s, {jobs} job(s))"
-    )
-    for col in ("classifier", "objects", "test grasps", "mean %", "std %", "95 % interval"):
-        table.add_column(col, justify="left" if col == "classifier" else "right")
-    for name, s in summary.items():
-        lo, hi = s["ci95"]
-        table.add_row(
-            name,
-            str(s["n_classes"]),
-            str(s["n_test_per_repetition"]),
-            _pct(s["mean"]),
-            _pct(s["std"]),
-            f"{_pct(lo)} .. {_pct(hi)}" if lo == lo else "-",
-        )
-    console = Console()
-    console.print(table)
-    leaked = ev.leaked()
-    console.print(
-        "leaked (most test grasps of a repetition with an identical array in "
-        "training): " + ", ".join(f"{k} {v}" for k, v in leaked.items()),
-        highlight=False,
-    )
-    if ev.train_only():
-        console.print(
-            f"train only (one group, never tested): {', '.join(map(markup, ev.train_only()))}",
-            highlight=False,
-        )
-    for name, s in summary.items():
-        worst = sorted(s["recall"].items(), key=lambda kv: kv[1])[:3]
-        console.print(
-            f"{name}: lowest recall " + ", ".join(f"{markup(c)} {_pct(r)} %" for c, r in worst),
-            highlight=False,
-        )
-    for k, p in paths.items():
-        click.echo(f"{k}: {clean(p)}")
 
 
 @click.command("train")
@@ -617,5 +409,7 @@ def model_resave_cmd(model_path, out_path):
 
 
 def register(cli: click.Group) -> None:
+    from .evaluate import evaluate_cmd
+
     for cmd in (evaluate_cmd, train_cmd, predict_cmd, model_group):
         cli.add_command(cmd)
