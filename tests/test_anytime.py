@@ -161,3 +161,22 @@ def test_prefix_training_batches_cut_the_share_asked():
         )._prefix_batches(raw)
         is None
     )
+
+
+def test_shared_arrays_round_trip_and_release():
+    from multiprocessing import shared_memory
+
+    from haptic.classify.shared_arrays import SharedArrays, release
+
+    a = toy_arrays(2, 3)
+    shared, blocks = SharedArrays.create(a)
+    assert shared.small.tactile.size == 0  # what is pickled to a worker is small
+    got, handles = shared.attach()
+    assert np.array_equal(got.tactile, a.tactile) and np.array_equal(got.kinesthetic, a.kinesthetic)
+    assert list(got.labels) == list(a.labels) and got.fingerprint == a.fingerprint
+    del got
+    for h in handles:
+        h.close()
+    release(blocks)
+    with pytest.raises(FileNotFoundError):
+        shared_memory.SharedMemory(name=blocks[0].name)

@@ -11,8 +11,8 @@ near a tie. So every repetition, serial ones included, runs on the same number o
 choice for these small networks: on the shared 2-core VM one repetition of a toy set took
 4.9 s on 1 thread and 48 s on 2 (threads spinning against other users' work).
 
-The dataset goes to each worker once (the pool's initializer, Ray's object store), not with
-every task. Epoch progress comes back through a queue, labelled with its repetition.
+The dataset goes to the workers once, not with every task: the local pool's workers map its
+large arrays from shared memory (:mod:`.shared_arrays`), Ray's read them from its object store. Epoch progress comes back through a queue, labelled with its repetition.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def _stdout_to_stderr() -> None:
     sys.stdout = sys.stderr
 
 
-def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None:
+def _init_worker(shared, threads: int, device: str, events) -> None:
     _stdout_to_stderr()
     import torch
 
@@ -89,7 +89,9 @@ def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None
 
     torch.set_num_threads(threads)
     set_device(device)
-    _WORKER.update(arrays=arrays, events=events)
+    arrays, handles = shared.attach()
+    # the handles keep the blocks mapped for the worker's life
+    _WORKER.update(arrays=arrays, events=events, handles=handles)
 
 
 def _pool_task(index: int, total: int, preset: Preset, plan, seed: int, options=None):
@@ -142,12 +144,15 @@ def run_local(
     drainer = threading.Thread(target=_drain, args=(events, progress, stop), daemon=True)
     drainer.start()
     out: dict[int, object] = {}
+    from .shared_arrays import SharedArrays, release
+
+    shared, blocks = SharedArrays.create(arrays)
     try:
         with ProcessPoolExecutor(
             max_workers=min(jobs, len(seeds)),
             mp_context=ctx,
             initializer=_init_worker,
-            initargs=(arrays, threads, device, events),
+            initargs=(shared, threads, device, events),
         ) as pool:
             pending = {
                 pool.submit(_pool_task, i, len(seeds), preset, plan, s, options)
@@ -175,6 +180,7 @@ def run_local(
     finally:
         stop.set()
         drainer.join(timeout=2)
+        release(blocks)
     return [out[i] for i in range(len(seeds))]
 
 
