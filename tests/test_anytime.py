@@ -180,3 +180,50 @@ def test_shared_arrays_round_trip_and_release():
     release(blocks)
     with pytest.raises(FileNotFoundError):
         shared_memory.SharedMemory(name=blocks[0].name)
+
+
+def test_cli_anytime_json_report_and_tables(tmp_path):
+    import json
+
+    from _classify_toy import write_dataset
+    from click.testing import CliRunner
+    from rich.console import Console
+
+    from haptic.classify.report import evaluation_from_json
+    from haptic.cli import cli
+    from haptic.commands.evaluate import _print_anytime
+
+    write_dataset(toy_arrays(3, 5, seed=1), tmp_path / "d")
+    res = CliRunner().invoke(
+        cli,
+        ["evaluate", str(tmp_path / "d"), "--repeats", "1", "--anytime", "--json"]
+        + [
+            "--split",
+            "paper",
+            "--train-per-class",
+            "3",
+            "--no-neural-arm",
+            "-o",
+            str(tmp_path / "r"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert [c["fraction"] for c in out["anytime"]] == list(FRACTIONS)
+    assert set(out["anytime"][0]["rates"]) == {"tactile", "kinesthetic", "bayesian"}
+    assert "neural" not in out["summary"]  # --no-neural-arm
+    assert out["stop_when_sure"][3]["threshold"] == 0.9
+    assert (tmp_path / "r" / "anytime.png").is_file() and out["report"]["anytime"]
+    report = json.loads((tmp_path / "r" / "evaluation.json").read_text())
+    assert report["anytime"] == out["anytime"]
+    ev = evaluation_from_json(tmp_path / "r" / "evaluation.json")
+    assert ev.anytime_curve() == []  # the JSON keeps the curve, not the traces
+    console = Console(record=True, width=120)
+    from haptic.classify.evaluate import Evaluation, Repetition
+    from haptic.classify.stopping import PrefixTrace
+
+    trace = PrefixTrace(FRACTIONS, np.full((2, 10), 0.95), np.ones((2, 10), bool))
+    demo = Evaluation("p", 1, 0, "", [Repetition(0, 1.0, {}, anytime={"bayesian": trace})])
+    _print_anytime(console, demo)
+    text = console.export_text()
+    assert "share" in text and "100.00" in text and "0.10" in text  # all stop at 0.1

@@ -1,21 +1,18 @@
 """The anytime figure of an evaluation: recognition rate against the share of the squeeze
-(and its seconds) per classifier, from :meth:`Evaluation.anytime_curve`."""
+(and its seconds) per classifier."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .evaluate import Evaluation
-
 COLUMN_IN = 3.5
 
 
-def draw_anytime(ev: Evaluation, out: Path, save, what: str, titles: dict) -> bool:
-    """Draw ``anytime.png``/``.pdf`` through ``save(fig, stem)``; False when the evaluation
-    scored no prefixes."""
+def draw_anytime(curve: list[dict], out: Path, save, what: str, titles: dict) -> bool:
+    """Draw ``anytime.png``/``.pdf`` from :meth:`Evaluation.anytime_curve` (or the ``anytime``
+    key of an ``evaluate --json``) through ``save(fig, stem)``; False for an empty curve."""
     import matplotlib.pyplot as plt
 
-    curve = ev.anytime_curve()
     if not curve:
         return False
     fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.4), layout="constrained")

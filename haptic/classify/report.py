@@ -257,7 +257,9 @@ def _write_report_into(ev: Evaluation, out: Path, extra: dict | None) -> dict[st
 
         from .anytime_report import draw_anytime
 
-        draw_anytime(ev, out, lambda f, stem: _save(f, out, stem, paths, stem), what, TITLES)
+        draw_anytime(
+            ev.anytime_curve(), out, lambda f, stem: _save(f, out, stem, paths, stem), what, TITLES
+        )
     paths["json"] = str(out / "evaluation.json")
     doc = ev.to_dict()
     if extra:
