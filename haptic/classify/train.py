@@ -312,8 +312,9 @@ class ModalityClassifier:
         for k in range(self.config.ensemble):
             torch.manual_seed(seed + 7919 * k)
             net = build(self.arch, len(self.classes), **self.hparams)
-            if hasattr(net, "memorise"):  # a nearest-neighbour network keeps its training grasps
-                net.memorise(*self._memory(raw[train], x, y))
+            nearest = hasattr(net, "memorise")
+            if nearest:  # a nearest-neighbour network keeps its training grasps
+                net.memorise(x, y)
             name = stage or self.modality
             if self.config.ensemble > 1:
                 name = f"{name}, ensemble member {k + 1} of {self.config.ensemble}"
@@ -327,8 +328,13 @@ class ModalityClassifier:
                 y_val=yv,
                 progress=progress,
                 stage=name,
-                batch_inputs=self._prefix_batches(raw[train]),
+                batch_inputs=None if nearest else self._prefix_batches(raw[train]),
             )
+            if nearest and self.config.prefix_share:
+                # the prefixes join the memory only now: had its temperature been fitted
+                # with them there, a grasp would have matched its own prefixes (close, not
+                # identical, so not excluded) and the temperature would make it overconfident
+                net.memorise(*self._memory(raw[train], x, y))
             self.nets.append(net)
             self.histories.append(hist)
         return self
