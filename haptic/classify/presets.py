@@ -42,7 +42,13 @@ class Preset:
     description: str = ""
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        # each network's config as TrainConfig.to_dict writes it (fields added later only
+        # when set), so the shipped bundles' preset_config still equals their preset's
+        for key in ("tactile", "kinesthetic"):
+            d[key]["config"] = getattr(self, key).config.to_dict()
+        d["fusion"] = self.fusion.to_dict()
+        return d
 
 
 PAPER = Preset(
