@@ -15,6 +15,7 @@ from .protocol import SplitPlan, SplitSpec, repetition_seeds
 from .repetition import (  # noqa: F401 (also importable from here, as before)
     ClassifierResult,
     Repetition,
+    RunOptions,
     run_repetition,
     score,
 )
@@ -83,8 +84,29 @@ class Evaluation:
         present = np.sum([c.confusion.sum(1) for c in res], 0) > 0
         return {c: float(m[i, i]) for i, c in enumerate(classes) if present[i]}
 
+    def anytime_curve(self, window_s: float | None = None) -> list[dict]:
+        """Per squeeze fraction, each classifier's mean rate over the repetitions."""
+        from .anytime import curve
+
+        return curve([r.anytime for r in self.repetitions], window_s)
+
+    def stop_tradeoff(self, name: str = "bayesian") -> list[dict]:
+        """Stop-when-sure simulated on every repetition's test grasps, per threshold."""
+        from .stopping import PrefixTrace, tradeoff
+
+        traces = [r.anytime[name] for r in self.repetitions if name in r.anytime]
+        if not traces:
+            return []
+        return [s.to_dict() for s in tradeoff(PrefixTrace.concat(traces))]
+
     def to_dict(self) -> dict:
+        anytime = (
+            {"anytime": self.anytime_curve(), "stop_when_sure": self.stop_tradeoff()}
+            if any(r.anytime for r in self.repetitions)
+            else {}
+        )
         return {
+            **anytime,
             "preset": self.preset,
             "train_per_class": self.train_per_class,
             "seed": self.seed,
@@ -129,6 +151,7 @@ def evaluate(
     address: str | None = None,
     threads: int | None = None,
     device: str | None = None,
+    options: RunOptions | None = None,
 ) -> Evaluation:
     """``split`` None: the paper's protocol with ``train_per_class`` (the CLI's default is the
     grouped split, see protocol.py). ``jobs`` > 1 or ``backend="ray"`` run the repetitions in
@@ -163,6 +186,7 @@ def evaluate(
                 device=device,
                 progress=progress,
                 on_repetition=on_repetition,
+                options=options,
             )
         )
         return ev
@@ -173,7 +197,7 @@ def evaluate(
         def labelled(stage: str, done: int, total: int, _r: int = r) -> None:
             progress(rep_label(_r, repeats, stage), done, total)
 
-        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None)
+        rep = run_repetition(arrays, preset, plan, s, labelled if progress else None, options)
         ev.repetitions.append(rep)
         if on_repetition is not None:
             on_repetition(r, rep)

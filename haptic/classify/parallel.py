@@ -11,8 +11,8 @@ near a tie. So every repetition, serial ones included, runs on the same number o
 choice for these small networks: on the shared 2-core VM one repetition of a toy set took
 4.9 s on 1 thread and 48 s on 2 (threads spinning against other users' work).
 
-The dataset goes to each worker once (the pool's initializer, Ray's object store), not with
-every task. Epoch progress comes back through a queue, labelled with its repetition.
+The dataset goes to the workers once, not with every task: the local pool's workers map its
+large arrays from shared memory (:mod:`.shared_arrays`), Ray's read them from its object store. Epoch progress comes back through a queue, labelled with its repetition.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def _stdout_to_stderr() -> None:
     sys.stdout = sys.stderr
 
 
-def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None:
+def _init_worker(shared, threads: int, device: str, events) -> None:
     _stdout_to_stderr()
     import torch
 
@@ -89,10 +89,12 @@ def _init_worker(arrays: GraspArrays, threads: int, device: str, events) -> None
 
     torch.set_num_threads(threads)
     set_device(device)
-    _WORKER.update(arrays=arrays, events=events)
+    arrays, handles = shared.attach()
+    # the handles keep the blocks mapped for the worker's life
+    _WORKER.update(arrays=arrays, events=events, handles=handles)
 
 
-def _pool_task(index: int, total: int, preset: Preset, plan, seed: int):
+def _pool_task(index: int, total: int, preset: Preset, plan, seed: int, options=None):
     from .repetition import run_repetition
 
     events = _WORKER["events"]
@@ -100,7 +102,7 @@ def _pool_task(index: int, total: int, preset: Preset, plan, seed: int):
     def progress(stage: str, done: int, n: int) -> None:
         events.put((rep_label(index, total, stage), done, n))
 
-    return index, run_repetition(_WORKER["arrays"], preset, plan, seed, progress)
+    return index, run_repetition(_WORKER["arrays"], preset, plan, seed, progress, options)
 
 
 def _drain(events, progress: Progress | None, stop: threading.Event) -> None:
@@ -126,6 +128,7 @@ def run_local(
     device: str = "cpu",
     progress: Progress | None = None,
     on_repetition: Callable | None = None,
+    options=None,
 ) -> list:
     # spawn, not fork: a forked child inherits torch's thread pool in whatever state the
     # parent left it, which can deadlock; spawn costs one torch import per worker
@@ -141,15 +144,19 @@ def run_local(
     drainer = threading.Thread(target=_drain, args=(events, progress, stop), daemon=True)
     drainer.start()
     out: dict[int, object] = {}
+    from .shared_arrays import SharedArrays, release
+
+    shared, blocks = SharedArrays.create(arrays)
     try:
         with ProcessPoolExecutor(
             max_workers=min(jobs, len(seeds)),
             mp_context=ctx,
             initializer=_init_worker,
-            initargs=(arrays, threads, device, events),
+            initargs=(shared, threads, device, events),
         ) as pool:
             pending = {
-                pool.submit(_pool_task, i, len(seeds), preset, plan, s) for i, s in enumerate(seeds)
+                pool.submit(_pool_task, i, len(seeds), preset, plan, s, options)
+                for i, s in enumerate(seeds)
             }
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -173,13 +180,22 @@ def run_local(
     finally:
         stop.set()
         drainer.join(timeout=2)
+        release(blocks)
     return [out[i] for i in range(len(seeds))]
 
 
 # --- Ray ---------------------------------------------------------------------------------------
 
 
-def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int, device: str):
+def _ray_task(
+    arrays: GraspArrays,
+    preset: Preset,
+    plan,
+    seed: int,
+    threads: int,
+    device: str,
+    options=None,
+):
     import torch
 
     from .repetition import run_repetition
@@ -187,7 +203,7 @@ def _ray_task(arrays: GraspArrays, preset: Preset, plan, seed: int, threads: int
 
     torch.set_num_threads(threads)
     set_device(device)
-    return run_repetition(arrays, preset, plan, seed)
+    return run_repetition(arrays, preset, plan, seed, options=options)
 
 
 def run_ray(
@@ -201,6 +217,7 @@ def run_ray(
     device: str = "cpu",
     address: str | None = None,
     on_repetition: Callable | None = None,
+    options=None,
 ) -> list:
     try:
         import ray
@@ -229,7 +246,7 @@ def run_ray(
         gpus = 1 if device == "cuda" else 0
         task = ray.remote(num_cpus=threads, num_gpus=gpus)(_ray_task)
         ref = ray.put(arrays)  # once, to the object store; every task reads the same copy
-        refs = [task.remote(ref, preset, plan, s, threads, device) for s in seeds]
+        refs = [task.remote(ref, preset, plan, s, threads, device, options) for s in seeds]
         index = {r: i for i, r in enumerate(refs)}
         out: dict[int, object] = {}
         pending = list(refs)
@@ -266,6 +283,7 @@ def run_parallel(
     device: str | None = None,
     progress: Progress | None = None,
     on_repetition: Callable | None = None,
+    options=None,
 ) -> list:
     if backend not in BACKENDS:
         raise ParallelError(
@@ -287,6 +305,7 @@ def run_parallel(
             device=device,
             address=address,
             on_repetition=on_repetition,
+            options=options,
         )
     return run_local(
         arrays,
@@ -298,4 +317,5 @@ def run_parallel(
         device=device,
         progress=progress,
         on_repetition=on_repetition,
+        options=options,
     )

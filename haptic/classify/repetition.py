@@ -19,6 +19,17 @@ from .protocol import SplitPlan
 from .train import Progress
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """What a repetition does besides training the Bayesian arm and scoring the test grasps."""
+
+    #: also score growing prefixes of the test grasps (the anytime curve, stop-when-sure)
+    anytime: bool = False
+    #: train the neural arm (neural and log-linear fusion) as the paper does; under the
+    #: grouped split it cannot be trained leak-free and the neural fusion stays near chance
+    neural_arm: bool = True
+
+
 @dataclass
 class ClassifierResult:
     classes: list[str]
@@ -42,6 +53,8 @@ class Repetition:
     #: modality (and "neural_arm <modality>") -> test grasps with an identical array in training
     leaked: dict[str, int] = field(default_factory=dict)
     train_only: tuple = ()  #: objects with a single group (grouped split): never tested
+    #: classifier -> its answers on growing prefixes of the test grasps (``anytime``)
+    anytime: dict = field(default_factory=dict)
 
 
 def score(post: Posteriors, labels: np.ndarray) -> ClassifierResult | None:
@@ -66,14 +79,18 @@ def run_repetition(
     plan: SplitPlan,
     seed: int,
     progress: Progress | None = None,
+    options: RunOptions | None = None,
 ) -> Repetition:
     """One repetition: the split ``plan`` draws with ``seed``, everything ``preset`` trains, the
     test rates. A pure function of its arguments (top level, picklable), so that a process pool
     or a Ray cluster runs exactly what the serial loop runs."""
+    options = options or RunOptions()
     t0 = time.perf_counter()
     sp = plan.split(seed)
     inner = plan.group_ids if plan.spec.kind == "grouped" else None
-    ts = fit_set(arrays, sp.train, preset, seed, progress, group_ids=inner)
+    ts = fit_set(
+        arrays, sp.train, preset, seed, progress, group_ids=inner, neural_arm=options.neural_arm
+    )
     posts = ts.predict(arrays, sp.test)
     results = {}
     for name, post in posts.items():
@@ -93,4 +110,9 @@ def run_repetition(
                 results["kinesthetic_fused_objects"] = res
     leaked = dict(sp.leaked)
     leaked.update({f"neural_arm {m}": n for m, n in ts.inner_leaked.items()})
-    return Repetition(seed, time.perf_counter() - t0, results, leaked, sp.train_only)
+    traces = {}
+    if options.anytime:
+        from .anytime import prefix_traces
+
+        traces = prefix_traces(ts, arrays, sp.test)
+    return Repetition(seed, time.perf_counter() - t0, results, leaked, sp.train_only, traces)
