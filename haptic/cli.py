@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "curate",
     "collect",
     "classify",
+    "evaluate",
     "view",
     "twin",
 )

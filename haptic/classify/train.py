@@ -345,14 +345,14 @@ class ModalityClassifier:
         ``prefix_min`` on, so a prefix finds the prefixes of its object."""
         if not self.config.prefix_share:
             return x, y
-        from .anytime import FRACTIONS, prefix_steps
+        from .prefixes import FRACTIONS, prefix_steps
 
         steps = raw.shape[1]
         xs, ys = [x], [y]
         for f in FRACTIONS:
             k = prefix_steps(f, steps)
             if f >= self.config.prefix_min - 1e-9 and k < steps:
-                from .anytime import hold_pad
+                from .prefixes import hold_pad
 
                 xs.append(self.transform(hold_pad(raw, k)))
                 ys.append(y)
@@ -364,7 +364,7 @@ class ModalityClassifier:
         cfg = self.config
         if not cfg.prefix_share:
             return None
-        from .anytime import hold_pad
+        from .prefixes import hold_pad
 
         steps = raw.shape[1]
         lo = int(math.floor(cfg.prefix_min * (steps - 1))) + 1

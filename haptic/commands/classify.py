@@ -409,7 +409,5 @@ def model_resave_cmd(model_path, out_path):
 
 
 def register(cli: click.Group) -> None:
-    from .evaluate import evaluate_cmd
-
-    for cmd in (evaluate_cmd, train_cmd, predict_cmd, model_group):
+    for cmd in (train_cmd, predict_cmd, model_group):
         cli.add_command(cmd)

@@ -281,3 +281,7 @@ def _print_anytime(console, ev) -> None:
             _pct(s["wrong_stops"]),
         )
     console.print(stops)
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(evaluate_cmd)
