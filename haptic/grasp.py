@@ -69,6 +69,40 @@ class TactileStream:
     frames: np.ndarray  #: (n, rows, cols) uint8 raw
 
 
+@dataclass(frozen=True)
+class EarlyStop:
+    """How a squeeze that was stopped once its object was known ended (``collect
+    --stop-when-sure``). The resampled arrays keep their full shapes; the grid steps after
+    the stop were never recorded and hold NaN (rows ``kinesthetic_steps:`` and
+    ``tactile_steps:``), so no step is ever extrapolated."""
+
+    #: share of the squeeze window (ramp + hold) reached when the EP was stopped, 0..1
+    fraction: float
+    #: grid steps recorded: the first ``kinesthetic_steps`` of 41 and ``tactile_steps`` of 21
+    kinesthetic_steps: int
+    tactile_steps: int
+    #: the fused posterior that stopped it: object names and their probabilities
+    classes: tuple[str, ...]
+    posterior: tuple[float, ...]
+    #: the probability asked for (``--stop-when-sure P``)
+    threshold: float
+
+    @property
+    def top(self) -> tuple[str, float]:
+        i = max(range(len(self.posterior)), key=self.posterior.__getitem__)
+        return self.classes[i], self.posterior[i]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "fraction": self.fraction,
+            "kinesthetic_steps": self.kinesthetic_steps,
+            "tactile_steps": self.tactile_steps,
+            "classes": list(self.classes),
+            "posterior": list(self.posterior),
+            "threshold": self.threshold,
+        }
+
+
 @dataclass
 class Grasp:
     """One labelled grasp. A missing modality is ``None``, never zeros."""
@@ -95,6 +129,8 @@ class Grasp:
     provenance: dict[str, Any] = field(default_factory=dict)
     software_version: str = ""
     notes: dict[str, Any] = field(default_factory=dict)  #: anything else worth keeping (JSON-able)
+    #: set when the EP was stopped early because the object was recognised; None otherwise
+    early_stop: EarlyStop | None = None
 
     @property
     def modalities(self) -> tuple[str, ...]:

@@ -146,6 +146,7 @@ def resample_streams(
     kinesthetic_steps: int = KINESTHETIC_STEPS,
     tactile_steps: int = TACTILE_STEPS,
     window: tuple[float, float] | None = None,
+    steps: tuple[int, int] | None = None,
 ) -> Resampled:
     """Resample raw streams over the EP window (the squeeze phase found in ``commands``
     unless ``window`` gives host monotonic start and end seconds).
@@ -153,6 +154,10 @@ def resample_streams(
     Kinesthetic needs both the servos and the potentiometers, else it is ``None``; tactile
     is ``None`` without tactile frames. A stream that does not cover the window raises
     :class:`AcquisitionError`.
+
+    ``steps=(k, j)`` resamples a squeeze that was stopped early: the grid is still the
+    planned window's, only its first ``k`` kinesthetic and ``j`` tactile points are
+    computed (they must be covered), and the rest are NaN, never extrapolated.
     """
     if window is None:
         if commands is None:
@@ -178,18 +183,23 @@ def resample_streams(
         "kinesthetic_steps": int(kinesthetic_steps),
         "tactile_steps": int(tactile_steps),
     }
+    if steps is not None:
+        params.update(
+            kinesthetic_steps_recorded=int(steps[0]), tactile_steps_recorded=int(steps[1])
+        )
     kin = None
     if servos is not None and potentiometers is not None:
-        grid = np.linspace(ws, we, int(kinesthetic_steps))
+        full = np.linspace(ws, we, int(kinesthetic_steps))
+        grid = full if steps is None else full[: _recorded(steps[0], full.size, "kinesthetic")]
         t_srv = np.asarray(servos.t_s, dtype=np.float64)
         t_pot, pot_clock = _device_time_on_host(
             potentiometers.t_s, np.asarray(potentiometers.t_device_us) * 1e-6
         )
-        _check_cover("servo", t_srv, (ws, we))
-        _check_cover("potentiometer", t_pot, (ws, we))
+        _check_cover("servo", t_srv, (ws, float(grid[-1])))
+        _check_cover("potentiometer", t_pot, (ws, float(grid[-1])))
         distal = _interp_columns(t_pot, potentiometers.angle_deg, grid)
         actuated = _interp_columns(t_srv, servos.position_deg, grid)
-        kin = np.concatenate([distal, actuated], axis=1).astype(np.float32)
+        kin = _padded(np.concatenate([distal, actuated], axis=1), full.size)
         params.update(
             potentiometer_clock=pot_clock,
             servo_clock="host",
@@ -198,12 +208,59 @@ def resample_streams(
         )
     tac = None
     if tactile is not None and len(tactile.t_s) > 0:
-        grid = np.linspace(ws, we, int(tactile_steps))
+        full = np.linspace(ws, we, int(tactile_steps))
+        grid = full if steps is None else full[: _recorded(steps[1], full.size, "tactile")]
         t_tac, tac_clock = _device_time_on_host(tactile.t_s, tactile.t_device_s)
-        _check_cover("tactile", t_tac, (ws, we))
-        tac = _interp_frames(t_tac, np.asarray(tactile.frames), grid)
+        _check_cover("tactile", t_tac, (ws, float(grid[-1])))
+        tac = _padded(_interp_frames(t_tac, np.asarray(tactile.frames), grid), full.size)
         params.update(tactile_clock=tac_clock, tactile_frames=int(t_tac.size))
     return Resampled(kinesthetic=kin, tactile=tac, params=params)
+
+
+def _recorded(k: int, total: int, what: str) -> int:
+    if not 1 <= int(k) <= total:
+        raise AcquisitionError(f"{k} recorded {what} steps is not within 1..{total}")
+    return int(k)
+
+
+def _padded(values: np.ndarray, total: int) -> np.ndarray:
+    """``values`` (the recorded steps) followed by NaN rows up to ``total`` steps."""
+    out = np.full((total, *values.shape[1:]), np.nan, dtype=np.float32)
+    out[: values.shape[0]] = values
+    return out
+
+
+def steps_covered(
+    *,
+    servos: ServoStream | None,
+    potentiometers: PotentiometerStream | None,
+    tactile: TactileStream | None,
+    window: tuple[float, float],
+    kinesthetic_steps: int = KINESTHETIC_STEPS,
+    tactile_steps: int = TACTILE_STEPS,
+) -> tuple[int, int]:
+    """How many points of the planned window's kinesthetic and tactile grids the streams
+    so far reach (each on the time base :func:`resample_streams` puts it on): the steps of
+    a squeeze in progress, or stopped, that are exact. 0 for a modality not recorded."""
+    ws, we = float(window[0]), float(window[1])
+
+    def reach(ends: list[float], n: int) -> int:
+        if not ends:
+            return 0
+        return int(np.count_nonzero(np.linspace(ws, we, int(n)) <= min(ends)))
+
+    kin_ends = []
+    if servos is not None and potentiometers is not None:
+        t_pot, _ = _device_time_on_host(
+            potentiometers.t_s, np.asarray(potentiometers.t_device_us) * 1e-6
+        )
+        if len(servos.t_s) >= 2 and t_pot.size >= 2:
+            kin_ends = [float(servos.t_s[-1]), float(t_pot[-1])]
+    tac_ends = []
+    if tactile is not None and len(tactile.t_s) >= 2:
+        t_tac, _ = _device_time_on_host(tactile.t_s, tactile.t_device_s)
+        tac_ends = [float(t_tac[-1])]
+    return reach(kin_ends, kinesthetic_steps), reach(tac_ends, tactile_steps)
 
 
 def resample_grasp(grasp: Grasp) -> Resampled:
@@ -220,7 +277,20 @@ def resample_grasp(grasp: Grasp) -> Resampled:
         kinesthetic_steps=int(p.get("kinesthetic_steps", KINESTHETIC_STEPS)),
         tactile_steps=int(p.get("tactile_steps", TACTILE_STEPS)),
         window=window,
+        steps=_stored_steps(p),
     )
     if window is not None and p.get("window_source") == "commands":
         out.params["window_source"] = "commands"
     return out
+
+
+def _stored_steps(params: dict[str, Any]) -> tuple[int, int] | None:
+    """The recorded steps of a stopped grasp's resampling parameters (None: a full one)."""
+    if "kinesthetic_steps_recorded" not in params:
+        return None
+    try:
+        return int(params["kinesthetic_steps_recorded"]), int(params["tactile_steps_recorded"])
+    except (KeyError, TypeError, ValueError, OverflowError):
+        raise AcquisitionError(
+            "the resampling parameters name recorded steps that are not two integers"
+        ) from None

@@ -46,7 +46,7 @@ def test_info_json(ds):
         2.0
     )
     assert "durations_s" not in info
-    assert info["schema_versions"] == {str(S.SCHEMA_VERSION): 6}
+    assert info["schema_versions"] == {str(S.SCHEMA_VERSION_FULL): 6}
     assert "raw_streams" in info and info["raw_streams"]["servos"] == 6
     text = _run("info", str(ds))
     assert text.exit_code == 0 and "EP durations" not in text.output

@@ -51,6 +51,18 @@ class LiveView:
             out.append(f"[bold yellow]{ch}[/]" if i == here else f"[cyan]{ch}[/]")
         return "".join(out)
 
+    def _posterior_line(self, width: int = 30) -> str:
+        """The fused posterior's top object now and its probability at each scoring so far
+        (a sparkline, newest right), and the threshold that stops the squeeze."""
+        s = self.state
+        goal = s.stop_when_sure
+        until = f"   stops at {goal * 100:.0f} %" if goal is not None and goal < 1 else ""
+        if not s.top_history:
+            return "waiting for the squeeze" + until
+        bars = " ▁▂▃▄▅▆▇█"
+        spark = "".join(bars[int(round(p * (len(bars) - 1)))] for p in s.top_history[-width:])
+        return f"{markup(s.top_object)} {s.top_history[-1] * 100:5.1f} %   [cyan]{spark}[/]" + until
+
     def __rich__(self):
         from rich.console import Group
         from rich.progress_bar import ProgressBar
@@ -82,6 +94,8 @@ class LiveView:
             + "   ".join(parts)
             + f" Hz   late steps {s.late_steps}",
         )
+        if s.stop_when_sure is not None or s.top_object:
+            t.add_row("posterior", self._posterior_line())
         frac = s.t_rel_s / s.duration_s if s.duration_s else 0.0
         return Group(
             f"[bold]{markup(self.title)}[/]",

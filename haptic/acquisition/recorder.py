@@ -43,7 +43,8 @@ from ..errors import (
 )
 from ..grasp import Grasp, PotentiometerStream, PwmCommandStream, ServoStream, TactileStream
 from ..priority import raised_priority
-from ..signal import resample_streams
+from ..signal import resample_streams, steps_covered
+from .anytime_watch import AnytimeWatch
 from .profile import EpProfile
 from .streams import ADC, DEFAULT_STREAM_TIMEOUT_S, TEKSCAN, StreamAdapter
 
@@ -94,6 +95,11 @@ class Live:
     late_steps: int = 0
     #: every stream's rate by its label ("ADC", "Tekscan", and any extra stream)
     stream_hz: dict[str, float] = field(default_factory=dict)
+    #: with a model (collect --model): the fused posterior's top object so far, its
+    #: probability at each scoring so far, and the threshold that stops the EP (or None)
+    top_object: str = ""
+    top_history: tuple[float, ...] = ()
+    stop_when_sure: float | None = None
 
 
 @dataclass
@@ -270,6 +276,22 @@ class _Buffers:
         )
         return commands, servos, pots, tac
 
+    def snapshot(self, tactile_shape: tuple[int, int], tactile: bool = True) -> tuple:
+        """The servo, potentiometer and tactile streams so far, for a reader on another
+        thread while the loop appends: each field is taken to the length all the fields of
+        its stream have (a sample's fields are appended one after the other)."""
+        cut = _Buffers()
+        for names in (
+            ("srv_t", "srv_pos", "srv_pwm", "srv_load"),
+            ("pot_t", "pot_dev", "pot_seq", "pot_counts", "pot_deg"),
+            ("tac_t", "tac_dev", "tac_seq", "tac_frames"),
+        ):
+            n = min(len(getattr(self, name)) for name in names)
+            for name in names:
+                setattr(cut, name, getattr(self, name)[:n])
+        _, servos, pots, tac = cut.streams(tactile_shape)
+        return servos, pots, (tac if tactile else None)
+
 
 class _Rate:
     """Samples per second over the last ~second, for the live display."""
@@ -327,8 +349,12 @@ def run_ep(
     profile: EpProfile,
     *,
     on_live: Callable[[Live], None] | None = None,
+    watch: AnytimeWatch | None = None,
 ) -> tuple[tuple, dict]:
-    """Run the EP once; the raw streams and the loop's statistics. Raises GraspAborted."""
+    """Run the EP once; the raw streams and the loop's statistics. Raises GraspAborted.
+
+    With ``watch``, the posterior of the squeeze so far is computed beside the loop, and
+    the EP ends (torque off) once the watch asks for it: ``stats["stopped_early_s"]``."""
     period = 1.0 / profile.control_hz
     bus = devices.servos
     b = _Buffers()
@@ -361,6 +387,10 @@ def run_ep(
             hard_end = t0 + profile.duration_s + EP_END_MARGIN_S
             for st in streams:
                 st.last_s = t0
+            if watch is not None:
+                shape, has_tac = (cfg.tekscan.rows, cfg.tekscan.cols), devices.tekscan is not None
+                ws, we = profile.squeeze_window_s
+                watch.begin((t0 + ws, t0 + we), lambda: b.snapshot(shape, has_tac))
             k = 0
             live_every = max(1, int(round(profile.control_hz / 20)))
             while True:
@@ -388,6 +418,9 @@ def run_ep(
                     break
                 for st in streams:
                     st.drain(now)  # bounded by the driver; a stall raises GraspAborted
+                if watch is not None and watch.stop_requested.is_set():
+                    stats["stopped_early_s"] = now
+                    break
                 if on_live is not None and k % live_every == 0:
                     hz = {st.name: rates[st.name].update(now, st.count) for st in streams}
                     on_live(
@@ -409,6 +442,7 @@ def run_ep(
                             tekscan_hz=hz.get("tekscan", 0.0),
                             stream_hz={st.kind.label: hz[st.name] for st in streams},
                             late_steps=late,
+                            **_live_posterior(watch),
                         )
                     )
                 k += 1
@@ -447,6 +481,8 @@ def run_ep(
             f"servo bus failed during the EP: {exc.message}", cause="servos.bus", hint=exc.hint
         ) from None
     finally:
+        if watch is not None:
+            watch.close()
         for st in streams:
             st.stop()  # the last samples, then stop; never raises
     if late:
@@ -471,6 +507,16 @@ def run_ep(
     return b.streams((cfg.tekscan.rows, cfg.tekscan.cols)), stats
 
 
+def _live_posterior(watch: AnytimeWatch | None) -> dict[str, Any]:
+    if watch is None or watch.latest is None:
+        return {"stop_when_sure": watch.threshold} if watch is not None else {}
+    return {
+        "top_object": watch.latest.top[0],
+        "top_history": tuple(r.top[1] for r in watch.readings),
+        "stop_when_sure": watch.threshold,
+    }
+
+
 def record_grasp(
     devices: RigDevices,
     cfg: RigConfig,
@@ -482,13 +528,29 @@ def record_grasp(
     session_id: str = "",
     on_live: Callable[[Live], None] | None = None,
     notes: dict | None = None,
+    watch: AnytimeWatch | None = None,
 ) -> Grasp:
-    """Run the EP, resample over the squeeze window, and return the labelled grasp."""
+    """Run the EP, resample over the squeeze window, and return the labelled grasp (with
+    ``watch``, a grasp stopped once sure holds the steps recorded, then NaN)."""
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-    (commands, servos, pots, tac), stats = run_ep(devices, cfg, profile, on_live=on_live)
+    (commands, servos, pots, tac), stats = run_ep(
+        devices, cfg, profile, on_live=on_live, watch=watch
+    )
     t0 = stats["t0_s"]
     ws, we = profile.squeeze_window_s
     tactile = tac if devices.tekscan is not None else None
+    stop = steps = None
+    if "stopped_early_s" in stats:
+        steps = steps_covered(
+            servos=servos,
+            potentiometers=pots,
+            tactile=tactile,
+            window=(t0 + ws, t0 + we),
+            kinesthetic_steps=cfg.ep.kinesthetic_steps,
+            tactile_steps=cfg.ep.tactile_steps,
+        )
+        stop = watch.early_stop(steps, (stats.pop("stopped_early_s") - t0 - ws) / (we - ws))
+        steps = (steps[0], max(steps[1], 1))
     try:
         res = resample_streams(
             servos=servos,
@@ -498,6 +560,7 @@ def record_grasp(
             kinesthetic_steps=cfg.ep.kinesthetic_steps,
             tactile_steps=cfg.ep.tactile_steps,
             window=(t0 + ws, t0 + we),
+            steps=steps,
         )
     except AcquisitionError as exc:
         raise GraspAborted(
@@ -524,4 +587,5 @@ def record_grasp(
         resample=res.params,
         software_version=__version__,
         notes=dict(notes or {}),
+        early_stop=stop,
     )

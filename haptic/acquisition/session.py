@@ -17,6 +17,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ..config import RigConfig
 from ..errors import DeviceLostError, HapticError
 from ..text import markup, markup_message
@@ -69,13 +71,19 @@ class SessionSummary:
 
 def _result_line(g) -> str:
     parts = []
+    stop = g.early_stop
+    if stop is not None:
+        top, p = stop.top
+        parts.append(
+            f"stopped at {stop.fraction * 100:.0f} % of the squeeze: {top} {p * 100:.0f} %"
+        )
     if g.kinesthetic is not None:
-        k = g.kinesthetic
+        k = g.kinesthetic[: stop.kinesthetic_steps] if stop is not None else g.kinesthetic
         a0, a1 = round(float(k[0, 2:].mean())), round(float(k[-1, 2:].mean()))
         d0, d1 = round(float(k[0, :2].mean())), round(float(k[-1, :2].mean()))
         parts.append(f"theta_a {a0}->{a1} deg, theta_2 {d0}->{d1} deg")
     if g.tactile is not None:
-        parts.append(f"tactile peak {float(g.tactile.max()):.0f}")
+        parts.append(f"tactile peak {float(np.nanmax(g.tactile)):.0f}")
     a = g.ep.get("achieved", {})
     c = a.get("control", {})
     if c:
@@ -101,12 +109,16 @@ def run_session(
     notes: dict | None = None,
     summary: SessionSummary | None = None,
     on_written: Callable[[object, Path], str] | None = None,
+    watch=None,
 ) -> SessionSummary:
     """Record up to ``grasps`` grasps of ``label`` into ``store``; the summary.
 
     ``on_written(grasp, path)`` runs after each grasp is durably written (e.g. its
     recognition); its line is shown and kept in the summary. Whatever it raises is shown and
     the session goes on: it can never cost the grasp.
+
+    ``watch`` (an :class:`~.anytime_watch.AnytimeWatch`) computes the posterior during each
+    EP and, with a threshold, stops the squeeze once the object is known.
 
     ``ask`` reads the operator's answer at each prompt (default: one key on a terminal, a
     line from a pipe, see :mod:`haptic.acquisition.prompt`); with
@@ -143,6 +155,7 @@ def run_session(
             live=live,
             notes=notes,
             on_written=on_written,
+            watch=watch,
         )
     except KeyboardInterrupt:
         summary.stopped = "interrupted (Ctrl-C); torque is off, the grasp in flight was not written"
@@ -176,6 +189,7 @@ def _loop(
     live,
     notes,
     on_written=None,
+    watch=None,
 ) -> None:
     attempt = 0
     failures = 0
@@ -232,6 +246,7 @@ def _loop(
                             session_id=summary.session_id,
                             on_live=view.update,
                             notes=notes,
+                            watch=watch,
                         )
                 else:
                     # no live view: one line, so a log (or a script) sees each EP begin
@@ -250,6 +265,7 @@ def _loop(
                         operator=operator,
                         session_id=summary.session_id,
                         notes=notes,
+                        watch=watch,
                     )
             except DeviceLostError as exc:
                 # nothing to reopen: the grasp in flight is lost, the servos are off where the

@@ -145,8 +145,14 @@ def _load(dataset: str, skip_invalid: bool = False):
     arrays = load_arrays(dataset, skip_invalid=skip_invalid, skipped=skipped)
     for s in skipped:
         click.echo(f"skipped {one_line(s.reason)}", err=True)
-    if skipped:
-        click.echo(f"skipped {len(skipped)} invalid grasp file(s) of {clean(dataset)}", err=True)
+    invalid = sum(not s.stopped for s in skipped)
+    if invalid:
+        click.echo(f"skipped {invalid} invalid grasp file(s) of {clean(dataset)}", err=True)
+    if len(skipped) > invalid:
+        click.echo(
+            f"left out {len(skipped) - invalid} grasp(s) stopped early of {clean(dataset)}",
+            err=True,
+        )
     return arrays
 
 

@@ -75,7 +75,19 @@ def register(cli: click.Group) -> None:
     metavar="MODEL",
     help="Recognise each grasp once it is written: a model file from 'haptic train' or "
     "a bundled model (lhf). Top 3 of the Bayesian fusion and of each modality are "
-    "shown and kept in <out>/predictions/<grasp>.json.",
+    "shown and kept in <out>/predictions/<grasp>.json. During each EP the live view shows "
+    "the fused posterior of the squeeze so far.",
+)
+@click.option(
+    "--stop-when-sure",
+    "stop_when_sure",
+    type=float,
+    default=None,
+    metavar="P",
+    help="With --model: end the squeeze (release, torque off) once the fused posterior's top "
+    "object reaches probability P in (0, 1]; the grasp is written with the steps recorded "
+    "and marked as stopped early. 1 never stops. Example: "
+    "haptic collect --virtual --object sponge_smooth --model lhf --stop-when-sure 0.9",
 )
 @adc_board_option
 @device_option
@@ -92,6 +104,7 @@ def collect(
     seed: int | None,
     faults: tuple[str, ...],
     model: str | None,
+    stop_when_sure: float | None,
     adc_board: str,
     device_urls: tuple[str, ...],
     as_json: bool,
@@ -137,6 +150,7 @@ def collect(
     if ep_seconds is not None:
         profile = profile.scaled_to(ep_seconds)
     console = Console(stderr=as_json)
+    watch = _anytime_watch(model, stop_when_sure)
     on_written = _recognition_hook(model, Path(out), console) if model else None
     store = DatasetStore(out)
     with devices.served(cfg, what="haptic collect") as rig:
@@ -182,6 +196,7 @@ def collect(
                 notes=notes,
                 summary=summary,
                 on_written=on_written,
+                watch=watch,
             )
         finally:
             restore_handlers(previous)
@@ -201,6 +216,23 @@ def collect(
         raise SystemExit(1)
 
 
+def _anytime_watch(model: str | None, p: float | None):
+    """The posterior during the EP (with --model), stopping at ``p`` (--stop-when-sure)."""
+    from ..acquisition.anytime_watch import AnytimeWatch, check_threshold
+    from ..errors import UsageError
+
+    check_threshold(p)
+    if model is None:
+        if p is not None:
+            raise UsageError(
+                "--stop-when-sure needs --model", hint="e.g. --model lhf --stop-when-sure 0.9"
+            )
+        return None
+    from ..classify.anytime import PrefixScorer
+
+    return AnytimeWatch(PrefixScorer.from_bundle(model), threshold=p)
+
+
 def _recognition_hook(model: str, out: Path, console):
     """Load the model once, before the rig moves (a bad model fails here, not mid-session)."""
     from ..classify.recognise import Recogniser, describe, write_prediction
@@ -211,6 +243,10 @@ def _recognition_hook(model: str, out: Path, console):
     console.print(f"recognising with {markup(rec.name)}: {len(rec.known)} objects")
 
     def hook(grasp, path: Path) -> str:
+        if grasp.early_stop is not None:  # the full-squeeze classifiers do not apply
+            from ..acquisition.anytime_watch import describe_stop
+
+            return describe_stop(grasp.early_stop)
         r = rec.recognise(grasp)
         write_prediction(out, path, r)
         return describe(r)

@@ -259,6 +259,13 @@ def info_cmd(dataset: str, list_grasps: bool, as_json: bool) -> None:
             )
         else:
             con.print(f"{name}: {absent}")
+    stopped = info.get("stopped_early", {})
+    if stopped.get("count"):
+        con.print(
+            f"stopped early (when sure): {stopped['count']} grasps, at "
+            f"{100 * stopped['min']:.0f}..{100 * stopped['max']:.0f} % of the squeeze "
+            f"(median {100 * stopped['median']:.0f} %); left out of train, evaluate and pack"
+        )
     if info.get("unreadable"):
         con.print(f"[red]{len(info['unreadable'])} unreadable file(s)[/]: run 'haptic validate'")
     if info.get("temp_leftovers"):
@@ -319,12 +326,15 @@ def pack_cmd(dataset: str, output: str, raw: bool, skip_invalid: bool, as_json: 
         )
     for _, reason in skipped:
         click.echo(f"skipped {one_line(reason)}", err=True)
+    for _, reason in res.stopped:
+        click.echo(f"left out {one_line(reason)}", err=True)
     out = {
         "path": str(res.path),
         "grasps": res.grasps,
         "fingerprint": res.fingerprint,
         "bytes": res.bytes,
         "raw_grasps": res.raw_grasps if raw else None,
+        "stopped_early_left_out": len(res.stopped),
     }
     if as_json:
         print_json(out)
@@ -443,6 +453,11 @@ def export_cmd(dataset: str, fmt: str, output: str, as_json: bool) -> None:
         + (
             f"; {res.renumbered} numbered by file order (no imported grasp number)"
             if res.renumbered
+            else ""
+        )
+        + (
+            f"; {len(res.stopped)} grasp(s) stopped early left out (the layout has 41 steps)"
+            if res.stopped
             else ""
         )
     )

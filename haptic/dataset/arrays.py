@@ -186,7 +186,14 @@ def read_one_grasp(path: str | os.PathLike) -> GraspArrays:
     """The arrays of a single grasp file, through the checked reader."""
     from .reader import read_grasp
 
-    return arrays_from_grasps([read_grasp(path, raw=False, values=True)])
+    g = read_grasp(path, raw=False, values=True)
+    if g.early_stop is not None:
+        raise DatasetError(
+            f"{path}: the grasp was {stopped_note(g).split(': ')[0]}; the classifiers need a "
+            "full squeeze",
+            hint="its posterior at the stop is in its stop_json attribute ('haptic show')",
+        )
+    return arrays_from_grasps([g])
 
 
 def load_packed(path: str | os.PathLike) -> GraspArrays:
@@ -232,6 +239,20 @@ def load_packed(path: str | os.PathLike) -> GraspArrays:
 class SkippedFile:
     file: str
     reason: str  #: the one-line error
+    #: a valid grasp left out because its squeeze was stopped early (not an error)
+    stopped: bool = False
+
+
+def stopped_note(g: Grasp) -> str:
+    """Why a grasp stopped early is not in the training arrays: the classifiers are trained
+    and tested on full squeezes, and a prefix padded to the full length would be a squeeze
+    that never happened (``haptic evaluate --anytime`` scores prefixes of full grasps)."""
+    stop = g.early_stop
+    return (
+        f"stopped early at {100 * stop.fraction:.0f} % of the squeeze "
+        f"({stop.kinesthetic_steps} of {S.KINESTHETIC_STEPS} steps): left out, the "
+        "classifiers train and test on full squeezes"
+    )
 
 
 def load_arrays(
@@ -272,10 +293,14 @@ def load_arrays(
                 hint="keep one copy",
             )
         seen[g.uuid] = q.name
+        if g.early_stop is not None:
+            if skipped is not None:
+                skipped.append(SkippedFile(q.name, f"{q.name}: {stopped_note(g)}", stopped=True))
+            continue
         grasps.append(g)
     if not grasps:
         raise DatasetError(
-            f"dataset {p}: none of its {len(paths)} grasp file(s) is valid",
-            hint="run 'haptic validate' on it",
+            f"dataset {p}: none of its {len(paths)} grasp file(s) is a valid full squeeze",
+            hint="run 'haptic validate' on it (grasps stopped early are left out)",
         )
     return arrays_from_grasps(grasps)

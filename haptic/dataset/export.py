@@ -41,6 +41,9 @@ class ExportResult:
     tactile_files: int = 0
     objects: dict[str, int] = field(default_factory=dict)
     renumbered: int = 0  #: grasps without (or with a clashing) imported grasp number
+    #: grasp files left out because their squeeze was stopped early: the published layout
+    #: has 41 steps per grasp, and the paper's code would read their NaN steps as data
+    stopped: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {
@@ -50,6 +53,7 @@ class ExportResult:
             "tactile_files": self.tactile_files,
             "objects": dict(sorted(self.objects.items())),
             "renumbered": self.renumbered,
+            "stopped_early_left_out": list(self.stopped),
         }
 
 
@@ -123,9 +127,12 @@ def export_lhf(
             f"{dest} exists and is not empty",
             hint="export into a new folder (an export never overwrites)",
         )
-    grasps = []
+    grasps, stopped = [], []
     for i, p in enumerate(paths):
         g = store.read(p, raw=False)
+        if g.early_stop is not None:
+            stopped.append(p.name)
+            continue
         if not _SAFE.match(g.label) or g.label.endswith("_"):
             raise DatasetError(
                 f"{p.name}: object name {g.label!r} cannot be a folder of the "
@@ -134,7 +141,7 @@ def export_lhf(
         grasps.append(g)
         if progress:
             progress(i, 2 * len(paths), f"reading {p.name}")
-    result = ExportResult(dest=str(out))
+    result = ExportResult(dest=str(out), stopped=stopped)
     numbers = _numbers(grasps, result)
     try:
         for i, (g, n) in enumerate(zip(grasps, numbers, strict=True)):

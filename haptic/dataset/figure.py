@@ -55,13 +55,21 @@ def grasp_figure(grasp: Grasp, out: str | os.PathLike, *, dpi: int = 120) -> Pat
         + (f", {figure_text(group)}" if group else "")
         + (f", session {figure_text(grasp.session_id)}" if grasp.session_id else "")
     )
+    stop = grasp.early_stop
+    if stop is not None:  # the steps after the stop were never recorded: NaN, not drawn
+        top, p = stop.top
+        sub += (
+            f"\nstopped when sure at {100 * stop.fraction:.0f} % of the squeeze "
+            f"({figure_text(top)} {100 * p:.0f} %)"
+        )
     fig.suptitle(f"{title}\n{sub}", fontsize=11)
     row = 0
     if has_t:
         tac = np.asarray(grasp.tactile, dtype=np.float32)
-        idx = np.linspace(0, tac.shape[0] - 1, n_strip).round().astype(int)
+        last = (stop.tactile_steps if stop is not None else tac.shape[0]) - 1
+        idx = np.linspace(0, last, n_strip).round().astype(int)
         # the grasp's own range: on a fixed 0..255 scale a grasp peaking at 54 looks black
-        lo, hi = float(tac.min()), float(tac.max())
+        lo, hi = float(tac[: last + 1].min()), float(tac[: last + 1].max())
         if hi <= lo:
             hi = lo + 1.0
         im = None

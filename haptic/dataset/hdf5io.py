@@ -121,7 +121,8 @@ def encode_grasp(grasp: Grasp) -> bytes:
     with h5py.File(buf, "w", libver=("earliest", "v110")) as f:
         a = f.attrs
         a[S.ATTR_FORMAT] = S.FORMAT_GRASP
-        a[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION
+        stopped = grasp.early_stop is not None
+        a[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION_STOPPED if stopped else S.SCHEMA_VERSION_FULL
         a[S.ATTR_LABEL] = grasp.label
         a[S.ATTR_UUID] = grasp.uuid
         a[S.ATTR_SOURCE] = grasp.source
@@ -132,6 +133,8 @@ def encode_grasp(grasp: Grasp) -> bytes:
         a[S.ATTR_MODALITIES] = ",".join(grasp.modalities)
         for fld, attr in S.JSON_ATTRS.items():
             a[attr] = _json(getattr(grasp, fld) or {})
+        if stopped:
+            a[S.ATTR_STOP] = _json(grasp.early_stop.to_dict())
         res = f.create_group(S.GROUP_RESAMPLED)
         if grasp.kinesthetic is not None:
             d = _dataset(
@@ -215,7 +218,7 @@ def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
     fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
     if fmt != S.FORMAT_GRASP:
         raise DatasetError(f"{where}: format attribute is {fmt!r}, not {S.FORMAT_GRASP!r}")
-    schema_version_of(f, where)
+    version = schema_version_of(f, where)
     a = f.attrs
     kw: dict[str, Any] = {
         "label": _str_attr(a, S.ATTR_LABEL),
@@ -228,6 +231,9 @@ def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
     }
     for fld, attr in S.JSON_ATTRS.items():
         kw[fld] = _json_attr(a, attr, where)
+    from .stopped import read_stop
+
+    kw["early_stop"] = read_stop(f, version)
     if G.has(f, S.GROUP_RESAMPLED):
         res = G.child(f, S.GROUP_RESAMPLED)
         for name in (S.DS_KINESTHETIC, S.DS_TACTILE):

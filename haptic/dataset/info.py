@@ -106,6 +106,10 @@ def _summary(records: list[dict], extra: dict) -> dict:
         "ep_duration_s": _stats(
             [r["ep_duration_s"] for r in records if r.get("ep_duration_s") is not None]
         ),
+        # grasps whose squeeze was stopped once sure, and the share of the squeeze they reached
+        "stopped_early": _stats(
+            [r["stopped_fraction"] for r in records if r.get("stopped_fraction") is not None]
+        ),
     }
     out.update(extra)
     return out
@@ -118,7 +122,11 @@ def _record_of_file(path: Path) -> dict:
             raise problems[0].error(path.name)
         res = G.child(f, S.GROUP_RESAMPLED)
         mods = [m for m in S.MODALITIES if G.has(res, m)]
+        from .stopped import read_stop
+
+        stop = read_stop(f, int(G.attr_scalar(f, S.ATTR_SCHEMA_VERSION)))
         return {
+            "stopped_fraction": stop.fraction if stop is not None else None,
             "file": path.name,
             "uuid": _str_attr(f.attrs, S.ATTR_UUID),
             "label": _str_attr(f.attrs, S.ATTR_LABEL),
@@ -163,7 +171,8 @@ def dataset_info(path: str | os.PathLike, *, list_grasps: bool = False) -> dict:
     }
     if list_grasps:
         extra["grasp_list"] = [
-            {k: r[k] for k in ("uuid", "label", "file", "source", "modalities")} for r in records
+            {k: r[k] for k in ("uuid", "label", "file", "source", "modalities", "stopped_fraction")}
+            for r in records
         ]
     return _summary(records, extra)
 

@@ -12,7 +12,7 @@ import hashlib
 import io
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import DatasetError
 from ..writes import output_path
 from . import schema as S
-from .arrays import arrays_from_grasps, data_field_digests, grasp_group
+from .arrays import arrays_from_grasps, data_field_digests, grasp_group, stopped_note
 from .guarded import H5_ERRORS
 from .limits import MAX_DECLARED_BYTES
 from .packcheck import (
@@ -46,6 +46,8 @@ class PackResult:
     fingerprint: str
     bytes: int
     raw_grasps: int = 0  #: grasps whose raw streams were kept (pack --raw)
+    #: grasp files left out because their squeeze was stopped early (file name, why)
+    stopped: list[tuple[str, str]] = field(default_factory=list)
 
 
 def _read_one(path: Path):
@@ -115,7 +117,7 @@ def pack_dataset(
     paths = store.grasp_paths()
     if not paths:
         raise DatasetError(f"dataset {src} holds no grasp files")
-    grasps, file_of, sha_of = [], {}, {}
+    grasps, file_of, sha_of, stopped = [], {}, {}, []
     for i, p in enumerate(paths):
         try:
             g, sha = _read_one(p)
@@ -130,15 +132,23 @@ def pack_dataset(
                 f"grasp {g.uuid} is stored twice: {file_of[g.uuid]} and {p.name}",
                 hint="remove one of them",
             )
+        if g.early_stop is not None:
+            # the pack holds the training arrays, which a directory gives without these
+            # (see arrays.stopped_note): left out, so both have one fingerprint
+            stopped.append((p.name, f"{p.name}: {stopped_note(g)}"))
+            file_of[g.uuid] = p.name
+            continue
         grasps.append(g)
         file_of[g.uuid], sha_of[g.uuid] = p.name, sha
         if progress:
             progress(i + 1, len(paths))
     if not grasps:
         raise DatasetError(
-            f"dataset {src}: none of its {len(paths)} grasp file(s) is valid",
-            hint="run 'haptic validate' on it",
+            f"dataset {src}: none of its {len(paths)} grasp file(s) is a valid full squeeze",
+            hint="run 'haptic validate' on it (grasps stopped early are left out)",
         )
+    for name, _ in stopped:
+        file_of = {u: n for u, n in file_of.items() if n != name}
     if packed_declared_bytes(len(grasps)) > MAX_DECLARED_BYTES:
         raise DatasetError(
             f"dataset {src}: {len(grasps)} grasps are more than one packed file may hold "
@@ -216,4 +226,5 @@ def pack_dataset(
         fingerprint=arr.fingerprint,
         bytes=out.stat().st_size,
         raw_grasps=raw_grasps,
+        stopped=stopped,
     )

@@ -219,12 +219,15 @@ def grasp_value_problems(g: Grasp) -> list[Problem]:
             Problem("modality.none", "the grasp holds neither kinesthetic nor tactile arrays")
         )
     out += [p for p in (text_problem("uuid", g.uuid),) if p]
+    from .stopped import recorded, stop_problems
+
+    stopped = stop_problems(g)  # a stopped grasp: NaN after its recorded steps, and only there
     for name, arr in ((S.DS_KINESTHETIC, g.kinesthetic), (S.DS_TACTILE, g.tactile)):
         if arr is not None:
-            out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or value_problems(
-                name, arr
+            out += array_problems(name, np.shape(arr), np.asarray(arr).dtype) or (
+                [] if stopped else value_problems(name, recorded(arr, g, name))
             )
-    return out
+    return out + stopped
 
 
 # --------------------------------------------------------------------------- grasp files

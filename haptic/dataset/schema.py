@@ -8,7 +8,8 @@ Grasp file (``<label>--<uuid>.h5``)::
 
     /                       attrs: format, schema_version, label, uuid, source, started_utc,
                                    session_id, operator, software_version, modalities,
-                                   rig_json, ep_json, resample_json, provenance_json, notes_json
+                                   rig_json, ep_json, resample_json, provenance_json, notes_json,
+                                   stop_json (a grasp stopped early only, schema version 2)
     /resampled/kinesthetic  (41, 4) float32 deg, attrs channels, units
     /resampled/tactile      (21, 28, 50) float32 raw sensor units 0..255, attrs axes, units
     /raw/commands/...       t_s, pwm_frac
@@ -17,6 +18,14 @@ Grasp file (``<label>--<uuid>.h5``)::
     /raw/tactile/...        t_s, t_device_s, seq, frames (uint8)
 
 A modality that was not recorded has no node at all (never zeros).
+
+A grasp whose squeeze was stopped once its object was known (``collect --stop-when-sure``)
+keeps the full shapes: its first ``kinesthetic_steps`` / ``tactile_steps`` rows are the
+recorded grid steps and the rows after them are NaN (never resampled from samples that do
+not exist); ``stop_json`` says how many, the share of the squeeze reached and the posterior
+that stopped it. Such a file is written as schema version 2, so that a reader of version 1
+refuses it instead of calling its NaN rows a sensor dropout; a full grasp is still written
+as version 1, which every reader takes.
 """
 
 from __future__ import annotations
@@ -36,8 +45,12 @@ from ..grasp import (  # noqa: F401 (the shapes are part of this module's names)
 )
 
 #: bump on any change a reader of the previous version cannot read correctly
-SCHEMA_VERSION = 1
-KNOWN_SCHEMA_VERSIONS = (1,)
+SCHEMA_VERSION = 2
+KNOWN_SCHEMA_VERSIONS = (1, 2)
+#: the version a full grasp (no ``stop_json``) is written as: version 1 readers take it
+SCHEMA_VERSION_FULL = 1
+#: the first version that holds grasps stopped early
+SCHEMA_VERSION_STOPPED = 2
 #: packed files have their own version: 2 added ``manifest/field_sha256`` and row hashes over
 #: every stored field; a version 1 pack (whose hashes left out groups, sources, the manifest
 #: and the raw streams) is refused with a hint to pack it again
@@ -73,6 +86,11 @@ JSON_ATTRS = {
     "provenance": "provenance_json",
     "notes": "notes_json",
 }
+#: a grasp stopped early: JSON of haptic.grasp.EarlyStop (these keys, all required)
+ATTR_STOP = "stop_json"
+STOP_KEYS = ("fraction", "kinesthetic_steps", "tactile_steps", "classes", "posterior", "threshold")
+#: at most this many classes in a stored posterior (the published set has 36)
+MAX_STOP_CLASSES = 1000
 REQUIRED_ATTRS = (
     ATTR_FORMAT,
     ATTR_SCHEMA_VERSION,

@@ -144,15 +144,24 @@ def _holes(t: np.ndarray) -> np.ndarray:
 
 
 def check_arrays(
-    c: _Collector, file: str, label: str, kin: np.ndarray | None, tac: np.ndarray | None
+    c: _Collector,
+    file: str,
+    label: str,
+    kin: np.ndarray | None,
+    tac: np.ndarray | None,
+    steps: tuple[int, int] | None = None,
 ) -> _Row | None:
     """Shape, dtype and value checks of the resampled arrays; the row for the dataset checks
-    (None when the arrays are too broken to compare)."""
+    (None when the arrays are too broken to compare). ``steps``: a grasp stopped early, whose
+    first (kinesthetic, tactile) rows were recorded (the NaN after them are checked by
+    :func:`haptic.dataset.stopped.stop_problems`); its values are checked in those rows, and
+    it takes no part in the near-duplicate comparison (its NaN rows have no distance)."""
     ok = True
-    for name, arr in ((S.DS_KINESTHETIC, kin), (S.DS_TACTILE, tac)):
+    for name, arr, n in ((S.DS_KINESTHETIC, kin, 0), (S.DS_TACTILE, tac, 1)):
         if arr is None:
             continue
-        problems = array_problems(name, arr.shape, arr.dtype) or value_problems(name, arr)
+        rows = arr if steps is None else arr[: steps[n]]
+        problems = array_problems(name, arr.shape, arr.dtype) or value_problems(name, rows)
         # the range of tactile values is a finding of its own below, and does not stop the row
         for p in problems:
             if p.code != "tactile.range":
@@ -160,6 +169,10 @@ def check_arrays(
                 ok = False
     if not ok:
         return None
+    full = (kin, tac)
+    if steps is not None:
+        kin = kin[: steps[0]] if kin is not None else None
+        tac = tac[: steps[1]] if tac is not None else None
     if kin is not None:
         rng = kin.max(axis=0) - kin.min(axis=0)
         for k, ch in enumerate(KINESTHETIC_CHANNELS):
@@ -217,10 +230,10 @@ def check_arrays(
         uuid="",
         label=label,
         group="",
-        kin_hash=_array_hash(kin) if kin is not None else None,
-        tac_hash=_array_hash(tac) if tac is not None else None,
-        kin_fp=kin.ravel().astype(np.float32) if kin is not None else None,
-        tac_fp=_pool_tactile(tac) if tac is not None else None,
+        kin_hash=_array_hash(full[0]) if kin is not None else None,
+        tac_hash=_array_hash(full[1]) if tac is not None else None,
+        kin_fp=kin.ravel().astype(np.float32) if kin is not None and steps is None else None,
+        tac_fp=_pool_tactile(tac) if tac is not None and steps is None else None,
         holes=holes,
     )
 
@@ -304,7 +317,10 @@ def _check_resampled_follow(c: _Collector, file: str, g: Grasp) -> None:
                 file,
             )
             continue
-        err = float(np.max(np.abs(stored.astype(np.float64) - derived)))
+        diff = np.abs(stored.astype(np.float64) - derived)
+        # a stopped grasp's steps after the stop are NaN on both sides, and only there
+        same_nan = np.array_equal(np.isnan(stored), np.isnan(derived))
+        err = float(np.nanmax(diff)) if same_nan and not np.all(np.isnan(diff)) else np.inf
         if not err <= atol:
             c.add(
                 "error",
@@ -331,8 +347,19 @@ def _check_attrs(c: _Collector, file: str, g: Grasp, name: str) -> None:
     if "source.unknown" in shared:
         c.add("error", "source.unknown", shared["source.unknown"].message, file)
     for p in grasp_value_problems(g):
-        if p.code == "name.control":  # one per attribute: label, operator, session id
+        if p.code in ("name.control", "stop.steps"):  # one per attribute or array
             c.add("error", p.code, p.message, file, p.hint)
+    if g.early_stop is not None:
+        top, prob = g.early_stop.top
+        c.add(
+            "info",
+            "stop.early",
+            f"the squeeze was stopped at {100 * g.early_stop.fraction:.0f} % once sure "
+            f"({top} {100 * prob:.0f} %, threshold {100 * g.early_stop.threshold:.0f} %): "
+            f"{g.early_stop.kinesthetic_steps} of {S.KINESTHETIC_STEPS} kinesthetic and "
+            f"{g.early_stop.tactile_steps} of {S.TACTILE_STEPS} tactile steps recorded",
+            file,
+        )
     if g.started_utc:
         try:
             datetime.fromisoformat(g.started_utc)
@@ -405,7 +432,9 @@ def _check_open_file(c: _Collector, f: h5py.File, name: str, *, resample: bool) 
         return None
     g = decode_grasp(f, name, raw=True)
     _check_attrs(c, name, g, name)
-    row = check_arrays(c, name, g.label, g.kinesthetic, g.tactile)
+    stop = g.early_stop
+    steps = (stop.kinesthetic_steps, stop.tactile_steps) if stop is not None else None
+    row = check_arrays(c, name, g.label, g.kinesthetic, g.tactile, steps)
     _check_raw(c, name, g)
     _check_pwm_followed(c, name, g)
     if resample and row is not None:

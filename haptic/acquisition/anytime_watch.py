@@ -1,0 +1,221 @@
+"""Stop when sure: the fused posterior of the squeeze so far, computed while the EP runs.
+
+The resampling grid of a grasp is fixed by the planned EP (41 kinesthetic and 21 tactile
+points over the squeeze window), so the first ``k`` points are exact as soon as every
+stream has passed them; they do not change when the squeeze goes on. A worker thread
+reads the recorder's buffers a few times a second, resamples the points passed so far
+(the same code that resamples a finished grasp, :func:`haptic.signal.resample_streams`)
+and scores that prefix with a prefix scorer (``haptic.classify.anytime.PrefixScorer``,
+handed in by the command: acquisition imports nothing of classify). The control loop
+only reads :attr:`AnytimeWatch.stop_requested` (an Event) and :attr:`AnytimeWatch.latest`,
+so scoring never holds a servo step; once the top probability reaches the threshold the
+loop ends the EP through its usual way out (torque off in ``ServoBus.ep_session``).
+
+A threshold of 1.0 never stops: a posterior that rounds to 1.0 in floating point is not
+certainty, and ``--stop-when-sure 1`` is the documented way to watch without stopping.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..errors import AcquisitionError, UsageError
+from ..grasp import KINESTHETIC_STEPS, TACTILE_STEPS, EarlyStop
+from ..signal import resample_streams, steps_covered
+
+log = logging.getLogger(__name__)
+
+#: the worker looks at the buffers this often: a grid step of a 46 s EP is ~0.8 s, of a
+#: 4 s rehearsal ~0.07 s, and scoring a prefix takes a few milliseconds
+POLL_S = 0.05
+#: the classifier whose posterior decides (the paper's Bayesian fusion), if the scorer has it
+FUSED = "bayesian"
+#: how long closing the EP waits for a scoring in flight before leaving it (daemon thread)
+JOIN_S = 2.0
+
+
+class PrefixScorer(Protocol):
+    """What the watch needs of a scorer: ``posterior(kinesthetic (k, 4), tactile (j, 28, 50)
+    | None)`` gives the posteriors of the prefix over ``classes``: an object whose
+    ``fused()`` is the posterior to act on (``haptic.classify.anytime.PrefixPosterior``),
+    or a mapping of classifier name to posterior."""
+
+    classes: Sequence[str]
+
+    def posterior(self, kinesthetic: np.ndarray, tactile: np.ndarray | None) -> Any: ...
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One posterior of the squeeze so far."""
+
+    fraction: float  #: share of the squeeze window the scored steps reach, 0..1
+    kinesthetic_steps: int
+    tactile_steps: int
+    classes: tuple[str, ...]
+    posterior: tuple[float, ...]
+
+    @property
+    def top(self) -> tuple[str, float]:
+        i = int(np.argmax(self.posterior))
+        return self.classes[i], self.posterior[i]
+
+
+def check_threshold(p: float | None) -> float | None:
+    """``--stop-when-sure P``: P in (0, 1]."""
+    if p is None:
+        return None
+    if not (0.0 < float(p) <= 1.0):
+        raise UsageError(
+            f"--stop-when-sure must be a probability in (0, 1], not {p:g}",
+            hint="e.g. --stop-when-sure 0.9 (1 watches the posterior without stopping)",
+        )
+    return float(p)
+
+
+class AnytimeWatch:
+    """The posterior during one EP at a time (``begin`` ... ``close``), reused for a session."""
+
+    def __init__(
+        self,
+        scorer: PrefixScorer,
+        *,
+        threshold: float | None = None,
+        kinesthetic_steps: int = KINESTHETIC_STEPS,
+        tactile_steps: int = TACTILE_STEPS,
+        poll_s: float = POLL_S,
+    ) -> None:
+        self.scorer = scorer
+        self.threshold = check_threshold(threshold)
+        self.kinesthetic_steps = int(kinesthetic_steps)
+        self.tactile_steps = int(tactile_steps)
+        self.poll_s = float(poll_s)
+        self.stop_requested = threading.Event()
+        self.latest: Reading | None = None
+        self.readings: list[Reading] = []
+        self.stop_reading: Reading | None = None
+        self.error: str = ""
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # ---------------------------------------------------------------- one EP
+    def begin(self, window: tuple[float, float], snapshot: Callable[[], tuple]) -> None:
+        """Start watching an EP whose squeeze window is ``window`` (host monotonic s);
+        ``snapshot()`` gives (servos, potentiometers, tactile or None) streams so far."""
+        self.close()
+        self.stop_requested.clear()
+        self._done.clear()
+        self.latest, self.readings, self.stop_reading, self.error = None, [], None, ""
+        self._window = (float(window[0]), float(window[1]))
+        self._thread = threading.Thread(
+            target=self._run, args=(snapshot,), name="haptic-anytime", daemon=True
+        )
+        self._thread.start()
+
+    def close(self) -> None:
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join(JOIN_S)
+            self._thread = None
+
+    def _run(self, snapshot) -> None:
+        scored = (0, 0)
+        while not self._done.wait(self.poll_s):
+            try:
+                scored = self._score(snapshot(), scored)
+            except Exception as exc:  # noqa: BLE001 - a scorer fault must never stop the EP
+                self.error = f"{type(exc).__name__}: {exc}"
+                log.warning("the posterior could not be computed: %s", self.error)
+                return
+            if self.stop_requested.is_set():
+                return
+
+    def _score(self, streams: tuple, scored: tuple[int, int]) -> tuple[int, int]:
+        servos, pots, tactile = streams
+        k, j = steps_covered(
+            servos=servos,
+            potentiometers=pots,
+            tactile=tactile,
+            window=self._window,
+            kinesthetic_steps=self.kinesthetic_steps,
+            tactile_steps=self.tactile_steps,
+        )
+        if k < 1 or (tactile is not None and j < 1) or (k, j) == scored:
+            return scored
+        try:
+            res = resample_streams(
+                servos=servos,
+                potentiometers=pots,
+                tactile=tactile if j else None,
+                commands=None,
+                kinesthetic_steps=self.kinesthetic_steps,
+                tactile_steps=self.tactile_steps,
+                window=self._window,
+                steps=(k, max(j, 1)),
+            )
+        except AcquisitionError:
+            return scored  # a stream not yet placed on its clock: the next look
+        kin = res.kinesthetic[:k]
+        tac = res.tactile[:j] if res.tactile is not None else None
+        reading = self._reading(self.scorer.posterior(kin, tac), k, j)
+        self.readings.append(reading)
+        self.latest = reading
+        if self.threshold is not None and self.threshold < 1.0:
+            if reading.top[1] >= self.threshold:
+                self.stop_reading = reading
+                self.stop_requested.set()
+        return (k, j)
+
+    def _reading(self, result: Any, k: int, j: int) -> Reading:
+        classes = tuple(str(c) for c in getattr(result, "classes", self.scorer.classes))
+        if hasattr(result, "fused"):
+            post, name = np.asarray(result.fused(), dtype=np.float64).reshape(-1), "fused"
+        else:
+            name = FUSED if FUSED in result else next(iter(result))
+            post = np.asarray(result[name], dtype=np.float64).reshape(-1)
+        if post.size != len(classes) or not np.all(np.isfinite(post)):
+            raise AcquisitionError(
+                f"the {name} posterior has {post.size} values for {len(classes)} classes"
+                " or values that are not finite"
+            )
+        fraction = max(
+            (k - 1) / max(self.kinesthetic_steps - 1, 1), (j - 1) / max(self.tactile_steps - 1, 1)
+        )
+        return Reading(
+            fraction=float(min(1.0, max(0.0, fraction))),
+            kinesthetic_steps=k,
+            tactile_steps=j,
+            classes=classes,
+            posterior=tuple(float(x) for x in post),
+        )
+
+    # ---------------------------------------------------------------- after the EP
+    def early_stop(self, steps: tuple[int, int], fraction: float) -> EarlyStop:
+        """The record of a stopped EP: the steps it recorded, the share of the squeeze it
+        reached, and the posterior that stopped it."""
+        r = self.stop_reading
+        assert r is not None
+        return EarlyStop(
+            fraction=float(min(1.0, max(0.0, fraction))),
+            kinesthetic_steps=int(steps[0]),
+            tactile_steps=int(steps[1]),
+            classes=r.classes,
+            posterior=r.posterior,
+            threshold=float(self.threshold or 1.0),
+        )
+
+
+def describe_stop(stop: EarlyStop, top: int = 3) -> str:
+    """One line: the posterior that stopped the squeeze, its top objects first."""
+    order = np.argsort(-np.asarray(stop.posterior), kind="stable")[:top]
+    best = " / ".join(f"{stop.classes[i]} {100 * stop.posterior[i]:.0f}%" for i in order)
+    return (
+        f"stopped when sure ({100 * stop.threshold:.0f} %) at {100 * stop.fraction:.0f} % "
+        f"of the squeeze: {best}"
+    )
