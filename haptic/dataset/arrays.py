@@ -276,7 +276,7 @@ def load_arrays(
     paths = store.grasp_paths()
     if not paths:
         raise DatasetError(f"dataset {p} holds no grasp files")
-    grasps, seen = [], {}
+    grasps, seen, stopped = [], {}, 0
     for q in paths:
         try:
             g = read_grasp(q, raw=False, values=True)
@@ -294,13 +294,19 @@ def load_arrays(
             )
         seen[g.uuid] = q.name
         if g.early_stop is not None:
+            stopped += 1
             if skipped is not None:
                 skipped.append(SkippedFile(q.name, f"{q.name}: {stopped_note(g)}", stopped=True))
             continue
         grasps.append(g)
     if not grasps:
+        why = (
+            f" ({stopped} stopped early, left out: the classifiers train and test on full squeezes)"
+            if stopped
+            else ""
+        )
         raise DatasetError(
-            f"dataset {p}: none of its {len(paths)} grasp file(s) is a valid full squeeze",
-            hint="run 'haptic validate' on it (grasps stopped early are left out)",
+            f"dataset {p}: none of its {len(paths)} grasp file(s) is a valid full squeeze{why}",
+            hint="run 'haptic validate' on it",
         )
     return arrays_from_grasps(grasps)

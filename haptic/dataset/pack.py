@@ -144,8 +144,9 @@ def pack_dataset(
             progress(i + 1, len(paths))
     if not grasps:
         raise DatasetError(
-            f"dataset {src}: none of its {len(paths)} grasp file(s) is a valid full squeeze",
-            hint="run 'haptic validate' on it (grasps stopped early are left out)",
+            f"dataset {src}: none of its {len(paths)} grasp file(s) is a valid full squeeze"
+            + (f" ({len(stopped)} stopped early, left out)" if stopped else ""),
+            hint="run 'haptic validate' on it",
         )
     for name, _ in stopped:
         file_of = {u: n for u, n in file_of.items() if n != name}
