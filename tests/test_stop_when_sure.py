@@ -252,3 +252,36 @@ def test_training_and_pack_leave_stopped_grasps_out_with_a_note(stopped, tmp_pat
     res = pack_dataset(mixed, tmp_path / "p.h5")
     assert res.grasps == 1 and len(res.stopped) == 2
     assert load_arrays(tmp_path / "p.h5").fingerprint == a.fingerprint
+
+
+def test_live_view_shows_the_posterior_as_data():
+    import io
+
+    from rich.console import Console
+
+    from haptic.acquisition.live import LiveView
+    from haptic.acquisition.profile import EpProfile
+    from haptic.acquisition.recorder import Live
+    from haptic.config import EpConfig
+
+    console = Console(file=io.StringIO(), width=110)
+    view = LiveView(console, EpProfile.from_config(EpConfig()), "t", rates_hz={})
+    view.update(Live(duration_s=46, stop_when_sure=0.9))
+    console.print(view)
+    view.update(
+        Live(duration_s=46, top_object="[red]mug", top_history=(0.2, 0.5, 0.83), stop_when_sure=0.9)
+    )
+    console.print(view)
+    text = console.file.getvalue()
+    assert "waiting for the squeeze" in text and "stops at 90 %" in text
+    assert "[red]mug  83.0 %" in text  # a model's class name is data, never markup
+
+
+def test_stop_when_sure_is_a_probability():
+    from haptic.acquisition.anytime_watch import check_threshold
+    from haptic.errors import UsageError
+
+    assert check_threshold(None) is None and check_threshold(1) == 1.0
+    for bad in (0, -0.1, 1.01, float("nan"), float("inf")):
+        with pytest.raises(UsageError, match="in \\(0, 1\\]"):
+            check_threshold(bad)

@@ -99,6 +99,8 @@ class AnytimeWatch:
         self.stop_requested = threading.Event()
         self.latest: Reading | None = None
         self.readings: list[Reading] = []
+        #: the top probability of each reading, for the live view (a tuple swapped whole)
+        self.top_history: tuple[float, ...] = ()
         self.stop_reading: Reading | None = None
         self.error: str = ""
         self._done = threading.Event()
@@ -112,6 +114,7 @@ class AnytimeWatch:
         self.stop_requested.clear()
         self._done.clear()
         self.latest, self.readings, self.stop_reading, self.error = None, [], None, ""
+        self.top_history = ()
         self._window = (float(window[0]), float(window[1]))
         self._thread = threading.Thread(
             target=self._run, args=(snapshot,), name="haptic-anytime", daemon=True
@@ -165,6 +168,7 @@ class AnytimeWatch:
         tac = res.tactile[:j] if res.tactile is not None else None
         reading = self._reading(self.scorer.posterior(kin, tac), k, j)
         self.readings.append(reading)
+        self.top_history = (*self.top_history, reading.top[1])
         self.latest = reading
         if self.threshold is not None and self.threshold < 1.0:
             if reading.top[1] >= self.threshold:

@@ -512,7 +512,7 @@ def _live_posterior(watch: AnytimeWatch | None) -> dict[str, Any]:
         return {"stop_when_sure": watch.threshold} if watch is not None else {}
     return {
         "top_object": watch.latest.top[0],
-        "top_history": tuple(r.top[1] for r in watch.readings),
+        "top_history": watch.top_history,
         "stop_when_sure": watch.threshold,
     }
 

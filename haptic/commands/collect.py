@@ -115,28 +115,19 @@ def collect(
     object (Enter records, r records the last grasp again, q stops), runs the EP with a
     live view, and writes the grasp into --out at once. Ends with a summary of the grasps
     written and rejected. A grasp whose servo faults or whose stream stops is rejected,
-    not written. --json prints the summary as one JSON object.
+    not written. --json prints the summary as one JSON object. With --model the live view
+    shows the fused posterior of the squeeze so far; --stop-when-sure P ends the squeeze once
+    its top object reaches P (the grasp is written with the steps recorded, marked so).
     """
     from rich.console import Console
 
     from ..acquisition.profile import EpProfile
-    from ..acquisition.rig_check import check_rig, passed
-    from ..acquisition.session import new_summary, print_summary, run_session
+    from ..acquisition.session import new_summary
     from ..config import load_config
     from ..dataset.store import DatasetStore
-    from ..errors import AcquisitionError, UsageError
+    from ..errors import AcquisitionError
 
-    if not object_name.strip():
-        raise UsageError("--object must name the object")
-    from ..dataset.store import name_problem
-
-    for option, what, text in (
-        ("--object", "object label", object_name),
-        ("--operator", "operator", operator),
-    ):
-        problem = name_problem(what, text)
-        if problem:  # checked before the EP: the grasp would be lost when its file is named
-            raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
+    _check_names(object_name, operator)
     cfg = devices.select(
         load_config(config_path),
         virtual=virtual,
@@ -154,56 +145,24 @@ def collect(
     on_written = _recognition_hook(model, Path(out), console) if model else None
     store = DatasetStore(out)
     with devices.served(cfg, what="haptic collect") as rig:
-        rig_cfg = rig.config
-        console.print("checking the rig ...")
-        results = check_rig(rig_cfg, stream_s=0.5, not_served=set(devices.KINDS) - rig.available)
-        busy = next((r for r in results if r.check == "in use"), None)
-        if busy is not None:  # another session: one line, and nothing was sent to its devices
-            raise AcquisitionError(f"{busy.value}; nothing was recorded", hint=busy.hint or None)
-        if not passed(results):
-            from ._render import print_check_table
-
-            print_check_table("before recording", results, False)
-            raise AcquisitionError(
-                "the rig check failed; nothing was recorded",
-                hint="fix what the table says, then run 'haptic collect' again",
-            )
-        if "tekscan" not in rig.available:
-            import dataclasses
-
-            rig_cfg = dataclasses.replace(
-                rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False)
-            )
-        notes = rig.notes
+        rig_cfg = _checked_rig(rig, console)
         summary = new_summary(object_name, grasps)
-        # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
-        # too, so the virtual rig and the devices close (inside an EP the servo bus's own
-        # handlers do the same and put these back)
-        from ..drivers.dynamixel import install_stop_handlers, raise_terminated, restore_handlers
-
-        previous = install_stop_handlers(raise_terminated)
-        try:
-            run_session(
-                rig_cfg,
-                store,
-                label=object_name,
-                grasps=grasps,
-                profile=profile,
-                source=rig.source,
-                operator=operator,
-                yes=yes,
-                console=console,
-                notes=notes,
-                summary=summary,
-                on_written=on_written,
-                watch=watch,
-            )
-        finally:
-            restore_handlers(previous)
-            try:
-                print_summary(console, summary, Path(out))
-            except OSError:  # SIGHUP: the terminal may be gone; the exit code still tells
-                pass
+        _run_session(
+            rig_cfg,
+            store,
+            summary,
+            Path(out),
+            console,
+            label=object_name,
+            grasps=grasps,
+            profile=profile,
+            source=rig.source,
+            operator=operator,
+            yes=yes,
+            notes=rig.notes,
+            on_written=on_written,
+            watch=watch,
+        )
     if as_json:
         print_json({"ok": not summary.rejected and not summary.stopped, **summary.to_dict()})
     if summary.error:
@@ -214,6 +173,70 @@ def collect(
         )
     if not summary.written:
         raise SystemExit(1)
+
+
+def _run_session(rig_cfg, store, summary, out: Path, console, **session) -> None:
+    """The session, its summary printed however it ends."""
+    from ..acquisition.session import print_summary, run_session
+
+    # a stop signal (SIGTERM, SIGHUP, SIGQUIT, SIGUSR1/2) between EPs unwinds like Ctrl-C
+    # too, so the virtual rig and the devices close (inside an EP the servo bus's own
+    # handlers do the same and put these back)
+    from ..drivers.dynamixel import install_stop_handlers, raise_terminated, restore_handlers
+
+    previous = install_stop_handlers(raise_terminated)
+    try:
+        run_session(rig_cfg, store, console=console, summary=summary, **session)
+    finally:
+        restore_handlers(previous)
+        try:
+            print_summary(console, summary, out)
+        except OSError:  # SIGHUP: the terminal may be gone; the exit code still tells
+            pass
+
+
+def _check_names(object_name: str, operator: str) -> None:
+    """Checked before the EP: the grasp would be lost when its file is named."""
+    from ..dataset.store import name_problem
+    from ..errors import UsageError
+
+    if not object_name.strip():
+        raise UsageError("--object must name the object")
+    for option, what, text in (
+        ("--object", "object label", object_name),
+        ("--operator", "operator", operator),
+    ):
+        problem = name_problem(what, text)
+        if problem:
+            raise UsageError(f"{option}: {problem}", hint="shorten it; nothing was recorded")
+
+
+def _checked_rig(rig, console):
+    """The rig check before recording (as 'haptic rig check'); the config to record with."""
+    from ..acquisition.rig_check import check_rig, passed
+    from ..errors import AcquisitionError
+
+    rig_cfg = rig.config
+    console.print("checking the rig ...")
+    results = check_rig(rig_cfg, stream_s=0.5, not_served=set(devices.KINDS) - rig.available)
+    busy = next((r for r in results if r.check == "in use"), None)
+    if busy is not None:  # another session: one line, and nothing was sent to its devices
+        raise AcquisitionError(f"{busy.value}; nothing was recorded", hint=busy.hint or None)
+    if not passed(results):
+        from ._render import print_check_table
+
+        print_check_table("before recording", results, False)
+        raise AcquisitionError(
+            "the rig check failed; nothing was recorded",
+            hint="fix what the table says, then run 'haptic collect' again",
+        )
+    if "tekscan" not in rig.available:
+        import dataclasses
+
+        rig_cfg = dataclasses.replace(
+            rig_cfg, tekscan=dataclasses.replace(rig_cfg.tekscan, enabled=False)
+        )
+    return rig_cfg
 
 
 def _anytime_watch(model: str | None, p: float | None):
