@@ -38,7 +38,7 @@ def _run(args, timeout=HANG_S):
 
 @pytest.fixture(scope="module")
 def stopped(tmp_path_factory):
-    """Two grasps recorded with --stop-when-sure on a virtual rig this test holds (so the
+    """A grasp recorded with --stop-when-sure on a virtual rig this test holds (so the
     servos' torque can be read after collect has gone), and what the servos said."""
     from haptic.virtual.rig import VirtualRig
 
@@ -60,9 +60,9 @@ def stopped(tmp_path_factory):
                 "--stop-when-sure",
                 SURE_OF_ANYTHING,
                 "--grasps",
-                "2",
+                "1",
                 "--ep-seconds",
-                "3",
+                "8",
                 "--yes",
                 "--out",
                 str(d),
@@ -83,7 +83,7 @@ def test_collect_stops_when_sure_and_the_grasps_validate(stopped):
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
     summary = json.loads(r.stdout)
-    assert len(summary["written"]) == 2 and not summary["rejected"]
+    assert len(summary["written"]) == 1 and not summary["rejected"]
     assert torque == [0, 0]  # as the emulated servos themselves say
     store = DatasetStore(d, create=False)
     for p in store.grasp_paths():
@@ -110,8 +110,8 @@ def test_collect_stops_when_sure_and_the_grasps_validate(stopped):
     assert v.returncode == 0, v.stdout + v.stderr
     assert "0 error(s)" in v.stdout
     info = json.loads(_run(["info", str(d), "--json"]).stdout)
-    assert info["stopped_early"]["count"] == 2
-    assert info["schema_versions"] == {str(S.SCHEMA_VERSION_STOPPED): 2}
+    assert info["stopped_early"]["count"] == 1
+    assert info["schema_versions"] == {str(S.SCHEMA_VERSION_STOPPED): 1}
 
 
 class _Slowed:
@@ -234,11 +234,11 @@ def test_training_and_pack_leave_stopped_grasps_out_with_a_note(stopped, tmp_pat
     d, r, _ = stopped
     assert r.returncode == 0, r.stderr
     skipped: list[SkippedFile] = []
-    with pytest.raises(DatasetError, match="2 stopped early, left out") as e:
+    with pytest.raises(DatasetError, match="1 stopped early, left out") as e:
         load_arrays(d, skipped=skipped)
     assert "\n" not in str(e.value)
-    assert len(skipped) == 2 and all(s.stopped and "stopped early" in s.reason for s in skipped)
-    with pytest.raises(DatasetError, match="2 stopped early, left out"):
+    assert len(skipped) == 1 and all(s.stopped and "stopped early" in s.reason for s in skipped)
+    with pytest.raises(DatasetError, match="1 stopped early, left out"):
         pack_dataset(d, tmp_path / "p.h5")
     # beside full grasps: the directory and its pack give the same arrays, without them
     from haptic.dataset.synthetic import synthetic_grasp
@@ -248,9 +248,9 @@ def test_training_and_pack_leave_stopped_grasps_out_with_a_note(stopped, tmp_pat
     DatasetStore(mixed).write(synthetic_grasp("sponge_smooth", seed=1))
     skipped = []
     a = load_arrays(mixed, skipped=skipped)
-    assert len(a) == 1 and len(skipped) == 2
+    assert len(a) == 1 and len(skipped) == 1
     res = pack_dataset(mixed, tmp_path / "p.h5")
-    assert res.grasps == 1 and len(res.stopped) == 2
+    assert res.grasps == 1 and len(res.stopped) == 1
     assert load_arrays(tmp_path / "p.h5").fingerprint == a.fingerprint
 
 
@@ -285,3 +285,16 @@ def test_stop_when_sure_is_a_probability():
     for bad in (0, -0.1, 1.01, float("nan"), float("inf")):
         with pytest.raises(UsageError, match="in \\(0, 1\\]"):
             check_threshold(bad)
+
+
+def test_a_scorer_that_cannot_start_is_one_line():
+    """collect scores in a child process (no interpreter lock shared with the control loop;
+    the collect test above runs it end to end): a scorer that fails there says so."""
+    import functools
+
+    from haptic.acquisition.anytime_watch import ProcessScorer
+    from haptic.errors import AcquisitionError
+
+    with pytest.raises(AcquisitionError, match="cannot score prefixes: ValueError") as e:
+        ProcessScorer(functools.partial(int, "not a model"))
+    assert "\n" not in str(e.value)

@@ -8,8 +8,10 @@ reads the recorder's buffers a few times a second, resamples the points passed s
 and scores that prefix with a prefix scorer (``haptic.classify.anytime.PrefixScorer``,
 handed in by the command: acquisition imports nothing of classify). The control loop
 only reads :attr:`AnytimeWatch.stop_requested` (an Event) and :attr:`AnytimeWatch.latest`,
-so scoring never holds a servo step; once the top probability reaches the threshold the
-loop ends the EP through its usual way out (torque off in ``ServoBus.ep_session``).
+so scoring never holds a servo step; ``collect`` runs the scorer itself in a child process
+(:class:`ProcessScorer`), so that it cannot hold the interpreter lock either. Once the top
+probability reaches the threshold the loop ends the EP through its usual way out (torque
+off in ``ServoBus.ep_session``).
 
 A threshold of 1.0 never stops: a posterior that rounds to 1.0 in floating point is not
 certainty, and ``--stop-when-sure 1`` is the documented way to watch without stopping.
@@ -18,6 +20,8 @@ certainty, and ``--stop-when-sure 1`` is the documented way to watch without sto
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -38,6 +42,13 @@ POLL_S = 0.05
 FUSED = "bayesian"
 #: how long closing the EP waits for a scoring in flight before leaving it (daemon thread)
 JOIN_S = 2.0
+#: the interpreter's thread switch interval during a watched EP. Scoring is mostly Python
+#: (the fusers, the nearest-neighbour tactile classifier); with the default 5 ms a control
+#: step that wakes while the worker holds the GIL waits up to 5 ms for it
+SWITCH_INTERVAL_S = 0.0005
+#: the worker's nice value: below the loop (which asks for SCHED_FIFO, priority.py) and
+#: below the other work of the session, so that on a busy machine the loop wins the CPU
+WORKER_NICE = 10
 
 
 class PrefixScorer(Protocol):
@@ -116,18 +127,28 @@ class AnytimeWatch:
         self.latest, self.readings, self.stop_reading, self.error = None, [], None, ""
         self.top_history = ()
         self._window = (float(window[0]), float(window[1]))
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch, SWITCH_INTERVAL_S))
         self._thread = threading.Thread(
             target=self._run, args=(snapshot,), name="haptic-anytime", daemon=True
         )
         self._thread.start()
+
+    def shutdown(self) -> None:
+        """After the session: the EP's worker, and the scorer's process if it has one."""
+        self.close()
+        if hasattr(self.scorer, "close"):
+            self.scorer.close()
 
     def close(self) -> None:
         self._done.set()
         if self._thread is not None:
             self._thread.join(JOIN_S)
             self._thread = None
+            sys.setswitchinterval(self._switch)
 
     def _run(self, snapshot) -> None:
+        _lower_this_thread()
         scored = (0, 0)
         while not self._done.wait(self.poll_s):
             try:
@@ -215,6 +236,19 @@ class AnytimeWatch:
         )
 
 
+def _lower_this_thread() -> None:
+    """The normal class at :data:`WORKER_NICE` for this thread (Linux: per thread): a thread
+    started by the loop would inherit its real-time class and could hold a CPU from it."""
+    if sys.platform != "linux" or not hasattr(os, "sched_setscheduler"):
+        return
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
+    except OSError as exc:
+        log.debug("cannot lower the posterior worker's priority: %s", exc)
+
+
 def describe_stop(stop: EarlyStop, top: int = 3) -> str:
     """One line: the posterior that stopped the squeeze, its top objects first."""
     order = np.argsort(-np.asarray(stop.posterior), kind="stable")[:top]
@@ -223,3 +257,77 @@ def describe_stop(stop: EarlyStop, top: int = 3) -> str:
         f"stopped when sure ({100 * stop.threshold:.0f} %) at {100 * stop.fraction:.0f} % "
         f"of the squeeze: {best}"
     )
+
+
+class ProcessScorer:
+    """A prefix scorer run in a child process. In a thread of the recording process the
+    scoring holds the interpreter lock the control loop needs, for as long as one NumPy or
+    torch call takes: on the project's 2-core VM at load 15-18 a watched EP's control jitter
+    rose from 0.03 to 7-12 ms at the 99th percentile, and one EP in four tripped the servos'
+    100 ms Bus Watchdog (benchmarks/stop_when_sure_loop.py). ``factory()`` builds the scorer
+    in the child (e.g. ``functools.partial(PrefixScorer.from_bundle, "lhf")``); the child
+    answers each ``posterior`` with the fused posterior over ``classes``."""
+
+    def __init__(self, factory: Callable[[], PrefixScorer], *, start_timeout_s: float = 300.0):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # no fork of a process that holds threads and torch
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_serve, args=(child, factory), name="haptic-anytime", daemon=True
+        )
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout_s):
+            self.close()
+            raise AcquisitionError(f"the model did not load within {start_timeout_s:g} s")
+        kind, payload = self._conn.recv()
+        if kind != "ready":
+            self.close()
+            raise AcquisitionError(f"the model cannot score prefixes: {payload}")
+        self.classes: tuple[str, ...] = tuple(payload)
+
+    def posterior(self, kinesthetic: np.ndarray, tactile: np.ndarray | None) -> dict:
+        self._conn.send((kinesthetic, tactile))
+        kind, payload = self._conn.recv()
+        if kind != "posterior":
+            raise AcquisitionError(f"the prefix scorer failed: {payload}")
+        return {"fused": payload}
+
+    def close(self) -> None:
+        try:
+            self._conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(JOIN_S)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(JOIN_S)
+        self._conn.close()
+
+
+def _serve(conn, factory) -> None:
+    """The child (the normal scheduling class, like the process that started it, below the
+    loop's real-time class): build the scorer, then answer prefixes until told to stop."""
+    try:
+        scorer = factory()
+        # the first call pays for lazy imports and first-use set-up (seconds on a busy
+        # machine): paid here, before any EP, not in the first squeeze
+        scorer.posterior(np.zeros((1, 4), np.float32), np.zeros((1, 28, 50), np.float32))
+        conn.send(("ready", [str(c) for c in scorer.classes]))
+    except Exception as exc:  # noqa: BLE001 - the parent says it in one line
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        try:
+            result = scorer.posterior(*msg)
+            fused = result.fused() if hasattr(result, "fused") else next(iter(result.values()))
+            conn.send(("posterior", np.asarray(fused, dtype=np.float64)))
+        except Exception as exc:  # noqa: BLE001
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))

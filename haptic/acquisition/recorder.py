@@ -541,6 +541,7 @@ def record_grasp(
     tactile = tac if devices.tekscan is not None else None
     stop = steps = None
     if "stopped_early_s" in stats:
+        stats["ended_when_sure_s"] = stats["stopped_early_s"] - t0
         steps = steps_covered(
             servos=servos,
             potentiometers=pots,
@@ -551,6 +552,8 @@ def record_grasp(
         )
         stop = watch.early_stop(steps, (stats.pop("stopped_early_s") - t0 - ws) / (we - ws))
         steps = (steps[0], max(steps[1], 1))
+        if steps == (cfg.ep.kinesthetic_steps, cfg.ep.tactile_steps if tactile else 1):
+            stop = steps = None  # sure only in the release: every step of the squeeze is there
     try:
         res = resample_streams(
             servos=servos,

@@ -189,6 +189,8 @@ def _run_session(rig_cfg, store, summary, out: Path, console, **session) -> None
         run_session(rig_cfg, store, console=console, summary=summary, **session)
     finally:
         restore_handlers(previous)
+        if session.get("watch") is not None:
+            session["watch"].shutdown()
         try:
             print_summary(console, summary, out)
         except OSError:  # SIGHUP: the terminal may be gone; the exit code still tells
@@ -251,9 +253,15 @@ def _anytime_watch(model: str | None, p: float | None):
                 "--stop-when-sure needs --model", hint="e.g. --model lhf --stop-when-sure 0.9"
             )
         return None
-    from ..classify.anytime import PrefixScorer
+    import functools
 
-    return AnytimeWatch(PrefixScorer.from_bundle(model), threshold=p)
+    from ..acquisition.anytime_watch import ProcessScorer
+    from ..classify.anytime import PrefixScorer
+    from ..classify.bundle import resolve_model
+
+    resolve_model(model)  # a model that does not exist: its one line, before a process starts
+    scorer = ProcessScorer(functools.partial(PrefixScorer.from_bundle, model))
+    return AnytimeWatch(scorer, threshold=p)
 
 
 def _recognition_hook(model: str, out: Path, console):
