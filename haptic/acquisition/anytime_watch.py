@@ -46,9 +46,6 @@ JOIN_S = 2.0
 #: (the fusers, the nearest-neighbour tactile classifier); with the default 5 ms a control
 #: step that wakes while the worker holds the GIL waits up to 5 ms for it
 SWITCH_INTERVAL_S = 0.0005
-#: the worker's nice value: below the loop (which asks for SCHED_FIFO, priority.py) and
-#: below the other work of the session, so that on a busy machine the loop wins the CPU
-WORKER_NICE = 10
 
 
 class PrefixScorer(Protocol):
@@ -148,7 +145,7 @@ class AnytimeWatch:
             sys.setswitchinterval(self._switch)
 
     def _run(self, snapshot) -> None:
-        _lower_this_thread()
+        _worker_priority()
         scored = (0, 0)
         while not self._done.wait(self.poll_s):
             try:
@@ -236,17 +233,21 @@ class AnytimeWatch:
         )
 
 
-def _lower_this_thread() -> None:
-    """The normal class at :data:`WORKER_NICE` for this thread (Linux: per thread): a thread
-    started by the loop would inherit its real-time class and could hold a CPU from it."""
+def _worker_priority() -> None:
+    """This thread just below the control loop's real-time priority (priority.py), where
+    allowed: it shares the interpreter lock with the loop, and a thread of the normal class
+    that holds the lock can wait many milliseconds for a CPU on a busy machine while the
+    loop waits for the lock. Its work between two waits on the scorer is a few milliseconds
+    of resampling, so it cannot hold a CPU from anything for long."""
+    from ..priority import TIMING_RT_PRIORITY
+
     if sys.platform != "linux" or not hasattr(os, "sched_setscheduler"):
         return
+    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
     try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
+        os.sched_setscheduler(0, policy, os.sched_param(max(1, TIMING_RT_PRIORITY - 1)))
     except OSError as exc:
-        log.debug("cannot lower the posterior worker's priority: %s", exc)
+        log.debug("the posterior worker keeps its scheduling class: %s", exc)
 
 
 def describe_stop(stop: EarlyStop, top: int = 3) -> str:
