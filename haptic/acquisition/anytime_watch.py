@@ -310,6 +310,11 @@ class ProcessScorer:
 def _serve(conn, factory) -> None:
     """The child (the normal scheduling class, like the process that started it, below the
     loop's real-time class): build the scorer, then answer prefixes until told to stop."""
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent stops this child (close), and a
+    # KeyboardInterrupt here would print a traceback beside the parent's one line
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         scorer = factory()
         # the first call pays for lazy imports and first-use set-up (seconds on a busy
@@ -322,7 +327,7 @@ def _serve(conn, factory) -> None:
     while True:
         try:
             msg = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):  # the parent has gone
             return
         if msg is None:
             return
