@@ -79,7 +79,7 @@ def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
     fmt = _str_attr(f.attrs, S.ATTR_FORMAT)
     if fmt != S.FORMAT_GRASP:
         raise DatasetError(f"{where}: format attribute is {fmt!r}, not {S.FORMAT_GRASP!r}")
-    schema_version_of(f, where)
+    version = schema_version_of(f, where)
     a = f.attrs
     kw: dict[str, Any] = {
         "label": _str_attr(a, S.ATTR_LABEL),
@@ -92,6 +92,9 @@ def decode_grasp(f: h5py.File, where: str, *, raw: bool = True) -> Grasp:
     }
     for fld, attr in S.JSON_ATTRS.items():
         kw[fld] = _json_attr(a, attr, where)
+    from .stopped import read_stop
+
+    kw["early_stop"] = read_stop(f, version)
     if G.has(f, S.GROUP_RESAMPLED):
         res = G.child(f, S.GROUP_RESAMPLED)
         for name in (S.DS_KINESTHETIC, S.DS_TACTILE):

@@ -117,7 +117,8 @@ def encode_grasp(grasp: Grasp) -> bytes:
     with h5py.File(buf, "w", libver=("earliest", "v110")) as f:
         a = f.attrs
         a[S.ATTR_FORMAT] = S.FORMAT_GRASP
-        a[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION
+        stopped = grasp.early_stop is not None
+        a[S.ATTR_SCHEMA_VERSION] = S.SCHEMA_VERSION_STOPPED if stopped else S.SCHEMA_VERSION_FULL
         a[S.ATTR_LABEL] = grasp.label
         a[S.ATTR_UUID] = grasp.uuid
         a[S.ATTR_SOURCE] = grasp.source
@@ -128,6 +129,8 @@ def encode_grasp(grasp: Grasp) -> bytes:
         a[S.ATTR_MODALITIES] = ",".join(grasp.modalities)
         for fld, attr in S.JSON_ATTRS.items():
             a[attr] = _json(getattr(grasp, fld) or {})
+        if stopped:
+            a[S.ATTR_STOP] = _json(grasp.early_stop.to_dict())
         res = f.create_group(S.GROUP_RESAMPLED)
         if grasp.kinesthetic is not None:
             d = _dataset(
