@@ -17,7 +17,6 @@ import logging
 import math
 import os
 import re
-import shutil
 import uuid as uuidlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,8 +27,8 @@ import numpy as np
 from ... import __version__
 from ...errors import DatasetError
 from ...grasp import Grasp
-from ...writes import temp_name, write_error
-from ..store import DatasetStore, fsync_dir
+from ..store import DatasetStore
+from .staging import staged_import
 
 DATASET_NAME = "lstm-haptic-fusion"
 KINESTHETIC_DIR = "Kinesthetic-Data"
@@ -260,30 +259,8 @@ def import_lhf(
         )
     dest_path = Path(dest)
     existing = DatasetStore(dest_path, create=False) if dest_path.exists() else None
-    # all or nothing: grasps go into a staging folder (a temporary name that 'haptic clean'
-    # knows) and reach the dataset only once every file has been converted
-    if existing is None:
-        dest_path.parent.mkdir(parents=True, exist_ok=True)
-        staging = dest_path.parent / temp_name(dest_path.name)
-    else:
-        staging = dest_path / temp_name("import")
-    try:
-        store = DatasetStore(staging)
+    with staged_import(dest_path, existing) as store:
         report = _import_into(root, store, existing, dest_path, objects, max_objects, progress)
-        if existing is None:
-            os.replace(staging, dest_path)
-        else:
-            for p in store.grasp_paths():
-                os.replace(p, dest_path / p.name)
-            staging.rmdir()
-        fsync_dir(dest_path)
-        fsync_dir(dest_path.parent)
-    except OSError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise write_error(dest_path, exc, DatasetError, "the imported grasps into") from None
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return report
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +31,6 @@ from ...grasp import (
     TactileStream,
 )
 from ...text import one_line
-from ...writes import temp_name, write_error
 from .. import schema as S
 from ..limits import MAX_ATTR_BYTES, MAX_PACK_ROWS, MAX_RAW_SAMPLES, MAX_TEXT_BYTES
 from ..parquet import (
@@ -46,7 +44,8 @@ from ..parquet import (
     require_pyarrow,
 )
 from ..reader import grasp_value_problems
-from ..store import DatasetStore, fsync_dir, name_problem
+from ..store import DatasetStore, name_problem
+from .staging import staged_import
 
 #: rows of one row group (the export writes 32) and what its columns may declare
 #: uncompressed: 1024 tactile rows are 120 MB; 256 MiB is what one read may hold
@@ -344,13 +343,7 @@ def import_parquet(
     existing = DatasetStore(dest_path, create=False) if dest_path.exists() else None
     res = ParquetImport(source=str(root), dest=str(dest_path))
     live = {S.uuid_from_file_name(p.name) for p in existing.grasp_paths()} if existing else set()
-    if existing is None:
-        dest_path.parent.mkdir(parents=True, exist_ok=True)
-        staging = dest_path.parent / temp_name(dest_path.name)
-    else:
-        staging = dest_path / temp_name("import")
-    try:
-        store = DatasetStore(staging)
+    with staged_import(dest_path, existing) as store:
         for _, r, g in read_rows(root, res.notes):
             if progress:
                 progress(r, 0, g.label)
@@ -360,18 +353,4 @@ def import_parquet(
             store.write(g)
             res.imported += 1
             res.objects[g.label] = res.objects.get(g.label, 0) + 1
-        if existing is None:
-            os.replace(staging, dest_path)
-        else:
-            for p in store.grasp_paths():
-                os.replace(p, dest_path / p.name)
-            staging.rmdir()
-        fsync_dir(dest_path)
-        fsync_dir(dest_path.parent)
-    except OSError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise write_error(dest_path, exc, DatasetError, "the imported grasps into") from None
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return res
