@@ -1,6 +1,8 @@
 """The twin as any Dynamixel client sees it: the unmodified dynamixel-sdk over the pty, doing
 what ROBOTIS's protocol 2.0 example programs do (written here, not copied), on a bench rig
-(servos without end stops). Moves are bounded by read counts, never by a clock."""
+(servos without end stops). A wait is bounded by the servo's own clock (its Realtime Tick),
+never by the host's clock or a count of reads: a quiet host reads thousands of times before
+a move of three turns is done, a loaded one may see the servo's time pass in big steps."""
 
 from __future__ import annotations
 
@@ -19,7 +21,9 @@ from haptic.virtual import xl430_table as tbl
 from haptic.virtual.rig import VirtualRig
 
 BAUD = 1_000_000
-MAX_READS = 3000  #: a move that has not arrived after this many reads is a hang
+#: a move not done after this much of the servo's own time (ms) is a hang; the longest move
+#: here (three turns) takes a few seconds of it
+MAX_DEVICE_MS = 60_000
 
 
 @pytest.fixture(scope="module")
@@ -45,13 +49,34 @@ def _read4(port, ph, sid, address) -> int:
     return value - (1 << 32) if value >= 1 << 31 else value
 
 
-def _move(port, ph, sid, goal: int) -> int:
+def _tick_ms(port, ph, sid) -> int:
+    value, comm, err = ph.read2ByteTxRx(port, sid, tbl.REALTIME_TICK.address)
+    assert comm == COMM_SUCCESS and err == 0
+    return value
+
+
+def _wait(port, ph, sid, done, what: str) -> None:
+    """Poll ``done()`` until it holds; fail once MAX_DEVICE_MS of servo ``sid``'s own clock
+    (Realtime Tick, ms, wrapping at 32768) has passed without it."""
+    last, elapsed = _tick_ms(port, ph, sid), 0
+    while not done():
+        now = _tick_ms(port, ph, sid)
+        elapsed += (now - last) % 32768
+        last = now
+        if elapsed > MAX_DEVICE_MS:
+            raise AssertionError(f"servo {sid}: {what} (after {elapsed} ms of its own clock)")
+
+
+def _move(port, ph, sid, goal: int) -> None:
     """Goal Position, then read until within 20 pulses (the vendor programs' threshold)."""
     _ok(ph.write4ByteTxRx(port, sid, reg.GOAL_POSITION.address, goal & 0xFFFFFFFF))
-    for n in range(MAX_READS):
-        if abs(_read4(port, ph, sid, reg.PRESENT_POSITION.address) - goal) <= 20:
-            return n
-    raise AssertionError(f"servo {sid} never reached {goal}")
+    _wait(
+        port,
+        ph,
+        sid,
+        lambda: abs(_read4(port, ph, sid, reg.PRESENT_POSITION.address) - goal) <= 20,
+        f"never reached {goal}",
+    )
 
 
 def _mode(port, ph, sid, mode: int) -> None:
@@ -65,13 +90,13 @@ def test_position_mode_reaches_goals_and_settles(bus):
     _mode(port, ph, 1, reg.OPERATING_MODE_POSITION)
     for goal in (4095, 0, 2048):
         _move(port, ph, 1, goal)
-    for _ in range(MAX_READS):  # it stops: Moving 0, In-Position in Moving Status
+
+    def at_rest() -> bool:  # it stops: Moving 0, In-Position in Moving Status
         moving, _, _ = ph.read1ByteTxRx(port, 1, tbl.MOVING.address)
         status, _, _ = ph.read1ByteTxRx(port, 1, tbl.MOVING_STATUS.address)
-        if moving == 0 and status & 0x01:
-            break
-    else:
-        raise AssertionError("never came to rest in position")
+        return moving == 0 and bool(status & 0x01)
+
+    _wait(port, ph, 1, at_rest, "never came to rest in position")
     assert ph.write4ByteTxRx(port, 1, reg.GOAL_POSITION.address, 5000)[1] == reg.ERR_DATA_LIMIT
 
 
@@ -79,9 +104,9 @@ def test_extended_position_goes_multi_turn_and_clear_brings_it_back(bus):
     port, ph = bus
     _mode(port, ph, 2, reg.OPERATING_MODE_EXTENDED_POSITION)
     _move(port, ph, 2, 3 * 4096 + 100)
-    for _ in range(MAX_READS):
-        if ph.read1ByteTxRx(port, 2, tbl.MOVING.address)[0] == 0:
-            break
+    _wait(
+        port, ph, 2, lambda: ph.read1ByteTxRx(port, 2, tbl.MOVING.address)[0] == 0, "never stopped"
+    )
     _ok(ph.clearMultiTurn(port, 2))
     assert 0 <= _read4(port, ph, 2, reg.PRESENT_POSITION.address) < 4096
 
@@ -90,11 +115,13 @@ def test_velocity_mode_follows_goal_velocity(bus):
     port, ph = bus
     _mode(port, ph, 1, reg.OPERATING_MODE_VELOCITY)
     _ok(ph.write4ByteTxRx(port, 1, tbl.GOAL_VELOCITY.address, 120))
-    for _ in range(MAX_READS):
-        if abs(_read4(port, ph, 1, reg.PRESENT_VELOCITY.address) - 120) <= 6:
-            break
-    else:
-        raise AssertionError("never reached the goal velocity")
+    _wait(
+        port,
+        ph,
+        1,
+        lambda: abs(_read4(port, ph, 1, reg.PRESENT_VELOCITY.address) - 120) <= 6,
+        "never reached the goal velocity",
+    )
     assert ph.write4ByteTxRx(port, 1, tbl.GOAL_VELOCITY.address, 300)[1] == reg.ERR_DATA_LIMIT
     _ok(ph.write4ByteTxRx(port, 1, tbl.GOAL_VELOCITY.address, 0))
     _mode(port, ph, 1, reg.OPERATING_MODE_POSITION)
